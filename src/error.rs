@@ -1,0 +1,48 @@
+//! The library's error type. Every variant names the file, and the record or byte offset where
+//! one is known, so a user can find the bad input.
+
+use std::path::PathBuf;
+
+/// Errors of the library.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: the file is empty", path.display())]
+    EmptyFile { path: PathBuf },
+    #[error("{}: not an OSM file (neither OSM PBF nor OSM XML): {reason}", path.display())]
+    NotOsm { path: PathBuf, reason: String },
+    #[error("{}: corrupt or truncated OSM PBF at byte offset {offset}: {msg}", path.display())]
+    Pbf { path: PathBuf, offset: u64, msg: String },
+    #[error("{}: malformed OSM XML at byte offset {offset}: {msg}", path.display())]
+    Xml { path: PathBuf, offset: u64, msg: String },
+    #[error("{}: {element}: {msg}", path.display())]
+    Element { path: PathBuf, element: String, msg: String },
+    #[error("{}: {element} touches the region but its node {node} is {source}", path.display())]
+    OutOfDomain {
+        path: PathBuf,
+        element: String,
+        node: i64,
+        #[source]
+        source: crate::projection::OutOfDomain,
+    },
+    #[error("{}: {msg}", path.display())]
+    RegionOutsideData { path: PathBuf, msg: String },
+    #[error("invalid region: {0}")]
+    Region(String),
+    #[error("{}: {msg}", path.display())]
+    Image { path: PathBuf, msg: String },
+}
+
+/// `Result` with the library's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Error {
+        Error::Io { path: path.into(), source }
+    }
+}

@@ -1,0 +1,21 @@
+//! opal-rs: OpenStreetMap extracts and KITTI LiDAR drives to a ready-to-train database for
+//! LiDAR-to-OpenStreetMap place recognition (OPAL, CoRL 2025).
+//!
+//! Modules follow the data flow: [`projection`] -> [`osm`] ingest -> [`classes`] -> [`mapdata`]
+//! -> [`raster`] -> [`tiles`] ([`render`] ties them together), plus [`preview`] pictures and
+//! [`output`] helpers. The constants of the reference live in [`consts`].
+
+pub mod classes;
+pub mod consts;
+pub mod error;
+pub mod mapdata;
+pub mod osm;
+pub mod output;
+pub mod preview;
+pub mod progress;
+pub mod projection;
+pub mod raster;
+pub mod render;
+pub mod tiles;
+
+pub use error::{Error, Result};

@@ -1,0 +1,274 @@
+//! Map data in the region's East-North frame: the classified nodes, lines and areas that the
+//! rasteriser draws (`maploc/osm/data.py`, spec §2.5).
+//!
+//! Differences from the reference, on purpose:
+//! - node references to nodes absent from the file are dropped and counted (the reference
+//!   raises `KeyError`; its goldens were made by deleting those references);
+//! - relation and way ids live in separate lists, so equal ids never collide;
+//! - relation outers are outers and inners are inners (the reference swaps them; no pixel
+//!   changes, since all rings are filled together and every building ring is outlined);
+//! - rings are glued in member order (the reference pops from a Python set), which gives the
+//!   same rings whenever the members form closed rings;
+//! - an element that touches the region with a node outside the ±25 km projection domain is an
+//!   error (the reference silently puts such nodes at (0, 0)); elements that do not touch the
+//!   region are dropped before that check.
+
+use crate::classes::{Class, WayKind};
+use crate::error::{Error, Result};
+use crate::osm::{OsmData, Role};
+use crate::projection::{in_domain, Projection};
+use geo::{coord, Coord, Intersects, Rect};
+use std::collections::HashMap;
+
+/// A point element: one pixel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapNode {
+    pub id: i64,
+    pub class: Class,
+    pub xy: Coord,
+}
+
+/// A line element: a 1-px polyline through its nodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapLine {
+    pub id: i64,
+    pub class: Class,
+    pub xy: Vec<Coord>,
+}
+
+/// An area: all its rings are filled together (holes by even-odd).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapArea {
+    /// The id of the closed way or of the multipolygon relation (see `relation`).
+    pub id: i64,
+    pub relation: bool,
+    pub class: Class,
+    /// Outer rings first, then inner rings.
+    pub rings: Vec<Vec<Coord>>,
+}
+
+/// What building the map data did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MapStats {
+    /// Node references of kept ways whose node is absent from the file (dropped).
+    pub absent_refs: u64,
+    /// Ways that had at least one absent reference.
+    pub ways_with_absent_refs: u64,
+    /// Drawable elements outside the region (dropped).
+    pub outside_region: u64,
+}
+
+/// The drawable elements of a region, in metres East/North of the projection origin.
+#[derive(Debug, Clone, Default)]
+pub struct MapData {
+    pub nodes: Vec<MapNode>,
+    pub lines: Vec<MapLine>,
+    pub areas: Vec<MapArea>,
+    pub stats: MapStats,
+}
+
+/// `glue`: join open member ways that share end nodes into rings.
+fn glue(ways: Vec<&[i64]>) -> Vec<Vec<i64>> {
+    let mut result = Vec::new();
+    let mut todo: Vec<Vec<i64>> = Vec::new();
+    for w in ways {
+        if w.first() == w.last() {
+            result.push(w.to_vec());
+        } else if !todo.iter().any(|t| t == w) {
+            todo.push(w.to_vec());
+        }
+    }
+    while !todo.is_empty() {
+        let nodes = todo.remove(0);
+        let found = todo.iter().enumerate().find_map(|(i, other)| try_to_glue(&nodes, other).map(|g| (i, g)));
+        match found {
+            Some((i, glued)) => {
+                todo.remove(i);
+                if glued.first() == glued.last() {
+                    result.push(glued);
+                } else if !todo.contains(&glued) {
+                    todo.insert(0, glued);
+                }
+            }
+            None => result.push(nodes),
+        }
+    }
+    result
+}
+
+/// `try_to_glue`: the combined chain if the two chains share an end node.
+fn try_to_glue(nodes: &[i64], other: &[i64]) -> Option<Vec<i64>> {
+    let (n0, n1) = (nodes[0], nodes[nodes.len() - 1]);
+    let (o0, o1) = (other[0], other[other.len() - 1]);
+    let mut out = Vec::with_capacity(nodes.len() + other.len());
+    if n0 == o0 {
+        out.extend(other[1..].iter().rev());
+        out.extend(nodes);
+    } else if n0 == o1 {
+        out.extend(&other[..other.len() - 1]);
+        out.extend(nodes);
+    } else if n1 == o1 {
+        out.extend(nodes);
+        out.extend(other[..other.len() - 1].iter().rev());
+    } else if n1 == o0 {
+        out.extend(nodes);
+        out.extend(&other[1..]);
+    } else {
+        return None;
+    }
+    Some(out)
+}
+
+/// Projects the nodes of elements and decides whether they belong to the region.
+struct Placer<'a> {
+    osm: &'a OsmData,
+    proj: &'a Projection,
+    region: Rect,
+}
+
+impl Placer<'_> {
+    fn xy(&self, id: i64) -> Coord {
+        let [lat, lon] = self.osm.coords[&id];
+        let [x, y] = self.proj.project_unchecked(lat, lon);
+        coord! { x: x, y: y }
+    }
+
+    /// The projected points if the element's bounding box touches the region, `None` if it does
+    /// not, an error if it does and one of its nodes is outside the projection domain.
+    fn place(&self, element: &str, ids: &[i64], pts: Vec<Coord>) -> Result<Option<Vec<Coord>>> {
+        let Some(bbox) = bounding(&pts) else { return Ok(None) };
+        if !bbox.intersects(&self.region) {
+            return Ok(None);
+        }
+        if let Some(i) = pts.iter().position(|p| !in_domain(p.x, p.y)) {
+            let [lat, lon] = self.osm.coords[&ids[i]];
+            let source = self.proj.project(lat, lon).expect_err("outside the domain");
+            return Err(Error::OutOfDomain { path: self.osm.path.clone(), element: element.into(), node: ids[i], source });
+        }
+        Ok(Some(pts))
+    }
+}
+
+/// The bounding rectangle of points; `None` for none.
+pub fn bounding(pts: &[Coord]) -> Option<Rect> {
+    let first = *pts.first()?;
+    let (lo, hi) = pts.iter().fold((first, first), |(lo, hi), p| {
+        (coord! { x: lo.x.min(p.x), y: lo.y.min(p.y) }, coord! { x: hi.x.max(p.x), y: hi.y.max(p.y) })
+    });
+    Some(Rect::new(lo, hi))
+}
+
+impl MapData {
+    /// Resolve, classify and project the drawable elements of `osm` that touch `region` (metres
+    /// in the frame of `proj`).
+    pub fn build(osm: &OsmData, proj: &Projection, region: Rect) -> Result<MapData> {
+        let placer = Placer { osm, proj, region };
+        let mut map = MapData::default();
+        // Resolve the references of every kept way: drop absent nodes.
+        let mut resolved: HashMap<i64, Vec<i64>> = HashMap::with_capacity(osm.ways.len());
+        for w in &osm.ways {
+            let refs: Vec<i64> = w.refs.iter().copied().filter(|r| osm.coords.contains_key(r)).collect();
+            let absent = (w.refs.len() - refs.len()) as u64;
+            if absent > 0 {
+                map.stats.absent_refs += absent;
+                map.stats.ways_with_absent_refs += 1;
+            }
+            resolved.entry(w.id).or_insert(refs);
+        }
+        for w in &osm.ways {
+            let refs = &resolved[&w.id];
+            if refs.is_empty() {
+                continue;
+            }
+            let Some(kind) = w.classes.resolve(refs.first() == refs.last()) else { continue };
+            let element = format!("way {}", w.id);
+            let pts = refs.iter().map(|&r| placer.xy(r)).collect();
+            let Some(xy) = placer.place(&element, refs, pts)? else {
+                map.stats.outside_region += 1;
+                continue;
+            };
+            match kind {
+                WayKind::Area(class) => map.areas.push(MapArea { id: w.id, relation: false, class, rings: vec![xy] }),
+                WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, xy }),
+            }
+        }
+        for rel in &osm.relations {
+            let members = |role: Role| -> Vec<&[i64]> {
+                rel.members
+                    .iter()
+                    .filter(|m| m.1 == role)
+                    .filter_map(|m| resolved.get(&m.0))
+                    .filter(|r| !r.is_empty())
+                    .map(|r| r.as_slice())
+                    .collect()
+            };
+            let (outer, inner) = (members(Role::Outer), members(Role::Inner));
+            if outer.is_empty() {
+                continue;
+            }
+            let rings: Vec<Vec<i64>> = glue(outer).into_iter().chain(glue(inner)).collect();
+            let ids: Vec<i64> = rings.iter().flatten().copied().collect();
+            let pts = ids.iter().map(|&r| placer.xy(r)).collect();
+            let element = format!("relation {}", rel.id);
+            let Some(xy) = placer.place(&element, &ids, pts)? else {
+                map.stats.outside_region += 1;
+                continue;
+            };
+            let mut rest = xy.as_slice();
+            let rings = rings
+                .iter()
+                .map(|r| {
+                    let (ring, tail) = rest.split_at(r.len());
+                    rest = tail;
+                    ring.to_vec()
+                })
+                .collect();
+            map.areas.push(MapArea { id: rel.id, relation: true, class: rel.class, rings });
+        }
+        for n in &osm.nodes {
+            let [x, y] = proj.project_unchecked(n.lat, n.lon);
+            if !region.intersects(&coord! { x: x, y: y }) {
+                map.stats.outside_region += 1;
+                continue;
+            }
+            if !in_domain(x, y) {
+                let source = proj.project(n.lat, n.lon).expect_err("outside the domain");
+                return Err(Error::OutOfDomain {
+                    path: osm.path.clone(),
+                    element: format!("node {}", n.id),
+                    node: n.id,
+                    source,
+                });
+            }
+            map.nodes.push(MapNode { id: n.id, class: n.class, xy: coord! { x: x, y: y } });
+        }
+        Ok(map)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn glue_joins_open_chains_into_a_ring() {
+        let a = [1, 2, 3];
+        let b = [5, 4, 3];
+        let c = [5, 6, 1];
+        let rings = glue(vec![&a, &b, &c]);
+        assert_eq!(rings.len(), 1);
+        let r = &rings[0];
+        assert_eq!(r.first(), r.last());
+        let mut nodes = r[..r.len() - 1].to_vec();
+        nodes.sort();
+        assert_eq!(nodes, vec![1, 2, 3, 4, 5, 6]);
+    }
+
+    #[test]
+    fn glue_keeps_closed_and_unmatched_chains() {
+        let closed = [1, 2, 3, 1];
+        let open = [7, 8];
+        let rings = glue(vec![&closed, &open]);
+        assert_eq!(rings, vec![vec![1, 2, 3, 1], vec![7, 8]]);
+    }
+}

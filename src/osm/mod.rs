@@ -1,0 +1,245 @@
+//! OSM ingestion: `.osm.pbf` and `.osm` XML into [`OsmData`], the drawable subset of a file.
+//!
+//! Both readers classify elements by their tags while they read (see [`crate::classes`]) and
+//! keep only what can be drawn: classified tagged nodes, drawable ways, drawable multipolygon
+//! relations with their member ways, and the coordinates of the nodes those ways reference. So
+//! memory follows the drawable content of the file, not its size, and both readers give the
+//! same [`OsmData`] for the same content.
+
+mod pbf;
+mod xml;
+
+use crate::classes::{node_class, relation_class, Class, Tags, WayClasses};
+use crate::error::{Error, Result};
+use std::collections::{HashMap, HashSet};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+/// A latitude/longitude box in degrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GeoBox {
+    pub min_lat: f64,
+    pub min_lon: f64,
+    pub max_lat: f64,
+    pub max_lon: f64,
+}
+
+impl GeoBox {
+    /// The smallest box holding all points; `None` for no points.
+    pub fn around(points: impl IntoIterator<Item = (f64, f64)>) -> Option<GeoBox> {
+        points.into_iter().fold(None, |b, (lat, lon)| {
+            Some(match b {
+                None => GeoBox { min_lat: lat, min_lon: lon, max_lat: lat, max_lon: lon },
+                Some(b) => GeoBox {
+                    min_lat: b.min_lat.min(lat),
+                    min_lon: b.min_lon.min(lon),
+                    max_lat: b.max_lat.max(lat),
+                    max_lon: b.max_lon.max(lon),
+                },
+            })
+        })
+    }
+
+    pub fn intersects(&self, o: &GeoBox) -> bool {
+        self.min_lat <= o.max_lat && o.min_lat <= self.max_lat && self.min_lon <= o.max_lon && o.min_lon <= self.max_lon
+    }
+
+    pub fn contains(&self, o: &GeoBox) -> bool {
+        self.min_lat <= o.min_lat && o.max_lat <= self.max_lat && self.min_lon <= o.min_lon && o.max_lon <= self.max_lon
+    }
+}
+
+impl std::fmt::Display for GeoBox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "lat {:.7}..{:.7}, lon {:.7}..{:.7}", self.min_lat, self.max_lat, self.min_lon, self.max_lon)
+    }
+}
+
+/// A tagged node that has a class: drawn as one pixel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoiNode {
+    pub id: i64,
+    pub lat: f64,
+    pub lon: f64,
+    pub class: Class,
+}
+
+/// A way: a drawable one, or a member of a drawable multipolygon.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Way {
+    pub id: i64,
+    /// Node references in order, as in the file (absent nodes are dropped later).
+    pub refs: Vec<i64>,
+    pub classes: WayClasses,
+}
+
+/// The role of a multipolygon member way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Outer,
+    Inner,
+}
+
+/// A drawable `type=multipolygon` relation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Multipolygon {
+    pub id: i64,
+    pub class: Class,
+    /// Way members with role `outer` or `inner`, in order. Members with other roles are
+    /// ignored, as in the reference.
+    pub members: Vec<(i64, Role)>,
+}
+
+/// How many elements of each type the file held.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counts {
+    pub nodes: u64,
+    pub ways: u64,
+    pub relations: u64,
+}
+
+/// The drawable content of an OSM file.
+#[derive(Debug, Clone, Default)]
+pub struct OsmData {
+    /// The file it was read from.
+    pub path: PathBuf,
+    /// The file's declared bounds (PBF header bbox or XML `<bounds>`), if any.
+    pub bounds: Option<GeoBox>,
+    /// Classified tagged nodes, in file order.
+    pub nodes: Vec<PoiNode>,
+    /// Kept ways, in file order.
+    pub ways: Vec<Way>,
+    /// Drawable multipolygons, in file order.
+    pub relations: Vec<Multipolygon>,
+    /// `[lat, lon]` of every node that a kept way references and the file has.
+    pub coords: HashMap<i64, [f64; 2]>,
+    /// Elements in the file.
+    pub counts: Counts,
+}
+
+impl OsmData {
+    /// The extent of the data: the declared bounds, or else the box of the kept coordinates.
+    pub fn extent(&self) -> Option<GeoBox> {
+        self.bounds.or_else(|| {
+            GeoBox::around(
+                self.coords.values().map(|c| (c[0], c[1])).chain(self.nodes.iter().map(|n| (n.lat, n.lon))),
+            )
+        })
+    }
+}
+
+/// The file formats the readers understand.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Pbf,
+    Xml,
+}
+
+/// Tell PBF from XML by the first bytes of the file.
+fn sniff(path: &Path) -> Result<Format> {
+    let mut head = [0u8; 64];
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut n = 0;
+    while n < head.len() {
+        match f.read(&mut head[n..]).map_err(|e| Error::io(path, e))? {
+            0 => break,
+            k => n += k,
+        }
+    }
+    let head = &head[..n];
+    if head.is_empty() {
+        return Err(Error::EmptyFile { path: path.into() });
+    }
+    let text = head.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(head);
+    let first = text.iter().position(|b| !b.is_ascii_whitespace()).map(|i| text[i]);
+    if first == Some(b'<') {
+        return Ok(Format::Xml);
+    }
+    // A PBF file starts with a 4-byte big-endian header length and a BlobHeader whose type
+    // string is "OSMHeader".
+    if head.len() >= 4 {
+        let len = u32::from_be_bytes([head[0], head[1], head[2], head[3]]);
+        if len > 0 && len < 64 * 1024 && head.windows(9).any(|w| w == b"OSMHeader") {
+            return Ok(Format::Pbf);
+        }
+    }
+    Err(Error::NotOsm { path: path.into(), reason: "it starts with neither '<' nor a PBF OSMHeader block".into() })
+}
+
+/// Read the drawable content of an `.osm.pbf` or `.osm` XML file (detected from its content).
+pub fn read(path: &Path) -> Result<OsmData> {
+    let data = match sniff(path)? {
+        Format::Pbf => pbf::read(path)?,
+        Format::Xml => xml::read(path)?,
+    };
+    if data.counts == Counts::default() {
+        return Err(Error::NotOsm { path: path.into(), reason: "it holds no nodes, ways or relations".into() });
+    }
+    Ok(data)
+}
+
+/// Accumulates elements as a reader streams them, with the same classification for both
+/// formats. Readers that see every node before knowing which ones are needed (XML) keep all
+/// coordinates and call [`Collector::finish`], which prunes them.
+#[derive(Default)]
+struct Collector {
+    data: OsmData,
+}
+
+impl Collector {
+    fn node(&mut self, id: i64, lat: f64, lon: f64, tags: &Tags) {
+        self.data.counts.nodes += 1;
+        if !tags.is_empty() {
+            if let Some(class) = node_class(tags) {
+                self.data.nodes.push(PoiNode { id, lat, lon, class });
+            }
+        }
+    }
+
+    fn way(&mut self, id: i64, refs: Vec<i64>, tags: &Tags) {
+        self.data.counts.ways += 1;
+        self.data.ways.push(Way { id, refs, classes: WayClasses::of(tags) });
+    }
+
+    /// `members` are (member type, ref, role) triples.
+    fn relation<'a>(&mut self, id: i64, tags: &Tags, members: impl Iterator<Item = (&'a str, i64, &'a str)>) {
+        self.data.counts.relations += 1;
+        if let Some(class) = relation_class(tags) {
+            let members =
+                members.filter(|m| m.0 == "way").filter_map(|(_, r, rl)| role(rl).map(|rl| (r, rl))).collect();
+            self.data.relations.push(Multipolygon { id, class, members });
+        }
+    }
+
+    /// Way ids that drawable multipolygons use as members.
+    fn member_ways(&self) -> HashSet<i64> {
+        self.data.relations.iter().flat_map(|r| r.members.iter().map(|m| m.0)).collect()
+    }
+
+    /// Keep the drawable ways in file order, then the other multipolygon member ways in file
+    /// order (the order the PBF reader produces), and only the coordinates they reference.
+    fn finish(mut self, all_coords: HashMap<i64, [f64; 2]>) -> OsmData {
+        let members = self.member_ways();
+        let (mut ways, others): (Vec<Way>, Vec<Way>) =
+            std::mem::take(&mut self.data.ways).into_iter().partition(|w| w.classes.drawable());
+        ways.extend(others.into_iter().filter(|w| members.contains(&w.id)));
+        self.data.ways = ways;
+        let mut coords = HashMap::with_capacity(self.data.ways.iter().map(|w| w.refs.len()).sum());
+        for r in self.data.ways.iter().flat_map(|w| w.refs.iter()) {
+            if let Some(c) = all_coords.get(r) {
+                coords.insert(*r, *c);
+            }
+        }
+        self.data.coords = coords;
+        self.data
+    }
+}
+
+/// Parse a relation member role; `None` for roles the reference ignores.
+fn role(s: &str) -> Option<Role> {
+    match s {
+        "outer" => Some(Role::Outer),
+        "inner" => Some(Role::Inner),
+        _ => None,
+    }
+}

@@ -1,0 +1,254 @@
+//! `.osm.pbf` reader: blobs are decoded in parallel (rayon), in chunks so memory stays bounded,
+//! and results are kept in file order.
+//!
+//! Pass 1 decodes every blob, keeps drawable ways and drawable multipolygons, and learns which
+//! blobs hold nodes and ways. Pass 1b (only when a multipolygon uses ways that are not drawable
+//! themselves) re-reads the way blobs for those member ways. Pass 2 reads only the node blobs,
+//! keeping classified tagged nodes and the coordinates of the nodes the kept ways reference.
+
+use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
+use crate::classes::{node_class, relation_class, WayClasses};
+use crate::error::{Error, Result};
+use osmpbf::{BlobDecode, BlobReader, PrimitiveBlock};
+use rayon::prelude::*;
+use std::collections::{HashMap, HashSet};
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+/// Blobs decoded together; bounds memory to about this many decompressed blocks.
+const CHUNK: usize = 64;
+
+/// A reader that counts the bytes it has handed out, for error offsets.
+struct Counting<R> {
+    inner: R,
+    count: Arc<AtomicU64>,
+}
+
+impl<R: Read> Read for Counting<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.count.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+}
+
+/// What a blob holds, learnt in the first pass.
+#[derive(Debug, Clone, Copy, Default)]
+struct BlobKinds {
+    nodes: bool,
+    ways: bool,
+}
+
+/// Decode every blob of the file for which `wanted(blob_index)` holds and map its block with `f`,
+/// in parallel, returning the results in file order. The header block's bbox goes to `bounds`.
+fn map_blocks<T: Send>(
+    path: &Path,
+    wanted: &(dyn Fn(usize) -> bool + Sync),
+    f: &(dyn Fn(&PrimitiveBlock) -> T + Sync),
+    bounds: &mut Option<GeoBox>,
+) -> Result<Vec<(usize, T)>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let count = Arc::new(AtomicU64::new(0));
+    let mut reader =
+        BlobReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() });
+    let mut out = Vec::new();
+    let mut chunk = Vec::with_capacity(CHUNK);
+    let mut index = 0usize;
+    let decode_chunk = |chunk: &mut Vec<(usize, u64, osmpbf::Blob)>,
+                        out: &mut Vec<(usize, T)>,
+                        bounds: &mut Option<GeoBox>|
+     -> Result<()> {
+        let decoded: Vec<Result<Option<(usize, Result<T, GeoBox>)>>> = chunk
+            .par_iter()
+            .map(|(i, offset, blob)| {
+                let err = |e: osmpbf::Error| Error::Pbf { path: path.into(), offset: *offset, msg: e.to_string() };
+                match blob.decode().map_err(err)? {
+                    BlobDecode::OsmData(block) => Ok(Some((*i, Ok(f(&block))))),
+                    BlobDecode::OsmHeader(h) => Ok(h.bbox().map(|b| {
+                        (*i, Err(GeoBox { min_lat: b.bottom, min_lon: b.left, max_lat: b.top, max_lon: b.right }))
+                    })),
+                    BlobDecode::Unknown(_) => Ok(None),
+                }
+            })
+            .collect();
+        chunk.clear();
+        for d in decoded {
+            match d? {
+                Some((i, Ok(t))) => out.push((i, t)),
+                // osmpbf names the fields oddly (`top` is the minimum latitude); order them.
+                Some((_, Err(b))) => {
+                    *bounds = Some(GeoBox {
+                        min_lat: b.min_lat.min(b.max_lat),
+                        max_lat: b.min_lat.max(b.max_lat),
+                        min_lon: b.min_lon.min(b.max_lon),
+                        max_lon: b.min_lon.max(b.max_lon),
+                    })
+                }
+                None => {}
+            }
+        }
+        Ok(())
+    };
+    loop {
+        let offset = count.load(Ordering::Relaxed);
+        match reader.next() {
+            None => break,
+            Some(Err(e)) => return Err(Error::Pbf { path: path.into(), offset, msg: e.to_string() }),
+            Some(Ok(blob)) => {
+                if wanted(index) {
+                    chunk.push((index, offset, blob));
+                }
+                index += 1;
+            }
+        }
+        if chunk.len() == CHUNK {
+            decode_chunk(&mut chunk, &mut out, bounds)?;
+        }
+    }
+    decode_chunk(&mut chunk, &mut out, bounds)?;
+    if index == 0 {
+        return Err(Error::NotOsm { path: path.into(), reason: "no PBF blob could be read".into() });
+    }
+    Ok(out)
+}
+
+/// What pass 1 extracts from one block.
+#[derive(Default)]
+struct WaysAndRelations {
+    kinds: BlobKinds,
+    ways: Vec<Way>,
+    relations: Vec<Multipolygon>,
+    n_ways: u64,
+    n_relations: u64,
+}
+
+fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
+    let mut out = WaysAndRelations::default();
+    let mut tags = Vec::new();
+    for group in block.groups() {
+        if group.nodes().len() > 0 || group.dense_nodes().len() > 0 {
+            out.kinds.nodes = true;
+        }
+        for way in group.ways() {
+            out.kinds.ways = true;
+            out.n_ways += 1;
+            tags.clear();
+            tags.extend(way.tags());
+            let classes = WayClasses::of(&tags);
+            if classes.drawable() {
+                out.ways.push(Way { id: way.id(), refs: way.refs().collect(), classes });
+            }
+        }
+        for rel in group.relations() {
+            out.n_relations += 1;
+            tags.clear();
+            tags.extend(rel.tags());
+            if let Some(class) = relation_class(&tags) {
+                let members = rel
+                    .members()
+                    .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
+                    .filter_map(|m| super::role(m.role().unwrap_or("")).map(|r| (m.member_id, r)))
+                    .collect();
+                out.relations.push(Multipolygon { id: rel.id(), class, members });
+            }
+        }
+    }
+    out
+}
+
+/// What pass 2 extracts from one block.
+#[derive(Default)]
+struct Nodes {
+    pois: Vec<PoiNode>,
+    coords: Vec<(i64, [f64; 2])>,
+    n_nodes: u64,
+}
+
+/// Degrees from nanodegrees, correctly rounded: the same double as parsing the decimal text
+/// (`47.1365000`) the XML writer prints, so PBF and XML inputs give identical coordinates.
+fn degrees(nano: i64) -> f64 {
+    nano as f64 / 1e9
+}
+
+pub(super) fn read(path: &Path) -> Result<OsmData> {
+    let mut bounds = None;
+    // Pass 1: ways and relations.
+    let blocks = map_blocks(path, &|_| true, &pass_ways, &mut bounds)?;
+    let n_blobs = blocks.iter().map(|(i, _)| i + 1).max().unwrap_or(0);
+    let mut kinds = vec![BlobKinds::default(); n_blobs];
+    let mut col = Collector::default();
+    for (i, b) in blocks {
+        kinds[i] = b.kinds;
+        col.data.counts.ways += b.n_ways;
+        col.data.counts.relations += b.n_relations;
+        col.data.ways.extend(b.ways);
+        col.data.relations.extend(b.relations);
+    }
+    // Pass 1b: member ways that are not drawable themselves, appended in file order.
+    let have: HashSet<i64> = col.data.ways.iter().map(|w| w.id).collect();
+    let missing: HashSet<i64> = col.member_ways().into_iter().filter(|id| !have.contains(id)).collect();
+    if !missing.is_empty() {
+        let members = |block: &PrimitiveBlock| -> Vec<Way> {
+            let mut tags = Vec::new();
+            let mut out = Vec::new();
+            for way in block.groups().flat_map(|g| g.ways().collect::<Vec<_>>()) {
+                if missing.contains(&way.id()) {
+                    tags.clear();
+                    tags.extend(way.tags());
+                    out.push(Way { id: way.id(), refs: way.refs().collect(), classes: WayClasses::of(&tags) });
+                }
+            }
+            out
+        };
+        let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.ways);
+        for (_, ways) in map_blocks(path, &wanted, &members, &mut bounds)? {
+            col.data.ways.extend(ways);
+        }
+    }
+
+    // Pass 2: nodes, only in the blocks that have any.
+    let needed: HashSet<i64> = col.data.ways.iter().flat_map(|w| w.refs.iter().copied()).collect();
+    let node_pass = |block: &PrimitiveBlock| {
+        let mut out = Nodes::default();
+        let mut tags = Vec::new();
+        let visit = |id: i64, nlat: i64, nlon: i64, tags: &[(&str, &str)], out: &mut Nodes| {
+            out.n_nodes += 1;
+            let (lat, lon) = (degrees(nlat), degrees(nlon));
+            if needed.contains(&id) {
+                out.coords.push((id, [lat, lon]));
+            }
+            if !tags.is_empty() {
+                if let Some(class) = node_class(tags) {
+                    out.pois.push(PoiNode { id, lat, lon, class });
+                }
+            }
+        };
+        for group in block.groups() {
+            for n in group.dense_nodes() {
+                tags.clear();
+                tags.extend(n.tags());
+                visit(n.id(), n.nano_lat(), n.nano_lon(), &tags, &mut out);
+            }
+            for n in group.nodes() {
+                tags.clear();
+                tags.extend(n.tags());
+                visit(n.id(), n.nano_lat(), n.nano_lon(), &tags, &mut out);
+            }
+        }
+        out
+    };
+    let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.nodes);
+    let mut coords = HashMap::with_capacity(needed.len());
+    for (_, b) in map_blocks(path, &wanted, &node_pass, &mut bounds)? {
+        col.data.counts.nodes += b.n_nodes;
+        col.data.nodes.extend(b.pois);
+        coords.extend(b.coords);
+    }
+    col.data.coords = coords;
+    col.data.bounds = bounds;
+    col.data.path = path.into();
+    Ok(col.data)
+}

@@ -1,0 +1,193 @@
+//! `.osm` XML reader (OSM API 0.6 format, as written by osmium, Overpass and JOSM), streaming.
+//!
+//! XML lists every node before the ways that need it, so the reader keeps all node
+//! coordinates while it streams and prunes them to the referenced ones at the end.
+
+use super::{Collector, GeoBox, OsmData};
+use crate::error::{Error, Result};
+use quick_xml::events::{BytesStart, Event};
+use quick_xml::Reader;
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::Path;
+
+/// The element being read, with its children so far.
+enum Current {
+    None,
+    Node { id: i64, lat: f64, lon: f64 },
+    Way { id: i64, refs: Vec<i64> },
+    Relation { id: i64, members: Vec<(String, i64, String)> },
+}
+
+struct Parser<'p> {
+    path: &'p Path,
+    offset: u64,
+}
+
+impl Parser<'_> {
+    fn err(&self, msg: impl Into<String>) -> Error {
+        Error::Xml { path: self.path.into(), offset: self.offset, msg: msg.into() }
+    }
+
+    /// All attributes of an element as owned (key, value) pairs, unescaped.
+    fn attrs(&self, e: &BytesStart) -> Result<Vec<(String, String)>> {
+        e.attributes()
+            .map(|a| {
+                let a = a.map_err(|x| self.err(x.to_string()))?;
+                let key = String::from_utf8_lossy(a.key.as_ref()).into_owned();
+                let value = a.unescape_value().map_err(|x| self.err(x.to_string()))?.into_owned();
+                Ok((key, value))
+            })
+            .collect()
+    }
+
+    fn attr<'a>(&self, attrs: &'a [(String, String)], elem: &str, key: &str) -> Result<&'a str> {
+        attrs
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+            .ok_or_else(|| self.err(format!("<{elem}> has no '{key}' attribute")))
+    }
+
+    fn number<T: std::str::FromStr>(&self, attrs: &[(String, String)], elem: &str, key: &str) -> Result<T> {
+        let v = self.attr(attrs, elem, key)?;
+        v.parse().map_err(|_| self.err(format!("<{elem}> attribute {key}=\"{v}\" is not a number")))
+    }
+}
+
+pub(super) fn read(path: &Path) -> Result<OsmData> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = Reader::from_reader(BufReader::with_capacity(1 << 20, file));
+    reader.config_mut().trim_text(true);
+    let mut p = Parser { path, offset: 0 };
+    let mut col = Collector::default();
+    let mut coords: HashMap<i64, [f64; 2]> = HashMap::new();
+    let mut bounds = None;
+    let mut cur = Current::None;
+    let mut tags: Vec<(String, String)> = Vec::new();
+    let mut depth = 0usize;
+    let mut seen_root = false;
+    let mut buf = Vec::new();
+    loop {
+        p.offset = reader.buffer_position();
+        let event = reader.read_event_into(&mut buf).map_err(|e| {
+            let offset = reader.error_position();
+            Error::Xml { path: path.into(), offset, msg: e.to_string() }
+        })?;
+        let (e, empty) = match &event {
+            Event::Start(e) => (e, false),
+            Event::Empty(e) => (e, true),
+            Event::End(_) => {
+                depth = depth.saturating_sub(1);
+                if depth == 1 {
+                    finish(&mut col, &mut coords, &mut cur, &mut tags);
+                }
+                buf.clear();
+                continue;
+            }
+            Event::Eof => break,
+            Event::Text(t) if depth == 0 && !t.iter().all(|b| b.is_ascii_whitespace()) => {
+                return Err(Error::NotOsm { path: path.into(), reason: "text outside the <osm> element".into() });
+            }
+            _ => {
+                buf.clear();
+                continue;
+            }
+        };
+        let name = e.name();
+        let name = name.as_ref();
+        if depth == 0 {
+            if name != b"osm" {
+                return Err(Error::NotOsm {
+                    path: path.into(),
+                    reason: format!("the root element is <{}>, not <osm>", String::from_utf8_lossy(name)),
+                });
+            }
+            seen_root = true;
+        } else if depth == 1 {
+            let a = p.attrs(e)?;
+            tags.clear();
+            cur = match name {
+                b"node" => Current::Node {
+                    id: p.number(&a, "node", "id")?,
+                    lat: p.number(&a, "node", "lat")?,
+                    lon: p.number(&a, "node", "lon")?,
+                },
+                b"way" => Current::Way { id: p.number(&a, "way", "id")?, refs: Vec::new() },
+                b"relation" => Current::Relation { id: p.number(&a, "relation", "id")?, members: Vec::new() },
+                b"bounds" => {
+                    bounds = Some(GeoBox {
+                        min_lat: p.number(&a, "bounds", "minlat")?,
+                        min_lon: p.number(&a, "bounds", "minlon")?,
+                        max_lat: p.number(&a, "bounds", "maxlat")?,
+                        max_lon: p.number(&a, "bounds", "maxlon")?,
+                    });
+                    Current::None
+                }
+                _ => Current::None,
+            };
+            if empty {
+                finish(&mut col, &mut coords, &mut cur, &mut tags);
+            }
+        } else if depth == 2 {
+            match (name, &mut cur) {
+                (b"tag", Current::Node { .. } | Current::Way { .. } | Current::Relation { .. }) => {
+                    let a = p.attrs(e)?;
+                    let k = p.attr(&a, "tag", "k")?.to_string();
+                    let v = p.attr(&a, "tag", "v")?.to_string();
+                    tags.push((k, v));
+                }
+                (b"nd", Current::Way { refs, .. }) => {
+                    let a = p.attrs(e)?;
+                    refs.push(p.number(&a, "nd", "ref")?);
+                }
+                (b"member", Current::Relation { members, .. }) => {
+                    let a = p.attrs(e)?;
+                    let ty = p.attr(&a, "member", "type")?.to_string();
+                    let r = p.number(&a, "member", "ref")?;
+                    let role = a.iter().find(|(k, _)| k == "role").map(|(_, v)| v.clone()).unwrap_or_default();
+                    members.push((ty, r, role));
+                }
+                _ => {}
+            }
+        }
+        if !empty {
+            depth += 1;
+        }
+        buf.clear();
+    }
+    if !seen_root {
+        return Err(Error::NotOsm { path: path.into(), reason: "no <osm> root element".into() });
+    }
+    if depth != 0 {
+        p.offset = reader.buffer_position();
+        return Err(p.err("unexpected end of file: unclosed elements (truncated?)"));
+    }
+    let mut data = col.finish(coords);
+    data.bounds = bounds;
+    data.path = path.into();
+    Ok(data)
+}
+
+/// Hand a finished top-level element to the collector.
+fn finish(
+    col: &mut Collector,
+    coords: &mut HashMap<i64, [f64; 2]>,
+    cur: &mut Current,
+    tags: &mut Vec<(String, String)>,
+) {
+    let t: Vec<(&str, &str)> = tags.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+    match std::mem::replace(cur, Current::None) {
+        Current::None => {}
+        Current::Node { id, lat, lon } => {
+            coords.insert(id, [lat, lon]);
+            col.node(id, lat, lon, &t);
+        }
+        Current::Way { id, refs } => col.way(id, refs, &t),
+        Current::Relation { id, members } => {
+            col.relation(id, &t, members.iter().map(|(ty, r, role)| (ty.as_str(), *r, role.as_str())))
+        }
+    }
+    tags.clear();
+}

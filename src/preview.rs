@@ -1,0 +1,142 @@
+//! A colour picture of a class mosaic for people: areas filled, ways drawn over them, nodes as
+//! 3 x 3 dots, and a legend of the classes present with the OSM attribution.
+
+use crate::classes::Channel;
+use crate::tiles::Mosaic;
+use font8x8::UnicodeFonts;
+
+const BACKGROUND: [u8; 3] = [245, 245, 240];
+const LEGEND_W: usize = 220;
+const LINE_H: usize = 12;
+
+const AREA_COLOURS: [[u8; 3]; 7] = [
+    [214, 196, 174], // building
+    [200, 200, 222], // parking
+    [232, 200, 240], // playground
+    [196, 232, 164], // grass
+    [160, 214, 140], // park
+    [112, 170, 100], // forest
+    [150, 190, 236], // water
+];
+
+const WAY_COLOURS: [[u8; 3]; 10] = [
+    [150, 110, 60],  // fence
+    [100, 100, 100], // wall
+    [60, 130, 60],   // hedge
+    [170, 170, 170], // kerb
+    [120, 72, 40],   // building_outline
+    [40, 120, 220],  // cycleway
+    [230, 120, 60],  // path
+    [30, 30, 30],    // road
+    [200, 40, 200],  // busway
+    [30, 110, 30],   // tree_row
+];
+
+/// A distinct colour per node class, spread around the hue circle.
+fn node_colour(index: usize) -> [u8; 3] {
+    let h = (index as f64 * 137.508) % 360.0 / 60.0;
+    let x = 1.0 - (h % 2.0 - 1.0).abs();
+    let (r, g, b) = match h as u32 {
+        0 => (1.0, x, 0.0),
+        1 => (x, 1.0, 0.0),
+        2 => (0.0, 1.0, x),
+        3 => (0.0, x, 1.0),
+        4 => (x, 0.0, 1.0),
+        _ => (1.0, 0.0, x),
+    };
+    [(r * 220.0) as u8, (g * 220.0) as u8, (b * 220.0) as u8]
+}
+
+fn colour(channel: Channel, value: u8) -> [u8; 3] {
+    let i = value as usize - 1;
+    match channel {
+        Channel::Areas => AREA_COLOURS[i],
+        Channel::Ways => WAY_COLOURS[i],
+        Channel::Nodes => node_colour(i),
+    }
+}
+
+struct Canvas {
+    width: usize,
+    height: usize,
+    rgb: Vec<u8>,
+}
+
+impl Canvas {
+    fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
+        if x < self.width && y < self.height {
+            let i = 3 * (y * self.width + x);
+            self.rgb[i..i + 3].copy_from_slice(&c);
+        }
+    }
+
+    fn text(&mut self, x: usize, y: usize, s: &str) {
+        for (k, ch) in s.chars().enumerate() {
+            let Some(glyph) = font8x8::BASIC_FONTS.get(ch) else { continue };
+            for (row, bits) in glyph.iter().enumerate() {
+                for col in 0..8 {
+                    if bits & (1 << col) != 0 {
+                        self.set(x + 8 * k + col, y + row, [0, 0, 0]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Render the preview as interleaved RGB; returns (width, height, pixels).
+pub fn render(mosaic: &Mosaic) -> (usize, usize, Vec<u8>) {
+    let (w, h) = (mosaic.width, mosaic.height);
+    let hist = mosaic.histogram();
+    let entries: usize = hist.iter().map(|hc| hc.iter().skip(1).filter(|&&n| n > 0).count() + 2).sum();
+    let legend_h = (entries + 4) * LINE_H;
+    let mut cv = Canvas { width: w + LEGEND_W, height: h.max(legend_h), rgb: Vec::new() };
+    cv.rgb = BACKGROUND.iter().copied().cycle().take(3 * cv.width * cv.height).collect();
+    let plane = w * h;
+    let (areas, ways, nodes) = (&mosaic.data[..plane], &mosaic.data[plane..2 * plane], &mosaic.data[2 * plane..]);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if ways[i] > 0 {
+                cv.set(x, y, colour(Channel::Ways, ways[i]));
+            } else if areas[i] > 0 {
+                cv.set(x, y, colour(Channel::Areas, areas[i]));
+            }
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let v = nodes[y * w + x];
+            if v > 0 {
+                for (dx, dy) in (0..9).map(|k| (k % 3, k / 3)) {
+                    if x + dx >= 1 && y + dy >= 1 && x + dx - 1 < w && y + dy - 1 < h {
+                        cv.set(x + dx - 1, y + dy - 1, colour(Channel::Nodes, v));
+                    }
+                }
+            }
+        }
+    }
+    let x0 = w + 8;
+    let mut y = 6;
+    for (c, ch) in Channel::ALL.iter().enumerate() {
+        cv.text(x0, y, ch.name());
+        y += LINE_H;
+        for (v, &n) in hist[c].iter().enumerate().skip(1) {
+            if n == 0 {
+                continue;
+            }
+            let col = colour(*ch, v as u8);
+            for dy in 0..9 {
+                for dx in 0..9 {
+                    cv.set(x0 + dx, y + dy, col);
+                }
+            }
+            cv.text(x0 + 14, y + 1, ch.table()[v - 1].name);
+            y += LINE_H;
+        }
+        y += LINE_H;
+    }
+    cv.text(x0, y, "(c) OpenStreetMap");
+    cv.text(x0, y + LINE_H, "contributors, ODbL");
+    (cv.width, cv.height, cv.rgb)
+}

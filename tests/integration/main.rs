@@ -1,0 +1,9 @@
+//! The integration tests: one binary (ripgrep's layout), one module per area.
+//!
+//! Tests read the project's `samples/` and the read-only reference data in `../shared/data`.
+
+mod cli;
+mod golden;
+mod projection;
+mod readers;
+mod util;

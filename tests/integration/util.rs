@@ -1,0 +1,59 @@
+//! Shared helpers for the integration tests.
+
+use std::path::{Path, PathBuf};
+
+/// The project root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `../shared/data/<rel>`, the read-only reference data beside the project.
+pub fn shared(rel: &str) -> PathBuf {
+    let p = root().join("../shared/data").join(rel);
+    assert!(p.exists(), "reference data missing: {}", p.display());
+    p
+}
+
+/// `samples/<rel>`.
+pub fn sample(rel: &str) -> PathBuf {
+    let p = root().join("samples").join(rel);
+    assert!(p.exists(), "sample missing: {}", p.display());
+    p
+}
+
+/// A fresh empty scratch folder under the target dir.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = root().join("target/test-scratch").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Read a JSON file.
+pub fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Decode a PNG into planar `[3, H, W]`.
+pub fn png_chw(path: &Path) -> (usize, usize, Vec<u8>) {
+    let (w, h, hwc) = opal::output::read_rgb_png(path).unwrap();
+    let plane = w * h;
+    let mut chw = vec![0u8; 3 * plane];
+    for (i, px) in hwc.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            chw[c * plane + i] = px[c];
+        }
+    }
+    (w, h, chw)
+}
+
+/// Differing pixels per channel of two planar rasters of equal size.
+pub fn diff_per_channel(a: &[u8], b: &[u8]) -> [usize; 3] {
+    assert_eq!(a.len(), b.len());
+    let plane = a.len() / 3;
+    let mut d = [0; 3];
+    for c in 0..3 {
+        d[c] = a[c * plane..(c + 1) * plane].iter().zip(&b[c * plane..(c + 1) * plane]).filter(|(x, y)| x != y).count();
+    }
+    d
+}
