@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::osm::{OsmData, Role};
 use crate::projection::{in_domain, Projection};
 use geo::{coord, Coord, Intersects, Rect};
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 /// A point element: one pixel.
 #[derive(Debug, Clone, PartialEq)]
@@ -165,7 +165,7 @@ impl MapData {
         let placer = Placer { osm, proj, region };
         let mut map = MapData::default();
         // Resolve the references of every kept way: drop absent nodes.
-        let mut resolved: HashMap<i64, Vec<i64>> = HashMap::with_capacity(osm.ways.len());
+        let mut resolved: HashMap<i64, Vec<i64>> = HashMap::with_capacity_and_hasher(osm.ways.len(), Default::default());
         for w in &osm.ways {
             let refs: Vec<i64> = w.refs.iter().copied().filter(|r| osm.coords.contains_key(r)).collect();
             let absent = (w.refs.len() - refs.len()) as u64;

@@ -205,6 +205,13 @@ fn fill_edge_collection(plane: &mut Plane, edges: &mut Vec<PolyEdge>, value: u8)
     if y_max < 0 || y_min >= h || x_max < 0 || x_min >= (w << XY_SHIFT) {
         return;
     }
+    if y_min < 0 {
+        skip_rows_above(edges);
+    }
+    let total = edges.len();
+    if total < 2 {
+        return;
+    }
     edges.sort_unstable_by(|a, b| (a.y0, a.x, a.dx).cmp(&(b.y0, b.x, b.dx)));
     // sentinel at `total` (never reached by y), list head at `total + 1`
     edges.push(PolyEdge { y0: i64::MAX, y1: 0, x: 0, dx: 0, next: NIL });
@@ -282,6 +289,21 @@ fn fill_edge_collection(plane: &mut Plane, edges: &mut Vec<PolyEdge>, value: u8)
             }
         }
         y += 1;
+    }
+}
+
+/// Advance the edges over the rows above the image, which OpenCV walks without drawing.
+///
+/// Over those rows every active edge moves by exactly `dx` per row (the active set of closed
+/// rings is always even, so every edge is one of a pair), edges that end above row 0 never
+/// draw, and the order of the active list only decides how x values pair up, which the sorted
+/// order at row 0 reproduces. So starting every edge at row 0 gives the same pixels, without
+/// the per-row work for polygons that extend far above the tile.
+fn skip_rows_above(edges: &mut Vec<PolyEdge>) {
+    edges.retain(|e| e.y1 > 0);
+    for e in edges.iter_mut().filter(|e| e.y0 < 0) {
+        e.x += -e.y0 * e.dx;
+        e.y0 = 0;
     }
 }
 

@@ -208,6 +208,7 @@ impl Mosaic {
         for (k, n) in map.nodes.iter().enumerate() {
             bucket(bounding(&[n.xy]), Item::Node(k));
         }
+        let t = std::time::Instant::now();
         let tiles: Vec<Vec<u8>> = (0..nx * ny)
             .into_par_iter()
             .map(|t| {
@@ -216,6 +217,7 @@ impl Mosaic {
                 raster
             })
             .collect();
+        eprintln!("tiles {:?}", t.elapsed());
         let (width, height) = (region.width_px(), region.height_px());
         let mut data = vec![0u8; CHANNELS * width * height];
         for (t, raster) in tiles.iter().enumerate() {
@@ -229,6 +231,7 @@ impl Mosaic {
                 }
             }
         }
+        eprintln!("assembled {:?}", t.elapsed());
         Mosaic { region: *region, width, height, data }
     }
 

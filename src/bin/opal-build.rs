@@ -69,6 +69,7 @@ fn tiles(args: TilesArgs) -> Result<()> {
     let progress = Progress::new("tiles", (region.tiles_x() * region.tiles_y()) as u64);
     let (mosaic, stats) = render_file(&args.osm, &proj, &region, &progress)?;
     progress.finish();
+    let t_write = Instant::now();
     write_rgb_png(&args.mosaic, mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
     let mut wrote = vec![format!("{} ({}x{})", args.mosaic.display(), mosaic.width, mosaic.height)];
     if let Some(path) = &args.preview {
@@ -85,7 +86,7 @@ fn tiles(args: TilesArgs) -> Result<()> {
     };
     println!(
         "read {} nodes, {} ways, {} relations{absent}; drew {} areas, {} lines, {} nodes into {} tiles \
-         (pixels: areas {}, ways {}, nodes {}); wrote {} in {:.2} s",
+         (pixels: areas {}, ways {}, nodes {}); wrote {} in {:.3} s (read {:.3} s, render {:.3} s, write {:.3} s)",
         stats.read.nodes,
         stats.read.ways,
         stats.read.relations,
@@ -97,7 +98,10 @@ fn tiles(args: TilesArgs) -> Result<()> {
         px(1),
         px(2),
         wrote.join(", "),
-        t0.elapsed().as_secs_f64()
+        t0.elapsed().as_secs_f64(),
+        stats.read_time.as_secs_f64(),
+        stats.render_time.as_secs_f64(),
+        t_write.elapsed().as_secs_f64(),
     );
     Ok(())
 }

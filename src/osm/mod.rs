@@ -11,7 +11,7 @@ mod xml;
 
 use crate::classes::{node_class, relation_class, Class, Tags, WayClasses};
 use crate::error::{Error, Result};
-use std::collections::{HashMap, HashSet};
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
@@ -224,7 +224,7 @@ impl Collector {
             std::mem::take(&mut self.data.ways).into_iter().partition(|w| w.classes.drawable());
         ways.extend(others.into_iter().filter(|w| members.contains(&w.id)));
         self.data.ways = ways;
-        let mut coords = HashMap::with_capacity(self.data.ways.iter().map(|w| w.refs.len()).sum());
+        let mut coords = HashMap::with_capacity_and_hasher(self.data.ways.iter().map(|w| w.refs.len()).sum(), Default::default());
         for r in self.data.ways.iter().flat_map(|w| w.refs.iter()) {
             if let Some(c) = all_coords.get(r) {
                 coords.insert(*r, *c);

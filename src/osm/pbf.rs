@@ -11,7 +11,7 @@ use crate::classes::{node_class, relation_class, WayClasses};
 use crate::error::{Error, Result};
 use osmpbf::{BlobDecode, BlobReader, PrimitiveBlock};
 use rayon::prelude::*;
-use std::collections::{HashMap, HashSet};
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
@@ -42,77 +42,112 @@ struct BlobKinds {
     ways: bool,
 }
 
-/// Decode every blob of the file for which `wanted(blob_index)` holds and map its block with `f`,
-/// in parallel, returning the results in file order. The header block's bbox goes to `bounds`.
-fn map_blocks<T: Send>(
-    path: &Path,
-    wanted: &(dyn Fn(usize) -> bool + Sync),
-    f: &(dyn Fn(&PrimitiveBlock) -> T + Sync),
-    bounds: &mut Option<GeoBox>,
-) -> Result<Vec<(usize, T)>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let count = Arc::new(AtomicU64::new(0));
-    let mut reader =
-        BlobReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() });
-    let mut out = Vec::new();
-    let mut chunk = Vec::with_capacity(CHUNK);
-    let mut index = 0usize;
-    let decode_chunk = |chunk: &mut Vec<(usize, u64, osmpbf::Blob)>,
-                        out: &mut Vec<(usize, T)>,
-                        bounds: &mut Option<GeoBox>|
-     -> Result<()> {
-        let decoded: Vec<Result<Option<(usize, Result<T, GeoBox>)>>> = chunk
-            .par_iter()
-            .map(|(i, offset, blob)| {
-                let err = |e: osmpbf::Error| Error::Pbf { path: path.into(), offset: *offset, msg: e.to_string() };
-                match blob.decode().map_err(err)? {
-                    BlobDecode::OsmData(block) => Ok(Some((*i, Ok(f(&block))))),
-                    BlobDecode::OsmHeader(h) => Ok(h.bbox().map(|b| {
-                        (*i, Err(GeoBox { min_lat: b.bottom, min_lon: b.left, max_lat: b.top, max_lon: b.right }))
-                    })),
-                    BlobDecode::Unknown(_) => Ok(None),
-                }
-            })
-            .collect();
-        chunk.clear();
-        for d in decoded {
-            match d? {
-                Some((i, Ok(t))) => out.push((i, t)),
-                // osmpbf names the fields oddly (`top` is the minimum latitude); order them.
-                Some((_, Err(b))) => {
-                    *bounds = Some(GeoBox {
-                        min_lat: b.min_lat.min(b.max_lat),
-                        max_lat: b.min_lat.max(b.max_lat),
-                        min_lon: b.min_lon.min(b.max_lon),
-                        max_lon: b.min_lon.max(b.max_lon),
+/// Files up to this size keep their decoded blocks in memory between passes, so each blob is
+/// inflated and parsed once; larger files are streamed again for every pass.
+const CACHE_LIMIT: u64 = 64 << 20;
+
+/// The blocks of a PBF file, decoded in parallel and handed out in file order.
+struct Blocks<'p> {
+    path: &'p Path,
+    /// The header's bbox, once the header blob has been read.
+    bounds: Option<GeoBox>,
+    keep: bool,
+    cache: Option<Vec<(usize, PrimitiveBlock)>>,
+}
+
+/// One decoded blob.
+enum Decoded {
+    Data(usize, PrimitiveBlock),
+    Header(Option<GeoBox>),
+    Other,
+}
+
+impl<'p> Blocks<'p> {
+    fn new(path: &'p Path) -> Result<Blocks<'p>> {
+        let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+        Ok(Blocks { path, bounds: None, keep: size <= CACHE_LIMIT, cache: None })
+    }
+
+    /// Map the blocks for which `wanted(blob_index)` holds with `f`, in parallel; results in
+    /// file order.
+    fn map<T: Send>(
+        &mut self,
+        wanted: &(dyn Fn(usize) -> bool + Sync),
+        f: &(dyn Fn(&PrimitiveBlock) -> T + Sync),
+    ) -> Result<Vec<(usize, T)>> {
+        if let Some(cache) = &self.cache {
+            return Ok(cache.par_iter().filter(|(i, _)| wanted(*i)).map(|(i, b)| (*i, f(b))).collect());
+        }
+        let path = self.path;
+        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let count = Arc::new(AtomicU64::new(0));
+        let mut reader =
+            BlobReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() });
+        let mut out = Vec::new();
+        let mut cache = Vec::new();
+        let mut chunk = Vec::with_capacity(CHUNK);
+        let mut index = 0usize;
+        let keep = self.keep;
+        let mut decode_chunk = |chunk: &mut Vec<(usize, u64, osmpbf::Blob)>, bounds: &mut Option<GeoBox>| -> Result<()> {
+            let decoded: Vec<Result<Decoded>> = chunk
+                .par_iter()
+                .map(|(i, offset, blob)| {
+                    let err = |e: osmpbf::Error| Error::Pbf { path: path.into(), offset: *offset, msg: e.to_string() };
+                    Ok(match blob.decode().map_err(err)? {
+                        BlobDecode::OsmData(block) => Decoded::Data(*i, block),
+                        // osmpbf's `top` is the minimum latitude; order the fields ourselves.
+                        BlobDecode::OsmHeader(h) => Decoded::Header(h.bbox().map(|b| GeoBox {
+                            min_lat: b.top.min(b.bottom),
+                            max_lat: b.top.max(b.bottom),
+                            min_lon: b.left.min(b.right),
+                            max_lon: b.left.max(b.right),
+                        })),
+                        BlobDecode::Unknown(_) => Decoded::Other,
                     })
+                })
+                .collect();
+            chunk.clear();
+            let mut blocks = Vec::with_capacity(decoded.len());
+            for d in decoded {
+                match d? {
+                    Decoded::Data(i, block) => blocks.push((i, block)),
+                    Decoded::Header(b) => *bounds = b,
+                    Decoded::Other => {}
                 }
-                None => {}
+            }
+            out.extend(blocks.par_iter().map(|(i, b)| (*i, f(b))).collect::<Vec<_>>());
+            if keep {
+                cache.extend(blocks);
+            }
+            Ok(())
+        };
+        let mut bounds = self.bounds;
+        loop {
+            let offset = count.load(Ordering::Relaxed);
+            match reader.next() {
+                None => break,
+                Some(Err(e)) => return Err(Error::Pbf { path: path.into(), offset, msg: e.to_string() }),
+                Some(Ok(blob)) => {
+                    if wanted(index) {
+                        chunk.push((index, offset, blob));
+                    }
+                    index += 1;
+                }
+            }
+            if chunk.len() == CHUNK {
+                decode_chunk(&mut chunk, &mut bounds)?;
             }
         }
-        Ok(())
-    };
-    loop {
-        let offset = count.load(Ordering::Relaxed);
-        match reader.next() {
-            None => break,
-            Some(Err(e)) => return Err(Error::Pbf { path: path.into(), offset, msg: e.to_string() }),
-            Some(Ok(blob)) => {
-                if wanted(index) {
-                    chunk.push((index, offset, blob));
-                }
-                index += 1;
-            }
+        decode_chunk(&mut chunk, &mut bounds)?;
+        if index == 0 {
+            return Err(Error::NotOsm { path: path.into(), reason: "no PBF blob could be read".into() });
         }
-        if chunk.len() == CHUNK {
-            decode_chunk(&mut chunk, &mut out, bounds)?;
+        self.bounds = bounds;
+        if keep {
+            self.cache = Some(cache);
         }
+        Ok(out)
     }
-    decode_chunk(&mut chunk, &mut out, bounds)?;
-    if index == 0 {
-        return Err(Error::NotOsm { path: path.into(), reason: "no PBF blob could be read".into() });
-    }
-    Ok(out)
 }
 
 /// What pass 1 extracts from one block.
@@ -174,9 +209,9 @@ fn degrees(nano: i64) -> f64 {
 }
 
 pub(super) fn read(path: &Path) -> Result<OsmData> {
-    let mut bounds = None;
+    let mut source = Blocks::new(path)?;
     // Pass 1: ways and relations.
-    let blocks = map_blocks(path, &|_| true, &pass_ways, &mut bounds)?;
+    let blocks = source.map(&|_| true, &pass_ways)?;
     let n_blobs = blocks.iter().map(|(i, _)| i + 1).max().unwrap_or(0);
     let mut kinds = vec![BlobKinds::default(); n_blobs];
     let mut col = Collector::default();
@@ -204,7 +239,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             out
         };
         let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.ways);
-        for (_, ways) in map_blocks(path, &wanted, &members, &mut bounds)? {
+        for (_, ways) in source.map(&wanted, &members)? {
             col.data.ways.extend(ways);
         }
     }
@@ -241,14 +276,14 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
         out
     };
     let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.nodes);
-    let mut coords = HashMap::with_capacity(needed.len());
-    for (_, b) in map_blocks(path, &wanted, &node_pass, &mut bounds)? {
+    let mut coords = HashMap::with_capacity_and_hasher(needed.len(), Default::default());
+    for (_, b) in source.map(&wanted, &node_pass)? {
         col.data.counts.nodes += b.n_nodes;
         col.data.nodes.extend(b.pois);
         coords.extend(b.coords);
     }
     col.data.coords = coords;
-    col.data.bounds = bounds;
+    col.data.bounds = source.bounds;
     col.data.path = path.into();
     Ok(col.data)
 }

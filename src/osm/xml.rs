@@ -7,7 +7,7 @@ use super::{Collector, GeoBox, OsmData};
 use crate::error::{Error, Result};
 use quick_xml::events::{BytesStart, Event};
 use quick_xml::Reader;
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
@@ -62,7 +62,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     reader.config_mut().trim_text(true);
     let mut p = Parser { path, offset: 0 };
     let mut col = Collector::default();
-    let mut coords: HashMap<i64, [f64; 2]> = HashMap::new();
+    let mut coords: HashMap<i64, [f64; 2]> = HashMap::default();
     let mut bounds = None;
     let mut cur = Current::None;
     let mut tags: Vec<(String, String)> = Vec::new();
