@@ -34,7 +34,7 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std
 /// Encode an 8-bit RGB (interleaved, row-major) image as PNG bytes.
 pub fn encode_rgb_png(width: usize, height: usize, rgb: &[u8]) -> std::io::Result<Vec<u8>> {
     let mut out = Vec::new();
-    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
         .write_image(rgb, width as u32, height as u32, ExtendedColorType::Rgb8)
         .map_err(std::io::Error::other)?;
     Ok(out)

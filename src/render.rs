@@ -51,13 +51,9 @@ pub fn check_coverage(osm: &OsmData, proj: &Projection, region: &Region) -> Resu
 
 /// Render `region` (metres in `proj`'s frame) of already-read OSM data.
 pub fn render_data(osm: &OsmData, proj: &Projection, region: &Region, progress: &Progress) -> Result<(Mosaic, MapData)> {
-    let t = Instant::now();
     check_coverage(osm, proj, region)?;
-    eprintln!("cov {:?}", t.elapsed());
     let map = MapData::build(osm, proj, region.rect())?;
-    eprintln!("map {:?}", t.elapsed());
     let mosaic = Mosaic::render(&map, region, progress);
-    eprintln!("mosaic {:?}", t.elapsed());
     Ok((mosaic, map))
 }
 

@@ -208,30 +208,32 @@ impl Mosaic {
         for (k, n) in map.nodes.iter().enumerate() {
             bucket(bounding(&[n.xy]), Item::Node(k));
         }
-        let t = std::time::Instant::now();
-        let tiles: Vec<Vec<u8>> = (0..nx * ny)
-            .into_par_iter()
-            .map(|t| {
-                let raster = render_tile(map, &region.tile(t % nx, t / nx), &buckets[t]);
-                progress.inc(1);
-                raster
-            })
-            .collect();
-        eprintln!("tiles {:?}", t.elapsed());
         let (width, height) = (region.width_px(), region.height_px());
         let mut data = vec![0u8; CHANNELS * width * height];
-        for (t, raster) in tiles.iter().enumerate() {
-            let (i, j) = (t % nx, t / nx);
-            let (row0, col0) = ((ny - 1 - j) * TILE_PX, i * TILE_PX);
-            for c in 0..CHANNELS {
-                for r in 0..TILE_PX {
-                    let src = &raster[(c * TILE_PX + r) * TILE_PX..][..TILE_PX];
-                    let dst = (c * height + row0 + r) * width + col0;
-                    data[dst..dst + TILE_PX].copy_from_slice(src);
+        // One band per row of tiles (j from north to south); each band owns its rows of the
+        // three planes, so bands render in parallel straight into the mosaic.
+        let band = TILE_PX * width;
+        let (areas, rest) = data.split_at_mut(width * height);
+        let (ways, nodes) = rest.split_at_mut(width * height);
+        let bands: Vec<[&mut [u8]; 3]> = areas
+            .chunks_mut(band)
+            .zip(ways.chunks_mut(band))
+            .zip(nodes.chunks_mut(band))
+            .map(|((a, w), n)| [a, w, n])
+            .collect();
+        bands.into_par_iter().enumerate().for_each(|(b, mut planes)| {
+            let j = ny - 1 - b;
+            for i in 0..nx {
+                let raster = render_tile(map, &region.tile(i, j), &buckets[j * nx + i]);
+                for (c, plane) in planes.iter_mut().enumerate() {
+                    for r in 0..TILE_PX {
+                        let src = &raster[(c * TILE_PX + r) * TILE_PX..][..TILE_PX];
+                        plane[r * width + i * TILE_PX..][..TILE_PX].copy_from_slice(src);
+                    }
                 }
+                progress.inc(1);
             }
-        }
-        eprintln!("assembled {:?}", t.elapsed());
+        });
         Mosaic { region: *region, width, height, data }
     }
 
