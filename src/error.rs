@@ -6,29 +6,36 @@ use std::path::PathBuf;
 /// Errors of the library.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{}: {err}", path.display())]
+    Io { path: PathBuf, err: std::io::Error },
     #[error("{}: the file is empty", path.display())]
     EmptyFile { path: PathBuf },
     #[error("{}: not an OSM file (neither OSM PBF nor OSM XML): {reason}", path.display())]
     NotOsm { path: PathBuf, reason: String },
     #[error("{}: corrupt or truncated OSM PBF at byte offset {offset}: {msg}", path.display())]
-    Pbf { path: PathBuf, offset: u64, msg: String },
+    Pbf {
+        path: PathBuf,
+        offset: u64,
+        msg: String,
+    },
     #[error("{}: malformed OSM XML at byte offset {offset}: {msg}", path.display())]
-    Xml { path: PathBuf, offset: u64, msg: String },
+    Xml {
+        path: PathBuf,
+        offset: u64,
+        msg: String,
+    },
     #[error("{}: {element}: {msg}", path.display())]
-    Element { path: PathBuf, element: String, msg: String },
-    #[error("{}: {element} touches the region but its node {node} is {source}", path.display())]
+    Element {
+        path: PathBuf,
+        element: String,
+        msg: String,
+    },
+    #[error("{}: {element} touches the region but its node {node} at {cause}", path.display())]
     OutOfDomain {
         path: PathBuf,
         element: String,
         node: i64,
-        #[source]
-        source: crate::projection::OutOfDomain,
+        cause: crate::projection::OutOfDomain,
     },
     #[error("{}: {msg}", path.display())]
     RegionOutsideData { path: PathBuf, msg: String },
@@ -42,7 +49,10 @@ pub enum Error {
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Error {
-        Error::Io { path: path.into(), source }
+    pub(crate) fn io(path: impl Into<PathBuf>, err: std::io::Error) -> Error {
+        Error::Io {
+            path: path.into(),
+            err,
+        }
     }
 }

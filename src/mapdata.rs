@@ -80,7 +80,10 @@ fn glue(ways: Vec<&[i64]>) -> Vec<Vec<i64>> {
     }
     while !todo.is_empty() {
         let nodes = todo.remove(0);
-        let found = todo.iter().enumerate().find_map(|(i, other)| try_to_glue(&nodes, other).map(|g| (i, g)));
+        let found = todo
+            .iter()
+            .enumerate()
+            .find_map(|(i, other)| try_to_glue(&nodes, other).map(|g| (i, g)));
         match found {
             Some((i, glued)) => {
                 todo.remove(i);
@@ -136,14 +139,21 @@ impl Placer<'_> {
     /// The projected points if the element's bounding box touches the region, `None` if it does
     /// not, an error if it does and one of its nodes is outside the projection domain.
     fn place(&self, element: &str, ids: &[i64], pts: Vec<Coord>) -> Result<Option<Vec<Coord>>> {
-        let Some(bbox) = bounding(&pts) else { return Ok(None) };
+        let Some(bbox) = bounding(&pts) else {
+            return Ok(None);
+        };
         if !bbox.intersects(&self.region) {
             return Ok(None);
         }
         if let Some(i) = pts.iter().position(|p| !in_domain(p.x, p.y)) {
             let [lat, lon] = self.osm.coords[&ids[i]];
-            let source = self.proj.project(lat, lon).expect_err("outside the domain");
-            return Err(Error::OutOfDomain { path: self.osm.path.clone(), element: element.into(), node: ids[i], source });
+            let cause = self.proj.project(lat, lon).expect_err("outside the domain");
+            return Err(Error::OutOfDomain {
+                path: self.osm.path.clone(),
+                element: element.into(),
+                node: ids[i],
+                cause,
+            });
         }
         Ok(Some(pts))
     }
@@ -153,7 +163,10 @@ impl Placer<'_> {
 pub fn bounding(pts: &[Coord]) -> Option<Rect> {
     let first = *pts.first()?;
     let (lo, hi) = pts.iter().fold((first, first), |(lo, hi), p| {
-        (coord! { x: lo.x.min(p.x), y: lo.y.min(p.y) }, coord! { x: hi.x.max(p.x), y: hi.y.max(p.y) })
+        (
+            coord! { x: lo.x.min(p.x), y: lo.y.min(p.y) },
+            coord! { x: hi.x.max(p.x), y: hi.y.max(p.y) },
+        )
     });
     Some(Rect::new(lo, hi))
 }
@@ -165,9 +178,15 @@ impl MapData {
         let placer = Placer { osm, proj, region };
         let mut map = MapData::default();
         // Resolve the references of every kept way: drop absent nodes.
-        let mut resolved: HashMap<i64, Vec<i64>> = HashMap::with_capacity_and_hasher(osm.ways.len(), Default::default());
+        let mut resolved: HashMap<i64, Vec<i64>> =
+            HashMap::with_capacity_and_hasher(osm.ways.len(), Default::default());
         for w in &osm.ways {
-            let refs: Vec<i64> = w.refs.iter().copied().filter(|r| osm.coords.contains_key(r)).collect();
+            let refs: Vec<i64> = w
+                .refs
+                .iter()
+                .copied()
+                .filter(|r| osm.coords.contains_key(r))
+                .collect();
             let absent = (w.refs.len() - refs.len()) as u64;
             if absent > 0 {
                 map.stats.absent_refs += absent;
@@ -180,7 +199,9 @@ impl MapData {
             if refs.is_empty() {
                 continue;
             }
-            let Some(kind) = w.classes.resolve(refs.first() == refs.last()) else { continue };
+            let Some(kind) = w.classes.resolve(refs.first() == refs.last()) else {
+                continue;
+            };
             let element = format!("way {}", w.id);
             let pts = refs.iter().map(|&r| placer.xy(r)).collect();
             let Some(xy) = placer.place(&element, refs, pts)? else {
@@ -188,8 +209,17 @@ impl MapData {
                 continue;
             };
             match kind {
-                WayKind::Area(class) => map.areas.push(MapArea { id: w.id, relation: false, class, rings: vec![xy] }),
-                WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, xy }),
+                WayKind::Area(class) => map.areas.push(MapArea {
+                    id: w.id,
+                    relation: false,
+                    class,
+                    rings: vec![xy],
+                }),
+                WayKind::Line(class) => map.lines.push(MapLine {
+                    id: w.id,
+                    class,
+                    xy,
+                }),
             }
         }
         for rel in &osm.relations {
@@ -223,7 +253,12 @@ impl MapData {
                     ring.to_vec()
                 })
                 .collect();
-            map.areas.push(MapArea { id: rel.id, relation: true, class: rel.class, rings });
+            map.areas.push(MapArea {
+                id: rel.id,
+                relation: true,
+                class: rel.class,
+                rings,
+            });
         }
         for n in &osm.nodes {
             let [x, y] = proj.project_unchecked(n.lat, n.lon);
@@ -232,15 +267,19 @@ impl MapData {
                 continue;
             }
             if !in_domain(x, y) {
-                let source = proj.project(n.lat, n.lon).expect_err("outside the domain");
+                let cause = proj.project(n.lat, n.lon).expect_err("outside the domain");
                 return Err(Error::OutOfDomain {
                     path: osm.path.clone(),
                     element: format!("node {}", n.id),
                     node: n.id,
-                    source,
+                    cause,
                 });
             }
-            map.nodes.push(MapNode { id: n.id, class: n.class, xy: coord! { x: x, y: y } });
+            map.nodes.push(MapNode {
+                id: n.id,
+                class: n.class,
+                xy: coord! { x: x, y: y },
+            });
         }
         Ok(map)
     }

@@ -9,7 +9,7 @@ use crate::consts::{MAX_EXTENT_M, WGS84_A, WGS84_B};
 
 /// A point outside the valid domain of a projection.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-#[error("({lat}, {lon}) is {east:.0} m east and {north:.0} m north of the projection origin, outside its ±25 km domain")]
+#[error("({lat}, {lon}) lies {east:.0} m east and {north:.0} m north of the projection origin, outside its ±25 km domain")]
 pub struct OutOfDomain {
     pub lat: f64,
     pub lon: f64,
@@ -23,7 +23,11 @@ fn ecef_from_lla(lat: f64, lon: f64, alt: f64) -> [f64; 3] {
     let (slat, clat) = lat.to_radians().sin_cos();
     let (slon, clon) = lon.to_radians().sin_cos();
     let l = 1.0 / (a2 * clat * clat + b2 * slat * slat).sqrt();
-    [(a2 * l + alt) * clat * clon, (a2 * l + alt) * clat * slon, (b2 * l + alt) * slat]
+    [
+        (a2 * l + alt) * clat * clon,
+        (a2 * l + alt) * clat * slon,
+        (b2 * l + alt) * slat,
+    ]
 }
 
 /// ECEF to WGS84 geodetic (degrees), Bowring's closed form as in `lla_from_ecef`.
@@ -57,7 +61,15 @@ impl Projection {
     pub fn new(lat: f64, lon: f64) -> Projection {
         let (sa, ca) = lat.to_radians().sin_cos();
         let (so, co) = lon.to_radians().sin_cos();
-        Projection { lat, lon, origin: ecef_from_lla(lat, lon, 0.0), sa, ca, so, co }
+        Projection {
+            lat,
+            lon,
+            origin: ecef_from_lla(lat, lon, 0.0),
+            sa,
+            ca,
+            so,
+            co,
+        }
     }
 
     /// `Projection.from_points`: the midpoint of the lat/lon bounding box of the points
@@ -81,7 +93,11 @@ impl Projection {
     /// East and north in metres, with no domain check.
     pub fn project_unchecked(&self, lat: f64, lon: f64) -> [f64; 2] {
         let p = ecef_from_lla(lat, lon, 0.0);
-        let d = [p[0] - self.origin[0], p[1] - self.origin[1], p[2] - self.origin[2]];
+        let d = [
+            p[0] - self.origin[0],
+            p[1] - self.origin[1],
+            p[2] - self.origin[2],
+        ];
         let east = -self.so * d[0] + self.co * d[1];
         let north = -self.sa * self.co * d[0] - self.sa * self.so * d[1] + self.ca * d[2];
         [east, north]
@@ -93,7 +109,12 @@ impl Projection {
         if in_domain(east, north) {
             Ok([east, north])
         } else {
-            Err(OutOfDomain { lat, lon, east, north })
+            Err(OutOfDomain {
+                lat,
+                lon,
+                east,
+                north,
+            })
         }
     }
 
@@ -124,7 +145,10 @@ mod tests {
         assert!(e.abs() < 1e-9 && n.abs() < 1e-9);
         let [e, n] = p.project(48.99, 8.40).unwrap();
         let (lat, lon) = p.unproject(e, n);
-        assert!((lat - 48.99).abs() < 1e-9 && (lon - 8.40).abs() < 1e-9, "{lat} {lon}");
+        assert!(
+            (lat - 48.99).abs() < 1e-9 && (lon - 8.40).abs() < 1e-9,
+            "{lat} {lon}"
+        );
     }
 
     #[test]

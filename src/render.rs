@@ -45,12 +45,20 @@ pub fn check_coverage(osm: &OsmData, proj: &Projection, region: &Region) -> Resu
             path: osm.path.clone(),
             msg: format!("the region {region} ({wanted}) lies outside the data ({extent})"),
         }),
-        None => Err(Error::RegionOutsideData { path: osm.path.clone(), msg: "the file has no drawable data".into() }),
+        None => Err(Error::RegionOutsideData {
+            path: osm.path.clone(),
+            msg: "the file has no drawable data".into(),
+        }),
     }
 }
 
 /// Render `region` (metres in `proj`'s frame) of already-read OSM data.
-pub fn render_data(osm: &OsmData, proj: &Projection, region: &Region, progress: &Progress) -> Result<(Mosaic, MapData)> {
+pub fn render_data(
+    osm: &OsmData,
+    proj: &Projection,
+    region: &Region,
+    progress: &Progress,
+) -> Result<(Mosaic, MapData)> {
     check_coverage(osm, proj, region)?;
     let map = MapData::build(osm, proj, region.rect())?;
     let mosaic = Mosaic::render(&map, region, progress);
@@ -58,7 +66,12 @@ pub fn render_data(osm: &OsmData, proj: &Projection, region: &Region, progress: 
 }
 
 /// Read `path` and render `region` of it.
-pub fn render_file(path: &Path, proj: &Projection, region: &Region, progress: &Progress) -> Result<(Mosaic, RenderStats)> {
+pub fn render_file(
+    path: &Path,
+    proj: &Projection,
+    region: &Region,
+    progress: &Progress,
+) -> Result<(Mosaic, RenderStats)> {
     let t0 = Instant::now();
     let osm = osm::read(path)?;
     let read_time = t0.elapsed();

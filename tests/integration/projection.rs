@@ -13,11 +13,21 @@ fn projection_matches_kitti_trajectory_csvs() {
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
-        let (lat, lon, et, nt, es, ns) =
-            (col("lat_deg"), col("lon_deg"), col("east_train_m"), col("north_train_m"), col("east_test_m"), col("north_test_m"));
+        let (lat, lon, et, nt, es, ns) = (
+            col("lat_deg"),
+            col("lon_deg"),
+            col("east_train_m"),
+            col("north_train_m"),
+            col("east_test_m"),
+            col("north_test_m"),
+        );
         let meta = &seqs["sequences"][seq];
         let refs = |key: &str| -> Option<Projection> {
-            let v: Vec<f64> = meta[key].as_array()?.iter().filter_map(|x| x.as_f64()).collect();
+            let v: Vec<f64> = meta[key]
+                .as_array()?
+                .iter()
+                .filter_map(|x| x.as_f64())
+                .collect();
             Some(Projection::new(v[0], v[1]))
         };
         let train = refs("train_projection_ref_latlonalt").expect("train ref");
@@ -26,13 +36,22 @@ fn projection_matches_kitti_trajectory_csvs() {
             let f: Vec<&str> = line.split(',').collect();
             let p = |i: usize| f[i].parse::<f64>().unwrap();
             let [e, n] = train.project(p(lat), p(lon)).unwrap();
-            assert!((e - p(et)).abs() <= 1e-4 && (n - p(nt)).abs() <= 1e-4, "seq {seq}: {line}");
+            assert!(
+                (e - p(et)).abs() <= 1e-4 && (n - p(nt)).abs() <= 1e-4,
+                "seq {seq}: {line}"
+            );
             if let (Some(test), false) = (&test, f[es].is_empty()) {
                 let [e, n] = test.project(p(lat), p(lon)).unwrap();
-                assert!((e - p(es)).abs() <= 1e-4 && (n - p(ns)).abs() <= 1e-4, "seq {seq} (test): {line}");
+                assert!(
+                    (e - p(es)).abs() <= 1e-4 && (n - p(ns)).abs() <= 1e-4,
+                    "seq {seq} (test): {line}"
+                );
             }
             checked += 1;
         }
     }
-    assert_eq!(checked, 4541 + 1101 + 4661 + 271 + 2761 + 1101 + 1101 + 4071 + 1591 + 1201);
+    assert_eq!(
+        checked,
+        4541 + 1101 + 4661 + 271 + 2761 + 1101 + 1101 + 4071 + 1591 + 1201
+    );
 }
