@@ -59,10 +59,7 @@ pub const AREAS: &[ClassDef] = &[
     c("building", "building($|:.*?)*"),
     c("parking", "amenity:parking"),
     c("playground", "leisure:(playground|pitch)"),
-    c(
-        "grass",
-        "(landuse:grass|landcover:grass|landuse:meadow|landuse:flowerbed|natural:grassland)",
-    ),
+    c("grass", "(landuse:grass|landcover:grass|landuse:meadow|landuse:flowerbed|natural:grassland)"),
     c("park", "leisure:(park|garden|dog_park)"),
     c("forest", "(landuse:forest|natural:wood)"),
     c("water", "(natural:water|waterway:*)"),
@@ -103,10 +100,7 @@ pub const NODES: &[ClassDef] = &[
     c("bar", "amenity:(cafe|bar|pub|biergarten)"),
     c("pharmacy", "amenity:pharmacy"),
     c("fuel", "amenity:fuel"),
-    c(
-        "bicycle_parking",
-        "amenity:(bicycle_parking|bicycle_rental)",
-    ),
+    c("bicycle_parking", "amenity:(bicycle_parking|bicycle_rental)"),
     c("charging_station", "amenity:charging_station"),
     c("parking_entrance", "amenity:parking_entrance"),
     c("atm", "amenity:atm"),
@@ -134,20 +128,11 @@ pub struct Class {
 
 impl Class {
     /// The `building` area class: its areas also draw their rings into [`Class::BUILDING_OUTLINE`].
-    pub const BUILDING: Class = Class {
-        channel: Channel::Areas,
-        index: 1,
-    };
+    pub const BUILDING: Class = Class { channel: Channel::Areas, index: 1 };
     /// The ways class `building_outline`, the input of the OSM visibility mask.
-    pub const BUILDING_OUTLINE: Class = Class {
-        channel: Channel::Ways,
-        index: 5,
-    };
+    pub const BUILDING_OUTLINE: Class = Class { channel: Channel::Ways, index: 5 };
     /// The ways class `road`, the ways sampled by the test database.
-    pub const ROAD: Class = Class {
-        channel: Channel::Ways,
-        index: 8,
-    };
+    pub const ROAD: Class = Class { channel: Channel::Ways, index: 8 };
 
     /// The group name, e.g. `road`.
     pub fn name(self) -> &'static str {
@@ -172,16 +157,8 @@ fn has_meaningful_tags(tags: &Tags) -> bool {
 /// `parse_levels`: `,` and `;` separate values, spaces are removed; any unparsable part makes
 /// the whole list empty.
 fn parse_levels(s: &str) -> Vec<f64> {
-    let cleaned: String = s
-        .chars()
-        .filter(|&ch| ch != ' ')
-        .map(|ch| if ch == ',' { ';' } else { ch })
-        .collect();
-    cleaned
-        .split(';')
-        .map(|p| p.parse::<f64>())
-        .collect::<Result<Vec<_>, _>>()
-        .unwrap_or_default()
+    let cleaned: String = s.chars().filter(|&ch| ch != ' ').map(|ch| if ch == ',' { ';' } else { ch }).collect();
+    cleaned.split(';').map(|p| p.parse::<f64>()).collect::<Result<Vec<_>, _>>().unwrap_or_default()
 }
 
 /// `filter_level`: keep ground-level elements only (level contains 0 or 1; layer not all
@@ -205,17 +182,8 @@ pub fn filter_level(tags: &Tags) -> bool {
 /// Node label (`parse_node`): the first present key of a fixed list whose value does not
 /// contain `disused`.
 pub fn node_label(tags: &Tags) -> Option<String> {
-    const KEYS: [&str; 9] = [
-        "amenity",
-        "natural",
-        "highway",
-        "barrier",
-        "shop",
-        "tourism",
-        "public_transport",
-        "emergency",
-        "man_made",
-    ];
+    const KEYS: [&str; 9] =
+        ["amenity", "natural", "highway", "barrier", "shop", "tourism", "public_transport", "emergency", "man_made"];
     KEYS.iter().find_map(|&k| match get(tags, k) {
         Some(v) if !v.contains("disused") => Some(format!("{k}:{v}")),
         _ => None,
@@ -224,9 +192,7 @@ pub fn node_label(tags: &Tags) -> Option<String> {
 
 /// Way label (`parse_way`): the first of `highway`, `barrier`, `natural`.
 pub fn way_label(tags: &Tags) -> Option<String> {
-    ["highway", "barrier", "natural"]
-        .iter()
-        .find_map(|&k| get(tags, k).map(|v| format!("{k}:{v}")))
+    ["highway", "barrier", "natural"].iter().find_map(|&k| get(tags, k).map(|v| format!("{k}:{v}")))
 }
 
 /// Area label (`parse_area`), for closed ways and multipolygon relations.
@@ -237,49 +203,25 @@ pub fn area_label(tags: &Tags) -> Option<String> {
                 kind = v;
             }
         }
-        return Some(if kind == "yes" {
-            "building".to_string()
-        } else {
-            format!("building:{kind}")
-        });
+        return Some(if kind == "yes" { "building".to_string() } else { format!("building:{kind}") });
     }
     if let Some(v) = get(tags, "area:highway") {
         return Some(format!("highway:{v}"));
     }
-    const KEYS: [&str; 9] = [
-        "amenity",
-        "landcover",
-        "leisure",
-        "shop",
-        "highway",
-        "tourism",
-        "natural",
-        "waterway",
-        "landuse",
-    ];
-    KEYS.iter()
-        .find_map(|&k| get(tags, k).map(|v| format!("{k}:{v}")))
+    const KEYS: [&str; 9] =
+        ["amenity", "landcover", "leisure", "shop", "highway", "tourism", "natural", "waterway", "landuse"];
+    KEYS.iter().find_map(|&k| get(tags, k).map(|v| format!("{k}:{v}")))
 }
 
 /// The tag part of `is_area`: no `area=no`, and one of the area keys with a value other than
 /// `no`, or `natural` in {wood, grassland, water}. The way must also be closed.
 fn has_area_tags(tags: &Tags) -> bool {
-    const KEYS: [&str; 9] = [
-        "area",
-        "building",
-        "amenity",
-        "indoor",
-        "landuse",
-        "landcover",
-        "leisure",
-        "public_transport",
-        "shop",
-    ];
+    const KEYS: [&str; 9] =
+        ["area", "building", "amenity", "indoor", "landuse", "landcover", "leisure", "public_transport", "shop"];
     if get(tags, "area") == Some("no") {
         return false;
     }
-    KEYS.iter()
-        .any(|&k| matches!(get(tags, k), Some(v) if v != "no"))
+    KEYS.iter().any(|&k| matches!(get(tags, k), Some(v) if v != "no"))
         || matches!(get(tags, "natural"), Some("wood" | "grassland" | "water"))
 }
 
@@ -291,25 +233,16 @@ fn matchers() -> &'static Matchers {
     static M: OnceLock<Matchers> = OnceLock::new();
     M.get_or_init(|| {
         let set = |ch: Channel| {
-            RegexSet::new(ch.table().iter().map(|d| format!("^(?:{})", d.pattern)))
-                .expect("class patterns are valid")
+            RegexSet::new(ch.table().iter().map(|d| format!("^(?:{})", d.pattern))).expect("class patterns are valid")
         };
-        Matchers {
-            sets: [set(Channel::Areas), set(Channel::Ways), set(Channel::Nodes)],
-        }
+        Matchers { sets: [set(Channel::Areas), set(Channel::Ways), set(Channel::Nodes)] }
     })
 }
 
 /// `match_to_group`: the first group of `channel` whose pattern matches the start of `label`.
 pub fn match_channel(label: &str, channel: Channel) -> Option<Class> {
-    let first = matchers().sets[channel as usize]
-        .matches(label)
-        .iter()
-        .next()?;
-    Some(Class {
-        channel,
-        index: first as u8 + 1,
-    })
+    let first = matchers().sets[channel as usize].matches(label).iter().next()?;
+    Some(Class { channel, index: first as u8 + 1 })
 }
 
 /// Match `label` along a fallback chain of channels (first hit wins).
@@ -350,8 +283,7 @@ impl WayClasses {
         let level_ok = filter_level(tags);
         let area_eligible = has_meaningful_tags(tags) && has_area_tags(tags) && level_ok;
         let area = if area_eligible {
-            area_label(tags)
-                .and_then(|l| match_chain(&l, &[Channel::Areas, Channel::Ways, Channel::Nodes]))
+            area_label(tags).and_then(|l| match_chain(&l, &[Channel::Areas, Channel::Ways, Channel::Nodes]))
         } else {
             None
         };
@@ -360,11 +292,7 @@ impl WayClasses {
         } else {
             None
         };
-        WayClasses {
-            area_eligible,
-            area,
-            line,
-        }
+        WayClasses { area_eligible, area, line }
     }
 
     /// Whether the way can be drawn at all (as an area or as a line).
@@ -387,10 +315,7 @@ pub fn relation_class(tags: &Tags) -> Option<Class> {
     if get(tags, "type") != Some("multipolygon") {
         return None;
     }
-    match_chain(
-        &area_label(tags)?,
-        &[Channel::Areas, Channel::Ways, Channel::Nodes],
-    )
+    match_chain(&area_label(tags)?, &[Channel::Areas, Channel::Ways, Channel::Nodes])
 }
 
 #[cfg(test)]
@@ -416,10 +341,7 @@ mod tests {
         assert_eq!(cls("highway:living_street", Channel::Ways), None);
         assert_eq!(cls("highway:road", Channel::Ways), None);
         // prefix, not full match: `amenity:parking_space` is parking
-        assert_eq!(
-            cls("amenity:parking_space", Channel::Areas),
-            Some("parking")
-        );
+        assert_eq!(cls("amenity:parking_space", Channel::Areas), Some("parking"));
         assert_eq!(cls("building:house", Channel::Areas), Some("building"));
         assert_eq!(cls("buildingx", Channel::Areas), Some("building"));
         assert_eq!(cls("waterway:riverbank", Channel::Areas), Some("water"));
@@ -441,26 +363,11 @@ mod tests {
 
     #[test]
     fn labels_and_fallbacks() {
-        assert_eq!(
-            area_label(&[("building", "yes"), ("amenity", "school")]).as_deref(),
-            Some("building:school")
-        );
-        assert_eq!(
-            area_label(&[("building", "yes")]).as_deref(),
-            Some("building")
-        );
-        assert_eq!(
-            node_label(&[("amenity", "disused:pub"), ("shop", "x")]).as_deref(),
-            Some("shop:x")
-        );
+        assert_eq!(area_label(&[("building", "yes"), ("amenity", "school")]).as_deref(), Some("building:school"));
+        assert_eq!(area_label(&[("building", "yes")]).as_deref(), Some("building"));
+        assert_eq!(node_label(&[("amenity", "disused:pub"), ("shop", "x")]).as_deref(), Some("shop:x"));
         // a fence node goes to the ways channel
-        assert_eq!(
-            node_class(&[("barrier", "fence")]),
-            Some(Class {
-                channel: Channel::Ways,
-                index: 1
-            })
-        );
+        assert_eq!(node_class(&[("barrier", "fence")]), Some(Class { channel: Channel::Ways, index: 1 }));
         assert_eq!(node_class(&[("name", "x")]), None);
         // a closed highway area is filled into the ways channel
         let w = WayClasses::of(&[("area:highway", "residential"), ("area", "yes")]);
@@ -470,30 +377,12 @@ mod tests {
         assert_eq!(w.resolve(true), Some(WayKind::Line(Class::ROAD)));
         // a shop area goes to the nodes channel
         let w = WayClasses::of(&[("shop", "bakery")]);
-        assert_eq!(
-            w.resolve(true),
-            Some(WayKind::Area(Class {
-                channel: Channel::Nodes,
-                index: 12
-            }))
-        );
+        assert_eq!(w.resolve(true), Some(WayKind::Area(Class { channel: Channel::Nodes, index: 12 })));
         // an eligible closed area with no class is not drawn as a line either
         let w = WayClasses::of(&[("landuse", "residential"), ("barrier", "hedge")]);
         assert_eq!(w.resolve(true), None);
-        assert_eq!(
-            w.resolve(false),
-            Some(WayKind::Line(Class {
-                channel: Channel::Ways,
-                index: 3
-            }))
-        );
-        assert_eq!(
-            relation_class(&[("type", "multipolygon"), ("building", "yes")]),
-            Some(Class::BUILDING)
-        );
-        assert_eq!(
-            relation_class(&[("type", "route"), ("building", "yes")]),
-            None
-        );
+        assert_eq!(w.resolve(false), Some(WayKind::Line(Class { channel: Channel::Ways, index: 3 })));
+        assert_eq!(relation_class(&[("type", "multipolygon"), ("building", "yes")]), Some(Class::BUILDING));
+        assert_eq!(relation_class(&[("type", "route"), ("building", "yes")]), None);
     }
 }

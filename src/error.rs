@@ -13,30 +13,13 @@ pub enum Error {
     #[error("{}: not an OSM file (neither OSM PBF nor OSM XML): {reason}", path.display())]
     NotOsm { path: PathBuf, reason: String },
     #[error("{}: corrupt or truncated OSM PBF at byte offset {offset}: {msg}", path.display())]
-    Pbf {
-        path: PathBuf,
-        offset: u64,
-        msg: String,
-    },
+    Pbf { path: PathBuf, offset: u64, msg: String },
     #[error("{}: malformed OSM XML at byte offset {offset}: {msg}", path.display())]
-    Xml {
-        path: PathBuf,
-        offset: u64,
-        msg: String,
-    },
+    Xml { path: PathBuf, offset: u64, msg: String },
     #[error("{}: {element}: {msg}", path.display())]
-    Element {
-        path: PathBuf,
-        element: String,
-        msg: String,
-    },
+    Element { path: PathBuf, element: String, msg: String },
     #[error("{}: {element} touches the region but its node {node} at {cause}", path.display())]
-    OutOfDomain {
-        path: PathBuf,
-        element: String,
-        node: i64,
-        cause: crate::projection::OutOfDomain,
-    },
+    OutOfDomain { path: PathBuf, element: String, node: i64, cause: crate::projection::OutOfDomain },
     #[error("{}: {msg}", path.display())]
     RegionOutsideData { path: PathBuf, msg: String },
     #[error("invalid region: {0}")]
@@ -50,9 +33,6 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub(crate) fn io(path: impl Into<PathBuf>, err: std::io::Error) -> Error {
-        Error::Io {
-            path: path.into(),
-            err,
-        }
+        Error::Io { path: path.into(), err }
     }
 }

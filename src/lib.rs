@@ -17,5 +17,6 @@ pub mod projection;
 pub mod raster;
 pub mod render;
 pub mod tiles;
+pub mod utm;
 
 pub use error::{Error, Result};

@@ -80,10 +80,7 @@ fn glue(ways: Vec<&[i64]>) -> Vec<Vec<i64>> {
     }
     while !todo.is_empty() {
         let nodes = todo.remove(0);
-        let found = todo
-            .iter()
-            .enumerate()
-            .find_map(|(i, other)| try_to_glue(&nodes, other).map(|g| (i, g)));
+        let found = todo.iter().enumerate().find_map(|(i, other)| try_to_glue(&nodes, other).map(|g| (i, g)));
         match found {
             Some((i, glued)) => {
                 todo.remove(i);
@@ -163,10 +160,7 @@ impl Placer<'_> {
 pub fn bounding(pts: &[Coord]) -> Option<Rect> {
     let first = *pts.first()?;
     let (lo, hi) = pts.iter().fold((first, first), |(lo, hi), p| {
-        (
-            coord! { x: lo.x.min(p.x), y: lo.y.min(p.y) },
-            coord! { x: hi.x.max(p.x), y: hi.y.max(p.y) },
-        )
+        (coord! { x: lo.x.min(p.x), y: lo.y.min(p.y) }, coord! { x: hi.x.max(p.x), y: hi.y.max(p.y) })
     });
     Some(Rect::new(lo, hi))
 }
@@ -181,12 +175,7 @@ impl MapData {
         let mut resolved: HashMap<i64, Vec<i64>> =
             HashMap::with_capacity_and_hasher(osm.ways.len(), Default::default());
         for w in &osm.ways {
-            let refs: Vec<i64> = w
-                .refs
-                .iter()
-                .copied()
-                .filter(|r| osm.coords.contains_key(r))
-                .collect();
+            let refs: Vec<i64> = w.refs.iter().copied().filter(|r| osm.coords.contains_key(r)).collect();
             let absent = (w.refs.len() - refs.len()) as u64;
             if absent > 0 {
                 map.stats.absent_refs += absent;
@@ -209,17 +198,8 @@ impl MapData {
                 continue;
             };
             match kind {
-                WayKind::Area(class) => map.areas.push(MapArea {
-                    id: w.id,
-                    relation: false,
-                    class,
-                    rings: vec![xy],
-                }),
-                WayKind::Line(class) => map.lines.push(MapLine {
-                    id: w.id,
-                    class,
-                    xy,
-                }),
+                WayKind::Area(class) => map.areas.push(MapArea { id: w.id, relation: false, class, rings: vec![xy] }),
+                WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, xy }),
             }
         }
         for rel in &osm.relations {
@@ -253,12 +233,7 @@ impl MapData {
                     ring.to_vec()
                 })
                 .collect();
-            map.areas.push(MapArea {
-                id: rel.id,
-                relation: true,
-                class: rel.class,
-                rings,
-            });
+            map.areas.push(MapArea { id: rel.id, relation: true, class: rel.class, rings });
         }
         for n in &osm.nodes {
             let [x, y] = proj.project_unchecked(n.lat, n.lon);
@@ -275,11 +250,7 @@ impl MapData {
                     cause,
                 });
             }
-            map.nodes.push(MapNode {
-                id: n.id,
-                class: n.class,
-                xy: coord! { x: x, y: y },
-            });
+            map.nodes.push(MapNode { id: n.id, class: n.class, xy: coord! { x: x, y: y } });
         }
         Ok(map)
     }

@@ -10,19 +10,13 @@ use std::path::{Path, PathBuf};
 
 /// The temporary name used while `path` is written.
 fn temp_name(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
 /// Write `path` through `write`, atomically: on any error the temporary file is removed and
 /// `path` is untouched.
-pub fn write_atomic(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-) -> Result<()> {
+pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<()> {
     let tmp = temp_name(path);
     let result = (|| {
         let mut w = BufWriter::new(File::create(&tmp)?);
@@ -71,10 +65,7 @@ pub fn read_rgb_png(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?
         .decode()
-        .map_err(|e| Error::Image {
-            path: path.into(),
-            msg: e.to_string(),
-        })?
+        .map_err(|e| Error::Image { path: path.into(), msg: e.to_string() })?
         .to_rgb8();
     Ok((img.width() as usize, img.height() as usize, img.into_raw()))
 }

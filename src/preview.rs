@@ -90,28 +90,12 @@ impl Canvas {
 pub fn render(mosaic: &Mosaic) -> (usize, usize, Vec<u8>) {
     let (w, h) = (mosaic.width, mosaic.height);
     let hist = mosaic.histogram();
-    let entries: usize = hist
-        .iter()
-        .map(|hc| hc.iter().skip(1).filter(|&&n| n > 0).count() + 2)
-        .sum();
+    let entries: usize = hist.iter().map(|hc| hc.iter().skip(1).filter(|&&n| n > 0).count() + 2).sum();
     let legend_h = (entries + 4) * LINE_H;
-    let mut cv = Canvas {
-        width: w + LEGEND_W,
-        height: h.max(legend_h),
-        rgb: Vec::new(),
-    };
-    cv.rgb = BACKGROUND
-        .iter()
-        .copied()
-        .cycle()
-        .take(3 * cv.width * cv.height)
-        .collect();
+    let mut cv = Canvas { width: w + LEGEND_W, height: h.max(legend_h), rgb: Vec::new() };
+    cv.rgb = BACKGROUND.iter().copied().cycle().take(3 * cv.width * cv.height).collect();
     let plane = w * h;
-    let (areas, ways, nodes) = (
-        &mosaic.data[..plane],
-        &mosaic.data[plane..2 * plane],
-        &mosaic.data[2 * plane..],
-    );
+    let (areas, ways, nodes) = (&mosaic.data[..plane], &mosaic.data[plane..2 * plane], &mosaic.data[2 * plane..]);
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;

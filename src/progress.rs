@@ -70,10 +70,7 @@ impl Progress {
                 let tenth = (done * 10).checked_div(self.total).unwrap_or(10);
                 let due = self.next_tenth.load(Ordering::Relaxed);
                 if tenth >= due
-                    && self
-                        .next_tenth
-                        .compare_exchange(due, tenth + 1, Ordering::Relaxed, Ordering::Relaxed)
-                        .is_ok()
+                    && self.next_tenth.compare_exchange(due, tenth + 1, Ordering::Relaxed, Ordering::Relaxed).is_ok()
                     && self.start.elapsed() >= QUIET_FOR
                 {
                     eprintln!("{}: {done}/{} ({}%)", self.label, self.total, tenth * 10);

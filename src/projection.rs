@@ -9,7 +9,9 @@ use crate::consts::{MAX_EXTENT_M, WGS84_A, WGS84_B};
 
 /// A point outside the valid domain of a projection.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-#[error("({lat}, {lon}) lies {east:.0} m east and {north:.0} m north of the projection origin, outside its ±25 km domain")]
+#[error(
+    "({lat}, {lon}) lies {east:.0} m east and {north:.0} m north of the projection origin, outside its ±25 km domain"
+)]
 pub struct OutOfDomain {
     pub lat: f64,
     pub lon: f64,
@@ -23,15 +25,11 @@ fn ecef_from_lla(lat: f64, lon: f64, alt: f64) -> [f64; 3] {
     let (slat, clat) = lat.to_radians().sin_cos();
     let (slon, clon) = lon.to_radians().sin_cos();
     let l = 1.0 / (a2 * clat * clat + b2 * slat * slat).sqrt();
-    [
-        (a2 * l + alt) * clat * clon,
-        (a2 * l + alt) * clat * slon,
-        (b2 * l + alt) * slat,
-    ]
+    [(a2 * l + alt) * clat * clon, (a2 * l + alt) * clat * slon, (b2 * l + alt) * slat]
 }
 
-/// ECEF to WGS84 geodetic (degrees), Bowring's closed form as in `lla_from_ecef`.
-fn lla_from_ecef(x: f64, y: f64, z: f64) -> (f64, f64) {
+/// ECEF to WGS84 geodetic (degrees, metres), Bowring's closed form as in `lla_from_ecef`.
+fn lla_from_ecef(x: f64, y: f64, z: f64) -> (f64, f64, f64) {
     let (a, b) = (WGS84_A, WGS84_B);
     let ea2 = (a * a - b * b) / (a * a);
     let eb2 = (a * a - b * b) / (b * b);
@@ -40,14 +38,17 @@ fn lla_from_ecef(x: f64, y: f64, z: f64) -> (f64, f64) {
     let lon = y.atan2(x);
     let (st, ct) = theta.sin_cos();
     let lat = (z + eb2 * b * st * st * st).atan2(p - ea2 * a * ct * ct * ct);
-    (lat.to_degrees(), lon.to_degrees())
+    let n = a / (1.0 - ea2 * lat.sin() * lat.sin()).sqrt();
+    (lat.to_degrees(), lon.to_degrees(), p / lat.cos() - n)
 }
 
-/// A topocentric East-North projection at a reference latitude/longitude, altitude 0.
+/// A topocentric East-North(-Up) projection at a reference point (altitude 0 unless built
+/// with [`Projection::with_alt`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Projection {
     lat: f64,
     lon: f64,
+    alt: f64,
     origin: [f64; 3],
     // sin/cos of the reference latitude (a) and longitude (o)
     sa: f64,
@@ -59,17 +60,14 @@ pub struct Projection {
 impl Projection {
     /// A projection centred at `(lat, lon)` in degrees, altitude 0.
     pub fn new(lat: f64, lon: f64) -> Projection {
+        Projection::with_alt(lat, lon, 0.0)
+    }
+
+    /// A topocentric frame at `(lat, lon, alt)`, for 3-D poses (KITTI trajectories).
+    pub fn with_alt(lat: f64, lon: f64, alt: f64) -> Projection {
         let (sa, ca) = lat.to_radians().sin_cos();
         let (so, co) = lon.to_radians().sin_cos();
-        Projection {
-            lat,
-            lon,
-            origin: ecef_from_lla(lat, lon, 0.0),
-            sa,
-            ca,
-            so,
-            co,
-        }
+        Projection { lat, lon, alt, origin: ecef_from_lla(lat, lon, alt), sa, ca, so, co }
     }
 
     /// `Projection.from_points`: the midpoint of the lat/lon bounding box of the points
@@ -90,14 +88,15 @@ impl Projection {
         (self.lat, self.lon)
     }
 
+    /// The reference point's altitude in metres.
+    pub fn alt(&self) -> f64 {
+        self.alt
+    }
+
     /// East and north in metres, with no domain check.
     pub fn project_unchecked(&self, lat: f64, lon: f64) -> [f64; 2] {
         let p = ecef_from_lla(lat, lon, 0.0);
-        let d = [
-            p[0] - self.origin[0],
-            p[1] - self.origin[1],
-            p[2] - self.origin[2],
-        ];
+        let d = [p[0] - self.origin[0], p[1] - self.origin[1], p[2] - self.origin[2]];
         let east = -self.so * d[0] + self.co * d[1];
         let north = -self.sa * self.co * d[0] - self.sa * self.so * d[1] + self.ca * d[2];
         [east, north]
@@ -109,22 +108,23 @@ impl Projection {
         if in_domain(east, north) {
             Ok([east, north])
         } else {
-            Err(OutOfDomain {
-                lat,
-                lon,
-                east,
-                north,
-            })
+            Err(OutOfDomain { lat, lon, east, north })
         }
     }
 
-    /// Latitude and longitude in degrees of a point `(east, north)` on the ground (altitude 0).
+    /// Latitude and longitude in degrees of the point `(east, north, 0)` of the frame.
     pub fn unproject(&self, east: f64, north: f64) -> (f64, f64) {
+        let (lat, lon, _) = self.unproject3(east, north, 0.0);
+        (lat, lon)
+    }
+
+    /// Latitude, longitude (degrees) and altitude (metres) of the point `(east, north, up)`.
+    pub fn unproject3(&self, east: f64, north: f64, up: f64) -> (f64, f64, f64) {
         let (sa, ca, so, co) = (self.sa, self.ca, self.so, self.co);
-        // columns E, N of the topocentric -> ECEF rotation
-        let x = self.origin[0] - so * east - sa * co * north;
-        let y = self.origin[1] + co * east - sa * so * north;
-        let z = self.origin[2] + ca * north;
+        // columns E, N, U of the topocentric -> ECEF rotation
+        let x = self.origin[0] - so * east - sa * co * north + ca * co * up;
+        let y = self.origin[1] + co * east - sa * so * north + ca * so * up;
+        let z = self.origin[2] + ca * north + sa * up;
         lla_from_ecef(x, y, z)
     }
 }
@@ -145,10 +145,7 @@ mod tests {
         assert!(e.abs() < 1e-9 && n.abs() < 1e-9);
         let [e, n] = p.project(48.99, 8.40).unwrap();
         let (lat, lon) = p.unproject(e, n);
-        assert!(
-            (lat - 48.99).abs() < 1e-9 && (lon - 8.40).abs() < 1e-9,
-            "{lat} {lon}"
-        );
+        assert!((lat - 48.99).abs() < 1e-9 && (lon - 8.40).abs() < 1e-9, "{lat} {lon}");
     }
 
     #[test]

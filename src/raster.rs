@@ -20,11 +20,7 @@ pub struct Plane<'a> {
 impl<'a> Plane<'a> {
     pub fn new(data: &'a mut [u8], width: usize, height: usize) -> Plane<'a> {
         assert_eq!(data.len(), width * height, "plane buffer size");
-        Plane {
-            data,
-            width: width as i64,
-            height: height as i64,
-        }
+        Plane { data, width: width as i64, height: height as i64 }
     }
 
     #[inline]
@@ -97,9 +93,7 @@ pub fn clip_line(w: i64, h: i64, p1: &mut [i64; 2], p2: &mut [i64; 2]) -> bool {
 
 /// `Line` with 8-connectivity through `LineIterator(img, p0, p1, 8, leftToRight = true)`.
 pub fn line(plane: &mut Plane, mut p0: [i64; 2], mut p1: [i64; 2], v: u8) {
-    if (!plane.inside(p0) || !plane.inside(p1))
-        && !clip_line(plane.width, plane.height, &mut p0, &mut p1)
-    {
+    if (!plane.inside(p0) || !plane.inside(p1)) && !clip_line(plane.width, plane.height, &mut p0, &mut p1) {
         return;
     }
     let mut dx = p1[0] - p0[0];
@@ -181,21 +175,9 @@ fn collect_poly_edges(plane: &mut Plane, v: &[[i64; 2]], edges: &mut Vec<PolyEdg
         if pt0[1] != pt1[1] {
             let dx = (pt1c[0] - pt0c[0]) / (pt1c[1] - pt0c[1]);
             let edge = if pt0[1] < pt1[1] {
-                PolyEdge {
-                    y0: pt0[1],
-                    y1: pt1[1],
-                    x: pt0c[0] + (pt0[1] - pt0c[1]) * dx,
-                    dx,
-                    next: NIL,
-                }
+                PolyEdge { y0: pt0[1], y1: pt1[1], x: pt0c[0] + (pt0[1] - pt0c[1]) * dx, dx, next: NIL }
             } else {
-                PolyEdge {
-                    y0: pt1[1],
-                    y1: pt0[1],
-                    x: pt1c[0] + (pt1[1] - pt1c[1]) * dx,
-                    dx,
-                    next: NIL,
-                }
+                PolyEdge { y0: pt1[1], y1: pt0[1], x: pt1c[0] + (pt1[1] - pt1c[1]) * dx, dx, next: NIL }
             };
             edges.push(edge);
         }
@@ -232,20 +214,8 @@ fn fill_edge_collection(plane: &mut Plane, edges: &mut Vec<PolyEdge>, value: u8)
     }
     edges.sort_unstable_by_key(|e| (e.y0, e.x, e.dx));
     // sentinel at `total` (never reached by y), list head at `total + 1`
-    edges.push(PolyEdge {
-        y0: i64::MAX,
-        y1: 0,
-        x: 0,
-        dx: 0,
-        next: NIL,
-    });
-    edges.push(PolyEdge {
-        y0: 0,
-        y1: 0,
-        x: 0,
-        dx: 0,
-        next: NIL,
-    });
+    edges.push(PolyEdge { y0: i64::MAX, y1: 0, x: 0, dx: 0, next: NIL });
+    edges.push(PolyEdge { y0: 0, y1: 0, x: 0, dx: 0, next: NIL });
     let head = total + 1;
     let mut i = 0usize;
     let y_max = y_max.min(h);
@@ -278,11 +248,7 @@ fn fill_edge_collection(plane: &mut Plane, edges: &mut Vec<PolyEdge>, value: u8)
             if draw {
                 if !clipline {
                     let (a, b) = (edges[keep_prelast].x, edges[prelast].x);
-                    let (x1, x2) = if a > b {
-                        (b >> XY_SHIFT, a >> XY_SHIFT)
-                    } else {
-                        (a >> XY_SHIFT, b >> XY_SHIFT)
-                    };
+                    let (x1, x2) = if a > b { (b >> XY_SHIFT, a >> XY_SHIFT) } else { (a >> XY_SHIFT, b >> XY_SHIFT) };
                     if x1 < w && x2 >= 0 {
                         let (x1, x2) = (x1.max(0), x2.min(w - 1));
                         for x in x1..=x2 {
@@ -362,9 +328,7 @@ mod tests {
     }
 
     fn rows(buf: &[u8], w: usize) -> Vec<String> {
-        buf.chunks(w)
-            .map(|r| r.iter().map(|&v| if v > 0 { '#' } else { '.' }).collect())
-            .collect()
+        buf.chunks(w).map(|r| r.iter().map(|&v| if v > 0 { '#' } else { '.' }).collect()).collect()
     }
 
     #[test]

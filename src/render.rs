@@ -45,10 +45,7 @@ pub fn check_coverage(osm: &OsmData, proj: &Projection, region: &Region) -> Resu
             path: osm.path.clone(),
             msg: format!("the region {region} ({wanted}) lies outside the data ({extent})"),
         }),
-        None => Err(Error::RegionOutsideData {
-            path: osm.path.clone(),
-            msg: "the file has no drawable data".into(),
-        }),
+        None => Err(Error::RegionOutsideData { path: osm.path.clone(), msg: "the file has no drawable data".into() }),
     }
 }
 

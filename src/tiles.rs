@@ -3,9 +3,7 @@
 //! (`TileManager.query`) centred anywhere in it.
 
 use crate::classes::{Channel, Class};
-use crate::consts::{
-    CHANNELS, MAX_EXTENT_M, PPM, REGION_MARGIN_M, TILE_BYTES, TILE_PX, TILE_SIZE_M,
-};
+use crate::consts::{CHANNELS, MAX_EXTENT_M, PPM, REGION_MARGIN_M, TILE_BYTES, TILE_PX, TILE_SIZE_M};
 use crate::error::{Error, Result};
 use crate::mapdata::{bounding, MapData};
 use crate::progress::Progress;
@@ -26,28 +24,16 @@ pub struct Region {
 impl Region {
     /// Validate a region: finite, non-empty, sides multiples of 100 m, inside the ±25 km domain.
     pub fn new(xmin: f64, ymin: f64, xmax: f64, ymax: f64) -> Result<Region> {
-        let r = Region {
-            xmin,
-            ymin,
-            xmax,
-            ymax,
-        };
+        let r = Region { xmin, ymin, xmax, ymax };
         if ![xmin, ymin, xmax, ymax].iter().all(|v| v.is_finite()) || xmin >= xmax || ymin >= ymax {
-            return Err(Error::Region(format!(
-                "{r}: need XMIN < XMAX and YMIN < YMAX"
-            )));
+            return Err(Error::Region(format!("{r}: need XMIN < XMAX and YMIN < YMAX")));
         }
         for size in [xmax - xmin, ymax - ymin] {
             if (size / TILE_SIZE_M).fract() != 0.0 {
-                return Err(Error::Region(format!(
-                    "{r}: its size {size} m is not a multiple of {TILE_SIZE_M} m"
-                )));
+                return Err(Error::Region(format!("{r}: its size {size} m is not a multiple of {TILE_SIZE_M} m")));
             }
         }
-        if [xmin, ymin, xmax, ymax]
-            .iter()
-            .any(|v| v.abs() > MAX_EXTENT_M)
-        {
+        if [xmin, ymin, xmax, ymax].iter().any(|v| v.abs() > MAX_EXTENT_M) {
             return Err(Error::Region(format!(
                 "{r}: it reaches more than {} km from the origin; choose an origin inside the region",
                 MAX_EXTENT_M / 1000.0
@@ -61,10 +47,7 @@ impl Region {
     pub fn around(points: &[[f64; 2]]) -> Option<Result<Region>> {
         let first = points.first()?;
         let (lo, hi) = points.iter().fold((*first, *first), |(lo, hi), p| {
-            (
-                [lo[0].min(p[0]), lo[1].min(p[1])],
-                [hi[0].max(p[0]), hi[1].max(p[1])],
-            )
+            ([lo[0].min(p[0]), lo[1].min(p[1])], [hi[0].max(p[0]), hi[1].max(p[1])])
         });
         let down = |v: f64| (v / TILE_SIZE_M).floor() * TILE_SIZE_M - REGION_MARGIN_M;
         let up = |v: f64| (v / TILE_SIZE_M).ceil() * TILE_SIZE_M + REGION_MARGIN_M;
@@ -90,10 +73,7 @@ impl Region {
     }
 
     pub fn rect(&self) -> Rect {
-        Rect::new(
-            coord! { x: self.xmin, y: self.ymin },
-            coord! { x: self.xmax, y: self.ymax },
-        )
+        Rect::new(coord! { x: self.xmin, y: self.ymin }, coord! { x: self.xmax, y: self.ymax })
     }
 
     /// Tile `(i, j)` (i along East, j along North) covers
@@ -101,12 +81,7 @@ impl Region {
     pub fn tile(&self, i: usize, j: usize) -> Region {
         let x0 = self.xmin + TILE_SIZE_M * i as f64;
         let y0 = self.ymin + TILE_SIZE_M * j as f64;
-        Region {
-            xmin: x0,
-            ymin: y0,
-            xmax: x0 + TILE_SIZE_M,
-            ymax: y0 + TILE_SIZE_M,
-        }
+        Region { xmin: x0, ymin: y0, xmax: x0 + TILE_SIZE_M, ymax: y0 + TILE_SIZE_M }
     }
 }
 
@@ -148,11 +123,8 @@ fn render_tile(map: &MapData, tile: &Region, items: &[Item]) -> Vec<u8> {
     let mut raster = vec![0u8; TILE_BYTES];
     let (a, rest) = raster.split_at_mut(TILE_PX * TILE_PX);
     let (w, n) = rest.split_at_mut(TILE_PX * TILE_PX);
-    let mut planes = [
-        Plane::new(a, TILE_PX, TILE_PX),
-        Plane::new(w, TILE_PX, TILE_PX),
-        Plane::new(n, TILE_PX, TILE_PX),
-    ];
+    let mut planes =
+        [Plane::new(a, TILE_PX, TILE_PX), Plane::new(w, TILE_PX, TILE_PX), Plane::new(n, TILE_PX, TILE_PX)];
     let plane = |c: Class| c.channel as usize;
     for item in items {
         match *item {
@@ -162,21 +134,13 @@ fn render_tile(map: &MapData, tile: &Region, items: &[Item]) -> Vec<u8> {
                 fill_poly(&mut planes[plane(area.class)], &rings, area.class.index);
                 if area.class == Class::BUILDING {
                     for r in &rings {
-                        polyline(
-                            &mut planes[Channel::Ways as usize],
-                            r,
-                            Class::BUILDING_OUTLINE.index,
-                        );
+                        polyline(&mut planes[Channel::Ways as usize], r, Class::BUILDING_OUTLINE.index);
                     }
                 }
             }
             Item::Line(k) => {
                 let line = &map.lines[k];
-                polyline(
-                    &mut planes[plane(line.class)],
-                    &to_px(tile, &line.xy),
-                    line.class.index,
-                );
+                polyline(&mut planes[plane(line.class)], &to_px(tile, &line.xy), line.class.index);
             }
             Item::Node(k) => {
                 let node = &map.nodes[k];
@@ -262,28 +226,20 @@ impl Mosaic {
             .zip(nodes.chunks_mut(band))
             .map(|((a, w), n)| [a, w, n])
             .collect();
-        bands
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(b, mut planes)| {
-                let j = ny - 1 - b;
-                for i in 0..nx {
-                    let raster = render_tile(map, &region.tile(i, j), &buckets[j * nx + i]);
-                    for (c, plane) in planes.iter_mut().enumerate() {
-                        for r in 0..TILE_PX {
-                            let src = &raster[(c * TILE_PX + r) * TILE_PX..][..TILE_PX];
-                            plane[r * width + i * TILE_PX..][..TILE_PX].copy_from_slice(src);
-                        }
+        bands.into_par_iter().enumerate().for_each(|(b, mut planes)| {
+            let j = ny - 1 - b;
+            for i in 0..nx {
+                let raster = render_tile(map, &region.tile(i, j), &buckets[j * nx + i]);
+                for (c, plane) in planes.iter_mut().enumerate() {
+                    for r in 0..TILE_PX {
+                        let src = &raster[(c * TILE_PX + r) * TILE_PX..][..TILE_PX];
+                        plane[r * width + i * TILE_PX..][..TILE_PX].copy_from_slice(src);
                     }
-                    progress.inc(1);
                 }
-            });
-        Mosaic {
-            region: *region,
-            width,
-            height,
-            data,
-        }
+                progress.inc(1);
+            }
+        });
+        Mosaic { region: *region, width, height, data }
     }
 
     /// `TileManager.query(BoundaryBox(xy - 50, xy + 50))`: the crop is snapped to the 0.5 m grid
@@ -339,35 +295,14 @@ mod tests {
         assert!(Region::new(0.0, 0.0, 0.0, 100.0).is_err());
         assert!(Region::new(24_900.0, 0.0, 25_100.0, 100.0).is_err());
         let r = Region::new(-400.0, -300.0, 400.0, 300.0).unwrap();
-        assert_eq!(
-            (r.tiles_x(), r.tiles_y(), r.width_px(), r.height_px()),
-            (8, 6, 1600, 1200)
-        );
-        assert_eq!(
-            r.tile(7, 5),
-            Region {
-                xmin: 300.0,
-                ymin: 200.0,
-                xmax: 400.0,
-                ymax: 300.0
-            }
-        );
+        assert_eq!((r.tiles_x(), r.tiles_y(), r.width_px(), r.height_px()), (8, 6, 1600, 1200));
+        assert_eq!(r.tile(7, 5), Region { xmin: 300.0, ymin: 200.0, xmax: 400.0, ymax: 300.0 });
     }
 
     #[test]
     fn region_around_points() {
-        let r = Region::around(&[[-224.02, -150.41], [224.0, 150.43]])
-            .unwrap()
-            .unwrap();
-        assert_eq!(
-            r,
-            Region {
-                xmin: -400.0,
-                ymin: -300.0,
-                xmax: 400.0,
-                ymax: 300.0
-            }
-        );
+        let r = Region::around(&[[-224.02, -150.41], [224.0, 150.43]]).unwrap().unwrap();
+        assert_eq!(r, Region { xmin: -400.0, ymin: -300.0, xmax: 400.0, ymax: 300.0 });
     }
 
     #[test]
@@ -377,12 +312,7 @@ mod tests {
         for (i, v) in data.iter_mut().enumerate() {
             *v = (i % 251) as u8;
         }
-        let m = Mosaic {
-            region,
-            width: 400,
-            height: 400,
-            data,
-        };
+        let m = Mosaic { region, width: 400, height: 400, data };
         // x - 50 - xmin = 50.25 -> 100.5 px -> 100 (even); y + 50 - ymin = 150.75 -> 301.5 -> 302
         let c = m.crop([0.25, 0.75]);
         assert_eq!((c.col0, c.row0), (100, 400 - 302));

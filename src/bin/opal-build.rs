@@ -12,11 +12,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 #[derive(Parser)]
-#[command(
-    name = "opal-build",
-    version,
-    about = "Build OPAL map databases from OpenStreetMap extracts"
-)]
+#[command(name = "opal-build", version, about = "Build OPAL map databases from OpenStreetMap extracts")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -65,10 +61,7 @@ fn tiles(args: TilesArgs) -> Result<()> {
     let t0 = Instant::now();
     let o = numbers(&args.origin, 2, "--origin")?;
     if o[0].abs() > 90.0 || o[1].abs() > 180.0 {
-        bail!(
-            "--origin {}: latitude must be within ±90 and longitude within ±180",
-            args.origin
-        );
+        bail!("--origin {}: latitude must be within ±90 and longitude within ±180", args.origin);
     }
     let b = numbers(&args.bbox, 4, "--bbox")?;
     let region = Region::new(b[0], b[1], b[2], b[3])?;
@@ -77,18 +70,8 @@ fn tiles(args: TilesArgs) -> Result<()> {
     let (mosaic, stats) = render_file(&args.osm, &proj, &region, &progress)?;
     progress.finish();
     let t_write = Instant::now();
-    write_rgb_png(
-        &args.mosaic,
-        mosaic.width,
-        mosaic.height,
-        &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height),
-    )?;
-    let mut wrote = vec![format!(
-        "{} ({}x{})",
-        args.mosaic.display(),
-        mosaic.width,
-        mosaic.height
-    )];
+    write_rgb_png(&args.mosaic, mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
+    let mut wrote = vec![format!("{} ({}x{})", args.mosaic.display(), mosaic.width, mosaic.height)];
     if let Some(path) = &args.preview {
         let (w, h, rgb) = opal::preview::render(&mosaic);
         write_rgb_png(path, w, h, &rgb)?;
@@ -97,10 +80,7 @@ fn tiles(args: TilesArgs) -> Result<()> {
     let hist = mosaic.histogram();
     let px = |c: usize| hist[c].iter().skip(1).sum::<u64>();
     let absent = if stats.map.absent_refs > 0 {
-        format!(
-            " ({} absent node refs dropped from {} ways)",
-            stats.map.absent_refs, stats.map.ways_with_absent_refs
-        )
+        format!(" ({} absent node refs dropped from {} ways)", stats.map.absent_refs, stats.map.ways_with_absent_refs)
     } else {
         String::new()
     };

@@ -29,12 +29,7 @@ impl GeoBox {
     pub fn around(points: impl IntoIterator<Item = (f64, f64)>) -> Option<GeoBox> {
         points.into_iter().fold(None, |b, (lat, lon)| {
             Some(match b {
-                None => GeoBox {
-                    min_lat: lat,
-                    min_lon: lon,
-                    max_lat: lat,
-                    max_lon: lon,
-                },
+                None => GeoBox { min_lat: lat, min_lon: lon, max_lat: lat, max_lon: lon },
                 Some(b) => GeoBox {
                     min_lat: b.min_lat.min(lat),
                     min_lon: b.min_lon.min(lon),
@@ -46,27 +41,17 @@ impl GeoBox {
     }
 
     pub fn intersects(&self, o: &GeoBox) -> bool {
-        self.min_lat <= o.max_lat
-            && o.min_lat <= self.max_lat
-            && self.min_lon <= o.max_lon
-            && o.min_lon <= self.max_lon
+        self.min_lat <= o.max_lat && o.min_lat <= self.max_lat && self.min_lon <= o.max_lon && o.min_lon <= self.max_lon
     }
 
     pub fn contains(&self, o: &GeoBox) -> bool {
-        self.min_lat <= o.min_lat
-            && o.max_lat <= self.max_lat
-            && self.min_lon <= o.min_lon
-            && o.max_lon <= self.max_lon
+        self.min_lat <= o.min_lat && o.max_lat <= self.max_lat && self.min_lon <= o.min_lon && o.max_lon <= self.max_lon
     }
 }
 
 impl std::fmt::Display for GeoBox {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "lat {:.7}..{:.7}, lon {:.7}..{:.7}",
-            self.min_lat, self.max_lat, self.min_lon, self.max_lon
-        )
+        write!(f, "lat {:.7}..{:.7}, lon {:.7}..{:.7}", self.min_lat, self.max_lat, self.min_lon, self.max_lon)
     }
 }
 
@@ -136,12 +121,7 @@ impl OsmData {
     /// The extent of the data: the declared bounds, or else the box of the kept coordinates.
     pub fn extent(&self) -> Option<GeoBox> {
         self.bounds.or_else(|| {
-            GeoBox::around(
-                self.coords
-                    .values()
-                    .map(|c| (c[0], c[1]))
-                    .chain(self.nodes.iter().map(|n| (n.lat, n.lon))),
-            )
+            GeoBox::around(self.coords.values().map(|c| (c[0], c[1])).chain(self.nodes.iter().map(|n| (n.lat, n.lon))))
         })
     }
 }
@@ -169,10 +149,7 @@ fn sniff(path: &Path) -> Result<Format> {
         return Err(Error::EmptyFile { path: path.into() });
     }
     let text = head.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(head);
-    let first = text
-        .iter()
-        .position(|b| !b.is_ascii_whitespace())
-        .map(|i| text[i]);
+    let first = text.iter().position(|b| !b.is_ascii_whitespace()).map(|i| text[i]);
     if first == Some(b'<') {
         return Ok(Format::Xml);
     }
@@ -184,10 +161,7 @@ fn sniff(path: &Path) -> Result<Format> {
             return Ok(Format::Pbf);
         }
     }
-    Err(Error::NotOsm {
-        path: path.into(),
-        reason: "it starts with neither '<' nor a PBF OSMHeader block".into(),
-    })
+    Err(Error::NotOsm { path: path.into(), reason: "it starts with neither '<' nor a PBF OSMHeader block".into() })
 }
 
 /// Read the drawable content of an `.osm.pbf` or `.osm` XML file (detected from its content).
@@ -197,10 +171,7 @@ pub fn read(path: &Path) -> Result<OsmData> {
         Format::Xml => xml::read(path)?,
     };
     if data.counts == Counts::default() {
-        return Err(Error::NotOsm {
-            path: path.into(),
-            reason: "it holds no nodes, ways or relations".into(),
-        });
+        return Err(Error::NotOsm { path: path.into(), reason: "it holds no nodes, ways or relations".into() });
     }
     Ok(data)
 }
@@ -218,66 +189,41 @@ impl Collector {
         self.data.counts.nodes += 1;
         if !tags.is_empty() {
             if let Some(class) = node_class(tags) {
-                self.data.nodes.push(PoiNode {
-                    id,
-                    lat,
-                    lon,
-                    class,
-                });
+                self.data.nodes.push(PoiNode { id, lat, lon, class });
             }
         }
     }
 
     fn way(&mut self, id: i64, refs: Vec<i64>, tags: &Tags) {
         self.data.counts.ways += 1;
-        self.data.ways.push(Way {
-            id,
-            refs,
-            classes: WayClasses::of(tags),
-        });
+        self.data.ways.push(Way { id, refs, classes: WayClasses::of(tags) });
     }
 
     /// `members` are (member type, ref, role) triples.
-    fn relation<'a>(
-        &mut self,
-        id: i64,
-        tags: &Tags,
-        members: impl Iterator<Item = (&'a str, i64, &'a str)>,
-    ) {
+    fn relation<'a>(&mut self, id: i64, tags: &Tags, members: impl Iterator<Item = (&'a str, i64, &'a str)>) {
         self.data.counts.relations += 1;
         if let Some(class) = relation_class(tags) {
-            let members = members
-                .filter(|m| m.0 == "way")
-                .filter_map(|(_, r, rl)| role(rl).map(|rl| (r, rl)))
-                .collect();
-            self.data
-                .relations
-                .push(Multipolygon { id, class, members });
+            let members =
+                members.filter(|m| m.0 == "way").filter_map(|(_, r, rl)| role(rl).map(|rl| (r, rl))).collect();
+            self.data.relations.push(Multipolygon { id, class, members });
         }
     }
 
     /// Way ids that drawable multipolygons use as members.
     fn member_ways(&self) -> HashSet<i64> {
-        self.data
-            .relations
-            .iter()
-            .flat_map(|r| r.members.iter().map(|m| m.0))
-            .collect()
+        self.data.relations.iter().flat_map(|r| r.members.iter().map(|m| m.0)).collect()
     }
 
     /// Keep the drawable ways in file order, then the other multipolygon member ways in file
     /// order (the order the PBF reader produces), and only the coordinates they reference.
     fn finish(mut self, all_coords: HashMap<i64, [f64; 2]>) -> OsmData {
         let members = self.member_ways();
-        let (mut ways, others): (Vec<Way>, Vec<Way>) = std::mem::take(&mut self.data.ways)
-            .into_iter()
-            .partition(|w| w.classes.drawable());
+        let (mut ways, others): (Vec<Way>, Vec<Way>) =
+            std::mem::take(&mut self.data.ways).into_iter().partition(|w| w.classes.drawable());
         ways.extend(others.into_iter().filter(|w| members.contains(&w.id)));
         self.data.ways = ways;
-        let mut coords = HashMap::with_capacity_and_hasher(
-            self.data.ways.iter().map(|w| w.refs.len()).sum(),
-            Default::default(),
-        );
+        let mut coords =
+            HashMap::with_capacity_and_hasher(self.data.ways.iter().map(|w| w.refs.len()).sum(), Default::default());
         for r in self.data.ways.iter().flat_map(|w| w.refs.iter()) {
             if let Some(c) = all_coords.get(r) {
                 coords.insert(*r, *c);

@@ -64,15 +64,8 @@ enum Decoded {
 
 impl<'p> Blocks<'p> {
     fn new(path: &'p Path) -> Result<Blocks<'p>> {
-        let size = std::fs::metadata(path)
-            .map_err(|e| Error::io(path, e))?
-            .len();
-        Ok(Blocks {
-            path,
-            bounds: None,
-            keep: size <= CACHE_LIMIT,
-            cache: None,
-        })
+        let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+        Ok(Blocks { path, bounds: None, keep: size <= CACHE_LIMIT, cache: None })
     }
 
     /// Map the blocks for which `wanted(blob_index)` holds with `f`, in parallel; results in
@@ -83,19 +76,13 @@ impl<'p> Blocks<'p> {
         f: &(dyn Fn(&PrimitiveBlock) -> T + Sync),
     ) -> Result<Vec<(usize, T)>> {
         if let Some(cache) = &self.cache {
-            return Ok(cache
-                .par_iter()
-                .filter(|(i, _)| wanted(*i))
-                .map(|(i, b)| (*i, f(b)))
-                .collect());
+            return Ok(cache.par_iter().filter(|(i, _)| wanted(*i)).map(|(i, b)| (*i, f(b))).collect());
         }
         let path = self.path;
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let count = Arc::new(AtomicU64::new(0));
-        let mut reader = BlobReader::new(Counting {
-            inner: BufReader::with_capacity(1 << 20, file),
-            count: count.clone(),
-        });
+        let mut reader =
+            BlobReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() });
         let mut out = Vec::new();
         let mut cache = Vec::new();
         let mut chunk = Vec::with_capacity(CHUNK);
@@ -107,11 +94,7 @@ impl<'p> Blocks<'p> {
             let decoded: Vec<Result<Decoded>> = chunk
                 .par_iter()
                 .map(|(i, offset, blob)| {
-                    let err = |e: osmpbf::Error| Error::Pbf {
-                        path: path.into(),
-                        offset: *offset,
-                        msg: e.to_string(),
-                    };
+                    let err = |e: osmpbf::Error| Error::Pbf { path: path.into(), offset: *offset, msg: e.to_string() };
                     Ok(match blob.decode().map_err(err)? {
                         BlobDecode::OsmData(block) => Decoded::Data(*i, block),
                         // osmpbf's `top` is the minimum latitude; order the fields ourselves.
@@ -134,12 +117,7 @@ impl<'p> Blocks<'p> {
                     Decoded::Other => {}
                 }
             }
-            out.extend(
-                blocks
-                    .par_iter()
-                    .map(|(i, b)| (*i, f(b)))
-                    .collect::<Vec<_>>(),
-            );
+            out.extend(blocks.par_iter().map(|(i, b)| (*i, f(b))).collect::<Vec<_>>());
             if keep {
                 cache.extend(blocks);
             }
@@ -150,13 +128,7 @@ impl<'p> Blocks<'p> {
             let offset = count.load(Ordering::Relaxed);
             match reader.next() {
                 None => break,
-                Some(Err(e)) => {
-                    return Err(Error::Pbf {
-                        path: path.into(),
-                        offset,
-                        msg: e.to_string(),
-                    })
-                }
+                Some(Err(e)) => return Err(Error::Pbf { path: path.into(), offset, msg: e.to_string() }),
                 Some(Ok(blob)) => {
                     if wanted(index) {
                         chunk.push((index, offset, blob));
@@ -170,10 +142,7 @@ impl<'p> Blocks<'p> {
         }
         decode_chunk(&mut chunk, &mut bounds)?;
         if index == 0 {
-            return Err(Error::NotOsm {
-                path: path.into(),
-                reason: "no PBF blob could be read".into(),
-            });
+            return Err(Error::NotOsm { path: path.into(), reason: "no PBF blob could be read".into() });
         }
         self.bounds = bounds;
         if keep {
@@ -207,11 +176,7 @@ fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
             tags.extend(way.tags());
             let classes = WayClasses::of(&tags);
             if classes.drawable() {
-                out.ways.push(Way {
-                    id: way.id(),
-                    refs: way.refs().collect(),
-                    classes,
-                });
+                out.ways.push(Way { id: way.id(), refs: way.refs().collect(), classes });
             }
         }
         for rel in group.relations() {
@@ -224,11 +189,7 @@ fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
                     .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
                     .filter_map(|m| super::role(m.role().unwrap_or("")).map(|r| (m.member_id, r)))
                     .collect();
-                out.relations.push(Multipolygon {
-                    id: rel.id(),
-                    class,
-                    members,
-                });
+                out.relations.push(Multipolygon { id: rel.id(), class, members });
             }
         }
     }
@@ -265,11 +226,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     }
     // Pass 1b: member ways that are not drawable themselves, appended in file order.
     let have: HashSet<i64> = col.data.ways.iter().map(|w| w.id).collect();
-    let missing: HashSet<i64> = col
-        .member_ways()
-        .into_iter()
-        .filter(|id| !have.contains(id))
-        .collect();
+    let missing: HashSet<i64> = col.member_ways().into_iter().filter(|id| !have.contains(id)).collect();
     if !missing.is_empty() {
         let members = |block: &PrimitiveBlock| -> Vec<Way> {
             let mut tags = Vec::new();
@@ -278,11 +235,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 if missing.contains(&way.id()) {
                     tags.clear();
                     tags.extend(way.tags());
-                    out.push(Way {
-                        id: way.id(),
-                        refs: way.refs().collect(),
-                        classes: WayClasses::of(&tags),
-                    });
+                    out.push(Way { id: way.id(), refs: way.refs().collect(), classes: WayClasses::of(&tags) });
                 }
             }
             out
@@ -294,12 +247,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     }
 
     // Pass 2: nodes, only in the blocks that have any.
-    let needed: HashSet<i64> = col
-        .data
-        .ways
-        .iter()
-        .flat_map(|w| w.refs.iter().copied())
-        .collect();
+    let needed: HashSet<i64> = col.data.ways.iter().flat_map(|w| w.refs.iter().copied()).collect();
     let node_pass = |block: &PrimitiveBlock| {
         let mut out = Nodes::default();
         let mut tags = Vec::new();
@@ -311,12 +259,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             }
             if !tags.is_empty() {
                 if let Some(class) = node_class(tags) {
-                    out.pois.push(PoiNode {
-                        id,
-                        lat,
-                        lon,
-                        class,
-                    });
+                    out.pois.push(PoiNode { id, lat, lon, class });
                 }
             }
         };

@@ -15,19 +15,9 @@ use std::path::Path;
 /// The element being read, with its children so far.
 enum Current {
     None,
-    Node {
-        id: i64,
-        lat: f64,
-        lon: f64,
-    },
-    Way {
-        id: i64,
-        refs: Vec<i64>,
-    },
-    Relation {
-        id: i64,
-        members: Vec<(String, i64, String)>,
-    },
+    Node { id: i64, lat: f64, lon: f64 },
+    Way { id: i64, refs: Vec<i64> },
+    Relation { id: i64, members: Vec<(String, i64, String)> },
 }
 
 struct Parser<'p> {
@@ -37,11 +27,7 @@ struct Parser<'p> {
 
 impl Parser<'_> {
     fn err(&self, msg: impl Into<String>) -> Error {
-        Error::Xml {
-            path: self.path.into(),
-            offset: self.offset,
-            msg: msg.into(),
-        }
+        Error::Xml { path: self.path.into(), offset: self.offset, msg: msg.into() }
     }
 
     /// All attributes of an element as owned (key, value) pairs, unescaped.
@@ -50,10 +36,7 @@ impl Parser<'_> {
             .map(|a| {
                 let a = a.map_err(|x| self.err(x.to_string()))?;
                 let key = String::from_utf8_lossy(a.key.as_ref()).into_owned();
-                let value = a
-                    .unescape_value()
-                    .map_err(|x| self.err(x.to_string()))?
-                    .into_owned();
+                let value = a.unescape_value().map_err(|x| self.err(x.to_string()))?.into_owned();
                 Ok((key, value))
             })
             .collect()
@@ -67,15 +50,9 @@ impl Parser<'_> {
             .ok_or_else(|| self.err(format!("<{elem}> has no '{key}' attribute")))
     }
 
-    fn number<T: std::str::FromStr>(
-        &self,
-        attrs: &[(String, String)],
-        elem: &str,
-        key: &str,
-    ) -> Result<T> {
+    fn number<T: std::str::FromStr>(&self, attrs: &[(String, String)], elem: &str, key: &str) -> Result<T> {
         let v = self.attr(attrs, elem, key)?;
-        v.parse()
-            .map_err(|_| self.err(format!("<{elem}> attribute {key}=\"{v}\" is not a number")))
+        v.parse().map_err(|_| self.err(format!("<{elem}> attribute {key}=\"{v}\" is not a number")))
     }
 }
 
@@ -96,11 +73,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
         p.offset = reader.buffer_position();
         let event = reader.read_event_into(&mut buf).map_err(|e| {
             let offset = reader.error_position();
-            Error::Xml {
-                path: path.into(),
-                offset,
-                msg: e.to_string(),
-            }
+            Error::Xml { path: path.into(), offset, msg: e.to_string() }
         })?;
         let (e, empty) = match &event {
             Event::Start(e) => (e, false),
@@ -115,10 +88,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             }
             Event::Eof => break,
             Event::Text(t) if depth == 0 && !t.iter().all(|b| b.is_ascii_whitespace()) => {
-                return Err(Error::NotOsm {
-                    path: path.into(),
-                    reason: "text outside the <osm> element".into(),
-                });
+                return Err(Error::NotOsm { path: path.into(), reason: "text outside the <osm> element".into() });
             }
             _ => {
                 buf.clear();
@@ -131,10 +101,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             if name != b"osm" {
                 return Err(Error::NotOsm {
                     path: path.into(),
-                    reason: format!(
-                        "the root element is <{}>, not <osm>",
-                        String::from_utf8_lossy(name)
-                    ),
+                    reason: format!("the root element is <{}>, not <osm>", String::from_utf8_lossy(name)),
                 });
             }
             seen_root = true;
@@ -147,14 +114,8 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                     lat: p.number(&a, "node", "lat")?,
                     lon: p.number(&a, "node", "lon")?,
                 },
-                b"way" => Current::Way {
-                    id: p.number(&a, "way", "id")?,
-                    refs: Vec::new(),
-                },
-                b"relation" => Current::Relation {
-                    id: p.number(&a, "relation", "id")?,
-                    members: Vec::new(),
-                },
+                b"way" => Current::Way { id: p.number(&a, "way", "id")?, refs: Vec::new() },
+                b"relation" => Current::Relation { id: p.number(&a, "relation", "id")?, members: Vec::new() },
                 b"bounds" => {
                     bounds = Some(GeoBox {
                         min_lat: p.number(&a, "bounds", "minlat")?,
@@ -185,11 +146,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                     let a = p.attrs(e)?;
                     let ty = p.attr(&a, "member", "type")?.to_string();
                     let r = p.number(&a, "member", "ref")?;
-                    let role = a
-                        .iter()
-                        .find(|(k, _)| k == "role")
-                        .map(|(_, v)| v.clone())
-                        .unwrap_or_default();
+                    let role = a.iter().find(|(k, _)| k == "role").map(|(_, v)| v.clone()).unwrap_or_default();
                     members.push((ty, r, role));
                 }
                 _ => {}
@@ -201,10 +158,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
         buf.clear();
     }
     if !seen_root {
-        return Err(Error::NotOsm {
-            path: path.into(),
-            reason: "no <osm> root element".into(),
-        });
+        return Err(Error::NotOsm { path: path.into(), reason: "no <osm> root element".into() });
     }
     if depth != 0 {
         p.offset = reader.buffer_position();
@@ -231,13 +185,9 @@ fn finish(
             col.node(id, lat, lon, &t);
         }
         Current::Way { id, refs } => col.way(id, refs, &t),
-        Current::Relation { id, members } => col.relation(
-            id,
-            &t,
-            members
-                .iter()
-                .map(|(ty, r, role)| (ty.as_str(), *r, role.as_str())),
-        ),
+        Current::Relation { id, members } => {
+            col.relation(id, &t, members.iter().map(|(ty, r, role)| (ty.as_str(), *r, role.as_str())))
+        }
     }
     tags.clear();
 }

@@ -7,10 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn opal_build(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_opal-build"))
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
 }
 
 const KA_PBF: &str = "osm/ira_2011_09_26_drive_0005_sync.osm.pbf";
@@ -34,21 +31,15 @@ fn tiles(osm: &Path, origin: &str, bbox: &str, mosaic: &Path) -> Output {
 /// file left in `dir` but the inputs.
 fn assert_fails(out: &Output, dir: &Path, inputs: &[&Path], needles: &[&str]) {
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "expected failure, got success; stderr: {stderr}"
-    );
+    assert!(!out.status.success(), "expected failure, got success; stderr: {stderr}");
     let lines: Vec<&str> = stderr.lines().collect();
     assert_eq!(lines.len(), 1, "one error line, got: {stderr}");
     assert!(lines[0].starts_with("opal-build: error: "), "{stderr}");
     for n in needles {
         assert!(lines[0].contains(n), "error line lacks {n:?}: {stderr}");
     }
-    let left: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| !inputs.iter().any(|i| i == p))
-        .collect();
+    let left: Vec<PathBuf> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| !inputs.iter().any(|i| i == p)).collect();
     assert!(left.is_empty(), "files left behind: {left:?}");
 }
 
@@ -57,10 +48,7 @@ fn every_command_has_help() {
     for args in [&["--help"][..], &["tiles", "--help"], &["help", "tiles"]] {
         let out = opal_build(args);
         assert!(out.status.success(), "{args:?}");
-        assert!(
-            String::from_utf8_lossy(&out.stdout).contains("Usage"),
-            "{args:?}"
-        );
+        assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"), "{args:?}");
     }
 }
 
@@ -70,11 +58,7 @@ fn negative_bbox_is_accepted_in_both_forms_and_output_is_deterministic() {
     let (a, b) = (dir.join("a.png"), dir.join("b.png"));
     let osm = sample(KA_PBF);
     let o1 = tiles(&osm, KA_ORIGIN, "-300,-300,300,300", &a);
-    assert!(
-        o1.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o1.stderr)
-    );
+    assert!(o1.status.success(), "{}", String::from_utf8_lossy(&o1.stderr));
     let o2 = opal_build(&[
         "tiles",
         "--osm",
@@ -84,21 +68,10 @@ fn negative_bbox_is_accepted_in_both_forms_and_output_is_deterministic() {
         "--mosaic",
         b.to_str().unwrap(),
     ]);
-    assert!(
-        o2.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o2.stderr)
-    );
-    assert_eq!(
-        std::fs::read(&a).unwrap(),
-        std::fs::read(&b).unwrap(),
-        "same input, same bytes"
-    );
+    assert!(o2.status.success(), "{}", String::from_utf8_lossy(&o2.stderr));
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "same input, same bytes");
     let summary = String::from_utf8_lossy(&o1.stdout);
-    assert!(
-        summary.contains("read 2163 nodes, 341 ways, 32 relations") && summary.contains("36 tiles"),
-        "{summary}"
-    );
+    assert!(summary.contains("read 2163 nodes, 341 ways, 32 relations") && summary.contains("36 tiles"), "{summary}");
 }
 
 #[test]
@@ -119,10 +92,7 @@ fn preview_is_written() {
     ]);
     assert!(out.status.success());
     let (w, h, _) = opal::output::read_rgb_png(&p).unwrap();
-    assert!(
-        w > 800 && h >= 800,
-        "preview {w}x{h} has the map and a legend"
-    );
+    assert!(w > 800 && h >= 800, "preview {w}x{h} has the map and a legend");
 }
 
 fn pbf_bytes() -> Vec<u8> {
@@ -187,68 +157,33 @@ fn malformed_xml_is_an_error_with_offset() {
     let cut = text[..text.len() / 2].rfind('\n').unwrap();
     std::fs::write(&g, &text[..cut]).unwrap();
     let out = tiles(&g, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(
-        &out,
-        &dir,
-        &[&f, &g],
-        &["truncated.osm", "byte offset", "unclosed"],
-    );
+    assert_fails(&out, &dir, &[&f, &g], &["truncated.osm", "byte offset", "unclosed"]);
     let h = dir.join("badnumber.osm");
     write_xml(&h, "<node id=\"1\" lat=\"48.0\" lon=\"east\"/>");
     let out = tiles(&h, "48,8", "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(
-        &out,
-        &dir,
-        &[&f, &g, &h],
-        &["badnumber.osm", "byte offset", "lon=\"east\""],
-    );
+    assert_fails(&out, &dir, &[&f, &g, &h], &["badnumber.osm", "byte offset", "lon=\"east\""]);
 }
 
 #[test]
 fn bbox_outside_the_data_is_an_error() {
     let dir = scratch("bad-outside");
-    let out = tiles(
-        &sample(KA_PBF),
-        KA_ORIGIN,
-        "5000,5000,5200,5200",
-        &dir.join("m.png"),
-    );
-    assert_fails(
-        &out,
-        &dir,
-        &[],
-        &["ira_2011_09_26_drive_0005_sync.osm.pbf", "outside the data"],
-    );
+    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "5000,5000,5200,5200", &dir.join("m.png"));
+    assert_fails(&out, &dir, &[], &["ira_2011_09_26_drive_0005_sync.osm.pbf", "outside the data"]);
 }
 
 #[test]
 fn origin_more_than_25_km_from_the_region_is_an_error() {
     let dir = scratch("bad-far-origin");
-    let out = tiles(
-        &sample(KA_PBF),
-        "49.3,8.4231",
-        "-300,-31900,300,-31300",
-        &dir.join("m.png"),
-    );
+    let out = tiles(&sample(KA_PBF), "49.3,8.4231", "-300,-31900,300,-31300", &dir.join("m.png"));
     assert_fails(&out, &dir, &[], &["25 km"]);
 }
 
 #[test]
 fn bbox_size_not_a_multiple_of_100_m_is_an_error() {
     let dir = scratch("bad-bbox-size");
-    let out = tiles(
-        &sample(KA_PBF),
-        KA_ORIGIN,
-        "-300,-300,350,300",
-        &dir.join("m.png"),
-    );
+    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,350,300", &dir.join("m.png"));
     assert_fails(&out, &dir, &[], &["not a multiple of 100 m"]);
-    let out = tiles(
-        &sample(KA_PBF),
-        KA_ORIGIN,
-        "-300,-300,300",
-        &dir.join("m.png"),
-    );
+    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,300", &dir.join("m.png"));
     assert_fails(&out, &dir, &[], &["--bbox"]);
 }
 
@@ -269,11 +204,6 @@ fn element_with_a_node_beyond_25_km_is_an_error_naming_it() {
 #[test]
 fn unwritable_output_is_an_error_and_leaves_nothing() {
     let dir = scratch("bad-output");
-    let out = tiles(
-        &sample(KA_PBF),
-        KA_ORIGIN,
-        "-300,-300,300,300",
-        &dir.join("missing/m.png"),
-    );
+    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,300,300", &dir.join("missing/m.png"));
     assert_fails(&out, &dir, &[], &["missing/m.png"]);
 }

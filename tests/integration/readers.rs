@@ -19,24 +19,15 @@ fn canonical(d: &OsmData) -> String {
     ways.sort_by_key(|w| w.id);
     let mut rels = d.relations.clone();
     rels.sort_by_key(|r| r.id);
-    let coords: BTreeMap<i64, [u64; 2]> = d
-        .coords
-        .iter()
-        .map(|(k, v)| (*k, [v[0].to_bits(), v[1].to_bits()]))
-        .collect();
+    let coords: BTreeMap<i64, [u64; 2]> =
+        d.coords.iter().map(|(k, v)| (*k, [v[0].to_bits(), v[1].to_bits()])).collect();
     format!("{:?}\n{nodes:?}\n{ways:?}\n{rels:?}\n{coords:?}", d.counts)
 }
 
 fn check_same(pbf: &Path, xml: &Path, origin: (f64, f64), region: Region) {
     let (a, b) = (osm::read(pbf).unwrap(), osm::read(xml).unwrap());
     assert!(!a.ways.is_empty() && !a.coords.is_empty());
-    assert_eq!(
-        canonical(&a),
-        canonical(&b),
-        "{} vs {}",
-        pbf.display(),
-        xml.display()
-    );
+    assert_eq!(canonical(&a), canonical(&b), "{} vs {}", pbf.display(), xml.display());
     let proj = Projection::new(origin.0, origin.1);
     let (ma, _) = render_data(&a, &proj, &region, &Progress::hidden()).unwrap();
     let (mb, _) = render_data(&b, &proj, &region, &Progress::hidden()).unwrap();
@@ -66,9 +57,7 @@ fn pbf_and_xml_of_kitti_00_roads_agree() {
 
 /// A tiny OSM XML document around (48.0, 8.0).
 pub fn write_xml(path: &Path, body: &str) {
-    let doc = format!(
-        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<osm version=\"0.6\">\n{body}\n</osm>\n"
-    );
+    let doc = format!("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<osm version=\"0.6\">\n{body}\n</osm>\n");
     std::fs::write(path, doc).unwrap();
 }
 
@@ -79,14 +68,7 @@ pub fn square(base: i64, dlat: f64) -> String {
     [(0.0, 0.0), (0.0, d), (d, d), (d, 0.0)]
         .iter()
         .enumerate()
-        .map(|(i, (a, b))| {
-            format!(
-                "<node id=\"{}\" lat=\"{:.7}\" lon=\"{:.7}\"/>",
-                base + i as i64,
-                lat + a,
-                lon + b
-            )
-        })
+        .map(|(i, (a, b))| format!("<node id=\"{}\" lat=\"{:.7}\" lon=\"{:.7}\"/>", base + i as i64, lat + a, lon + b))
         .collect::<Vec<_>>()
         .join("\n")
 }
@@ -106,13 +88,8 @@ fn way_and_relation_with_the_same_id_are_both_drawn() {
     write_xml(&f, &body);
     let data = osm::read(&f).unwrap();
     let proj = Projection::new(48.0, 8.0);
-    let (m, map) = render_data(
-        &data,
-        &proj,
-        &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(),
-        &Progress::hidden(),
-    )
-    .unwrap();
+    let (m, map) =
+        render_data(&data, &proj, &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(), &Progress::hidden()).unwrap();
     assert_eq!(map.areas.len(), 2);
     let h = m.histogram();
     assert!(h[0][1] > 0, "the relation's building is drawn");
@@ -131,17 +108,9 @@ fn absent_node_references_are_dropped_and_counted() {
     write_xml(&f, &body);
     let data = osm::read(&f).unwrap();
     let proj = Projection::new(48.0, 8.0);
-    let (m, map) = render_data(
-        &data,
-        &proj,
-        &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(),
-        &Progress::hidden(),
-    )
-    .unwrap();
-    assert_eq!(
-        (map.stats.absent_refs, map.stats.ways_with_absent_refs),
-        (1, 1)
-    );
+    let (m, map) =
+        render_data(&data, &proj, &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(), &Progress::hidden()).unwrap();
+    assert_eq!((map.stats.absent_refs, map.stats.ways_with_absent_refs), (1, 1));
     assert_eq!(map.lines.len(), 1);
     assert_eq!(map.lines[0].xy.len(), 3);
     assert!(m.histogram()[1][8] > 0, "the road is drawn");

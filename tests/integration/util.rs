@@ -53,11 +53,7 @@ pub fn diff_per_channel(a: &[u8], b: &[u8]) -> [usize; 3] {
     let plane = a.len() / 3;
     let mut d = [0; 3];
     for c in 0..3 {
-        d[c] = a[c * plane..(c + 1) * plane]
-            .iter()
-            .zip(&b[c * plane..(c + 1) * plane])
-            .filter(|(x, y)| x != y)
-            .count();
+        d[c] = a[c * plane..(c + 1) * plane].iter().zip(&b[c * plane..(c + 1) * plane]).filter(|(x, y)| x != y).count();
     }
     d
 }
