@@ -22,8 +22,14 @@ pub enum Error {
     OutOfDomain { path: PathBuf, element: String, node: i64, cause: crate::projection::OutOfDomain },
     #[error("{}: {msg}", path.display())]
     RegionOutsideData { path: PathBuf, msg: String },
+    #[error("{}:{line}: {msg}", path.display())]
+    Input { path: PathBuf, line: usize, msg: String },
+    #[error("{}: {msg}", path.display())]
+    Invalid { path: PathBuf, msg: String },
     #[error("invalid region: {0}")]
     Region(String),
+    #[error("{0}")]
+    Usage(String),
     #[error("{}: {msg}", path.display())]
     Image { path: PathBuf, msg: String },
 }

@@ -15,7 +15,9 @@ pub mod preview;
 pub mod progress;
 pub mod projection;
 pub mod raster;
+pub mod positions;
 pub mod render;
+pub mod roads;
 pub mod tiles;
 pub mod utm;
 

@@ -33,6 +33,8 @@ pub struct MapNode {
 pub struct MapLine {
     pub id: i64,
     pub class: Class,
+    /// The OSM node ids of the vertices (absent references removed).
+    pub nodes: Vec<i64>,
     pub xy: Vec<Coord>,
 }
 
@@ -199,7 +201,7 @@ impl MapData {
             };
             match kind {
                 WayKind::Area(class) => map.areas.push(MapArea { id: w.id, relation: false, class, rings: vec![xy] }),
-                WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, xy }),
+                WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, nodes: refs.clone(), xy }),
             }
         }
         for rel in &osm.relations {

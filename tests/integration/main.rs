@@ -4,6 +4,7 @@
 
 mod cli;
 mod golden;
+mod positions;
 mod projection;
 mod readers;
 mod util;
