@@ -7,6 +7,7 @@
 
 pub mod classes;
 pub mod consts;
+pub mod database;
 pub mod error;
 pub mod mapdata;
 pub mod osm;
@@ -18,6 +19,7 @@ pub mod raster;
 pub mod positions;
 pub mod render;
 pub mod roads;
+pub mod tiledb;
 pub mod tiles;
 pub mod utm;
 

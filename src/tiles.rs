@@ -242,30 +242,46 @@ impl Mosaic {
         Mosaic { region: *region, width, height, data }
     }
 
-    /// `TileManager.query(BoundaryBox(xy - 50, xy + 50))`: the crop is snapped to the 0.5 m grid
-    /// of the region (numpy round half to even) and zero outside the region.
-    pub fn crop(&self, centre: [f64; 2]) -> Crop {
+    /// Mosaic row and column of pixel (0, 0) of the crop centred at `centre` (east, north):
+    /// `TileManager.query(BoundaryBox(xy - 50, xy + 50))` snaps the crop to the 0.5 m grid of the
+    /// region, numpy round half to even, with the reference's operation order.
+    pub fn crop_origin(&self, centre: [f64; 2]) -> (i64, i64) {
         let half = TILE_SIZE_M / 2.0;
         let r = &self.region;
         let kx = (((centre[0] - half) + -r.xmin) * PPM).round_ties_even() as i64;
         let ky = (((centre[1] + half) + -r.ymin) * PPM).round_ties_even() as i64;
-        let (col0, row0) = (kx, self.height as i64 - ky);
-        let mut raster = vec![0u8; TILE_BYTES];
+        (self.height as i64 - ky, kx)
+    }
+
+    /// Write the crop centred at `centre` into `out` (`[3, 200, 200]`), zero outside the region.
+    pub fn crop_into(&self, centre: [f64; 2], out: &mut [u8]) {
+        assert_eq!(out.len(), TILE_BYTES, "crop buffer size");
+        let (row0, col0) = self.crop_origin(centre);
         let (c_lo, c_hi) = (col0.max(0), (col0 + TILE_PX as i64).min(self.width as i64));
-        if c_lo < c_hi {
-            for c in 0..CHANNELS {
-                for rr in 0..TILE_PX as i64 {
-                    let src_row = row0 + rr;
-                    if src_row < 0 || src_row >= self.height as i64 {
-                        continue;
-                    }
-                    let src = (c * self.height + src_row as usize) * self.width;
-                    let dst = (c * TILE_PX + rr as usize) * TILE_PX;
-                    raster[dst + (c_lo - col0) as usize..dst + (c_hi - col0) as usize]
-                        .copy_from_slice(&self.data[src + c_lo as usize..src + c_hi as usize]);
-                }
+        let (r_lo, r_hi) = (row0.max(0), (row0 + TILE_PX as i64).min(self.height as i64));
+        if c_lo >= c_hi || r_lo >= r_hi {
+            out.fill(0);
+            return;
+        }
+        let inside = c_lo == col0 && c_hi == col0 + TILE_PX as i64 && r_lo == row0 && r_hi == row0 + TILE_PX as i64;
+        if !inside {
+            out.fill(0);
+        }
+        let (dc0, dc1) = ((c_lo - col0) as usize, (c_hi - col0) as usize);
+        for c in 0..CHANNELS {
+            for src_row in r_lo..r_hi {
+                let src = (c * self.height + src_row as usize) * self.width;
+                let dst = (c * TILE_PX + (src_row - row0) as usize) * TILE_PX;
+                out[dst + dc0..dst + dc1].copy_from_slice(&self.data[src + c_lo as usize..src + c_hi as usize]);
             }
         }
+    }
+
+    /// The crop centred at `centre` (see [`Mosaic::crop_into`]).
+    pub fn crop(&self, centre: [f64; 2]) -> Crop {
+        let mut raster = vec![0u8; TILE_BYTES];
+        self.crop_into(centre, &mut raster);
+        let (row0, col0) = self.crop_origin(centre);
         Crop { raster, row0, col0 }
     }
 

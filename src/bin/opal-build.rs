@@ -1,9 +1,12 @@
 //! `opal-build`: build OPAL map databases from OpenStreetMap extracts.
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use opal::output::{chw_to_hwc, write_rgb_png};
+use opal::database::{build, Job, Tiles};
+use opal::positions::{self, seq_from_path, Anchor, Position};
 use opal::progress::Progress;
+use opal::tiledb::Kind;
 use opal::projection::Projection;
 use opal::render::render_file;
 use opal::tiles::Region;
@@ -20,9 +23,20 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Rasterise a region of an OSM extract into the 3-channel class mosaic (areas / ways / nodes,
-    /// 0.5 m per pixel) and a colour preview.
+    /// Rasterise OSM into 3-channel class tiles (areas / ways / nodes, 0.5 m per pixel).
+    ///
+    /// With --mosaic: render a region (--origin, --bbox) to a class mosaic PNG. With --out and
+    /// --mode: build a tile database (Parquet): `train` tiles at every frame of a trajectory, or
+    /// the `db` test database of tiles every 1 m along roads.
     Tiles(TilesArgs),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Mode {
+    /// One tile per frame, centred on the frame's position.
+    Train,
+    /// Tiles every 1 m along road-class ways (or at --positions).
+    Db,
 }
 
 #[derive(Args)]
@@ -30,19 +44,66 @@ struct TilesArgs {
     /// OSM extract: .osm.pbf or .osm XML (detected from the content).
     #[arg(long, value_name = "FILE")]
     osm: PathBuf,
-    /// Projection origin, degrees, e.g. 49.0137,8.4251.
+    /// Projection origin, degrees, e.g. 49.0137,8.4251 (default: the midpoint of the positions'
+    /// lat/lon bounding box).
     #[arg(long, value_name = "LAT,LON", allow_hyphen_values = true)]
-    origin: String,
-    /// Region in metres East/North of the origin; each side a multiple of 100 m,
-    /// e.g. --bbox=-300,-300,300,300.
+    origin: Option<String>,
+    /// Region in metres East/North of the origin; each side a multiple of 100 m, e.g.
+    /// --bbox=-300,-300,300,300 (default: the positions' extent to 100 m plus a 100 m margin).
     #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX", allow_hyphen_values = true)]
-    bbox: String,
+    bbox: Option<String>,
     /// Output: raw class mosaic as RGB PNG (R = areas, G = ways, B = nodes; value = class index).
-    #[arg(long, value_name = "OUT.png")]
-    mosaic: PathBuf,
-    /// Output: colour picture of the region with a legend.
-    #[arg(long, value_name = "OUT.png")]
+    #[arg(long, value_name = "OUT.png", conflicts_with = "out")]
+    mosaic: Option<PathBuf>,
+    /// Output: colour picture of the region with a legend (with --mosaic).
+    #[arg(long, value_name = "OUT.png", requires = "mosaic")]
     preview: Option<PathBuf>,
+    /// Output folder of a tile database: tiles.parquet (or tiles-NNNNN.parquet parts),
+    /// manifest.json, mosaic.png, preview.png.
+    #[arg(long, value_name = "DIR", requires = "mode")]
+    out: Option<PathBuf>,
+    /// Kind of database to build (with --out).
+    #[arg(long, value_enum, requires = "out")]
+    mode: Option<Mode>,
+    /// Positions: a trajectory CSV with a header holding frame,lat_deg,lon_deg (OPAL's
+    /// kitti_XX.csv), or a plain lat,lon CSV with or without a header.
+    #[arg(long, value_name = "CSV", group = "source")]
+    trajectory: Option<PathBuf>,
+    /// Positions: KITTI odometry poses (poses/XX.txt), with --kitti-calib and --anchor.
+    #[arg(long, value_name = "POSES.txt", group = "source", requires_all = ["kitti_calib", "anchor"])]
+    kitti_poses: Option<PathBuf>,
+    /// KITTI odometry calib.txt (its Tr line: Velodyne -> camera 0).
+    #[arg(long, value_name = "CALIB.txt")]
+    kitti_calib: Option<PathBuf>,
+    /// Geo-anchor of frame 0: a trajectory CSV (its frame-0 row) or LAT,LON,ALT,YAW[,PITCH,ROLL]
+    /// (radians, yaw counter-clockwise from East) of the frame-0 Velodyne pose.
+    #[arg(long, value_name = "CSV_OR_POSE", allow_hyphen_values = true)]
+    anchor: Option<String>,
+    /// Positions: a KITTI raw / KITTI-360 OXTS folder (oxts/ with data/*.txt), with --imu-to-velo.
+    #[arg(long, value_name = "DIR", group = "source", requires = "imu_to_velo")]
+    oxts: Option<PathBuf>,
+    /// calib_imu_to_velo.txt for --oxts.
+    #[arg(long, value_name = "FILE")]
+    imu_to_velo: Option<PathBuf>,
+    /// Positions: a CSV of lat,lon or (header `east,north`) metres in the region's projection.
+    #[arg(long, value_name = "CSV", group = "source")]
+    positions: Option<PathBuf>,
+    /// Sequence name (default: the trailing digits of the positions file's name, e.g. 00).
+    #[arg(long)]
+    seq: Option<String>,
+    /// Drop the first data row of a positions CSV, as the reference's loader does by accident.
+    #[arg(long)]
+    skip_first_row: bool,
+    /// Road database: keep only samples at least M metres inside the region (50 keeps every
+    /// tile fully inside).
+    #[arg(long, value_name = "M", default_value_t = 0.0)]
+    db_inset: f64,
+    /// Road database: keep only samples near this trajectory CSV (see --margin).
+    #[arg(long, value_name = "CSV")]
+    around: Option<PathBuf>,
+    /// Corridor half-width in metres for --around.
+    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "around")]
+    margin: f64,
 }
 
 fn numbers(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
@@ -57,21 +118,34 @@ fn numbers(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
     Ok(v)
 }
 
-fn tiles(args: TilesArgs) -> Result<()> {
-    let t0 = Instant::now();
-    let o = numbers(&args.origin, 2, "--origin")?;
+fn origin_of(s: &str) -> Result<(f64, f64)> {
+    let o = numbers(s, 2, "--origin")?;
     if o[0].abs() > 90.0 || o[1].abs() > 180.0 {
-        bail!("--origin {}: latitude must be within ±90 and longitude within ±180", args.origin);
+        bail!("--origin {s}: latitude must be within ±90 and longitude within ±180");
     }
-    let b = numbers(&args.bbox, 4, "--bbox")?;
-    let region = Region::new(b[0], b[1], b[2], b[3])?;
-    let proj = Projection::new(o[0], o[1]);
+    Ok((o[0], o[1]))
+}
+
+fn region_of(s: &str) -> Result<Region> {
+    let b = numbers(s, 4, "--bbox")?;
+    Ok(Region::new(b[0], b[1], b[2], b[3])?)
+}
+
+/// `--mosaic`: render a region to PNG.
+fn mosaic(args: &TilesArgs, out: &std::path::Path) -> Result<()> {
+    let t0 = Instant::now();
+    let (Some(origin), Some(bbox)) = (&args.origin, &args.bbox) else {
+        bail!("--mosaic needs --origin and --bbox");
+    };
+    let (lat, lon) = origin_of(origin)?;
+    let region = region_of(bbox)?;
+    let proj = Projection::new(lat, lon);
     let progress = Progress::new("tiles", (region.tiles_x() * region.tiles_y()) as u64);
     let (mosaic, stats) = render_file(&args.osm, &proj, &region, &progress)?;
     progress.finish();
     let t_write = Instant::now();
-    write_rgb_png(&args.mosaic, mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
-    let mut wrote = vec![format!("{} ({}x{})", args.mosaic.display(), mosaic.width, mosaic.height)];
+    write_rgb_png(out, mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
+    let mut wrote = vec![format!("{} ({}x{})", out.display(), mosaic.width, mosaic.height)];
     if let Some(path) = &args.preview {
         let (w, h, rgb) = opal::preview::render(&mosaic);
         write_rgb_png(path, w, h, &rgb)?;
@@ -104,6 +178,87 @@ fn tiles(args: TilesArgs) -> Result<()> {
         t_write.elapsed().as_secs_f64(),
     );
     Ok(())
+}
+
+/// The positions named on the command line, if any.
+fn read_positions(args: &TilesArgs) -> Result<Option<Vec<Position>>> {
+    let seq = |p: &std::path::Path| args.seq.clone().unwrap_or_else(|| seq_from_path(p));
+    Ok(Some(if let Some(p) = &args.trajectory {
+        positions::read_csv(p, &seq(p), args.skip_first_row)?
+    } else if let Some(p) = &args.positions {
+        positions::read_csv(p, &seq(p), args.skip_first_row)?
+    } else if let Some(p) = &args.kitti_poses {
+        let anchor = Anchor::parse(args.anchor.as_deref().unwrap_or_default())?;
+        positions::read_kitti_poses(p, args.kitti_calib.as_deref().unwrap(), &anchor, &seq(p))?
+    } else if let Some(d) = &args.oxts {
+        let name = d.parent().filter(|_| d.ends_with("oxts")).unwrap_or(d);
+        positions::read_oxts(d, args.imu_to_velo.as_deref().unwrap(), &seq(name))?
+    } else {
+        return Ok(None);
+    }))
+}
+
+/// `--out`: build a tile database.
+fn database(args: &TilesArgs, out: &std::path::Path, mode: Mode) -> Result<()> {
+    let t0 = Instant::now();
+    let origin = args.origin.as_deref().map(origin_of).transpose()?;
+    let region = args.bbox.as_deref().map(region_of).transpose()?;
+    if region.is_some() && origin.is_none() {
+        bail!("--bbox needs --origin (the region is in metres from it)");
+    }
+    let positions = read_positions(args)?;
+    let (kind, tiles) = match (mode, positions) {
+        (Mode::Train, None) => bail!("--mode train needs positions: --trajectory, --kitti-poses, --oxts or --positions"),
+        (Mode::Train, Some(p)) => (Kind::Train, Tiles::At(p)),
+        (Mode::Db, Some(p)) => (Kind::Db, Tiles::At(p)),
+        (Mode::Db, None) => {
+            let corridor = match &args.around {
+                Some(path) => Some((positions::read_csv(path, &seq_from_path(path), false)?, args.margin)),
+                None => None,
+            };
+            let seq = args.seq.clone().unwrap_or_else(|| seq_from_path(&args.osm));
+            (Kind::Db, Tiles::Roads { seq, inset: args.db_inset, corridor })
+        }
+    };
+    let job = Job {
+        osm: args.osm.clone(),
+        kind,
+        tiles,
+        origin,
+        region,
+        out: out.to_path_buf(),
+        command_line: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let s = build(&job)?;
+    let m = &s.write.manifest;
+    let files: Vec<&str> = m.files.iter().map(|f| f.name.as_str()).collect();
+    let samples = s.samples.map(|n| format!(" ({n} road samples, {} kept)", s.tiles)).unwrap_or_default();
+    println!(
+        "wrote {} {} tiles{samples} to {}: {} ({:.1} MB, {} B per tile), manifest.json, mosaic.png, preview.png; \
+         region {} m around {:.7},{:.7}; in {:.2} s (read {:.3} s, render + place {:.3} s, crop + write {:.3} s)",
+        s.tiles,
+        kind.name(),
+        out.display(),
+        files.join(", "),
+        s.write.bytes as f64 / 1e6,
+        s.write.bytes / s.tiles.max(1) as u64,
+        s.region,
+        s.origin.0,
+        s.origin.1,
+        t0.elapsed().as_secs_f64(),
+        s.read_time.as_secs_f64(),
+        s.render_time.as_secs_f64(),
+        s.write_time.as_secs_f64(),
+    );
+    Ok(())
+}
+
+fn tiles(args: TilesArgs) -> Result<()> {
+    match (&args.mosaic, &args.out, args.mode) {
+        (Some(out), _, _) => mosaic(&args, out),
+        (None, Some(out), Some(mode)) => database(&args, out, mode),
+        _ => bail!("give --mosaic OUT.png (a region to PNG) or --out DIR --mode train|db (a tile database)"),
+    }
 }
 
 fn main() -> ExitCode {

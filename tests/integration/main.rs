@@ -7,4 +7,5 @@ mod golden;
 mod positions;
 mod projection;
 mod readers;
+mod roads;
 mod util;
