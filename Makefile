@@ -7,6 +7,10 @@ CARGO   ?= cargo
 PROFILE ?= ci
 BIN     := target/$(PROFILE)/opal-build
 OUT     ?= out
+SAMPLES := samples
+# Python with pyarrow + numpy for the interop tests and scripts/read_*.py, from PyPI.
+VENV    := .venv
+PYTHON  := $(VENV)/bin/python
 
 .PHONY: all build demo test bench clean
 
@@ -15,17 +19,34 @@ all: build
 build:
 	$(CARGO) build --profile $(PROFILE) --locked
 
-demo: build
+$(PYTHON): scripts/requirements.txt
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r scripts/requirements.txt
+	touch $(PYTHON)
+
+demo: build $(PYTHON)
 	@mkdir -p $(OUT)
-	$(BIN) tiles --osm samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
+	@echo "== class mosaic of central Karlsruhe (buildings, landuse, roads)"
+	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
 	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 \
 	  --mosaic $(OUT)/karlsruhe_mosaic.png --preview $(OUT)/karlsruhe_preview.png
+	@echo "== road database of central Karlsruhe: a tile every 1 m along roads"
+	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
+	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --db-inset 50 \
+	  --out $(OUT)/karlsruhe_roads_db --mode db
+	@echo "== training tiles along the KITTI 00 trajectory (roads only)"
+	$(BIN) tiles --osm $(SAMPLES)/osm/ira_kitti_00.osm \
+	  --trajectory $(SAMPLES)/kitti/kitti_00.csv --out $(OUT)/kitti00_train --mode train
+	@echo "== read back with pyarrow"
+	$(PYTHON) scripts/read_tiles.py $(OUT)/karlsruhe_roads_db --check
+	$(PYTHON) scripts/read_tiles.py $(OUT)/kitti00_train --check
+	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train
 
-test:
-	$(CARGO) test --profile $(PROFILE) --locked
+test: $(PYTHON)
+	OPAL_PYTHON=$(abspath $(PYTHON)) $(CARGO) test --profile $(PROFILE) --locked
 
 bench: build
 	scripts/bench-tiles
 
 clean:
-	rm -rf $(OUT) target/test-scratch
+	rm -rf $(OUT) target/test-scratch $(VENV)

@@ -3,6 +3,7 @@
 //! Tests read the project's `samples/` and the read-only reference data in `../shared/data`.
 
 mod cli;
+mod database;
 mod golden;
 mod positions;
 mod projection;

@@ -1,0 +1,180 @@
+//! Tile databases: written by `opal-build tiles --out`, read back by `TileDb` and by pyarrow,
+//! checked against `schemas/tiles.json`, byte-identical for the same input.
+
+use crate::util::{json, root, sample, scratch};
+use opal::tiledb::{read_manifest, Kind, TileDb};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn opal_build(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
+}
+
+fn ok(out: Output) -> String {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The Karlsruhe road database (buildings sample), 50 m inset.
+fn build_roads(dir: &Path) -> String {
+    ok(opal_build(&[
+        "tiles", "--osm", sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf").to_str().unwrap(),
+        "--origin", "49.0113,8.4231", "--bbox=-400,-400,400,400", "--db-inset", "50",
+        "--out", dir.to_str().unwrap(), "--mode", "db",
+    ]))
+}
+
+/// Training tiles along KITTI 00 on the roads-only extract.
+fn build_train(dir: &Path) -> String {
+    ok(opal_build(&[
+        "tiles", "--osm", sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+        "--trajectory", sample("kitti/kitti_00.csv").to_str().unwrap(),
+        "--out", dir.to_str().unwrap(), "--mode", "train",
+    ]))
+}
+
+#[test]
+fn road_database_reads_back_and_matches_the_mosaic() {
+    let dir = scratch("db-roads");
+    let summary = build_roads(&dir);
+    assert!(summary.contains("db tiles"), "{summary}");
+    let db = TileDb::open(&dir).unwrap();
+    db.verify().unwrap();
+    assert_eq!(db.manifest.kind, Kind::Db);
+    assert!(db.len() > 3000, "{} tiles", db.len());
+    // every tile lies 50 m inside the region, is a db tile, and its raster is the mosaic crop
+    let (_, _, mosaic) = crate::util::png_chw(&dir.join("mosaic.png"));
+    let region = opal::tiledb::region_of(&db.manifest).unwrap();
+    let m = opal::tiles::Mosaic { region, width: region.width_px(), height: region.height_px(), data: mosaic };
+    for row in [0, 1, db.len() / 2, db.len() - 1] {
+        let t = db.get(row).unwrap();
+        assert_eq!((t.meta.kind, t.meta.frame, t.meta.seq.as_str()), (Kind::Db, -1, "ira_2011_09_26_drive_0005_sync"));
+        assert!(t.meta.east.abs() <= 350.0 && t.meta.north.abs() <= 350.0);
+        assert_eq!(t.raster, m.crop([t.meta.east, t.meta.north]).raster, "row {row}");
+        assert_eq!(db.get_by_id(t.meta.tile_id).unwrap().unwrap(), t);
+    }
+    // road tiles are centred on roads: a ways pixel within 1 px of the centre (the centre lies in
+    // pixels 99..=100 after snapping; the spec measured 93-99.9 % for the reference's databases)
+    let near_way = |r: &[u8]| (98..=101).any(|y| (98..=101).any(|x| r[40_000 + y * 200 + x] != 0));
+    let on_road = db.iter().filter(|t| near_way(&t.as_ref().unwrap().raster)).count();
+    assert!(on_road as f64 > 0.95 * db.len() as f64, "{on_road} of {}", db.len());
+}
+
+#[test]
+fn training_database_has_one_tile_per_frame_in_parts() {
+    let dir = scratch("db-train");
+    let summary = build_train(&dir);
+    let db = TileDb::open(&dir).unwrap();
+    assert_eq!(db.len(), 4541, "{summary}");
+    assert!(db.manifest.files.len() >= 2, "split into parts");
+    assert_eq!(db.manifest.files.iter().map(|f| f.rows).sum::<usize>(), 4541);
+    let frames: Vec<i32> = db.metas().iter().map(|m| m.frame).collect();
+    assert_eq!(frames, (0..4541).collect::<Vec<_>>());
+    assert!(db.metas().iter().all(|m| m.kind == Kind::Train && m.seq == "00"));
+    // the region and origin are the reference's: the trajectory's lat/lon midpoint, 100 m grid + 100 m
+    let p = &db.manifest.provenance;
+    assert_eq!(p.region, [-400.0, -400.0, 400.0, 400.0]);
+    assert!((p.projection_origin[0] - 48.98399076).abs() < 1e-8 && (p.projection_origin[1] - 8.39246072).abs() < 1e-8);
+    // east/north are the trajectory CSV's train-projection columns (1e-4 m rounding)
+    let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
+    let row: Vec<f64> = csv.lines().nth(1001).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let t = db.get(1000).unwrap();
+    assert!((t.meta.east - row[4]).abs() < 1e-4 && (t.meta.north - row[5]).abs() < 1e-4);
+    assert!(t.raster[40_000..80_000].iter().any(|&v| v == 8), "a road near frame 1000");
+    // reading the last row crosses into the second part
+    assert_eq!(db.get(4540).unwrap().meta.frame, 4540);
+}
+
+#[test]
+fn same_input_gives_byte_identical_files() {
+    let dir = scratch("db-determinism");
+    build_roads(&dir);
+    let first: Vec<(PathBuf, Vec<u8>)> = files(&dir);
+    build_roads(&dir);
+    let second = files(&dir);
+    assert_eq!(first.len(), second.len());
+    for ((p, a), (_, b)) in first.iter().zip(&second) {
+        assert!(a == b, "{} differs between two runs", p.display());
+    }
+}
+
+fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    v.sort();
+    v.into_iter().map(|p| (p.clone(), std::fs::read(&p).unwrap())).collect()
+}
+
+#[test]
+fn written_file_follows_the_published_schema() {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let dir = scratch("db-schema");
+    build_roads(&dir);
+    let schema = json(&root().join("schemas/tiles.json"));
+    let m = read_manifest(&dir).unwrap();
+    assert_eq!(schema["schema_version"].as_u64().unwrap() as u32, m.schema_version);
+    let file = std::fs::File::open(dir.join(&m.files[0].name)).unwrap();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
+    let arrow = reader.schema();
+    let fields = schema["fields"].as_array().unwrap();
+    assert_eq!(arrow.fields().len(), fields.len());
+    for (f, want) in arrow.fields().iter().zip(fields) {
+        assert_eq!(f.name(), want["name"].as_str().unwrap());
+        let ty = match f.data_type() {
+            arrow_schema::DataType::UInt64 => "uint64".to_string(),
+            arrow_schema::DataType::Int32 => "int32".into(),
+            arrow_schema::DataType::Float64 => "float64".into(),
+            arrow_schema::DataType::Utf8 => "utf8".into(),
+            arrow_schema::DataType::Binary => "binary".into(),
+            arrow_schema::DataType::FixedSizeBinary(n) => format!("fixed_size_binary[{n}]"),
+            other => format!("{other:?}"),
+        };
+        assert_eq!(ty, want["type"].as_str().unwrap(), "type of {}", f.name());
+        assert_eq!(f.is_nullable(), want["nullable"].as_bool().unwrap(), "nullability of {}", f.name());
+        assert!(!want["description"].as_str().unwrap().is_empty());
+    }
+    let pq = SerializedFileReader::new(std::fs::File::open(dir.join(&m.files[0].name)).unwrap()).unwrap();
+    let kv: Vec<String> =
+        pq.metadata().file_metadata().key_value_metadata().unwrap().iter().map(|k| k.key.clone()).collect();
+    for key in schema["metadata"].as_object().unwrap().keys() {
+        assert!(kv.contains(key), "metadata key {key} missing: {kv:?}");
+    }
+    // row groups bounded, zstd, no statistics on the raster
+    for rg in pq.metadata().row_groups() {
+        assert!(rg.num_rows() <= 256);
+        let raster = rg.column(8);
+        assert_eq!(raster.compression().to_string(), "ZSTD(ZstdLevel(1))");
+        assert!(raster.statistics().is_none());
+    }
+}
+
+/// The Python of the interop tests: `OPAL_PYTHON` (set by `make test`) or `.venv/bin/python`.
+fn python() -> PathBuf {
+    let p = std::env::var_os("OPAL_PYTHON").map(PathBuf::from).unwrap_or_else(|| root().join(".venv/bin/python"));
+    assert!(p.exists(), "no Python with pyarrow at {}: run the tests with `make test`", p.display());
+    p
+}
+
+#[test]
+fn pyarrow_reads_the_database() {
+    let dir = scratch("db-pyarrow");
+    build_roads(&dir);
+    let db = TileDb::open(&dir).unwrap();
+    let out = Command::new(python())
+        .arg(root().join("scripts/read_tiles.py"))
+        .arg(&dir)
+        .args(["--json", "--check"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(s["rows"].as_u64().unwrap() as usize, db.len());
+    assert_eq!(s["raster_shapes"], serde_json::json!([[3, 200, 200]]));
+    assert_eq!(s["kinds"], serde_json::json!(["db"]));
+    assert_eq!((s["geo_version"].as_str(), s["geo_encoding"].as_str()), (Some("1.1.0"), Some("WKB")));
+    assert_eq!(s["geo_types"], serde_json::json!(["Point"]));
+    assert!(s["geometry_matches_lat_lon"].as_bool().unwrap());
+    let first = &db.metas()[0];
+    assert_eq!(s["first"]["lat"].as_f64().unwrap(), first.lat);
+    assert_eq!(s["first"]["east"].as_f64().unwrap(), first.east);
+    assert_eq!(s["max_class"][1].as_u64().unwrap(), 8, "roads and their outlines in the ways channel");
+}
