@@ -5,7 +5,7 @@ use crate::consts::{MAX_EXTENT_M, REGION_MARGIN_M, TILE_SIZE_M};
 use crate::error::{Error, Result};
 use crate::mapdata::MapData;
 use crate::osm::{self, OsmData};
-use crate::output::{chw_to_hwc, write_rgb_png};
+use crate::output::{chw_to_hwc, encode_rgb_png};
 use crate::positions::Position;
 use crate::progress::Progress;
 use crate::projection::Projection;
@@ -164,8 +164,7 @@ pub fn build(job: &Job) -> Result<Summary> {
     };
     let render_time = t1.elapsed();
     let t2 = Instant::now();
-    std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
-    write_pictures(&job.out, &mosaic)?;
+    let pictures = pictures(&mosaic).map_err(|e| Error::io(&job.out, e))?;
     let prov = Provenance {
         projection_origin: [origin.0, origin.1],
         region: [region.xmin, region.ymin, region.xmax, region.ymax],
@@ -175,8 +174,7 @@ pub fn build(job: &Job) -> Result<Summary> {
         command_line: job.command_line.clone(),
     };
     let progress = Progress::new("write", metas.len() as u64);
-    let extras = ["mosaic.png".to_string(), "preview.png".to_string()];
-    let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &extras, &progress)?;
+    let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &pictures, &progress)?;
     progress.finish();
     Ok(Summary {
         tiles: metas.len(),
@@ -190,10 +188,11 @@ pub fn build(job: &Job) -> Result<Summary> {
     })
 }
 
-fn write_pictures(dir: &Path, mosaic: &Mosaic) -> Result<()> {
-    write_rgb_png(&dir.join("mosaic.png"), mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
+/// `mosaic.png` and `preview.png` of a database, encoded.
+fn pictures(mosaic: &Mosaic) -> std::io::Result<Vec<(String, Vec<u8>)>> {
+    let raw = encode_rgb_png(mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
     let (w, h, rgb) = crate::preview::render(mosaic);
-    write_rgb_png(&dir.join("preview.png"), w, h, &rgb)
+    Ok(vec![("mosaic.png".into(), raw), ("preview.png".into(), encode_rgb_png(w, h, &rgb)?)])
 }
 
 /// One tile per position; every position must lie inside the region.

@@ -260,15 +260,15 @@ fn part_names(rows: usize) -> Vec<String> {
 }
 
 /// Write a tile database into `dir` (created if missing): the tiles cropped from `mosaic` at
-/// their east/north, and the manifest. `extras` are files already written into `dir` that the
-/// manifest should list.
+/// their east/north, the `extras` (name, contents) beside them, and the manifest. Everything is
+/// staged under temporary names and renamed into place at the end, the manifest last.
 pub fn write(
     dir: &Path,
     kind: Kind,
     tiles: &[TileMeta],
     mosaic: &Mosaic,
     prov: &Provenance,
-    extras: &[String],
+    extras: &[(String, Vec<u8>)],
     progress: &Progress,
 ) -> Result<WriteSummary> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -300,11 +300,23 @@ pub fn write(
         w.close().map_err(pq)?;
         Ok(())
     });
+    let extra_tmp: Vec<(PathBuf, PathBuf)> = extras
+        .iter()
+        .map(|(name, _)| (dir.join(format!(".{name}.tmp-{}", std::process::id())), dir.join(name)))
+        .collect();
+    let result = result.and_then(|()| {
+        extras.iter().zip(&extra_tmp).try_for_each(|((_, bytes), (tmp, _))| {
+            std::fs::write(tmp, bytes).map_err(|e| Error::io(tmp, e))
+        })
+    });
     if let Err(e) = result {
-        for (tmp, _, _) in &staged {
+        for tmp in staged.iter().map(|s| &s.0).chain(extra_tmp.iter().map(|e| &e.0)) {
             let _ = std::fs::remove_file(tmp);
         }
         return Err(e);
+    }
+    for (tmp, path) in &extra_tmp {
+        std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
     }
     // Files of an earlier database in the same folder that this one does not reuse.
     if let Ok(old) = read_manifest(dir) {
@@ -330,7 +342,7 @@ pub fn write(
         tile_size_m: TILE_SIZE_M,
         tile_px: TILE_PX,
         provenance: prov.clone(),
-        extras: extras.to_vec(),
+        extras: extras.iter().map(|e| e.0.clone()).collect(),
     };
     let json = serde_json::to_string_pretty(&manifest).expect("serialisable");
     write_atomic(&dir.join("manifest.json"), |w| w.write_all(json.as_bytes()))?;

@@ -207,3 +207,79 @@ fn unwritable_output_is_an_error_and_leaves_nothing() {
     let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,300,300", &dir.join("missing/m.png"));
     assert_fails(&out, &dir, &[], &["missing/m.png"]);
 }
+
+/// `opal-build tiles --out DIR --mode ...` with extra arguments.
+fn database(dir: &Path, args: &[&str]) -> Output {
+    let mut all = vec!["tiles", "--out", dir.to_str().unwrap()];
+    all.extend_from_slice(args);
+    opal_build(&all)
+}
+
+#[test]
+fn bad_csv_row_is_an_error_naming_file_and_line() {
+    let dir = scratch("bad-csv-row");
+    let csv = dir.join("traj_00.csv");
+    std::fs::write(&csv, "frame,lat_deg,lon_deg\n0,48.98,8.39\n1,48.98x,8.39\n").unwrap();
+    let out_dir = dir.join("db");
+    let osm = sample("osm/ira_kitti_00.osm");
+    let out = database(&out_dir, &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()]);
+    assert_fails(&out, &dir, &[&csv], &["traj_00.csv:3", "48.98x"]);
+}
+
+#[test]
+fn trajectory_with_no_rows_is_an_error() {
+    let dir = scratch("bad-csv-empty");
+    let csv = dir.join("traj_00.csv");
+    std::fs::write(&csv, "frame,lat_deg,lon_deg\n").unwrap();
+    let osm = sample("osm/ira_kitti_00.osm");
+    let out = database(&dir.join("db"), &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()]);
+    assert_fails(&out, &dir, &[&csv], &["traj_00.csv", "no position rows"]);
+}
+
+#[test]
+fn positions_outside_the_region_are_an_error() {
+    let dir = scratch("bad-positions-outside");
+    let osm = sample("osm/ira_kitti_00.osm");
+    let traj = sample("kitti/kitti_00.csv");
+    let out = database(
+        &dir.join("db"),
+        &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", traj.to_str().unwrap(),
+          "--origin", "48.98399076,8.39246072", "--bbox=-100,-100,100,100"],
+    );
+    assert_fails(&out, &dir, &[], &["frame 0", "outside the region"]);
+}
+
+#[test]
+fn positions_more_than_25_km_away_are_an_error() {
+    let dir = scratch("bad-positions-far");
+    let csv = dir.join("far.csv");
+    std::fs::write(&csv, "lat,lon\n48.98,8.39\n49.30,8.39\n").unwrap();
+    let osm = sample("osm/ira_kitti_00.osm");
+    let out = database(&dir.join("db"), &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap(),
+        "--origin", "48.98,8.39", "--bbox=-300,-300,300,300"]);
+    assert_fails(&out, &dir, &[&csv], &["frame 1", "25 km"]);
+}
+
+#[test]
+fn empty_road_database_is_an_error() {
+    let dir = scratch("bad-empty-db");
+    // a building and no roads
+    let f = dir.join("no_roads.osm");
+    let body = format!(
+        "{}\n<way id=\"5\"><nd ref=\"1\"/><nd ref=\"2\"/><nd ref=\"3\"/><nd ref=\"4\"/><nd ref=\"1\"/><tag k=\"building\" v=\"yes\"/></way>",
+        square(1, 0.0)
+    );
+    write_xml(&f, &body);
+    let out = database(&dir.join("db"), &["--osm", f.to_str().unwrap(), "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"]);
+    assert_fails(&out, &dir, &[&f], &["no_roads.osm", "road database is empty"]);
+}
+
+#[test]
+fn unwritable_database_folder_is_an_error() {
+    let dir = scratch("bad-db-folder");
+    let blocker = dir.join("file");
+    std::fs::write(&blocker, b"not a folder").unwrap();
+    let out = database(&blocker.join("db"), &["--osm", sample(KA_PBF).to_str().unwrap(), "--mode", "db",
+        "--origin", "49.0113,8.4231", "--bbox=-300,-300,300,300"]);
+    assert_fails(&out, &dir, &[&blocker], &["file/db"]);
+}
