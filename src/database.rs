@@ -90,10 +90,9 @@ fn place(proj: &Projection, positions: &mut [Position], what: &Path) -> Result<V
                 (p.lat, p.lon) = proj.unproject(e, n);
                 Ok([e, n])
             }
-            None => proj.project(p.lat, p.lon).map_err(|cause| Error::Invalid {
-                path: what.into(),
-                msg: format!("frame {}: {cause}", p.frame),
-            }),
+            None => proj
+                .project(p.lat, p.lon)
+                .map_err(|cause| Error::Invalid { path: what.into(), msg: format!("frame {}: {cause}", p.frame) }),
         })
         .collect()
 }
@@ -152,11 +151,15 @@ pub fn build(job: &Job) -> Result<Summary> {
     let (metas, samples) = match &job.tiles {
         Tiles::At(_) => (train_tiles(job.kind, &positions, &xy, &region)?, None),
         Tiles::Roads { seq, inset, corridor } => {
-            let (metas, n) = road_tiles(&osm_data, &map, &proj, &region, seq, *inset, corridor.as_ref().map(|c| (&xy[..], c.1)));
+            let (metas, n) =
+                road_tiles(&osm_data, &map, &proj, &region, seq, *inset, corridor.as_ref().map(|c| (&xy[..], c.1)));
             if metas.is_empty() {
                 return Err(Error::Invalid {
                     path: job.osm.clone(),
-                    msg: format!("the road database is empty: no road samples in the region {region}{}", if corridor.is_some() { " near the trajectory" } else { "" }),
+                    msg: format!(
+                        "the road database is empty: no road samples in the region {region}{}",
+                        if corridor.is_some() { " near the trajectory" } else { "" }
+                    ),
                 });
             }
             (metas, Some(n))
@@ -176,16 +179,7 @@ pub fn build(job: &Job) -> Result<Summary> {
     let progress = Progress::new("write", metas.len() as u64);
     let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &pictures, &progress)?;
     progress.finish();
-    Ok(Summary {
-        tiles: metas.len(),
-        region,
-        origin,
-        write,
-        read_time,
-        render_time,
-        write_time: t2.elapsed(),
-        samples,
-    })
+    Ok(Summary { tiles: metas.len(), region, origin, write, read_time, render_time, write_time: t2.elapsed(), samples })
 }
 
 /// `mosaic.png` and `preview.png` of a database, encoded.

@@ -36,7 +36,8 @@ fn read_text(path: &Path) -> Result<String> {
 pub fn seq_from_path(path: &Path) -> String {
     let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let stem = stem.strip_suffix(".osm").unwrap_or(&stem).to_string();
-    let digits: String = stem.chars().rev().take_while(|c| c.is_ascii_digit()).collect::<Vec<_>>().into_iter().rev().collect();
+    let digits: String =
+        stem.chars().rev().take_while(|c| c.is_ascii_digit()).collect::<Vec<_>>().into_iter().rev().collect();
     if digits.is_empty() {
         stem
     } else {
@@ -66,11 +67,20 @@ pub fn read_csv(path: &Path, seq: &str, skip_first_row: bool) -> Result<Vec<Posi
         let find = |alts: &[&str]| names.iter().position(|n| alts.contains(&n.as_str()));
         let frame = find(&["frame"]);
         lines.next();
-        match (find(&["lat", "lat_deg"]), find(&["lon", "lon_deg"]), find(&["east", "east_m"]), find(&["north", "north_m"])) {
+        match (
+            find(&["lat", "lat_deg"]),
+            find(&["lon", "lon_deg"]),
+            find(&["east", "east_m"]),
+            find(&["north", "north_m"]),
+        ) {
             (Some(lat), Some(lon), _, _) => Layout::LatLon { frame, lat, lon },
             (_, _, Some(east), Some(north)) => Layout::EastNorth { frame, east, north },
             _ => {
-                return Err(input(path, 1, format!("the header {first:?} names neither lat,lon nor east,north columns")))
+                return Err(input(
+                    path,
+                    1,
+                    format!("the header {first:?} names neither lat,lon nor east,north columns"),
+                ))
             }
         }
     } else {
@@ -142,14 +152,9 @@ impl Pose {
 
     /// `self * o`.
     pub fn then(&self, o: &Pose) -> Pose {
-        let mut r = [[0.0; 3]; 3];
-        let mut t = self.t;
-        for i in 0..3 {
-            for j in 0..3 {
-                r[i][j] = (0..3).map(|k| self.r[i][k] * o.r[k][j]).sum();
-                t[i] += self.r[i][j] * o.t[j];
-            }
-        }
+        let row = |i: usize| self.r[i];
+        let r = [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| row(i)[k] * o.r[k][j]).sum::<f64>()));
+        let t = [0, 1, 2].map(|i| self.t[i] + (0..3).map(|k| row(i)[k] * o.t[k]).sum::<f64>());
         Pose { r, t }
     }
 
@@ -218,9 +223,10 @@ impl Anchor {
     pub fn parse(spec: &str) -> Result<Anchor> {
         let path = Path::new(spec);
         if !path.exists() {
-            let v: Vec<f64> = spec.split(',').map(|p| p.trim().parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(
-                |_| Error::Usage(format!("--anchor {spec:?}: neither a file nor LAT,LON,ALT,YAW[,PITCH,ROLL]")),
-            )?;
+            let v: Vec<f64> =
+                spec.split(',').map(|p| p.trim().parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(
+                    |_| Error::Usage(format!("--anchor {spec:?}: neither a file nor LAT,LON,ALT,YAW[,PITCH,ROLL]")),
+                )?;
             if !(4..=6).contains(&v.len()) {
                 return Err(Error::Usage(format!("--anchor {spec:?}: expected LAT,LON,ALT,YAW[,PITCH,ROLL]")));
             }
@@ -339,7 +345,10 @@ mod tests {
     #[test]
     fn seq_names() {
         assert_eq!(seq_from_path(Path::new("x/kitti_00.csv")), "00");
-        assert_eq!(seq_from_path(Path::new("2013_05_28_drive_0009_sync_latlon_osm_pose.csv")), "2013_05_28_drive_0009_sync_latlon_osm_pose");
+        assert_eq!(
+            seq_from_path(Path::new("2013_05_28_drive_0009_sync_latlon_osm_pose.csv")),
+            "2013_05_28_drive_0009_sync_latlon_osm_pose"
+        );
         assert_eq!(seq_from_path(Path::new("poses/07.txt")), "07");
     }
 

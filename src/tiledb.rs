@@ -20,8 +20,8 @@ use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
@@ -305,9 +305,10 @@ pub fn write(
         .map(|(name, _)| (dir.join(format!(".{name}.tmp-{}", std::process::id())), dir.join(name)))
         .collect();
     let result = result.and_then(|()| {
-        extras.iter().zip(&extra_tmp).try_for_each(|((_, bytes), (tmp, _))| {
-            std::fs::write(tmp, bytes).map_err(|e| Error::io(tmp, e))
-        })
+        extras
+            .iter()
+            .zip(&extra_tmp)
+            .try_for_each(|((_, bytes), (tmp, _))| std::fs::write(tmp, bytes).map_err(|e| Error::io(tmp, e)))
     });
     if let Err(e) = result {
         for tmp in staged.iter().map(|s| &s.0).chain(extra_tmp.iter().map(|e| &e.0)) {
@@ -331,7 +332,12 @@ pub fn write(
         let sha256 = sha256_file(tmp)?;
         std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
         bytes += size;
-        files.push(FileEntry { name: path.file_name().unwrap().to_string_lossy().into(), rows: *rows, bytes: size, sha256 });
+        files.push(FileEntry {
+            name: path.file_name().unwrap().to_string_lossy().into(),
+            rows: *rows,
+            bytes: size,
+            sha256,
+        });
     }
     let manifest = Manifest {
         schema_version: SCHEMA_VERSION,
@@ -353,8 +359,8 @@ pub fn write(
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join("manifest.json");
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let m: Manifest =
-        serde_json::from_str(&text).map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;
+    let m: Manifest = serde_json::from_str(&text)
+        .map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;
     if m.schema_version != SCHEMA_VERSION {
         return Err(Error::Invalid {
             path,
@@ -389,10 +395,10 @@ fn pq_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> Error + '_ {
 }
 
 fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
-    batch
-        .column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| Error::Invalid { path: path.into(), msg: format!("column {name:?} is missing or of the wrong type") })
+    batch.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<T>()).ok_or_else(|| Error::Invalid {
+        path: path.into(),
+        msg: format!("column {name:?} is missing or of the wrong type"),
+    })
 }
 
 impl TileDb {
@@ -478,7 +484,10 @@ impl TileDb {
             let path = self.dir.join(&f.name);
             let got = sha256_file(&path)?;
             if got != f.sha256 {
-                return Err(Error::Invalid { path, msg: format!("sha256 {got} differs from the manifest's {}", f.sha256) });
+                return Err(Error::Invalid {
+                    path,
+                    msg: format!("sha256 {got} differs from the manifest's {}", f.sha256),
+                });
             }
         }
         Ok(())

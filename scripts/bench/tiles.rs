@@ -7,8 +7,8 @@ use opal::progress::Progress;
 use opal::projection::Projection;
 use opal::render::render_data;
 use opal::tiles::{Mosaic, Region};
-use std::path::PathBuf;
 use rayon::prelude::*;
+use std::path::PathBuf;
 use std::time::Instant;
 
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
@@ -77,18 +77,29 @@ fn main() {
             .par_chunks(centres.len() / rayon::current_num_threads())
             .map(|cs| {
                 let mut b = vec![0u8; opal::consts::TILE_BYTES];
-                cs.iter().map(|&c| {
-                    m.crop_into(c, &mut b);
-                    b[20_100] as u64
-                }).sum::<u64>()
+                cs.iter()
+                    .map(|&c| {
+                        m.crop_into(c, &mut b);
+                        b[20_100] as u64
+                    })
+                    .sum::<u64>()
             })
             .sum();
         par.push(t.elapsed().as_secs_f64());
         check = check.wrapping_add(sum);
     }
     let ((a, b), (c, d)) = (stats(into), stats(alloc));
-    println!("1000 crops (vaduz, uniform in the region) into one buffer: min {:.2} ms, median {:.2} ms", a * 1e3, b * 1e3);
+    println!(
+        "1000 crops (vaduz, uniform in the region) into one buffer: min {:.2} ms, median {:.2} ms",
+        a * 1e3,
+        b * 1e3
+    );
     let (e, f) = stats(par);
-    println!("1000 crops on {} threads, one buffer each: min {:.2} ms, median {:.2} ms", rayon::current_num_threads(), e * 1e3, f * 1e3);
+    println!(
+        "1000 crops on {} threads, one buffer each: min {:.2} ms, median {:.2} ms",
+        rayon::current_num_threads(),
+        e * 1e3,
+        f * 1e3
+    );
     println!("1000 crops, each a new raster: min {:.2} ms, median {:.2} ms (checksum {check})", c * 1e3, d * 1e3);
 }

@@ -2,13 +2,13 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use opal::output::{chw_to_hwc, write_rgb_png};
 use opal::database::{build, Job, Tiles};
+use opal::output::{chw_to_hwc, write_rgb_png};
 use opal::positions::{self, seq_from_path, Anchor, Position};
 use opal::progress::Progress;
-use opal::tiledb::Kind;
 use opal::projection::Projection;
 use opal::render::render_file;
+use opal::tiledb::Kind;
 use opal::tiles::Region;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -208,7 +208,9 @@ fn database(args: &TilesArgs, out: &std::path::Path, mode: Mode) -> Result<()> {
     }
     let positions = read_positions(args)?;
     let (kind, tiles) = match (mode, positions) {
-        (Mode::Train, None) => bail!("--mode train needs positions: --trajectory, --kitti-poses, --oxts or --positions"),
+        (Mode::Train, None) => {
+            bail!("--mode train needs positions: --trajectory, --kitti-poses, --oxts or --positions")
+        }
         (Mode::Train, Some(p)) => (Kind::Train, Tiles::At(p)),
         (Mode::Db, Some(p)) => (Kind::Db, Tiles::At(p)),
         (Mode::Db, None) => {

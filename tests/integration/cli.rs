@@ -222,7 +222,8 @@ fn bad_csv_row_is_an_error_naming_file_and_line() {
     std::fs::write(&csv, "frame,lat_deg,lon_deg\n0,48.98,8.39\n1,48.98x,8.39\n").unwrap();
     let out_dir = dir.join("db");
     let osm = sample("osm/ira_kitti_00.osm");
-    let out = database(&out_dir, &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()]);
+    let out =
+        database(&out_dir, &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()]);
     assert_fails(&out, &dir, &[&csv], &["traj_00.csv:3", "48.98x"]);
 }
 
@@ -232,7 +233,10 @@ fn trajectory_with_no_rows_is_an_error() {
     let csv = dir.join("traj_00.csv");
     std::fs::write(&csv, "frame,lat_deg,lon_deg\n").unwrap();
     let osm = sample("osm/ira_kitti_00.osm");
-    let out = database(&dir.join("db"), &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()]);
+    let out = database(
+        &dir.join("db"),
+        &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()],
+    );
     assert_fails(&out, &dir, &[&csv], &["traj_00.csv", "no position rows"]);
 }
 
@@ -243,8 +247,17 @@ fn positions_outside_the_region_are_an_error() {
     let traj = sample("kitti/kitti_00.csv");
     let out = database(
         &dir.join("db"),
-        &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", traj.to_str().unwrap(),
-          "--origin", "48.98399076,8.39246072", "--bbox=-100,-100,100,100"],
+        &[
+            "--osm",
+            osm.to_str().unwrap(),
+            "--mode",
+            "train",
+            "--trajectory",
+            traj.to_str().unwrap(),
+            "--origin",
+            "48.98399076,8.39246072",
+            "--bbox=-100,-100,100,100",
+        ],
     );
     assert_fails(&out, &dir, &[], &["frame 0", "outside the region"]);
 }
@@ -255,8 +268,20 @@ fn positions_more_than_25_km_away_are_an_error() {
     let csv = dir.join("far.csv");
     std::fs::write(&csv, "lat,lon\n48.98,8.39\n49.30,8.39\n").unwrap();
     let osm = sample("osm/ira_kitti_00.osm");
-    let out = database(&dir.join("db"), &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap(),
-        "--origin", "48.98,8.39", "--bbox=-300,-300,300,300"]);
+    let out = database(
+        &dir.join("db"),
+        &[
+            "--osm",
+            osm.to_str().unwrap(),
+            "--mode",
+            "train",
+            "--trajectory",
+            csv.to_str().unwrap(),
+            "--origin",
+            "48.98,8.39",
+            "--bbox=-300,-300,300,300",
+        ],
+    );
     assert_fails(&out, &dir, &[&csv], &["frame 1", "25 km"]);
 }
 
@@ -270,7 +295,10 @@ fn empty_road_database_is_an_error() {
         square(1, 0.0)
     );
     write_xml(&f, &body);
-    let out = database(&dir.join("db"), &["--osm", f.to_str().unwrap(), "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"]);
+    let out = database(
+        &dir.join("db"),
+        &["--osm", f.to_str().unwrap(), "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"],
+    );
     assert_fails(&out, &dir, &[&f], &["no_roads.osm", "road database is empty"]);
 }
 
@@ -279,7 +307,17 @@ fn unwritable_database_folder_is_an_error() {
     let dir = scratch("bad-db-folder");
     let blocker = dir.join("file");
     std::fs::write(&blocker, b"not a folder").unwrap();
-    let out = database(&blocker.join("db"), &["--osm", sample(KA_PBF).to_str().unwrap(), "--mode", "db",
-        "--origin", "49.0113,8.4231", "--bbox=-300,-300,300,300"]);
+    let out = database(
+        &blocker.join("db"),
+        &[
+            "--osm",
+            sample(KA_PBF).to_str().unwrap(),
+            "--mode",
+            "db",
+            "--origin",
+            "49.0113,8.4231",
+            "--bbox=-300,-300,300,300",
+        ],
+    );
     assert_fails(&out, &dir, &[&blocker], &["file/db"]);
 }

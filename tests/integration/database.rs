@@ -18,18 +18,33 @@ fn ok(out: Output) -> String {
 /// The Karlsruhe road database (buildings sample), 50 m inset.
 fn build_roads(dir: &Path) -> String {
     ok(opal_build(&[
-        "tiles", "--osm", sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf").to_str().unwrap(),
-        "--origin", "49.0113,8.4231", "--bbox=-400,-400,400,400", "--db-inset", "50",
-        "--out", dir.to_str().unwrap(), "--mode", "db",
+        "tiles",
+        "--osm",
+        sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf").to_str().unwrap(),
+        "--origin",
+        "49.0113,8.4231",
+        "--bbox=-400,-400,400,400",
+        "--db-inset",
+        "50",
+        "--out",
+        dir.to_str().unwrap(),
+        "--mode",
+        "db",
     ]))
 }
 
 /// Training tiles along KITTI 00 on the roads-only extract.
 fn build_train(dir: &Path) -> String {
     ok(opal_build(&[
-        "tiles", "--osm", sample("osm/ira_kitti_00.osm").to_str().unwrap(),
-        "--trajectory", sample("kitti/kitti_00.csv").to_str().unwrap(),
-        "--out", dir.to_str().unwrap(), "--mode", "train",
+        "tiles",
+        "--osm",
+        sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+        "--trajectory",
+        sample("kitti/kitti_00.csv").to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--mode",
+        "train",
     ]))
 }
 
@@ -80,7 +95,7 @@ fn training_database_has_one_tile_per_frame_in_parts() {
     let row: Vec<f64> = csv.lines().nth(1001).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
     let t = db.get(1000).unwrap();
     assert!((t.meta.east - row[4]).abs() < 1e-4 && (t.meta.north - row[5]).abs() < 1e-4);
-    assert!(t.raster[40_000..80_000].iter().any(|&v| v == 8), "a road near frame 1000");
+    assert!(t.raster[40_000..80_000].contains(&8), "a road near frame 1000");
     // reading the last row crosses into the second part
     assert_eq!(db.get(4540).unwrap().meta.frame, 4540);
 }
@@ -177,4 +192,116 @@ fn pyarrow_reads_the_database() {
     assert_eq!(s["first"]["lat"].as_f64().unwrap(), first.lat);
     assert_eq!(s["first"]["east"].as_f64().unwrap(), first.east);
     assert_eq!(s["max_class"][1].as_u64().unwrap(), 8, "roads and their outlines in the ways channel");
+}
+
+#[test]
+fn tiles_at_given_east_north_positions_equal_the_golden_crops() {
+    let golden = crate::util::shared("golden-raster/liechtenstein_vaduz");
+    let g = json(&golden.join("golden.json"));
+    let dir = scratch("db-positions");
+    let csv = dir.join("queries.csv");
+    let queries = g["queries"].as_array().unwrap();
+    let rows: Vec<String> = queries
+        .iter()
+        .map(|q| format!("{:?},{:?}", q["enu_xy"][0].as_f64().unwrap(), q["enu_xy"][1].as_f64().unwrap()))
+        .collect();
+    std::fs::write(&csv, format!("east,north\n{}\n", rows.join("\n"))).unwrap();
+    let out = dir.join("db");
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        crate::util::shared("real/osm/other/liechtenstein-2013-08-03.osm.pbf").to_str().unwrap(),
+        "--origin",
+        "47.1365,9.5215",
+        "--bbox=-500,-500,500,500",
+        "--positions",
+        csv.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--mode",
+        "db",
+    ]));
+    let db = TileDb::open(&out).unwrap();
+    assert_eq!(db.len(), queries.len());
+    for (row, q) in queries.iter().enumerate() {
+        let (_, _, want) = crate::util::png_chw(&golden.join(q["tile_png"].as_str().unwrap()));
+        let t = db.get(row).unwrap();
+        assert_eq!((t.meta.kind, t.meta.frame), (Kind::Db, -1));
+        assert!(t.raster == want, "{}: stored raster differs from the golden crop", q["name"]);
+    }
+}
+
+#[test]
+fn corridor_keeps_road_samples_near_the_trajectory() {
+    let dir = scratch("db-corridor");
+    let traj = sample("kitti/kitti_00.csv");
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+        "--around",
+        traj.to_str().unwrap(),
+        "--margin",
+        "10",
+        "--out",
+        dir.to_str().unwrap(),
+        "--mode",
+        "db",
+    ]));
+    let db = TileDb::open(&dir).unwrap();
+    let track: Vec<opal::positions::Position> = opal::positions::read_csv(&traj, "00", false).unwrap();
+    let o = db.manifest.provenance.projection_origin;
+    let proj = opal::projection::Projection::new(o[0], o[1]);
+    let xy: Vec<[f64; 2]> = track.iter().map(|p| proj.project(p.lat, p.lon).unwrap()).collect();
+    assert!(db.len() > 1000, "{} tiles", db.len());
+    for m in db.metas().iter().step_by(7) {
+        let d = xy.iter().map(|q| (q[0] - m.east).hypot(q[1] - m.north)).fold(f64::INFINITY, f64::min);
+        assert!(d <= 10.0, "sample {} m from the trajectory", d);
+    }
+}
+
+#[test]
+fn training_tiles_from_kitti_poses_match_those_from_the_trajectory() {
+    let dir = scratch("db-poses");
+    let calib = dir.join("calib.txt");
+    std::fs::write(&calib, crate::positions::CALIB_00).unwrap();
+    let traj = sample("kitti/kitti_00.csv");
+    let (a, b) = (dir.join("from_poses"), dir.join("from_csv"));
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+        "--kitti-poses",
+        crate::util::shared("real/kitti_odometry/poses/00.txt").to_str().unwrap(),
+        "--kitti-calib",
+        calib.to_str().unwrap(),
+        "--anchor",
+        traj.to_str().unwrap(),
+        "--origin",
+        "48.98399076,8.39246072",
+        "--bbox=-400,-400,400,400",
+        "--out",
+        a.to_str().unwrap(),
+        "--mode",
+        "train",
+    ]));
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+        "--trajectory",
+        traj.to_str().unwrap(),
+        "--origin",
+        "48.98399076,8.39246072",
+        "--bbox=-400,-400,400,400",
+        "--out",
+        b.to_str().unwrap(),
+        "--mode",
+        "train",
+    ]));
+    let (da, db) = (TileDb::open(&a).unwrap(), TileDb::open(&b).unwrap());
+    assert_eq!(da.len(), 4541);
+    let worst =
+        da.metas().iter().zip(db.metas()).map(|(x, y)| (x.east - y.east).hypot(x.north - y.north)).fold(0.0, f64::max);
+    assert!(worst < 1e-3, "positions differ by up to {worst} m");
 }
