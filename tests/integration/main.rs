@@ -5,6 +5,8 @@
 mod cli;
 mod database;
 mod golden;
+mod lidar;
+mod polar;
 mod positions;
 mod projection;
 mod readers;

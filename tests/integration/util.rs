@@ -57,3 +57,19 @@ pub fn diff_per_channel(a: &[u8], b: &[u8]) -> [usize; 3] {
     }
     d
 }
+
+/// Read a little-endian binary fixture of `T` values.
+pub fn read_le<T: Copy, const N: usize>(path: &Path, from: fn([u8; N]) -> T) -> Vec<T> {
+    std::fs::read(path).unwrap().chunks_exact(N).map(|c| from(c.try_into().unwrap())).collect()
+}
+
+/// One tensor of a safetensors file: (dtype, shape, raw little-endian bytes).
+pub fn safetensor(path: &Path, name: &str) -> (String, Vec<usize>, Vec<u8>) {
+    let bytes = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let t = &header[name];
+    let off: Vec<usize> = t["data_offsets"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+    let shape = t["shape"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+    (t["dtype"].as_str().unwrap().to_string(), shape, bytes[8 + n + off[0]..8 + n + off[1]].to_vec())
+}
