@@ -22,6 +22,7 @@ pub mod raster;
 pub mod render;
 pub mod roads;
 pub mod semantic;
+pub mod shards;
 pub mod tiledb;
 pub mod tiles;
 pub mod utm;

@@ -146,32 +146,43 @@ pub fn sample_table() -> &'static SampleTable {
 
 /// Resample a 200 x 200 float image to the polar grid (`[480, 360]`, ring-major).
 pub fn resample(image: &[f32]) -> Vec<f32> {
+    (0..POLAR_RINGS * POLAR_SECTORS).map(|c| sample_cell(image, c)).collect()
+}
+
+/// The sample of polar cell `c` (ring * 360 + angle), in PyTorch's order of operations.
+#[inline]
+fn sample_cell(image: &[f32], c: usize) -> f32 {
     let t = sample_table();
-    t.taps
-        .iter()
-        .zip(&t.weights)
-        .map(|(tap, w)| {
-            let v = |k: usize| if tap[k] >= 0 { image[tap[k] as usize] } else { 0.0 };
-            w[0] * v(0) + w[1] * v(1) + w[2] * v(2) + w[3] * v(3)
-        })
-        .collect()
+    let (tap, w) = (t.taps[c], t.weights[c]);
+    let v = |k: usize| if tap[k] >= 0 { image[tap[k] as usize] } else { 0.0 };
+    w[0] * v(0) + w[1] * v(1) + w[2] * v(2) + w[3] * v(3)
 }
 
 /// The polar image of a tile's building outlines (`ways == building_outline` as 0/1).
 pub fn polar_building(raster: &[u8]) -> Vec<f32> {
+    resample(&building_image(raster))
+}
+
+/// `ways == building_outline` of a tile as a 0/1 float image.
+fn building_image(raster: &[u8]) -> Vec<f32> {
     let plane = TILE_PX * TILE_PX;
-    let ways = &raster[plane..2 * plane];
-    let img: Vec<f32> = ways.iter().map(|&v| if v == Class::BUILDING_OUTLINE.index { 1.0 } else { 0.0 }).collect();
-    resample(&img)
+    raster[plane..2 * plane].iter().map(|&v| if v == Class::BUILDING_OUTLINE.index { 1.0 } else { 0.0 }).collect()
 }
 
 /// The OSM visibility mask of a tile as the first invisible ring per angle: the first ring whose
 /// building sample is strictly above 0.5, or 479 when the ray hits none. Ring r of angle a is
 /// visible iff `r < first[a]`.
 pub fn first_invisible_ring(raster: &[u8]) -> [u16; POLAR_SECTORS] {
-    let polar = polar_building(raster);
+    let plane = TILE_PX * TILE_PX;
+    let ways = &raster[plane..2 * plane];
+    let none = [(POLAR_RINGS - 1) as u16; POLAR_SECTORS];
+    if !ways.contains(&Class::BUILDING_OUTLINE.index) {
+        return none;
+    }
+    let img = building_image(raster);
+    // walk each ray outwards only as far as its first hit
     std::array::from_fn(|a| {
-        (0..POLAR_RINGS).find(|&r| polar[r * POLAR_SECTORS + a] > 0.5).unwrap_or(POLAR_RINGS - 1) as u16
+        (0..POLAR_RINGS).find(|&r| sample_cell(&img, r * POLAR_SECTORS + a) > 0.5).unwrap_or(POLAR_RINGS - 1) as u16
     })
 }
 

@@ -135,6 +135,30 @@ pub fn read_csv(path: &Path, seq: &str, skip_first_row: bool) -> Result<Vec<Posi
     Ok(out)
 }
 
+/// Headings (`yaw_velo_rad`: the LiDAR x axis, counter-clockwise from East) by frame of a
+/// trajectory CSV that has the `frame` and `yaw_velo_rad` columns; empty otherwise.
+pub fn read_headings(path: &Path) -> Result<Vec<(i32, f64)>> {
+    let text = read_text(path)?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').map(str::trim).collect();
+    let (Some(f), Some(y)) =
+        (header.iter().position(|h| *h == "frame"), header.iter().position(|h| *h == "yaw_velo_rad"))
+    else {
+        return Ok(Vec::new());
+    };
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let v = numbers(path, i + 2, l)?;
+            match (v.get(f), v.get(y)) {
+                (Some(&fr), Some(&yaw)) => Ok((fr as i32, yaw)),
+                _ => Err(input(path, i + 2, "missing frame or yaw_velo_rad")),
+            }
+        })
+        .collect()
+}
+
 /// A rigid transform: 3x3 rotation (row-major) and translation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {

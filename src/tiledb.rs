@@ -500,6 +500,13 @@ impl TileDb {
                 return Ok(a.clone());
             }
         }
+        let rasters = self.read_group(part, group)?;
+        *cache = Some((part, group, rasters.clone()));
+        Ok(rasters)
+    }
+
+    /// The rasters of one row group, read from disk.
+    fn read_group(&self, part: usize, group: usize) -> Result<Arc<FixedSizeBinaryArray>> {
         let path = &self.parts[part].path;
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq_err(path))?;
@@ -514,18 +521,38 @@ impl TileDb {
             .next()
             .ok_or_else(|| Error::Invalid { path: path.clone(), msg: format!("row group {group} is empty") })?
             .map_err(|e| Error::Invalid { path: path.clone(), msg: e.to_string() })?;
-        let rasters = Arc::new(column::<FixedSizeBinaryArray>(&batch, "raster", path)?.clone());
-        *cache = Some((part, group, rasters.clone()));
-        Ok(rasters)
+        Ok(Arc::new(column::<FixedSizeBinaryArray>(&batch, "raster", path)?.clone()))
     }
 
-    /// The raster of row `row`, `[3, 200, 200]`.
-    pub fn raster(&self, row: usize) -> Result<Vec<u8>> {
+    /// Part and row group of a row, and the row's index within the group.
+    fn locate(&self, row: usize) -> (usize, usize, usize) {
         let part = self.parts.partition_point(|p| p.first_row <= row) - 1;
         let local = row - self.parts[part].first_row;
         let starts = &self.parts[part].group_starts;
         let group = starts.partition_point(|&s| s <= local) - 1;
-        Ok(self.group(part, group)?.value(local - starts[group]).to_vec())
+        (part, group, local - starts[group])
+    }
+
+    /// The tiles of `rows`, reading each row group they touch once (without the shared cache,
+    /// so parallel readers of different ranges do not evict each other).
+    pub fn read_range(&self, rows: std::ops::Range<usize>) -> Result<Vec<Tile>> {
+        let mut out = Vec::with_capacity(rows.len());
+        let mut current: Option<((usize, usize), Arc<FixedSizeBinaryArray>)> = None;
+        for row in rows {
+            let (part, group, i) = self.locate(row);
+            if current.as_ref().is_none_or(|c| c.0 != (part, group)) {
+                current = Some(((part, group), self.read_group(part, group)?));
+            }
+            let rasters = &current.as_ref().expect("read").1;
+            out.push(Tile { meta: self.metas[row].clone(), raster: rasters.value(i).to_vec() });
+        }
+        Ok(out)
+    }
+
+    /// The raster of row `row`, `[3, 200, 200]`.
+    pub fn raster(&self, row: usize) -> Result<Vec<u8>> {
+        let (part, group, i) = self.locate(row);
+        Ok(self.group(part, group)?.value(i).to_vec())
     }
 
     /// Tile of row `row`.

@@ -29,6 +29,54 @@ enum Command {
     /// --mode: build a tile database (Parquet): `train` tiles at every frame of a trajectory, or
     /// the `db` test database of tiles every 1 m along roads.
     Tiles(TilesArgs),
+    /// Pre-process LiDAR scans and tile databases into Parquet training shards: per-point polar
+    /// grid indices, features and labels, visibility masks, and the map sampling table.
+    ///
+    /// Without --scans only the tile shards of the databases are written. A rerun keeps the
+    /// shards that are complete and unchanged and rebuilds the rest.
+    Shards(ShardsArgs),
+}
+
+#[derive(Args)]
+struct ShardsArgs {
+    /// A tile database folder (from `opal-build tiles --out`); repeat for several.
+    #[arg(long = "tiles", value_name = "DB_DIR", required = true)]
+    tiles: Vec<PathBuf>,
+    /// Root of the scans (KITTI: ROOT/sequences/SS/velodyne; KITTI-360: ROOT/data_3d_raw/SEQ/...).
+    #[arg(long, value_name = "ROOT", requires = "sequences")]
+    scans: Option<PathBuf>,
+    /// Folder layout of --scans.
+    #[arg(long, value_enum, default_value = "kitti")]
+    layout: LayoutArg,
+    /// Sequences to shard, comma-separated, e.g. 00,07.
+    #[arg(long, value_name = "SEQS", value_delimiter = ',')]
+    sequences: Vec<String>,
+    /// Trajectory CSVs giving each frame's position (and heading); matched to sequences by
+    /// the file name's trailing digits (kitti_00.csv -> 00). Repeat for several.
+    #[arg(long, value_name = "CSV")]
+    trajectory: Vec<PathBuf>,
+    /// Label folder name beside velodyne/ (labels, pred_labels, predictions; KITTI-360: pred =
+    /// ROOT/SEQ_pred), or `none` to set every label to 0.
+    #[arg(long, value_name = "FOLDER|none", default_value = "labels")]
+    labels: String,
+    /// Drop the moving-object classes before anything else ("w/o moving objects" ablation).
+    #[arg(long)]
+    drop_moving: bool,
+    /// Output folder of the shard set.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Frames per scan shard.
+    #[arg(long, value_name = "N", default_value_t = opal::shards::FRAMES_PER_SHARD)]
+    frames_per_shard: usize,
+    /// Tiles per tile shard.
+    #[arg(long, value_name = "N", default_value_t = opal::shards::TILES_PER_SHARD)]
+    tiles_per_shard: usize,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum LayoutArg {
+    Kitti,
+    Kitti360,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -263,10 +311,58 @@ fn tiles(args: TilesArgs) -> Result<()> {
     }
 }
 
+fn shards(args: ShardsArgs) -> Result<()> {
+    use opal::shards::{find_scans, Job as ShardJob, Labels, Layout};
+    let t0 = Instant::now();
+    let layout = match args.layout {
+        LayoutArg::Kitti => Layout::Kitti,
+        LayoutArg::Kitti360 => Layout::Kitti360,
+    };
+    let labels = if args.labels == "none" { Labels::None } else { Labels::Folder(args.labels.clone()) };
+    let mut scans = Vec::new();
+    if let Some(root) = &args.scans {
+        for seq in &args.sequences {
+            let mut src = find_scans(root, layout, seq, &labels)?;
+            if let Some(t) = args.trajectory.iter().find(|t| seq_from_path(t) == *seq) {
+                src.positions = positions::read_csv(t, seq, false)?;
+                src.headings = positions::read_headings(t)?;
+            }
+            scans.push(src);
+        }
+    }
+    let job = ShardJob {
+        out: args.out.clone(),
+        tile_dbs: args.tiles.clone(),
+        scans,
+        layout: args.scans.as_ref().map(|_| layout),
+        labels,
+        options: opal::lidar::Options { drop_moving: args.drop_moving },
+        frames_per_shard: args.frames_per_shard,
+        tiles_per_shard: args.tiles_per_shard,
+    };
+    let s = opal::shards::build(&job)?;
+    println!(
+        "wrote {} shards ({} kept from an earlier run) to {}: {} frames, {} points ({} non-finite and {} moving \
+         dropped), {} tiles, {:.1} MB, in {:.2} s",
+        s.shards_written,
+        s.shards_kept,
+        args.out.display(),
+        s.frames,
+        s.points,
+        s.dropped_non_finite,
+        s.dropped_moving,
+        s.tiles,
+        s.bytes as f64 / 1e6,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Tiles(args) => tiles(args),
+        Command::Shards(args) => shards(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
