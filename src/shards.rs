@@ -17,8 +17,12 @@ use crate::positions::Position;
 use crate::progress::Progress;
 use crate::projection::Projection;
 use crate::tiledb::{sha256_file, Kind, TileDb};
-use arrow_array::builder::{FixedSizeListBuilder, Float32Builder, ListBuilder, UInt16Builder, UInt32Builder, UInt8Builder};
-use arrow_array::{ArrayRef, FixedSizeBinaryArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow_array::builder::{
+    FixedSizeListBuilder, Float32Builder, ListBuilder, UInt16Builder, UInt32Builder, UInt8Builder,
+};
+use arrow_array::{
+    ArrayRef, FixedSizeBinaryArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
@@ -98,8 +102,7 @@ pub fn find_scans(root: &Path, layout: Layout, seq: &str, labels: &Labels) -> Re
                 Layout::Kitti360 if name == "pred" => root.join(format!("{seq}_pred")),
                 Layout::Kitti360 => root.join(name).join(seq),
             };
-            let files: Vec<PathBuf> =
-                frames.iter().map(|(f, _)| ldir.join(format!("{f:0width$}.label"))).collect();
+            let files: Vec<PathBuf> = frames.iter().map(|(f, _)| ldir.join(format!("{f:0width$}.label"))).collect();
             if let Some(missing) = files.iter().find(|f| !f.exists()) {
                 return Err(Error::Invalid {
                     path: missing.clone(),
@@ -266,14 +269,19 @@ fn frame(src: &ScanSource, k: usize, options: Options, proj: Option<&Projection>
 }
 
 fn scan_batch(seq: &str, frames: &[Frame]) -> RecordBatch {
-    let opt = |f: &dyn Fn(&Frame) -> Option<f64>| Arc::new(Float64Array::from(frames.iter().map(f).collect::<Vec<_>>()));
+    let opt =
+        |f: &dyn Fn(&Frame) -> Option<f64>| Arc::new(Float64Array::from(frames.iter().map(f).collect::<Vec<_>>()));
     let mut cell = ListBuilder::new(UInt32Builder::new()).with_field(Field::new("item", DataType::UInt32, false));
     let feat_field = Field::new("item", DataType::Float32, false);
-    let mut feats = ListBuilder::new(FixedSizeListBuilder::new(Float32Builder::new(), 8).with_field(feat_field.clone()))
-        .with_field(Field::new("item", DataType::FixedSizeList(Arc::new(feat_field), 8), false));
+    let mut feats =
+        ListBuilder::new(FixedSizeListBuilder::new(Float32Builder::new(), 8).with_field(feat_field.clone()))
+            .with_field(Field::new("item", DataType::FixedSizeList(Arc::new(feat_field), 8), false));
     let mut labels = ListBuilder::new(UInt8Builder::new()).with_field(Field::new("item", DataType::UInt8, false));
-    let mut vis = FixedSizeListBuilder::new(Float32Builder::new(), VIS_SECTORS as i32)
-        .with_field(Field::new("item", DataType::Float32, false));
+    let mut vis = FixedSizeListBuilder::new(Float32Builder::new(), VIS_SECTORS as i32).with_field(Field::new(
+        "item",
+        DataType::Float32,
+        false,
+    ));
     for f in frames {
         for g in &f.data.grid {
             cell.values().append_value(g[0] as u32 * LIDAR_GRID[1] as u32 + g[1] as u32);
@@ -309,8 +317,11 @@ fn scan_batch(seq: &str, frames: &[Frame]) -> RecordBatch {
 }
 
 fn tile_batch(db: &str, tiles: &[crate::tiledb::Tile]) -> RecordBatch {
-    let mut rings = FixedSizeListBuilder::new(UInt16Builder::new(), POLAR_SECTORS as i32)
-        .with_field(Field::new("item", DataType::UInt16, false));
+    let mut rings = FixedSizeListBuilder::new(UInt16Builder::new(), POLAR_SECTORS as i32).with_field(Field::new(
+        "item",
+        DataType::UInt16,
+        false,
+    ));
     let firsts: Vec<[u16; POLAR_SECTORS]> =
         tiles.par_iter().map(|t| crate::polar::first_invisible_ring(&t.raster)).collect();
     for f in &firsts {
@@ -321,7 +332,9 @@ fn tile_batch(db: &str, tiles: &[crate::tiledb::Tile]) -> RecordBatch {
     for t in tiles {
         raster.extend_from_slice(&t.raster);
     }
-    let m = |f: &dyn Fn(&crate::tiledb::TileMeta) -> f64| Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| f(&t.meta))));
+    let m = |f: &dyn Fn(&crate::tiledb::TileMeta) -> f64| {
+        Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| f(&t.meta))))
+    };
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from_iter_values(tiles.iter().map(|_| db))),
         Arc::new(UInt64Array::from_iter_values(tiles.iter().map(|t| t.meta.tile_id))),
@@ -340,9 +353,13 @@ fn tile_batch(db: &str, tiles: &[crate::tiledb::Tile]) -> RecordBatch {
 
 fn table_batch() -> RecordBatch {
     let t = crate::polar::sample_table();
-    let mut taps = FixedSizeListBuilder::new(arrow_array::builder::Int32Builder::new(), 4)
-        .with_field(Field::new("item", DataType::Int32, false));
-    let mut weights = FixedSizeListBuilder::new(Float32Builder::new(), 4).with_field(Field::new("item", DataType::Float32, false));
+    let mut taps = FixedSizeListBuilder::new(arrow_array::builder::Int32Builder::new(), 4).with_field(Field::new(
+        "item",
+        DataType::Int32,
+        false,
+    ));
+    let mut weights =
+        FixedSizeListBuilder::new(Float32Builder::new(), 4).with_field(Field::new("item", DataType::Float32, false));
     for (tp, w) in t.taps.iter().zip(&t.weights) {
         taps.values().append_slice(tp);
         taps.append(true);
@@ -364,7 +381,8 @@ pub fn table_schema() -> Schema {
 
 /// Write batches to `path` atomically.
 fn write_parquet(path: &Path, schema: Schema, batches: impl Iterator<Item = Result<RecordBatch>>) -> Result<()> {
-    let tmp = path.with_file_name(format!(".{}.tmp-{}", path.file_name().unwrap().to_string_lossy(), std::process::id()));
+    let tmp =
+        path.with_file_name(format!(".{}.tmp-{}", path.file_name().unwrap().to_string_lossy(), std::process::id()));
     let r = (|| -> Result<()> {
         let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
         let pq = |e: parquet::errors::ParquetError| Error::io(&tmp, std::io::Error::other(e));
@@ -404,10 +422,13 @@ fn inputs_key(config: &Config, extra: &str, files: &[&Path]) -> String {
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join("manifest.json");
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let m: Manifest =
-        serde_json::from_str(&text).map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;
+    let m: Manifest = serde_json::from_str(&text)
+        .map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;
     if m.schema_version != SCHEMA_VERSION {
-        return Err(Error::Invalid { path, msg: format!("schema version {} (this tool reads {SCHEMA_VERSION})", m.schema_version) });
+        return Err(Error::Invalid {
+            path,
+            msg: format!("schema version {} (this tool reads {SCHEMA_VERSION})", m.schema_version),
+        });
     }
     Ok(m)
 }
@@ -452,23 +473,34 @@ pub fn build(job: &Job) -> Result<Summary> {
         for (name, db) in &dbs {
             let seq_of_db = db.metas().first().map(|m| m.seq.clone()).unwrap_or_default();
             match db.manifest.kind {
-                Kind::Train if seq_of_db == s.seq => {
-                    sets.push(Set { name: format!("train-{}", s.seq), kind: "pairs".into(), seq: s.seq.clone(), tiles: name.clone() })
-                }
-                Kind::Db => sets.push(Set { name: format!("eval-{}-{name}", s.seq), kind: "eval".into(), seq: s.seq.clone(), tiles: name.clone() }),
+                Kind::Train if seq_of_db == s.seq => sets.push(Set {
+                    name: format!("train-{}", s.seq),
+                    kind: "pairs".into(),
+                    seq: s.seq.clone(),
+                    tiles: name.clone(),
+                }),
+                Kind::Db => sets.push(Set {
+                    name: format!("eval-{}-{name}", s.seq),
+                    kind: "eval".into(),
+                    seq: s.seq.clone(),
+                    tiles: name.clone(),
+                }),
                 _ => {}
             }
         }
     }
     // the work, in manifest order
-    let mut work: Vec<(String, String, Work)> = vec![("polar_table.parquet".into(), inputs_key(&config, "table", &[]), Work::Table)];
+    let mut work: Vec<(String, String, Work)> =
+        vec![("polar_table.parquet".into(), inputs_key(&config, "table", &[]), Work::Table)];
     for s in &job.scans {
         // east/north in the projection of this sequence's paired database, else the first one
         let proj_db = dbs
             .iter()
             .find(|(_, d)| d.manifest.kind == Kind::Train && d.metas().first().is_some_and(|m| m.seq == s.seq))
             .or(dbs.first());
-        let proj = proj_db.map(|(_, d)| Projection::new(d.manifest.provenance.projection_origin[0], d.manifest.provenance.projection_origin[1]));
+        let proj = proj_db.map(|(_, d)| {
+            Projection::new(d.manifest.provenance.projection_origin[0], d.manifest.provenance.projection_origin[1])
+        });
         let per = job.frames_per_shard.max(1);
         for (k, start) in (0..s.frames.len()).step_by(per).enumerate() {
             let range = start..(start + per).min(s.frames.len());
@@ -477,7 +509,11 @@ pub fn build(job: &Job) -> Result<Summary> {
                 files.extend(l[range.clone()].iter().map(|p| p.as_path()));
             }
             let extra = format!("scans {} {:?} {:?} {:?}", s.seq, s.positions, s.headings, proj.map(|p| p.origin()));
-            work.push((format!("scans-{}-{k:05}.parquet", s.seq), inputs_key(&config, &extra, &files), Work::Scans { src: s, range, proj }));
+            work.push((
+                format!("scans-{}-{k:05}.parquet", s.seq),
+                inputs_key(&config, &extra, &files),
+                Work::Scans { src: s, range, proj },
+            ));
         }
     }
     for (name, db) in &dbs {
@@ -486,7 +522,11 @@ pub fn build(job: &Job) -> Result<Summary> {
         for (k, start) in (0..db.len()).step_by(per).enumerate() {
             let range = start..(start + per).min(db.len());
             let extra = format!("tiles {name} {sha:?} {range:?}");
-            work.push((format!("tiles-{name}-{k:05}.parquet"), inputs_key(&config, &extra, &[]), Work::Tiles { db: db.clone(), name: name.clone(), range }));
+            work.push((
+                format!("tiles-{name}-{k:05}.parquet"),
+                inputs_key(&config, &extra, &[]),
+                Work::Tiles { db: db.clone(), name: name.clone(), range },
+            ));
         }
     }
     // what an earlier run left that is still valid
@@ -498,7 +538,13 @@ pub fn build(job: &Job) -> Result<Summary> {
     let done: Mutex<Vec<Option<ShardEntry>>> = Mutex::new(work.iter().map(|(n, k, _)| keep(n, k)).collect());
     let kept = done.lock().unwrap().iter().filter(|e| e.is_some()).count();
     let manifest_now = |complete: bool, done: &[Option<ShardEntry>]| -> Result<()> {
-        let m = Manifest { schema_version: SCHEMA_VERSION, complete, config: config.clone(), shards: done.iter().flatten().cloned().collect(), sets: sets.clone() };
+        let m = Manifest {
+            schema_version: SCHEMA_VERSION,
+            complete,
+            config: config.clone(),
+            shards: done.iter().flatten().cloned().collect(),
+            sets: sets.clone(),
+        };
         let json = serde_json::to_string_pretty(&m).expect("serialisable");
         write_atomic(&job.out.join("manifest.json"), |w| w.write_all(json.as_bytes()))
     };
@@ -519,7 +565,8 @@ pub fn build(job: &Job) -> Result<Summary> {
                 let frames: Vec<usize> = range.clone().collect();
                 let stats = Mutex::new((0usize, 0usize, 0usize));
                 let batches = frames.chunks(FRAMES_PER_GROUP).map(|chunk| {
-                    let fr: Vec<Frame> = chunk.par_iter().map(|&k| frame(src, k, job.options, proj.as_ref())).collect::<Result<_>>()?;
+                    let fr: Vec<Frame> =
+                        chunk.par_iter().map(|&k| frame(src, k, job.options, proj.as_ref())).collect::<Result<_>>()?;
                     let mut s = stats.lock().unwrap();
                     for f in &fr {
                         s.0 += f.data.kept.len();
@@ -551,7 +598,14 @@ pub fn build(job: &Job) -> Result<Summary> {
             }
         };
         let bytes = std::fs::metadata(&path).map_err(|e| Error::io(&path, e))?.len();
-        let entry = ShardEntry { name: name.clone(), kind: kind.into(), rows, bytes, sha256: sha256_file(&path)?, inputs: key.clone() };
+        let entry = ShardEntry {
+            name: name.clone(),
+            kind: kind.into(),
+            rows,
+            bytes,
+            sha256: sha256_file(&path)?,
+            inputs: key.clone(),
+        };
         let mut d = done.lock().unwrap();
         d[i] = Some(entry);
         summary.lock().unwrap().shards_written += 1;

@@ -11,4 +11,5 @@ mod positions;
 mod projection;
 mod readers;
 mod roads;
+mod shards;
 mod util;

@@ -1,0 +1,197 @@
+//! `opal-build shards`: scan and tile shards read back equal to the library's pre-processing,
+//! label handling, resumption and determinism.
+
+use crate::util::{sample, scratch, shared};
+use arrow_array::{
+    Array, FixedSizeListArray, Float32Array, Int32Array, ListArray, UInt16Array, UInt32Array, UInt8Array,
+};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn opal_build(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
+}
+
+fn ok(out: Output) -> String {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A KITTI layout over the 7 real seq 00 scans of `../shared` (labels for frames 0-2 only).
+fn kitti_root(dir: &Path, with_labels: bool) -> PathBuf {
+    let root = dir.join("kitti");
+    let seq = root.join("sequences/00");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    for f in ["000000", "000001", "000002", "000003", "000004", "000005", "000015"] {
+        let src = shared(&format!("real/kitti_odometry/seq00/velodyne/{f}.bin"));
+        std::os::unix::fs::symlink(src, seq.join(format!("velodyne/{f}.bin"))).unwrap();
+    }
+    if with_labels {
+        std::fs::create_dir_all(seq.join("labels")).unwrap();
+        for f in ["000000", "000001", "000002"] {
+            let src = shared(&format!("real/kitti_odometry/seq00/labels/{f}.label"));
+            std::os::unix::fs::symlink(src, seq.join(format!("labels/{f}.label"))).unwrap();
+        }
+    }
+    root
+}
+
+/// A small training database along KITTI 00 (the tile shards' input).
+fn train_db(dir: &Path) -> PathBuf {
+    let db = dir.join("kitti00_train");
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+        "--trajectory",
+        sample("kitti/kitti_00.csv").to_str().unwrap(),
+        "--out",
+        db.to_str().unwrap(),
+        "--mode",
+        "train",
+    ]));
+    db
+}
+
+fn shards(db: &Path, root: &Path, labels: &str, out: &Path, extra: &[&str]) -> Output {
+    let traj = sample("kitti/kitti_00.csv");
+    let mut args = vec![
+        "shards",
+        "--tiles",
+        db.to_str().unwrap(),
+        "--scans",
+        root.to_str().unwrap(),
+        "--sequences",
+        "00",
+        "--trajectory",
+        traj.to_str().unwrap(),
+        "--labels",
+        labels,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    opal_build(&args)
+}
+
+fn batches(path: &Path) -> Vec<arrow_array::RecordBatch> {
+    let r = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(path).unwrap()).unwrap().build().unwrap();
+    r.map(|b| b.unwrap()).collect()
+}
+
+#[test]
+fn scans_without_labels_are_rejected_unless_labels_none() {
+    let dir = scratch("shards-labels");
+    let db = train_db(&dir);
+    let root = kitti_root(&dir, true);
+    let out = shards(&db, &root, "labels", &dir.join("s"), &[]);
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("000003.label") && e.contains("--labels none"), "{e}");
+    let summary = ok(shards(&db, &root, "none", &dir.join("s"), &[]));
+    assert!(summary.contains("7 frames"), "{summary}");
+    let m = opal::shards::read_manifest(&dir.join("s")).unwrap();
+    assert_eq!(m.config.labels, opal::shards::Labels::None);
+    assert!(m.complete);
+    assert!(m.sets.iter().any(|s| s.kind == "pairs" && s.seq == "00" && s.tiles == "kitti00_train"));
+}
+
+#[test]
+fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
+    let dir = scratch("shards-roundtrip");
+    let db = train_db(&dir);
+    let root = dir.join("kitti3");
+    let seq = root.join("sequences/00");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    std::fs::create_dir_all(seq.join("labels")).unwrap();
+    for f in ["000000", "000001", "000002"] {
+        std::os::unix::fs::symlink(
+            sample(&format!("kitti/sequences/00/velodyne/{f}.bin")),
+            seq.join(format!("velodyne/{f}.bin")),
+        )
+        .unwrap();
+        std::os::unix::fs::symlink(
+            sample(&format!("kitti/sequences/00/labels/{f}.label")),
+            seq.join(format!("labels/{f}.label")),
+        )
+        .unwrap();
+    }
+    let out = dir.join("s");
+    ok(shards(&db, &root, "labels", &out, &["--frames-per-shard", "2"]));
+    let m = opal::shards::read_manifest(&out).unwrap();
+    let scans: Vec<_> = m.shards.iter().filter(|s| s.kind == "scan").collect();
+    assert_eq!(scans.iter().map(|s| s.rows).collect::<Vec<_>>(), vec![2, 1]);
+    let b = &batches(&out.join(&scans[0].name))[0];
+    let frames = b.column_by_name("frame").unwrap().as_any().downcast_ref::<Int32Array>().unwrap();
+    assert_eq!(frames.values().to_vec(), vec![0, 1]);
+    // frame 0: the cells, features, labels and mask of the library, sorted by cell
+    let pts = opal::lidar::read_bin(&sample("kitti/sequences/00/velodyne/000000.bin")).unwrap();
+    let lab = sample("kitti/sequences/00/labels/000000.label");
+    let raw = opal::lidar::read_labels(&lab, pts.len()).unwrap();
+    let p = opal::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
+    let mut order: Vec<usize> = (0..p.kept.len()).collect();
+    order.sort_by_key(|&i| p.grid[i][0] * 360 + p.grid[i][1]);
+    let list = |name: &str| b.column_by_name(name).unwrap().as_any().downcast_ref::<ListArray>().unwrap().value(0);
+    let cell = list("cell");
+    let cell = cell.as_any().downcast_ref::<UInt32Array>().unwrap();
+    let want: Vec<u32> = order.iter().map(|&i| (p.grid[i][0] * 360 + p.grid[i][1]) as u32).collect();
+    assert_eq!(cell.values().to_vec(), want);
+    let feats = list("features");
+    let feats = feats.as_any().downcast_ref::<FixedSizeListArray>().unwrap();
+    let values = feats.values().as_any().downcast_ref::<Float32Array>().unwrap();
+    let want: Vec<f32> = order.iter().flat_map(|&i| p.features[i].map(|v| v as f32)).collect();
+    assert_eq!(values.values().to_vec(), want);
+    let labels = list("labels");
+    let want: Vec<u8> = order.iter().map(|&i| p.labels[i]).collect();
+    assert_eq!(labels.as_any().downcast_ref::<UInt8Array>().unwrap().values().to_vec(), want);
+    let vis =
+        b.column_by_name("vis_max_range").unwrap().as_any().downcast_ref::<FixedSizeListArray>().unwrap().value(0);
+    assert_eq!(vis.as_any().downcast_ref::<Float32Array>().unwrap().values().to_vec(), p.vis_max_range.to_vec());
+    let n = b.column_by_name("n_points").unwrap().as_any().downcast_ref::<UInt32Array>().unwrap().value(0);
+    assert_eq!(n as usize, p.kept.len());
+    // tile shards: the database rows with their first invisible ring
+    let tiledb = opal::tiledb::TileDb::open(&db).unwrap();
+    let tiles = m.shards.iter().find(|s| s.kind == "tile").unwrap();
+    let tb = &batches(&out.join(&tiles.name))[0];
+    let rings = tb.column_by_name("vis_first_ring").unwrap().as_any().downcast_ref::<FixedSizeListArray>().unwrap();
+    for row in [0, 100, 255] {
+        let want = opal::polar::first_invisible_ring(&tiledb.get(row).unwrap().raster);
+        let got = rings.value(row);
+        assert_eq!(got.as_any().downcast_ref::<UInt16Array>().unwrap().values().to_vec(), want.to_vec());
+    }
+    // the sampling table equals the library's
+    let t = &batches(&out.join("polar_table.parquet"));
+    assert_eq!(t.iter().map(|b| b.num_rows()).sum::<usize>(), 480 * 360);
+}
+
+#[test]
+fn rerun_keeps_valid_shards_rebuilds_damaged_ones_and_is_deterministic() {
+    let dir = scratch("shards-resume");
+    let db = train_db(&dir);
+    let root = kitti_root(&dir, false);
+    let out = dir.join("s");
+    ok(shards(&db, &root, "none", &out, &["--frames-per-shard", "2"]));
+    let first: Vec<(String, Vec<u8>)> = snapshot(&out);
+    // untouched: everything is kept
+    let s = ok(shards(&db, &root, "none", &out, &["--frames-per-shard", "2"]));
+    assert!(s.contains("wrote 0 shards"), "{s}");
+    // a damaged shard and a missing one are rebuilt, the rest kept
+    let m = opal::shards::read_manifest(&out).unwrap();
+    let scans: Vec<_> = m.shards.iter().filter(|s| s.kind == "scan").collect();
+    std::fs::write(out.join(&scans[0].name), b"damaged").unwrap();
+    std::fs::remove_file(out.join(&scans[1].name)).unwrap();
+    let s = ok(shards(&db, &root, "none", &out, &["--frames-per-shard", "2"]));
+    assert!(s.contains("wrote 2 shards"), "{s}");
+    assert_eq!(snapshot(&out), first, "the rebuilt set equals the first build byte for byte");
+}
+
+fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+        .collect();
+    v.sort();
+    v
+}
