@@ -37,10 +37,14 @@ demo: build $(PYTHON)
 	@echo "== training tiles along the KITTI 00 trajectory (roads only)"
 	$(BIN) tiles --osm $(SAMPLES)/osm/ira_kitti_00.osm \
 	  --trajectory $(SAMPLES)/kitti/kitti_00.csv --out $(OUT)/kitti00_train --mode train
+	@echo "== training shards: the real KITTI 00 scans 0-2 (SemanticKITTI labels) + both tile databases"
+	$(BIN) shards --tiles $(OUT)/kitti00_train --tiles $(OUT)/karlsruhe_roads_db \
+	  --scans $(SAMPLES)/kitti --sequences 00 --trajectory $(SAMPLES)/kitti/kitti_00.csv \
+	  --out $(OUT)/shards
 	@echo "== read back with pyarrow"
 	$(PYTHON) scripts/read_tiles.py $(OUT)/karlsruhe_roads_db --check
 	$(PYTHON) scripts/read_tiles.py $(OUT)/kitti00_train --check
-	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train
+	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/shards
 
 test: $(PYTHON)
 	OPAL_PYTHON=$(abspath $(PYTHON)) $(CARGO) test --profile $(PROFILE) --locked
