@@ -28,7 +28,7 @@ enum Command {
     /// With --mosaic: render a region (--origin, --bbox) to a class mosaic PNG. With --out and
     /// --mode: build a tile database (Parquet): `train` tiles at every frame of a trajectory, or
     /// the `db` test database of tiles every 1 m along roads.
-    Tiles(TilesArgs),
+    Tiles(Box<TilesArgs>),
     /// Pre-process LiDAR scans and tile databases into Parquet training shards: per-point polar
     /// grid indices, features and labels, visibility masks, and the map sampling table.
     ///
@@ -361,7 +361,7 @@ fn shards(args: ShardsArgs) -> Result<()> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Tiles(args) => tiles(args),
+        Command::Tiles(args) => tiles(*args),
         Command::Shards(args) => shards(args),
     };
     match result {
