@@ -69,3 +69,20 @@ pub fn read_rgb_png(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
         .to_rgb8();
     Ok((img.width() as usize, img.height() as usize, img.into_raw()))
 }
+
+/// Read `DIR/manifest.json` as `T`, requiring `version(&m) == expected`.
+pub fn read_manifest<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    version: impl Fn(&T) -> u32,
+    expected: u32,
+) -> Result<T> {
+    let path = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let m: T = serde_json::from_str(&text)
+        .map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;
+    let v = version(&m);
+    if v != expected {
+        return Err(Error::Invalid { path, msg: format!("schema version {v} (this tool reads version {expected})") });
+    }
+    Ok(m)
+}

@@ -420,17 +420,7 @@ fn inputs_key(config: &Config, extra: &str, files: &[&Path]) -> String {
 
 /// Read `DIR/manifest.json` of a shard set, checking the schema version.
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
-    let path = dir.join("manifest.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let m: Manifest = serde_json::from_str(&text)
-        .map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;
-    if m.schema_version != SCHEMA_VERSION {
-        return Err(Error::Invalid {
-            path,
-            msg: format!("schema version {} (this tool reads {SCHEMA_VERSION})", m.schema_version),
-        });
-    }
-    Ok(m)
+    crate::output::read_manifest(dir, |m: &Manifest| m.schema_version, SCHEMA_VERSION)
 }
 
 /// One unit of work: a shard to produce.

@@ -2,13 +2,9 @@
 //! exit and no output file for every kind of bad input.
 
 use crate::readers::{square, write_xml};
-use crate::util::{sample, scratch};
+use crate::util::{opal_build, sample, scratch};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn opal_build(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
-}
+use std::process::Output;
 
 const KA_PBF: &str = "osm/ira_2011_09_26_drive_0005_sync.osm.pbf";
 const KA_ORIGIN: &str = "49.0113,8.4231";

@@ -1,19 +1,10 @@
 //! Tile databases: written by `opal-build tiles --out`, read back by `TileDb` and by pyarrow,
 //! checked against `schemas/tiles.json`, byte-identical for the same input.
 
-use crate::util::{json, root, sample, scratch};
+use crate::util::{json, ok, opal_build, root, sample, scratch};
 use opal::tiledb::{read_manifest, Kind, TileDb};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn opal_build(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
-}
-
-fn ok(out: Output) -> String {
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use std::process::Command;
 
 /// The Karlsruhe road database (buildings sample), 50 m inset.
 fn build_roads(dir: &Path) -> String {
@@ -34,7 +25,7 @@ fn build_roads(dir: &Path) -> String {
 }
 
 /// Training tiles along KITTI 00 on the roads-only extract.
-fn build_train(dir: &Path) -> String {
+pub fn build_train(dir: &Path) -> String {
     ok(opal_build(&[
         "tiles",
         "--osm",

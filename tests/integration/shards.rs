@@ -1,22 +1,13 @@
 //! `opal-build shards`: scan and tile shards read back equal to the library's pre-processing,
 //! label handling, resumption and determinism.
 
-use crate::util::{sample, scratch, shared};
+use crate::util::{ok, opal_build, sample, scratch, shared};
 use arrow_array::{
     Array, FixedSizeListArray, Float32Array, Int32Array, ListArray, UInt16Array, UInt32Array, UInt8Array,
 };
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn opal_build(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
-}
-
-fn ok(out: Output) -> String {
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use std::process::Output;
 
 /// A KITTI layout over the 7 real seq 00 scans of `../shared` (labels for frames 0-2 only).
 fn kitti_root(dir: &Path, with_labels: bool) -> PathBuf {
@@ -40,17 +31,7 @@ fn kitti_root(dir: &Path, with_labels: bool) -> PathBuf {
 /// A small training database along KITTI 00 (the tile shards' input).
 fn train_db(dir: &Path) -> PathBuf {
     let db = dir.join("kitti00_train");
-    ok(opal_build(&[
-        "tiles",
-        "--osm",
-        sample("osm/ira_kitti_00.osm").to_str().unwrap(),
-        "--trajectory",
-        sample("kitti/kitti_00.csv").to_str().unwrap(),
-        "--out",
-        db.to_str().unwrap(),
-        "--mode",
-        "train",
-    ]));
+    crate::database::build_train(&db);
     db
 }
 

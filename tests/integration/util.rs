@@ -73,3 +73,14 @@ pub fn safetensor(path: &Path, name: &str) -> (String, Vec<usize>, Vec<u8>) {
     let shape = t["shape"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
     (t["dtype"].as_str().unwrap().to_string(), shape, bytes[8 + n + off[0]..8 + n + off[1]].to_vec())
 }
+
+/// Run `opal-build` with `args`.
+pub fn opal_build(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
+}
+
+/// Assert success and return stdout.
+pub fn ok(out: std::process::Output) -> String {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
