@@ -189,14 +189,14 @@ pub struct Summary {
     pub bytes: u64,
 }
 
+/// Shards hold bulk numbers (features, rasters): no dictionaries and no statistics anywhere
+/// (the nested list columns' paths make per-column settings fragile).
 fn props() -> WriterProperties {
-    let mut b = WriterProperties::builder().set_compression(Compression::ZSTD(ZstdLevel::try_new(1).unwrap()));
-    for col in ["cell", "features", "labels", "vis_max_range", "raster", "vis_first_ring", "taps", "weights"] {
-        b = b
-            .set_column_dictionary_enabled(col.into(), false)
-            .set_column_statistics_enabled(col.into(), EnabledStatistics::None);
-    }
-    b.build()
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).unwrap()))
+        .set_dictionary_enabled(false)
+        .set_statistics_enabled(EnabledStatistics::None)
+        .build()
 }
 
 /// The Arrow schema of scan shards.
@@ -255,7 +255,7 @@ fn frame(src: &ScanSource, k: usize, options: Options, proj: Option<&Projection>
     let mut data = lidar::process(&points, raw.as_ref().map(|(r, p)| (r.as_slice(), p.as_path())), options)?;
     let mut order: Vec<usize> = (0..data.kept.len()).collect();
     let cell = |g: &[i32; 3]| g[0] as u32 * LIDAR_GRID[1] as u32 + g[1] as u32;
-    order.sort_by_key(|&i| cell(&data.grid[i]));
+    order.sort_unstable_by_key(|&i| (cell(&data.grid[i]), i));
     data.kept = order.iter().map(|&i| data.kept[i]).collect();
     data.grid = order.iter().map(|&i| data.grid[i]).collect();
     data.features = order.iter().map(|&i| data.features[i]).collect();
