@@ -118,26 +118,7 @@ fn written_file_follows_the_published_schema() {
     let schema = json(&root().join("schemas/tiles.json"));
     let m = read_manifest(&dir).unwrap();
     assert_eq!(schema["schema_version"].as_u64().unwrap() as u32, m.schema_version);
-    let file = std::fs::File::open(dir.join(&m.files[0].name)).unwrap();
-    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
-    let arrow = reader.schema();
-    let fields = schema["fields"].as_array().unwrap();
-    assert_eq!(arrow.fields().len(), fields.len());
-    for (f, want) in arrow.fields().iter().zip(fields) {
-        assert_eq!(f.name(), want["name"].as_str().unwrap());
-        let ty = match f.data_type() {
-            arrow_schema::DataType::UInt64 => "uint64".to_string(),
-            arrow_schema::DataType::Int32 => "int32".into(),
-            arrow_schema::DataType::Float64 => "float64".into(),
-            arrow_schema::DataType::Utf8 => "utf8".into(),
-            arrow_schema::DataType::Binary => "binary".into(),
-            arrow_schema::DataType::FixedSizeBinary(n) => format!("fixed_size_binary[{n}]"),
-            other => format!("{other:?}"),
-        };
-        assert_eq!(ty, want["type"].as_str().unwrap(), "type of {}", f.name());
-        assert_eq!(f.is_nullable(), want["nullable"].as_bool().unwrap(), "nullability of {}", f.name());
-        assert!(!want["description"].as_str().unwrap().is_empty());
-    }
+    crate::util::check_schema(&dir.join(&m.files[0].name), &root().join("schemas/tiles.json"));
     let pq = SerializedFileReader::new(std::fs::File::open(dir.join(&m.files[0].name)).unwrap()).unwrap();
     let kv: Vec<String> =
         pq.metadata().file_metadata().key_value_metadata().unwrap().iter().map(|k| k.key.clone()).collect();

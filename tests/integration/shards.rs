@@ -141,6 +141,10 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
         let got = rings.value(row);
         assert_eq!(got.as_any().downcast_ref::<UInt16Array>().unwrap().values().to_vec(), want.to_vec());
     }
+    // the files follow the published schemas
+    let root_dir = crate::util::root();
+    crate::util::check_schema(&out.join(&scans[0].name), &root_dir.join("schemas/scan_shard.json"));
+    crate::util::check_schema(&out.join(&tiles.name), &root_dir.join("schemas/tile_shard.json"));
     // the sampling table equals the library's
     let t = &batches(&out.join("polar_table.parquet"));
     assert_eq!(t.iter().map(|b| b.num_rows()).sum::<usize>(), 480 * 360);

@@ -84,3 +84,40 @@ pub fn ok(out: std::process::Output) -> String {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
+
+/// A readable name of an Arrow type, as `schemas/*.json` write them.
+pub fn type_name(t: &arrow_schema::DataType) -> String {
+    use arrow_schema::DataType as T;
+    match t {
+        T::UInt8 => "uint8".into(),
+        T::UInt16 => "uint16".into(),
+        T::UInt32 => "uint32".into(),
+        T::UInt64 => "uint64".into(),
+        T::Int32 => "int32".into(),
+        T::Float32 => "float32".into(),
+        T::Float64 => "float64".into(),
+        T::Utf8 => "utf8".into(),
+        T::Binary => "binary".into(),
+        T::FixedSizeBinary(n) => format!("fixed_size_binary[{n}]"),
+        T::List(f) => format!("list<{}>", type_name(f.data_type())),
+        T::FixedSizeList(f, n) => format!("fixed_size_list<{}, {n}>", type_name(f.data_type())),
+        other => format!("{other:?}"),
+    }
+}
+
+/// Check the Arrow schema of a Parquet file against a `schemas/*.json` description.
+pub fn check_schema(parquet: &Path, schema_json: &Path) {
+    let schema = json(schema_json);
+    let file = std::fs::File::open(parquet).unwrap();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
+    let arrow = reader.schema();
+    let fields = schema["fields"].as_array().unwrap();
+    let names: Vec<&str> = arrow.fields().iter().map(|f| f.name().as_str()).collect();
+    assert_eq!(arrow.fields().len(), fields.len(), "{}: fields {names:?}", parquet.display());
+    for (f, want) in arrow.fields().iter().zip(fields) {
+        assert_eq!(f.name(), want["name"].as_str().unwrap());
+        assert_eq!(type_name(f.data_type()), want["type"].as_str().unwrap(), "type of {}", f.name());
+        assert_eq!(f.is_nullable(), want["nullable"].as_bool().unwrap(), "nullability of {}", f.name());
+        assert!(!want["description"].as_str().unwrap().is_empty());
+    }
+}
