@@ -180,3 +180,60 @@ fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
     v.sort();
     v
 }
+
+#[test]
+fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
+    let dir = scratch("shards-python");
+    let db = train_db(&dir);
+    let out = dir.join("s");
+    ok(opal_build(&[
+        "shards",
+        "--tiles",
+        db.to_str().unwrap(),
+        "--scans",
+        sample("kitti").to_str().unwrap(),
+        "--sequences",
+        "00",
+        "--trajectory",
+        sample("kitti/kitti_00.csv").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    let py = std::env::var_os("OPAL_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| crate::util::root().join(".venv/bin/python"));
+    assert!(py.exists(), "no Python with pyarrow at {}: run the tests with `make test`", py.display());
+    let o = std::process::Command::new(py)
+        .arg(crate::util::root().join("scripts/read_shards.py"))
+        .arg(&out)
+        .args(["--set", "train-00", "--frame", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // the same frame through the library
+    let pts = opal::lidar::read_bin(&sample("kitti/sequences/00/velodyne/000001.bin")).unwrap();
+    let lab = sample("kitti/sequences/00/labels/000001.label");
+    let raw = opal::lidar::read_labels(&lab, pts.len()).unwrap();
+    let p = opal::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
+    assert_eq!(s["n_points"].as_u64().unwrap() as usize, p.kept.len());
+    let gsum = [0, 1].map(|k| p.grid.iter().map(|g| g[k] as i64).sum::<i64>());
+    assert_eq!(s["grid_ind_sum"], serde_json::json!(gsum));
+    for k in 0..8 {
+        let want: f64 = p.features.iter().map(|f| f[k] as f32 as f64).sum();
+        let got = s["features_sum"][k].as_f64().unwrap();
+        assert!((got - want).abs() <= 1e-6 * want.abs().max(1.0), "feature {k}: {got} vs {want}");
+    }
+    let mut hist = [0u64; 20];
+    p.labels.iter().for_each(|&l| hist[l as usize] += 1);
+    assert_eq!(s["labels_hist"], serde_json::json!(hist));
+    let visible = opal::lidar::vis_mask(&p.vis_max_range).iter().filter(|&&v| v).count();
+    assert_eq!(s["pc_vis_visible"].as_u64().unwrap() as usize, visible);
+    assert_eq!(s["pc_vis_values"], serde_json::json!([0.0, 0.019999999552965164]));
+    let tile = opal::tiledb::TileDb::open(&db).unwrap().get(1).unwrap();
+    assert_eq!(tile.meta.frame, 1);
+    let first = opal::polar::first_invisible_ring(&tile.raster);
+    let osm_visible: usize = first.iter().map(|&f| f as usize).sum();
+    assert_eq!(s["osm_vis_visible"].as_u64().unwrap() as usize, osm_visible);
+    assert_eq!(s["osm_map_sum"].as_u64().unwrap(), tile.raster.iter().map(|&v| v as u64).sum::<u64>());
+}
