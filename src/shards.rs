@@ -37,9 +37,10 @@ use std::sync::{Arc, Mutex};
 
 /// Version of the shard layout.
 pub const SCHEMA_VERSION: u32 = 1;
-/// Frames per scan shard and per row group.
+/// Frames per scan shard, and per row group (one frame, so a reader decodes only the scan it
+/// needs).
 pub const FRAMES_PER_SHARD: usize = 64;
-pub const FRAMES_PER_GROUP: usize = 8;
+pub const FRAMES_PER_GROUP: usize = 1;
 /// Tiles per tile shard and per row group.
 pub const TILES_PER_SHARD: usize = 1024;
 pub const TILES_PER_GROUP: usize = 256;
@@ -613,4 +614,159 @@ pub fn build(job: &Job) -> Result<Summary> {
     let mut s = summary.into_inner().unwrap();
     s.bytes = d.iter().flatten().map(|e| e.bytes).sum();
     Ok(s)
+}
+
+/// A scan as the trainer needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanRecord {
+    pub seq: String,
+    pub frame: i32,
+    /// Polar cell per point (ρ index * 360 + φ index), sorted.
+    pub cells: Vec<u32>,
+    /// 8 features per point.
+    pub features: Vec<[f32; 8]>,
+    pub labels: Vec<u8>,
+    pub vis_max_range: Vec<f32>,
+}
+
+/// A shard set opened for reading: which file and row group holds every scan and training tile.
+pub struct ShardSet {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+    /// (seq, frame) -> (scan shard, row group, row in group).
+    scans: rustc_hash::FxHashMap<(String, i32), (PathBuf, usize, usize)>,
+    /// (db, seq, frame) -> (tile shard, row group, row in group), for training tiles.
+    tiles: rustc_hash::FxHashMap<(String, String, i32), (PathBuf, usize, usize)>,
+}
+
+fn open_parquet(path: &Path) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder<File>> {
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
+        .map_err(|e| Error::Invalid { path: path.into(), msg: e.to_string() })
+}
+
+/// Read `columns` of the rows of row group `group` (all of the file's row groups when `None`).
+fn read_columns(path: &Path, group: Option<usize>, columns: &[usize]) -> Result<Vec<RecordBatch>> {
+    let b = open_parquet(path)?;
+    let mask = parquet::arrow::ProjectionMask::roots(b.parquet_schema(), columns.iter().copied());
+    let b = b.with_projection(mask).with_batch_size(1 << 20);
+    let b = match group {
+        Some(g) => b.with_row_groups(vec![g]),
+        None => b,
+    };
+    let reader = b.build().map_err(|e| Error::Invalid { path: path.into(), msg: e.to_string() })?;
+    reader.map(|r| r.map_err(|e| Error::Invalid { path: path.into(), msg: e.to_string() })).collect()
+}
+
+fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| Error::Invalid { path: path.into(), msg: format!("column {name:?} missing or mistyped") })
+}
+
+/// (row group, row within it) of file row `row`.
+fn locate(groups: &[usize], row: usize) -> (usize, usize) {
+    let mut start = 0;
+    for (g, &n) in groups.iter().enumerate() {
+        if row < start + n {
+            return (g, row - start);
+        }
+        start += n;
+    }
+    (groups.len(), 0)
+}
+
+impl ShardSet {
+    /// Open a complete shard set: the schema version must match and every shard must exist.
+    pub fn open(dir: &Path) -> Result<ShardSet> {
+        let manifest = read_manifest(dir)?;
+        if !manifest.complete {
+            return Err(Error::Invalid {
+                path: dir.join("manifest.json"),
+                msg: "the shard set is incomplete (rerun opal-build shards)".into(),
+            });
+        }
+        let (mut scans, mut tiles) = (rustc_hash::FxHashMap::default(), rustc_hash::FxHashMap::default());
+        for e in &manifest.shards {
+            let path = dir.join(&e.name);
+            let groups: Vec<usize> =
+                open_parquet(&path)?.metadata().row_groups().iter().map(|g| g.num_rows() as usize).collect();
+            let mut row = 0usize;
+            match e.kind.as_str() {
+                "scan" => {
+                    for b in read_columns(&path, None, &[0, 1])? {
+                        let (seq, frame) =
+                            (col::<StringArray>(&b, "seq", &path)?, col::<Int32Array>(&b, "frame", &path)?);
+                        for i in 0..b.num_rows() {
+                            let (g, k) = locate(&groups, row);
+                            scans.insert((seq.value(i).to_string(), frame.value(i)), (path.clone(), g, k));
+                            row += 1;
+                        }
+                    }
+                }
+                "tile" => {
+                    for b in read_columns(&path, None, &[0, 2, 3, 4])? {
+                        let (db, kind) = (col::<StringArray>(&b, "db", &path)?, col::<StringArray>(&b, "kind", &path)?);
+                        let (seq, frame) =
+                            (col::<StringArray>(&b, "seq", &path)?, col::<Int32Array>(&b, "frame", &path)?);
+                        for i in 0..b.num_rows() {
+                            if kind.value(i) == Kind::Train.name() {
+                                let (g, k) = locate(&groups, row);
+                                tiles.insert(
+                                    (db.value(i).into(), seq.value(i).into(), frame.value(i)),
+                                    (path.clone(), g, k),
+                                );
+                            }
+                            row += 1;
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(ShardSet { dir: dir.into(), manifest, scans, tiles })
+    }
+
+    /// The frames of `seq` that have a scan, sorted.
+    pub fn frames(&self, seq: &str) -> Vec<i32> {
+        let mut f: Vec<i32> = self.scans.keys().filter(|k| k.0 == seq).map(|k| k.1).collect();
+        f.sort();
+        f
+    }
+
+    /// The scan of (seq, frame).
+    pub fn scan(&self, seq: &str, frame: i32) -> Result<ScanRecord> {
+        use arrow_array::{Array, FixedSizeListArray, Float32Array, ListArray, UInt32Array as U32, UInt8Array};
+        let (path, g, k) = self.scans.get(&(seq.to_string(), frame)).ok_or_else(|| Error::Invalid {
+            path: self.dir.clone(),
+            msg: format!("no scan of seq {seq} frame {frame}"),
+        })?;
+        let b = read_columns(path, Some(*g), &[8, 9, 10, 11])?.remove(0);
+        let list = |name: &str| -> Result<ArrayRef> { Ok(col::<ListArray>(&b, name, path)?.value(*k)) };
+        let cells = list("cell")?;
+        let cells = cells.as_any().downcast_ref::<U32>().expect("uint32 cells").values().to_vec();
+        let feats = list("features")?;
+        let feats = feats.as_any().downcast_ref::<FixedSizeListArray>().expect("features");
+        let values = feats.values().as_any().downcast_ref::<Float32Array>().expect("float32 features").values();
+        let features = values.chunks_exact(8).map(|c| c.try_into().expect("8 features")).collect();
+        let labels = list("labels")?;
+        let labels = labels.as_any().downcast_ref::<UInt8Array>().expect("uint8 labels").values().to_vec();
+        let vis = col::<FixedSizeListArray>(&b, "vis_max_range", path)?.value(*k);
+        let vis_max_range = vis.as_any().downcast_ref::<Float32Array>().expect("float32 ranges").values().to_vec();
+        Ok(ScanRecord { seq: seq.into(), frame, cells, features, labels, vis_max_range })
+    }
+
+    /// The training tile of (seq, frame) in database `db`: raster and first invisible rings.
+    pub fn train_tile(&self, db: &str, seq: &str, frame: i32) -> Result<(Vec<u8>, Vec<u16>)> {
+        use arrow_array::{Array, FixedSizeListArray, UInt16Array};
+        let (path, g, k) = self.tiles.get(&(db.to_string(), seq.to_string(), frame)).ok_or_else(|| Error::Invalid {
+            path: self.dir.clone(),
+            msg: format!("no training tile of seq {seq} frame {frame} in {db}"),
+        })?;
+        let b = read_columns(path, Some(*g), &[9, 10])?.remove(0);
+        let raster = col::<FixedSizeBinaryArray>(&b, "raster", path)?.value(*k).to_vec();
+        let rings = col::<FixedSizeListArray>(&b, "vis_first_ring", path)?.value(*k);
+        let rings = rings.as_any().downcast_ref::<UInt16Array>().expect("uint16 rings").values().to_vec();
+        Ok((raster, rings))
+    }
 }

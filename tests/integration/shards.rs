@@ -141,6 +141,18 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
         let got = rings.value(row);
         assert_eq!(got.as_any().downcast_ref::<UInt16Array>().unwrap().values().to_vec(), want.to_vec());
     }
+    // the Rust reader gives the same scan and tile
+    let set = opal::shards::ShardSet::open(&out).unwrap();
+    assert_eq!(set.frames("00"), vec![0, 1, 2]);
+    let rec = set.scan("00", 0).unwrap();
+    assert_eq!(rec.cells.len(), p.kept.len());
+    assert_eq!(rec.labels, order.iter().map(|&i| p.labels[i]).collect::<Vec<_>>());
+    assert_eq!(rec.features[7], p.features[order[7]].map(|v| v as f32));
+    assert_eq!(rec.vis_max_range, p.vis_max_range.to_vec());
+    let (raster, rings) = set.train_tile("kitti00_train", "00", 2).unwrap();
+    let t2 = tiledb.get(2).unwrap();
+    assert_eq!(raster, t2.raster);
+    assert_eq!(rings, opal::polar::first_invisible_ring(&t2.raster).to_vec());
     // the files follow the published schemas
     let root_dir = crate::util::root();
     crate::util::check_schema(&out.join(&scans[0].name), &root_dir.join("schemas/scan_shard.json"));
@@ -236,4 +248,67 @@ fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
     let osm_visible: usize = first.iter().map(|&f| f as usize).sum();
     assert_eq!(s["osm_vis_visible"].as_u64().unwrap() as usize, osm_visible);
     assert_eq!(s["osm_map_sum"].as_u64().unwrap(), tile.raster.iter().map(|&v| v as u64).sum::<u64>());
+}
+
+#[test]
+fn a_run_killed_in_the_middle_resumes_to_the_same_files() {
+    let dir = scratch("shards-kill");
+    let db = train_db(&dir);
+    let root = kitti_root(&dir, false);
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "shards",
+            "--tiles",
+            db.to_str().unwrap(),
+            "--scans",
+            root.to_str().unwrap(),
+            "--sequences",
+            "00",
+            "--labels",
+            "none",
+            "--frames-per-shard",
+            "1",
+            "--tiles-per-shard",
+            "128",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    // a clean run for reference
+    let clean = dir.join("clean");
+    ok(opal_build(&args(&clean).iter().map(|s| s.as_str()).collect::<Vec<_>>()));
+    // a run killed once a few shards are done
+    let out = dir.join("s");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
+        .args(args(&out))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    let mut killed_with = None;
+    while start.elapsed() < std::time::Duration::from_secs(60) {
+        if let Ok(m) = opal::shards::read_manifest(&out) {
+            if m.shards.len() >= 3 && !m.complete {
+                child.kill().unwrap();
+                killed_with = Some(m.shards.len());
+                break;
+            }
+        }
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    let _ = child.wait();
+    let done = killed_with.expect("the run was killed part-way (it finished before 3 shards were seen)");
+    let m = opal::shards::read_manifest(&out).unwrap();
+    assert!(!m.complete, "the killed run's manifest says incomplete");
+    let s = ok(opal_build(&args(&out).iter().map(|s| s.as_str()).collect::<Vec<_>>()));
+    let kept: usize = s.split(" kept").next().unwrap().rsplit('(').next().unwrap().trim().parse().unwrap();
+    assert!(kept >= done, "kept {kept} of the {done} finished shards: {s}");
+    assert_eq!(snapshot(&out), snapshot(&clean), "resumed set equals a clean run");
 }
