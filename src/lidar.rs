@@ -79,11 +79,12 @@ pub fn intervals() -> [f64; 3] {
 pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Options) -> Result<Processed> {
     let iv = intervals();
     let (lo, hi) = (LIDAR_MIN_BOUND, LIDAR_MAX_BOUND);
+    let n = points.len();
     let mut out = Processed {
-        kept: Vec::new(),
-        grid: Vec::new(),
-        features: Vec::new(),
-        labels: Vec::new(),
+        kept: Vec::with_capacity(n),
+        grid: Vec::with_capacity(n),
+        features: Vec::with_capacity(n),
+        labels: Vec::with_capacity(n),
         vis_max_range: [0.0; VIS_SECTORS],
         non_finite: 0,
         moving: 0,

@@ -43,7 +43,7 @@ pub const FRAMES_PER_SHARD: usize = 64;
 pub const FRAMES_PER_GROUP: usize = 1;
 /// Tiles per tile shard and per row group.
 pub const TILES_PER_SHARD: usize = 1024;
-pub const TILES_PER_GROUP: usize = 256;
+pub const TILES_PER_GROUP: usize = 16;
 
 /// Where the scans of a sequence live.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -190,11 +190,14 @@ pub struct Summary {
     pub bytes: u64,
 }
 
-/// Shards hold bulk numbers (features, rasters): no dictionaries and no statistics anywhere
-/// (the nested list columns' paths make per-column settings fragile).
+/// Shards hold bulk numbers (features, rasters): no dictionaries and no statistics anywhere.
+/// Float features barely compress (zstd saves ~18 %) and their decompression dominated the read
+/// of a scan, so they are stored plain.
 fn props() -> WriterProperties {
+    let features = parquet::schema::types::ColumnPath::new(vec!["features".into(), "list".into(), "item".into()]);
     WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).unwrap()))
+        .set_column_compression(features, Compression::UNCOMPRESSED)
         .set_dictionary_enabled(false)
         .set_statistics_enabled(EnabledStatistics::None)
         .build()
@@ -213,7 +216,7 @@ pub fn scan_schema() -> Schema {
         Field::new("heading", DataType::Float64, true),
         Field::new("n_points", DataType::UInt32, false),
         Field::new("cell", DataType::List(item(DataType::UInt32)), false),
-        Field::new("features", DataType::List(item(DataType::FixedSizeList(item(DataType::Float32), 8))), false),
+        Field::new("features", DataType::List(item(DataType::Float32)), false),
         Field::new("labels", DataType::List(item(DataType::UInt8)), false),
         Field::new("vis_max_range", DataType::FixedSizeList(item(DataType::Float32), VIS_SECTORS as i32), false),
     ])
@@ -254,9 +257,21 @@ fn frame(src: &ScanSource, k: usize, options: Options, proj: Option<&Projection>
         None => None,
     };
     let mut data = lidar::process(&points, raw.as_ref().map(|(r, p)| (r.as_slice(), p.as_path())), options)?;
-    let mut order: Vec<usize> = (0..data.kept.len()).collect();
-    let cell = |g: &[i32; 3]| g[0] as u32 * LIDAR_GRID[1] as u32 + g[1] as u32;
-    order.sort_unstable_by_key(|&i| (cell(&data.grid[i]), i));
+    // a stable counting sort by cell (cells are 0..480*360)
+    let cell = |g: &[i32; 3]| g[0] as usize * LIDAR_GRID[1] + g[1] as usize;
+    let mut start = vec![0usize; LIDAR_GRID[0] * LIDAR_GRID[1] + 1];
+    for g in &data.grid {
+        start[cell(g) + 1] += 1;
+    }
+    for c in 1..start.len() {
+        start[c] += start[c - 1];
+    }
+    let mut order = vec![0usize; data.kept.len()];
+    for (i, g) in data.grid.iter().enumerate() {
+        let slot = &mut start[cell(g)];
+        order[*slot] = i;
+        *slot += 1;
+    }
     data.kept = order.iter().map(|&i| data.kept[i]).collect();
     data.grid = order.iter().map(|&i| data.grid[i]).collect();
     data.features = order.iter().map(|&i| data.features[i]).collect();
@@ -273,10 +288,7 @@ fn scan_batch(seq: &str, frames: &[Frame]) -> RecordBatch {
     let opt =
         |f: &dyn Fn(&Frame) -> Option<f64>| Arc::new(Float64Array::from(frames.iter().map(f).collect::<Vec<_>>()));
     let mut cell = ListBuilder::new(UInt32Builder::new()).with_field(Field::new("item", DataType::UInt32, false));
-    let feat_field = Field::new("item", DataType::Float32, false);
-    let mut feats =
-        ListBuilder::new(FixedSizeListBuilder::new(Float32Builder::new(), 8).with_field(feat_field.clone()))
-            .with_field(Field::new("item", DataType::FixedSizeList(Arc::new(feat_field), 8), false));
+    let mut feats = ListBuilder::new(Float32Builder::new()).with_field(Field::new("item", DataType::Float32, false));
     let mut labels = ListBuilder::new(UInt8Builder::new()).with_field(Field::new("item", DataType::UInt8, false));
     let mut vis = FixedSizeListBuilder::new(Float32Builder::new(), VIS_SECTORS as i32).with_field(Field::new(
         "item",
@@ -290,9 +302,8 @@ fn scan_batch(seq: &str, frames: &[Frame]) -> RecordBatch {
         cell.append(true);
         for p in &f.data.features {
             for v in p {
-                feats.values().values().append_value(*v as f32);
+                feats.values().append_value(*v as f32);
             }
-            feats.values().append(true);
         }
         feats.append(true);
         labels.values().append_slice(&f.data.labels);
@@ -555,17 +566,25 @@ pub fn build(job: &Job) -> Result<Summary> {
             Work::Scans { src, range, proj } => {
                 let frames: Vec<usize> = range.clone().collect();
                 let stats = Mutex::new((0usize, 0usize, 0usize));
-                let batches = frames.chunks(FRAMES_PER_GROUP).map(|chunk| {
-                    let fr: Vec<Frame> =
-                        chunk.par_iter().map(|&k| frame(src, k, job.options, proj.as_ref())).collect::<Result<_>>()?;
-                    let mut s = stats.lock().unwrap();
-                    for f in &fr {
-                        s.0 += f.data.kept.len();
-                        s.1 += f.data.non_finite;
-                        s.2 += f.data.moving;
-                    }
-                    progress.inc(fr.len() as u64);
-                    Ok(scan_batch(&src.seq, &fr))
+                // frames are pre-processed in parallel, a few row groups ahead of the writer
+                let ahead = FRAMES_PER_GROUP * rayon::current_num_threads().max(1) * 2;
+                let batches = frames.chunks(ahead).flat_map(|chunk| {
+                    let fr: Result<Vec<Frame>> =
+                        chunk.par_iter().map(|&k| frame(src, k, job.options, proj.as_ref())).collect();
+                    let groups: Vec<Result<RecordBatch>> = match fr {
+                        Err(e) => vec![Err(e)],
+                        Ok(fr) => {
+                            let mut s = stats.lock().unwrap();
+                            for f in &fr {
+                                s.0 += f.data.kept.len();
+                                s.1 += f.data.non_finite;
+                                s.2 += f.data.moving;
+                            }
+                            progress.inc(fr.len() as u64);
+                            fr.chunks(FRAMES_PER_GROUP).map(|g| Ok(scan_batch(&src.seq, g))).collect()
+                        }
+                    };
+                    groups
                 });
                 write_parquet(&path, scan_schema(), batches)?;
                 let (p, nf, mv) = *stats.lock().unwrap();
@@ -637,6 +656,8 @@ pub struct ShardSet {
     scans: rustc_hash::FxHashMap<(String, i32), (PathBuf, usize, usize)>,
     /// (db, seq, frame) -> (tile shard, row group, row in group), for training tiles.
     tiles: rustc_hash::FxHashMap<(String, String, i32), (PathBuf, usize, usize)>,
+    /// Parsed footers of the shards, so a read does not parse them again.
+    footers: rustc_hash::FxHashMap<PathBuf, parquet::arrow::arrow_reader::ArrowReaderMetadata>,
 }
 
 fn open_parquet(path: &Path) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder<File>> {
@@ -645,9 +666,21 @@ fn open_parquet(path: &Path) -> Result<parquet::arrow::arrow_reader::ParquetReco
         .map_err(|e| Error::Invalid { path: path.into(), msg: e.to_string() })
 }
 
-/// Read `columns` of the rows of row group `group` (all of the file's row groups when `None`).
-fn read_columns(path: &Path, group: Option<usize>, columns: &[usize]) -> Result<Vec<RecordBatch>> {
-    let b = open_parquet(path)?;
+/// Read `columns` of the rows of row group `group` (all of the file's row groups when `None`),
+/// with the file's already parsed footer if given.
+fn read_columns(
+    path: &Path,
+    footer: Option<&parquet::arrow::arrow_reader::ArrowReaderMetadata>,
+    group: Option<usize>,
+    columns: &[usize],
+) -> Result<Vec<RecordBatch>> {
+    let b = match footer {
+        Some(m) => parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::new_with_metadata(
+            File::open(path).map_err(|e| Error::io(path, e))?,
+            m.clone(),
+        ),
+        None => open_parquet(path)?,
+    };
     let mask = parquet::arrow::ProjectionMask::roots(b.parquet_schema(), columns.iter().copied());
     let b = b.with_projection(mask).with_batch_size(1 << 20);
     let b = match group {
@@ -687,14 +720,19 @@ impl ShardSet {
             });
         }
         let (mut scans, mut tiles) = (rustc_hash::FxHashMap::default(), rustc_hash::FxHashMap::default());
+        let mut footers = rustc_hash::FxHashMap::default();
         for e in &manifest.shards {
             let path = dir.join(&e.name);
-            let groups: Vec<usize> =
-                open_parquet(&path)?.metadata().row_groups().iter().map(|g| g.num_rows() as usize).collect();
+            let footer = open_parquet(&path)?.metadata().clone();
+            let groups: Vec<usize> = footer.row_groups().iter().map(|g| g.num_rows() as usize).collect();
+            let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+            let meta = parquet::arrow::arrow_reader::ArrowReaderMetadata::load(&file, Default::default())
+                .map_err(|e| Error::Invalid { path: path.clone(), msg: e.to_string() })?;
+            footers.insert(path.clone(), meta);
             let mut row = 0usize;
             match e.kind.as_str() {
                 "scan" => {
-                    for b in read_columns(&path, None, &[0, 1])? {
+                    for b in read_columns(&path, None, None, &[0, 1])? {
                         let (seq, frame) =
                             (col::<StringArray>(&b, "seq", &path)?, col::<Int32Array>(&b, "frame", &path)?);
                         for i in 0..b.num_rows() {
@@ -705,7 +743,7 @@ impl ShardSet {
                     }
                 }
                 "tile" => {
-                    for b in read_columns(&path, None, &[0, 2, 3, 4])? {
+                    for b in read_columns(&path, None, None, &[0, 2, 3, 4])? {
                         let (db, kind) = (col::<StringArray>(&b, "db", &path)?, col::<StringArray>(&b, "kind", &path)?);
                         let (seq, frame) =
                             (col::<StringArray>(&b, "seq", &path)?, col::<Int32Array>(&b, "frame", &path)?);
@@ -724,7 +762,7 @@ impl ShardSet {
                 _ => {}
             }
         }
-        Ok(ShardSet { dir: dir.into(), manifest, scans, tiles })
+        Ok(ShardSet { dir: dir.into(), manifest, scans, tiles, footers })
     }
 
     /// The frames of `seq` that have a scan, sorted.
@@ -741,13 +779,12 @@ impl ShardSet {
             path: self.dir.clone(),
             msg: format!("no scan of seq {seq} frame {frame}"),
         })?;
-        let b = read_columns(path, Some(*g), &[8, 9, 10, 11])?.remove(0);
+        let b = read_columns(path, self.footers.get(path), Some(*g), &[8, 9, 10, 11])?.remove(0);
         let list = |name: &str| -> Result<ArrayRef> { Ok(col::<ListArray>(&b, name, path)?.value(*k)) };
         let cells = list("cell")?;
         let cells = cells.as_any().downcast_ref::<U32>().expect("uint32 cells").values().to_vec();
         let feats = list("features")?;
-        let feats = feats.as_any().downcast_ref::<FixedSizeListArray>().expect("features");
-        let values = feats.values().as_any().downcast_ref::<Float32Array>().expect("float32 features").values();
+        let values = feats.as_any().downcast_ref::<Float32Array>().expect("float32 features").values();
         let features = values.chunks_exact(8).map(|c| c.try_into().expect("8 features")).collect();
         let labels = list("labels")?;
         let labels = labels.as_any().downcast_ref::<UInt8Array>().expect("uint8 labels").values().to_vec();
@@ -763,7 +800,7 @@ impl ShardSet {
             path: self.dir.clone(),
             msg: format!("no training tile of seq {seq} frame {frame} in {db}"),
         })?;
-        let b = read_columns(path, Some(*g), &[9, 10])?.remove(0);
+        let b = read_columns(path, self.footers.get(path), Some(*g), &[9, 10])?.remove(0);
         let raster = col::<FixedSizeBinaryArray>(&b, "raster", path)?.value(*k).to_vec();
         let rings = col::<FixedSizeListArray>(&b, "vis_first_ring", path)?.value(*k);
         let rings = rings.as_any().downcast_ref::<UInt16Array>().expect("uint16 rings").values().to_vec();

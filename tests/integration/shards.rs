@@ -119,8 +119,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let want: Vec<u32> = order.iter().map(|&i| (p.grid[i][0] * 360 + p.grid[i][1]) as u32).collect();
     assert_eq!(cell.values().to_vec(), want);
     let feats = list("features");
-    let feats = feats.as_any().downcast_ref::<FixedSizeListArray>().unwrap();
-    let values = feats.values().as_any().downcast_ref::<Float32Array>().unwrap();
+    let values = feats.as_any().downcast_ref::<Float32Array>().unwrap();
     let want: Vec<f32> = order.iter().flat_map(|&i| p.features[i].map(|v| v as f32)).collect();
     assert_eq!(values.values().to_vec(), want);
     let labels = list("labels");

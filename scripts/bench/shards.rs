@@ -1,0 +1,208 @@
+//! In-process timings for `scripts/bench-shards` (`cargo bench --bench shards`): LiDAR
+//! pre-processing, the full shard build, building visibility masks, sizes on disk, read-back of
+//! training pairs, and the scan layout comparison (8 stored features vs x, y, z + label).
+//!
+//! Needs `../shared/data` beside the checkout (the 7 real KITTI seq 00 scans).
+
+use arrow_array::builder::{Float32Builder, ListBuilder, UInt8Builder};
+use arrow_array::{ArrayRef, RecordBatch};
+use arrow_schema::{DataType, Field, Schema};
+use opal::database::{build, Job, Tiles};
+use opal::shards::{self, Labels, ShardSet};
+use opal::tiledb::Kind;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+fn stats(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v[0], v[v.len() / 2])
+}
+
+const FRAMES: [&str; 7] = ["000000", "000001", "000002", "000003", "000004", "000005", "000015"];
+
+fn main() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let shared = root.join("../shared/data/real/kitti_odometry/seq00/velodyne");
+    let tmp = std::env::temp_dir().join(format!("opal-bench-shards-{}", std::process::id()));
+    let seq = tmp.join("kitti/sequences/00/velodyne");
+    std::fs::create_dir_all(&seq).unwrap();
+    for f in FRAMES {
+        std::os::unix::fs::symlink(shared.join(format!("{f}.bin")), seq.join(format!("{f}.bin"))).unwrap();
+    }
+    // (1) pre-processing alone: read + filter + polar + grid + features + mask
+    let mut pre = Vec::new();
+    for _ in 0..5 {
+        for f in FRAMES {
+            let t = Instant::now();
+            let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
+            let p = opal::lidar::process(&pts, None, Default::default()).unwrap();
+            pre.push(t.elapsed().as_secs_f64());
+            assert!(p.kept.len() > 100_000);
+        }
+    }
+    let (a, b) = stats(pre);
+    println!("pre-processing per scan (read .bin + compute, one thread): min {:.2} ms, median {:.2} ms (reference numpy loader: 24 ms median, incl. labels)", a * 1e3, b * 1e3);
+    // a training database along KITTI 00 for the tile shards and the pairs
+    let db = tmp.join("kitti00_train");
+    let traj = root.join("samples/kitti/kitti_00.csv");
+    build(&Job {
+        osm: root.join("samples/osm/ira_kitti_00.osm"),
+        kind: Kind::Train,
+        tiles: Tiles::At(opal::positions::read_csv(&traj, "00", false).unwrap()),
+        origin: None,
+        region: None,
+        out: db.clone(),
+        command_line: "bench".into(),
+    })
+    .unwrap();
+    // (2) the full build: 7 scans (read + compute + sort + write) and 4541 tiles (masks + write)
+    let mut src = shards::find_scans(&tmp.join("kitti"), shards::Layout::Kitti, "00", &Labels::None).unwrap();
+    src.positions = opal::positions::read_csv(&traj, "00", false).unwrap();
+    let job = |out: &Path, dbs: Vec<PathBuf>, scans: Vec<shards::ScanSource>| shards::Job {
+        out: out.into(),
+        tile_dbs: dbs,
+        scans,
+        layout: Some(shards::Layout::Kitti),
+        labels: Labels::None,
+        options: Default::default(),
+        frames_per_shard: shards::FRAMES_PER_SHARD,
+        tiles_per_shard: shards::TILES_PER_SHARD,
+    };
+    let tiny_db = tmp.join("tiny");
+    std::fs::write(tmp.join("one.csv"), "lat,lon\n48.98255010289003,8.390375842073404\n").unwrap();
+    build(&Job {
+        osm: root.join("samples/osm/ira_kitti_00.osm"),
+        kind: Kind::Db,
+        tiles: Tiles::At(opal::positions::read_csv(&tmp.join("one.csv"), "00", false).unwrap()),
+        origin: None,
+        region: None,
+        out: tiny_db.clone(),
+        command_line: "bench".into(),
+    })
+    .unwrap();
+    let mut scan_runs = Vec::new();
+    for r in 0..3 {
+        let out = tmp.join(format!("scans{r}"));
+        let t = Instant::now();
+        shards::build(&job(&out, vec![tiny_db.clone()], vec![src.clone()])).unwrap();
+        scan_runs.push(t.elapsed().as_secs_f64() / FRAMES.len() as f64);
+    }
+    let (a, b) = stats(scan_runs);
+    println!("scan shards (read + compute + sort + write, 2 threads, incl. the sampling table): min {:.1} ms, median {:.1} ms per scan ({:.0} scans/s)", a * 1e3, b * 1e3, 1.0 / a);
+    let out = tmp.join("full");
+    let t = Instant::now();
+    shards::build(&job(&out, vec![db.clone()], vec![src.clone()])).unwrap();
+    let full = t.elapsed().as_secs_f64();
+    let m = shards::read_manifest(&out).unwrap();
+    let scan_bytes: u64 = m.shards.iter().filter(|s| s.kind == "scan").map(|s| s.bytes).sum();
+    let tile_bytes: u64 = m.shards.iter().filter(|s| s.kind == "tile").map(|s| s.bytes).sum();
+    let table = m.shards.iter().find(|s| s.kind == "table").unwrap().bytes;
+    println!(
+        "full set: 7 scans + 4541 tiles in {full:.2} s; {:.2} MB per scan, {:.0} B per tile, sampling table {:.1} MB",
+        scan_bytes as f64 / 7e6,
+        tile_bytes as f64 / 4541.0,
+        table as f64 / 1e6
+    );
+    // (3) building masks alone
+    let tdb = opal::tiledb::TileDb::open(&db).unwrap();
+    let tiles = tdb.read_range(0..1000).unwrap();
+    let t = Instant::now();
+    let n: usize = tiles.iter().map(|t| opal::polar::first_invisible_ring(&t.raster)[0] as usize).sum();
+    let dt = t.elapsed().as_secs_f64();
+    println!("building visibility, one thread: {:.0} tiles/s (KITTI 00 roads-only tiles; checksum {n})", 1000.0 / dt);
+    let vaduz =
+        opal::output::read_rgb_png(&root.join("../shared/data/opal-reference/fixtures/kitti00_testdb_4000_tile.png"))
+            .unwrap()
+            .2;
+    let plane = 200 * 200;
+    let chw: Vec<u8> = (0..3).flat_map(|c| vaduz.iter().skip(c).step_by(3).copied().collect::<Vec<_>>()).collect();
+    assert_eq!(chw.len(), 3 * plane);
+    let t = Instant::now();
+    for _ in 0..200 {
+        std::hint::black_box(opal::polar::first_invisible_ring(&chw));
+    }
+    println!("building visibility of a tile with buildings (fixture kitti00_testdb_4000, 844 outline pixels): {:.2} ms per tile", t.elapsed().as_secs_f64() / 200.0 * 1e3);
+    // (5) read-back of training pairs
+    let set = ShardSet::open(&out).unwrap();
+    let (mut reads, mut scans, mut tiles) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..5 {
+        for f in [0, 1, 2, 3, 4, 5, 15] {
+            let t = Instant::now();
+            let s = set.scan("00", f).unwrap();
+            let ts = t.elapsed().as_secs_f64();
+            let (r, _) = set.train_tile("kitti00_train", "00", f).unwrap();
+            reads.push(t.elapsed().as_secs_f64());
+            scans.push(ts);
+            tiles.push(t.elapsed().as_secs_f64() - ts);
+            assert!(!s.cells.is_empty() && r.len() == 120_000);
+        }
+    }
+    let ((a, b), (c, d), (e, f)) = (stats(reads), stats(scans), stats(tiles));
+    println!(
+        "read one training pair: min {:.2} ms, median {:.2} ms ({:.0} pairs/s); scan {:.2} / {:.2} ms, tile {:.2} / {:.2} ms",
+        a * 1e3, b * 1e3, 1.0 / b, c * 1e3, d * 1e3, e * 1e3, f * 1e3
+    );
+    // (6) the alternative layout: x, y, z and label per kept point, features recomputed at read
+    let item = |t: DataType| Arc::new(Field::new("item", t, false));
+    let schema = Arc::new(Schema::new(vec![
+        Field::new("xyz", DataType::List(item(DataType::Float32)), false),
+        Field::new("labels", DataType::List(item(DataType::UInt8)), false),
+    ]));
+    let alt = tmp.join("xyz.parquet");
+    let props = parquet::file::properties::WriterProperties::builder()
+        .set_compression(parquet::basic::Compression::ZSTD(parquet::basic::ZstdLevel::try_new(1).unwrap()))
+        .set_dictionary_enabled(false)
+        .set_statistics_enabled(parquet::file::properties::EnabledStatistics::None)
+        .set_max_row_group_row_count(Some(1))
+        .build();
+    let mut w = parquet::arrow::ArrowWriter::try_new(std::fs::File::create(&alt).unwrap(), schema.clone(), Some(props))
+        .unwrap();
+    for f in FRAMES {
+        let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
+        let p = opal::lidar::process(&pts, None, Default::default()).unwrap();
+        let mut xyz = ListBuilder::new(Float32Builder::new()).with_field(Field::new("item", DataType::Float32, false));
+        let mut lab = ListBuilder::new(UInt8Builder::new()).with_field(Field::new("item", DataType::UInt8, false));
+        for &k in &p.kept {
+            xyz.values().append_slice(&pts[k as usize][..3]);
+        }
+        xyz.append(true);
+        lab.values().append_slice(&p.labels);
+        lab.append(true);
+        let cols: Vec<ArrayRef> = vec![Arc::new(xyz.finish()), Arc::new(lab.finish())];
+        w.write(&RecordBatch::try_new(schema.clone(), cols).unwrap()).unwrap();
+    }
+    w.close().unwrap();
+    let alt_bytes = std::fs::metadata(&alt).unwrap().len();
+    let mut alt_reads = Vec::new();
+    for _ in 0..3 {
+        for g in 0..FRAMES.len() {
+            let t = Instant::now();
+            let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(
+                std::fs::File::open(&alt).unwrap(),
+            )
+            .unwrap()
+            .with_row_groups(vec![g])
+            .build()
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+            let xyz = b.column(0).as_any().downcast_ref::<arrow_array::ListArray>().unwrap().value(0);
+            let v = xyz.as_any().downcast_ref::<arrow_array::Float32Array>().unwrap().values();
+            let pts: Vec<[f32; 4]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2], 0.0]).collect();
+            let p = opal::lidar::process(&pts, None, Default::default()).unwrap();
+            alt_reads.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(p);
+        }
+    }
+    let (a, b) = stats(alt_reads);
+    println!(
+        "layout x,y,z + label: {:.2} MB per scan ({:.1}x smaller than 8 features + cell + label), read + recompute {:.2} ms min / {:.2} ms median per scan",
+        alt_bytes as f64 / 7e6,
+        scan_bytes as f64 / alt_bytes as f64,
+        a * 1e3,
+        b * 1e3
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
+}
