@@ -311,3 +311,16 @@ fn a_run_killed_in_the_middle_resumes_to_the_same_files() {
     assert!(kept >= done, "kept {kept} of the {done} finished shards: {s}");
     assert_eq!(snapshot(&out), snapshot(&clean), "resumed set equals a clean run");
 }
+
+#[test]
+fn a_database_alone_gives_tile_shards_only() {
+    let dir = scratch("shards-tiles-only");
+    let db = train_db(&dir);
+    let out = dir.join("s");
+    let s = ok(opal_build(&["shards", "--tiles", db.to_str().unwrap(), "--out", out.to_str().unwrap()]));
+    assert!(s.contains("0 frames") && s.contains("4541 tiles"), "{s}");
+    let m = opal::shards::read_manifest(&out).unwrap();
+    assert!(m.shards.iter().all(|e| e.kind != "scan"));
+    assert_eq!(m.shards.iter().filter(|e| e.kind == "tile").map(|e| e.rows).sum::<usize>(), 4541);
+    assert!(m.shards.iter().any(|e| e.kind == "table"));
+}
