@@ -115,7 +115,8 @@ pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Optio
         };
         let phi = y.atan2(x);
         let pol = [rho as f64, phi as f64, z as f64];
-        let g: [i32; 3] = std::array::from_fn(|k| ((pol[k].clamp(lo[k], hi[k]) - lo[k]) / iv[k]).floor() as i32);
+        // `clamp(v) - lo >= 0`, so truncation is the reference's floor (and needs no libm call)
+        let g: [i32; 3] = std::array::from_fn(|k| ((pol[k].clamp(lo[k], hi[k]) - lo[k]) / iv[k]) as i32);
         let c: [f64; 3] = std::array::from_fn(|k| (g[k] as f32 + 0.5) as f64 * iv[k] + lo[k]);
         out.kept.push(i as u32);
         out.grid.push(g);

@@ -48,7 +48,15 @@ pub const MOVING: std::ops::RangeInclusive<u16> = 252..=259;
 
 /// The training class of a raw semantic id (`label & 0xFFFF`); `None` for an id the map lacks.
 pub fn learning_class(raw: u16) -> Option<u8> {
-    LEARNING_MAP.binary_search_by_key(&raw, |e| e.0).ok().map(|i| LEARNING_MAP[i].1)
+    static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    let lut = LUT.get_or_init(|| {
+        let mut t = vec![u8::MAX; 1 << 16];
+        for &(r, c) in &LEARNING_MAP {
+            t[r as usize] = c;
+        }
+        t
+    });
+    Some(lut[raw as usize]).filter(|&c| c != u8::MAX)
 }
 
 #[cfg(test)]

@@ -391,20 +391,49 @@ pub fn table_schema() -> Schema {
     ])
 }
 
-/// Write batches to `path` atomically.
-fn write_parquet(path: &Path, schema: Schema, batches: impl Iterator<Item = Result<RecordBatch>>) -> Result<()> {
+/// A writer that hashes (sha256) and counts what passes through it.
+struct Hashing<W> {
+    inner: W,
+    sha: Sha256,
+    bytes: u64,
+}
+
+impl<W: Write> Write for Hashing<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.sha.update(&buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Write batches to `path` atomically (temporary name, then rename); returns the file's size
+/// and sha256, hashed while writing.
+fn write_parquet(
+    path: &Path,
+    schema: Schema,
+    batches: impl Iterator<Item = Result<RecordBatch>>,
+) -> Result<(u64, String)> {
     let tmp =
         path.with_file_name(format!(".{}.tmp-{}", path.file_name().unwrap().to_string_lossy(), std::process::id()));
-    let r = (|| -> Result<()> {
+    let r = (|| -> Result<(u64, String)> {
         let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let sink = Hashing { inner: std::io::BufWriter::with_capacity(1 << 20, file), sha: Sha256::new(), bytes: 0 };
         let pq = |e: parquet::errors::ParquetError| Error::io(&tmp, std::io::Error::other(e));
-        let mut w = ArrowWriter::try_new(file, Arc::new(schema), Some(props())).map_err(pq)?;
+        let mut w = ArrowWriter::try_new(sink, Arc::new(schema), Some(props())).map_err(pq)?;
         for b in batches {
             w.write(&b?).map_err(pq)?;
             w.flush().map_err(pq)?;
         }
-        w.close().map_err(pq)?;
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+        let mut sink = w.into_inner().map_err(pq)?;
+        sink.flush().map_err(|e| Error::io(&tmp, e))?;
+        let (bytes, sha) = (sink.bytes, format!("{:x}", sink.sha.finalize()));
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+        Ok((bytes, sha))
     })();
     if r.is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -558,10 +587,10 @@ pub fn build(job: &Job) -> Result<Summary> {
     todo.par_iter().with_max_len(1).try_for_each(|&i| -> Result<()> {
         let (name, key, w) = &work[i];
         let path = job.out.join(name);
-        let (kind, rows) = match w {
+        let (kind, rows, (bytes, sha256)) = match w {
             Work::Table => {
-                write_parquet(&path, table_schema(), std::iter::once(Ok(table_batch())))?;
-                ("table", POLAR_RINGS * POLAR_SECTORS)
+                let written = write_parquet(&path, table_schema(), std::iter::once(Ok(table_batch())))?;
+                ("table", POLAR_RINGS * POLAR_SECTORS, written)
             }
             Work::Scans { src, range, proj } => {
                 let frames: Vec<usize> = range.clone().collect();
@@ -586,14 +615,14 @@ pub fn build(job: &Job) -> Result<Summary> {
                     };
                     groups
                 });
-                write_parquet(&path, scan_schema(), batches)?;
+                let written = write_parquet(&path, scan_schema(), batches)?;
                 let (p, nf, mv) = *stats.lock().unwrap();
                 let mut s = summary.lock().unwrap();
                 s.frames += frames.len();
                 s.points += p;
                 s.dropped_non_finite += nf;
                 s.dropped_moving += mv;
-                ("scan", frames.len())
+                ("scan", frames.len(), written)
             }
             Work::Tiles { db, name: dbname, range } => {
                 let rows: Vec<usize> = range.clone().collect();
@@ -602,20 +631,12 @@ pub fn build(job: &Job) -> Result<Summary> {
                     progress.inc(tiles.len() as u64);
                     Ok(tile_batch(dbname, &tiles))
                 });
-                write_parquet(&path, tile_schema(), batches)?;
+                let written = write_parquet(&path, tile_schema(), batches)?;
                 summary.lock().unwrap().tiles += rows.len();
-                ("tile", rows.len())
+                ("tile", rows.len(), written)
             }
         };
-        let bytes = std::fs::metadata(&path).map_err(|e| Error::io(&path, e))?.len();
-        let entry = ShardEntry {
-            name: name.clone(),
-            kind: kind.into(),
-            rows,
-            bytes,
-            sha256: sha256_file(&path)?,
-            inputs: key.clone(),
-        };
+        let entry = ShardEntry { name: name.clone(), kind: kind.into(), rows, bytes, sha256, inputs: key.clone() };
         let mut d = done.lock().unwrap();
         d[i] = Some(entry);
         summary.lock().unwrap().shards_written += 1;
