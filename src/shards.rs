@@ -20,9 +20,7 @@ use crate::tiledb::{sha256_file, Kind, TileDb};
 use arrow_array::builder::{
     FixedSizeListBuilder, Float32Builder, ListBuilder, UInt16Builder, UInt32Builder, UInt8Builder,
 };
-use arrow_array::{
-    ArrayRef, FixedSizeBinaryArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
-};
+use arrow_array::{ArrayRef, FixedSizeBinaryArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
@@ -222,22 +220,13 @@ pub fn scan_schema() -> Schema {
     ])
 }
 
-/// The Arrow schema of tile shards.
+/// The Arrow schema of tile shards: the database's name, the tile fields, the visibility.
 pub fn tile_schema() -> Schema {
-    let item = |t: DataType| Arc::new(Field::new("item", t, false));
-    Schema::new(vec![
-        Field::new("db", DataType::Utf8, false),
-        Field::new("tile_id", DataType::UInt64, false),
-        Field::new("kind", DataType::Utf8, false),
-        Field::new("seq", DataType::Utf8, false),
-        Field::new("frame", DataType::Int32, false),
-        Field::new("lat", DataType::Float64, false),
-        Field::new("lon", DataType::Float64, false),
-        Field::new("east", DataType::Float64, false),
-        Field::new("north", DataType::Float64, false),
-        Field::new("raster", DataType::FixedSizeBinary(TILE_BYTES as i32), false),
-        Field::new("vis_first_ring", DataType::FixedSizeList(item(DataType::UInt16), POLAR_SECTORS as i32), false),
-    ])
+    let item = Arc::new(Field::new("item", DataType::UInt16, false));
+    let mut fields = vec![Field::new("db", DataType::Utf8, false)];
+    fields.extend(crate::tiledb::tile_fields());
+    fields.push(Field::new("vis_first_ring", DataType::FixedSizeList(item, POLAR_SECTORS as i32), false));
+    Schema::new(fields)
 }
 
 /// One pre-processed frame.
@@ -344,22 +333,9 @@ fn tile_batch(db: &str, tiles: &[crate::tiledb::Tile]) -> RecordBatch {
     for t in tiles {
         raster.extend_from_slice(&t.raster);
     }
-    let m = |f: &dyn Fn(&crate::tiledb::TileMeta) -> f64| {
-        Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| f(&t.meta))))
-    };
-    let columns: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(tiles.iter().map(|_| db))),
-        Arc::new(UInt64Array::from_iter_values(tiles.iter().map(|t| t.meta.tile_id))),
-        Arc::new(StringArray::from_iter_values(tiles.iter().map(|t| t.meta.kind.name()))),
-        Arc::new(StringArray::from_iter_values(tiles.iter().map(|t| t.meta.seq.as_str()))),
-        Arc::new(Int32Array::from_iter_values(tiles.iter().map(|t| t.meta.frame))),
-        m(&|t| t.lat),
-        m(&|t| t.lon),
-        m(&|t| t.east),
-        m(&|t| t.north),
-        Arc::new(FixedSizeBinaryArray::new(TILE_BYTES as i32, arrow_buffer::Buffer::from_vec(raster), None)),
-        Arc::new(rings.finish()),
-    ];
+    let mut columns: Vec<ArrayRef> = vec![Arc::new(StringArray::from_iter_values(tiles.iter().map(|_| db)))];
+    columns.extend(crate::tiledb::tile_columns(tiles.iter().map(|t| &t.meta), raster));
+    columns.push(Arc::new(rings.finish()));
     RecordBatch::try_new(Arc::new(tile_schema()), columns).expect("columns match the tile schema")
 }
 

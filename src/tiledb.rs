@@ -146,9 +146,9 @@ pub fn sha256_file(path: &Path) -> Result<String> {
     Ok(format!("{:x}", h.finalize()))
 }
 
-/// The Arrow schema of a tile file.
-pub fn schema() -> Schema {
-    Schema::new(vec![
+/// The fields of a tile, `tile_id` to `raster`, shared by tile files and tile shards.
+pub fn tile_fields() -> Vec<Field> {
+    vec![
         Field::new("tile_id", DataType::UInt64, false),
         Field::new("kind", DataType::Utf8, false),
         Field::new("seq", DataType::Utf8, false),
@@ -158,8 +158,31 @@ pub fn schema() -> Schema {
         Field::new("east", DataType::Float64, false),
         Field::new("north", DataType::Float64, false),
         Field::new("raster", DataType::FixedSizeBinary(TILE_BYTES as i32), false),
-        Field::new("geometry", DataType::Binary, false),
-    ])
+    ]
+}
+
+/// The columns of [`tile_fields`] for tiles with these positions and rasters (`[3, 200, 200]`
+/// each, concatenated).
+pub fn tile_columns<'a>(metas: impl Iterator<Item = &'a TileMeta> + Clone, rasters: Vec<u8>) -> Vec<Arc<dyn Array>> {
+    let f64s = |f: fn(&TileMeta) -> f64| Arc::new(Float64Array::from_iter_values(metas.clone().map(f)));
+    vec![
+        Arc::new(UInt64Array::from_iter_values(metas.clone().map(|t| t.tile_id))),
+        Arc::new(StringArray::from_iter_values(metas.clone().map(|t| t.kind.name()))),
+        Arc::new(StringArray::from_iter_values(metas.clone().map(|t| t.seq.as_str()))),
+        Arc::new(Int32Array::from_iter_values(metas.clone().map(|t| t.frame))),
+        f64s(|t| t.lat),
+        f64s(|t| t.lon),
+        f64s(|t| t.east),
+        f64s(|t| t.north),
+        Arc::new(FixedSizeBinaryArray::new(TILE_BYTES as i32, arrow_buffer::Buffer::from_vec(rasters), None)),
+    ]
+}
+
+/// The Arrow schema of a tile file: the tile fields and the GeoParquet `geometry`.
+pub fn schema() -> Schema {
+    let mut fields = tile_fields();
+    fields.push(Field::new("geometry", DataType::Binary, false));
+    Schema::new(fields)
 }
 
 /// A WKB point (little endian), x = lon, y = lat.
@@ -228,18 +251,8 @@ fn batch(tiles: &[TileMeta], mosaic: &Mosaic) -> RecordBatch {
     raster.par_chunks_mut(TILE_BYTES).zip(tiles).for_each(|(buf, t)| {
         mosaic.crop_into([t.east, t.north], buf);
     });
-    let columns: Vec<Arc<dyn Array>> = vec![
-        Arc::new(UInt64Array::from_iter_values(tiles.iter().map(|t| t.tile_id))),
-        Arc::new(StringArray::from_iter_values(tiles.iter().map(|t| t.kind.name()))),
-        Arc::new(StringArray::from_iter_values(tiles.iter().map(|t| t.seq.as_str()))),
-        Arc::new(Int32Array::from_iter_values(tiles.iter().map(|t| t.frame))),
-        Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| t.lat))),
-        Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| t.lon))),
-        Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| t.east))),
-        Arc::new(Float64Array::from_iter_values(tiles.iter().map(|t| t.north))),
-        Arc::new(FixedSizeBinaryArray::new(TILE_BYTES as i32, arrow_buffer::Buffer::from_vec(raster), None)),
-        Arc::new(BinaryArray::from_iter_values(tiles.iter().map(|t| wkb_point(t.lon, t.lat)))),
-    ];
+    let mut columns = tile_columns(tiles.iter(), raster);
+    columns.push(Arc::new(BinaryArray::from_iter_values(tiles.iter().map(|t| wkb_point(t.lon, t.lat)))));
     RecordBatch::try_new(Arc::new(schema()), columns).expect("columns match the schema")
 }
 
