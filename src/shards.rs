@@ -509,13 +509,14 @@ pub fn build(job: &Job) -> Result<Summary> {
             Projection::new(d.manifest.provenance.projection_origin[0], d.manifest.provenance.projection_origin[1])
         });
         let per = job.frames_per_shard.max(1);
+        let positions = format!("{:x}", Sha256::digest(format!("{:?} {:?}", s.positions, s.headings)));
         for (k, start) in (0..s.frames.len()).step_by(per).enumerate() {
             let range = start..(start + per).min(s.frames.len());
             let mut files: Vec<&Path> = s.frames[range.clone()].iter().map(|f| f.1.as_path()).collect();
             if let Some(l) = &s.labels {
                 files.extend(l[range.clone()].iter().map(|p| p.as_path()));
             }
-            let extra = format!("scans {} {:?} {:?} {:?}", s.seq, s.positions, s.headings, proj.map(|p| p.origin()));
+            let extra = format!("scans {} {positions} {:?}", s.seq, proj.map(|p| p.origin()));
             work.push((
                 format!("scans-{}-{k:05}.parquet", s.seq),
                 inputs_key(&config, &extra, &files),
