@@ -10,6 +10,7 @@ pub mod consts;
 pub mod database;
 pub mod error;
 pub mod lidar;
+pub mod loss;
 pub mod mapdata;
 pub mod osm;
 pub mod output;

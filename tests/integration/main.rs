@@ -6,6 +6,7 @@ mod cli;
 mod database;
 mod golden;
 mod lidar;
+mod loss;
 mod polar;
 mod positions;
 mod projection;
