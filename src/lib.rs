@@ -27,5 +27,6 @@ pub mod shards;
 pub mod tiledb;
 pub mod tiles;
 pub mod utm;
+pub mod weights;
 
 pub use error::{Error, Result};

@@ -14,3 +14,4 @@ mod readers;
 mod roads;
 mod shards;
 mod util;
+mod weights;
