@@ -51,6 +51,7 @@ test: $(PYTHON)
 
 bench: build
 	scripts/bench-tiles
+	scripts/bench-shards
 
 clean:
 	rm -rf $(OUT) target/test-scratch $(VENV)
