@@ -12,6 +12,7 @@ pub mod error;
 pub mod lidar;
 pub mod loss;
 pub mod mapdata;
+pub mod model;
 pub mod osm;
 pub mod output;
 pub mod polar;

@@ -7,6 +7,7 @@ mod database;
 mod golden;
 mod lidar;
 mod loss;
+mod model;
 mod polar;
 mod positions;
 mod projection;

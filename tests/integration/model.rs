@@ -1,0 +1,68 @@
+//! The network against the reference's activations (`model_parity/`): so far the map branch's
+//! BEV input.
+
+use crate::util::{safetensor, shared};
+use burn::prelude::*;
+use opal::model::{map_bev_input, MapEmbedding, PolarResampler};
+
+fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+}
+
+fn f64s(bytes: &[u8]) -> Vec<f64> {
+    bytes.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
+}
+
+/// (relative L2 difference, max abs difference, max |reference|).
+fn compare(ours: &[f32], want: &[f32]) -> (f64, f64, f64) {
+    let (mut num, mut den, mut max, mut peak) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for (&a, &b) in ours.iter().zip(want) {
+        let d = (a - b) as f64;
+        num += d * d;
+        den += (b as f64) * (b as f64);
+        max = max.max(d.abs());
+        peak = peak.max((b as f64).abs());
+    }
+    ((num / den.max(1e-30)).sqrt(), max, peak)
+}
+
+#[test]
+fn map_bev_input_matches_the_reference_activations() {
+    let dir = shared("opal-reference/model_parity");
+    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let device = Device::flex();
+    let emb = MapEmbedding::from_reference(&w, &device).unwrap();
+    let (_, shape, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
+    assert_eq!(shape, vec![3, 200, 200]);
+    let first = opal::polar::first_invisible_ring(&tile);
+    let x = map_bev_input(&emb, &PolarResampler::new(&device), &[tile], &[first], &device);
+    assert_eq!(x.dims(), [1, 49, 480, 360]);
+    let ours: Vec<f32> = x.into_data().try_to_vec::<f32>().unwrap();
+    let plane = 480 * 360;
+    // channels 0 (areas), 16 (ways), 32 (nodes) and 48 (visibility) in full
+    let (_, _, want) = safetensor(&dir.join("activations_extra.safetensors"), "osm.bev_input.channels_0_16_32_48");
+    let want = f32s(&want);
+    for (k, c) in [0usize, 16, 32, 48].iter().enumerate() {
+        let (rel, max, peak) = compare(&ours[c * plane..(c + 1) * plane], &want[k * plane..(k + 1) * plane]);
+        eprintln!("osm bev_input channel {c}: rel-L2 {rel:.2e}, max abs {max:.2e} (max |ref| {peak:.2})");
+        if *c == 48 {
+            assert_eq!(max, 0.0, "the visibility channel is exact");
+        } else {
+            assert!(rel <= 3e-4 && max <= 3e-4 * peak, "channel {c}");
+        }
+    }
+    // per-channel mean and (population) std of all 49 channels
+    let acts = dir.join("activations.safetensors");
+    let (mean, std) = (
+        f64s(&safetensor(&acts, "osm.bev_input.channel_mean").2),
+        f64s(&safetensor(&acts, "osm.bev_input.channel_std").2),
+    );
+    for c in 0..49 {
+        let v = &ours[c * plane..(c + 1) * plane];
+        let m = v.iter().map(|&x| x as f64).sum::<f64>() / plane as f64;
+        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / plane as f64).sqrt();
+        let scale = std[c].max(mean[c].abs()).max(1e-6);
+        assert!((m - mean[c]).abs() <= 3e-4 * scale, "channel {c} mean {m} vs {}", mean[c]);
+        assert!((s - std[c]).abs() <= 3e-4 * scale, "channel {c} std {s} vs {}", std[c]);
+    }
+}
