@@ -5,9 +5,11 @@
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
 use crate::polar::sample_table;
 use crate::weights::RawTensor;
-use burn::module::Param;
-use burn::nn::{Embedding, EmbeddingConfig};
+use burn::module::{Param, RunningState};
+use burn::nn::{BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::prelude::*;
+use burn::tensor::activation::relu;
+use burn::tensor::IndexingUpdateOp;
 use std::collections::BTreeMap;
 
 /// Width of each class embedding (`embedding_dim: 16`).
@@ -107,4 +109,201 @@ pub fn map_bev_input(
         .collect();
     let vis = Tensor::<4>::from_data(TensorData::new(vis, [b, 1, POLAR_RINGS, POLAR_SECTORS]), device);
     Tensor::cat(vec![polar, vis], 1)
+}
+
+/// Rows of the semantic embedding (`nn.Embedding(32, 16)`; classes 0..19 are used).
+pub const SEMANTIC_ROWS: usize = 32;
+/// Width of the point features fed to the PointNet: 8 geometric + 16 semantic.
+pub const POINT_FEATURES: usize = 24;
+/// PointNet output width (`out_pt_fea_dim`) and compressed voxel width (`fea_compre`).
+pub const POINT_OUT: usize = 64;
+pub const VOXEL_FEATURES: usize = 32;
+
+fn param1(w: &BTreeMap<String, RawTensor>, key: &str, device: &Device) -> Option<Tensor<1>> {
+    let t = w.get(key)?;
+    Some(Tensor::from_data(TensorData::new(t.f32s()?, [t.shape[0]]), device))
+}
+
+/// A `Linear` from PyTorch's `weight [out, in]` and `bias [out]`.
+fn ref_linear(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<Linear> {
+    let t = w.get(&format!("{prefix}.weight"))?;
+    let weight = Tensor::<2>::from_data(TensorData::new(t.f32s()?, [t.shape[0], t.shape[1]]), device).transpose();
+    let bias = param1(w, &format!("{prefix}.bias"), device).map(Param::from_tensor);
+    Some(Linear { weight: Param::from_tensor(weight), bias })
+}
+
+/// A `BatchNorm` from PyTorch's weight, bias, running mean and variance (eps 1e-5, momentum 0.1).
+fn ref_batch_norm(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<BatchNorm> {
+    let p = |s: &str| param1(w, &format!("{prefix}.{s}"), device);
+    let mut bn = BatchNormConfig::new(w.get(&format!("{prefix}.weight"))?.shape[0]).init(device);
+    bn.gamma = Param::from_tensor(p("weight")?);
+    bn.beta = Param::from_tensor(p("bias")?);
+    bn.running_mean = RunningState::new(p("running_mean")?);
+    bn.running_var = RunningState::new(p("running_var")?);
+    Some(bn)
+}
+
+/// The per-point MLP of the LiDAR branch (`PPmodel`): BN1d(24) -> Linear(24, 32) -> BN -> ReLU
+/// -> Linear(32, 64) -> BN -> ReLU -> Linear(64, 64).
+#[derive(Module, Debug)]
+pub struct PointNet {
+    pub bn0: BatchNorm,
+    pub fc1: Linear,
+    pub bn1: BatchNorm,
+    pub fc2: Linear,
+    pub bn2: BatchNorm,
+    pub fc3: Linear,
+}
+
+impl PointNet {
+    pub fn new(device: &Device) -> PointNet {
+        PointNet {
+            bn0: BatchNormConfig::new(POINT_FEATURES).init(device),
+            fc1: LinearConfig::new(POINT_FEATURES, 32).init(device),
+            bn1: BatchNormConfig::new(32).init(device),
+            fc2: LinearConfig::new(32, POINT_OUT).init(device),
+            bn2: BatchNormConfig::new(POINT_OUT).init(device),
+            fc3: LinearConfig::new(POINT_OUT, POINT_OUT).init(device),
+        }
+    }
+
+    /// `pc_encoder.PPmodel.{0,1,2,4,5,7}` of the reference's state dict.
+    pub fn from_reference(w: &BTreeMap<String, RawTensor>, device: &Device) -> Option<PointNet> {
+        let k = |i: u32| format!("pc_encoder.PPmodel.{i}");
+        Some(PointNet {
+            bn0: ref_batch_norm(w, &k(0), device)?,
+            fc1: ref_linear(w, &k(1), device)?,
+            bn1: ref_batch_norm(w, &k(2), device)?,
+            fc2: ref_linear(w, &k(4), device)?,
+            bn2: ref_batch_norm(w, &k(5), device)?,
+            fc3: ref_linear(w, &k(7), device)?,
+        })
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let x = self.fc1.forward(self.bn0.forward(x));
+        let x = relu(self.bn1.forward(x));
+        let x = relu(self.bn2.forward(self.fc2.forward(x)));
+        self.fc3.forward(x)
+    }
+}
+
+/// The points of a batch of scans, grouped into voxels (host side, no gradients).
+pub struct Points {
+    /// `[N, 8]` geometric features.
+    pub features: Tensor<2>,
+    /// `[N, 1]` training classes.
+    pub labels: Tensor<2, Int>,
+    /// `[N]` voxel of each point (index into `voxels`).
+    pub voxel_of_point: Tensor<1, Int>,
+    /// Occupied voxels sorted by (scan, ρ, φ): `b * 480 * 360 + ρ * 360 + φ`.
+    pub voxels: Vec<usize>,
+    pub batch: usize,
+}
+
+impl Points {
+    /// From per-scan polar cells (`ρ * 360 + φ`), 8 features and labels, in any point order.
+    pub fn new(scans: &[(&[u32], &[[f32; 8]], &[u8])], device: &Device) -> Points {
+        let cells_per_scan = POLAR_RINGS * POLAR_SECTORS;
+        let mut keys: Vec<usize> = Vec::new();
+        let mut feats: Vec<f32> = Vec::new();
+        let mut labels: Vec<i64> = Vec::new();
+        for (b, (cells, f, l)) in scans.iter().enumerate() {
+            keys.extend(cells.iter().map(|&c| b * cells_per_scan + c as usize));
+            feats.extend(f.iter().flatten());
+            labels.extend(l.iter().map(|&v| v as i64));
+        }
+        let mut voxels = keys.clone();
+        voxels.sort_unstable();
+        voxels.dedup();
+        let index: Vec<i64> = keys.iter().map(|k| voxels.binary_search(k).expect("voxel") as i64).collect();
+        let n = keys.len();
+        Points {
+            features: Tensor::from_data(TensorData::new(feats, [n, 8]), device),
+            labels: Tensor::from_data(TensorData::new(labels, [n, 1]), device),
+            voxel_of_point: Tensor::from_data(TensorData::new(index, [n]), device),
+            voxels,
+            batch: scans.len(),
+        }
+    }
+}
+
+/// Max over the points of each voxel, with gradients only to the winning points (Burn's
+/// scatter-max backward is wrong for repeated indices; ties share the gradient).
+pub fn voxel_max(values: Tensor<2>, voxel_of_point: Tensor<1, Int>, voxels: usize) -> Tensor<2> {
+    let [n, c] = values.dims();
+    let device = values.device();
+    let idx = voxel_of_point.reshape([n, 1]).repeat_dim(1, c);
+    let detached = values.clone().detach();
+    let m = Tensor::<2>::full([voxels, c], f32::MIN, &device).scatter(
+        0,
+        idx.clone(),
+        detached.clone(),
+        IndexingUpdateOp::Max,
+    );
+    let win = detached.equal(m.gather(0, idx.clone())).float();
+    let zeros = Tensor::<2>::zeros([voxels, c], &device);
+    let count = zeros.clone().scatter(0, idx.clone(), win.clone(), IndexingUpdateOp::Add).clamp_min(1.0);
+    zeros.scatter(0, idx, values * win, IndexingUpdateOp::Add) / count
+}
+
+/// The LiDAR branch up to its BEV input (`ptBEVnet`, spec §8.1 steps 1-10).
+#[derive(Module, Debug)]
+pub struct LidarInput {
+    pub semantic: Embedding,
+    pub pointnet: PointNet,
+    pub compress: Linear,
+}
+
+impl LidarInput {
+    pub fn new(device: &Device) -> LidarInput {
+        LidarInput {
+            semantic: EmbeddingConfig::new(SEMANTIC_ROWS, EMBEDDING_DIM).init(device),
+            pointnet: PointNet::new(device),
+            compress: LinearConfig::new(POINT_OUT, VOXEL_FEATURES).init(device),
+        }
+    }
+
+    pub fn from_reference(w: &BTreeMap<String, RawTensor>, device: &Device) -> Option<LidarInput> {
+        let t = w.get("pc_encoder.semantic_embedding.weight")?;
+        let table = Tensor::from_data(TensorData::new(t.f32s()?, [t.shape[0], t.shape[1]]), device);
+        Some(LidarInput {
+            semantic: Embedding { weight: Param::from_tensor(table) },
+            pointnet: PointNet::from_reference(w, device)?,
+            compress: ref_linear(w, "pc_encoder.fea_compression.0", device)?,
+        })
+    }
+
+    /// The PointNet input `[N, 24]`: features and the semantic embedding of the labels.
+    pub fn point_input(&self, p: &Points) -> Tensor<2> {
+        let n = p.features.dims()[0];
+        let sem = self.semantic.forward(p.labels.clone()).reshape([n, EMBEDDING_DIM]);
+        Tensor::cat(vec![p.features.clone(), sem], 1)
+    }
+
+    /// The compressed voxel features `[voxels, 32]`, in `p.voxels` order.
+    pub fn voxel_features(&self, p: &Points) -> Tensor<2> {
+        let pooled = voxel_max(self.pointnet.forward(self.point_input(p)), p.voxel_of_point.clone(), p.voxels.len());
+        relu(self.compress.forward(pooled))
+    }
+
+    /// The dense BEV input `[B, 33, 480, 360]`: the voxel features scattered into the grid
+    /// (empty cells 0) and, last, the visibility mask (values {0, 0.02}) of each scan.
+    pub fn forward(&self, p: &Points, vis_masks: &[Vec<bool>]) -> Tensor<4> {
+        let device = p.features.device();
+        let v = self.voxel_features(p);
+        let cells = POLAR_RINGS * POLAR_SECTORS;
+        let idx: Vec<i64> = p.voxels.iter().map(|&k| k as i64).collect();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [p.voxels.len()]), &device);
+        let dense = Tensor::<2>::zeros([p.batch * cells, VOXEL_FEATURES], &device).select_assign(
+            0,
+            idx,
+            v,
+            IndexingUpdateOp::Assign,
+        );
+        let dense = dense.reshape([p.batch, POLAR_RINGS, POLAR_SECTORS, VOXEL_FEATURES]).permute([0, 3, 1, 2]);
+        let vis: Vec<f32> = vis_masks.iter().flatten().map(|&b| if b { 1.0 / 50.0 } else { 0.0 }).collect();
+        let vis = Tensor::<4>::from_data(TensorData::new(vis, [p.batch, 1, POLAR_RINGS, POLAR_SECTORS]), &device);
+        Tensor::cat(vec![dense, vis], 1)
+    }
 }

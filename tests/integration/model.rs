@@ -66,3 +66,72 @@ fn map_bev_input_matches_the_reference_activations() {
         assert!((s - std[c]).abs() <= 3e-4 * scale, "channel {c} std {s} vs {}", std[c]);
     }
 }
+
+#[test]
+fn lidar_bev_input_matches_the_reference_activations() {
+    use opal::model::{LidarInput, Points};
+    let dir = shared("opal-reference/model_parity");
+    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let device = Device::flex();
+    let net = LidarInput::from_reference(&w, &device).unwrap();
+    let scan = shared("real/kitti_odometry/seq00/velodyne/000000.bin");
+    let label = shared("real/kitti_odometry/seq00/labels/000000.label");
+    let pts = opal::lidar::read_bin(&scan).unwrap();
+    let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
+    let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
+    let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
+    let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
+    let points = Points::new(&[(&cells, &feats, &p.labels)], &device);
+    let acts = dir.join("activations.safetensors");
+    let check = |name: &str, ours: Vec<f32>, tol: f64| {
+        let want = f32s(&safetensor(&acts, name).2);
+        assert_eq!(ours.len(), want.len(), "{name}: size");
+        let (rel, max, peak) = compare(&ours, &want);
+        eprintln!("{name}: rel-L2 {rel:.2e}, max abs {max:.2e} (max |ref| {peak:.2})");
+        assert!(rel <= tol && max <= tol * peak, "{name}");
+    };
+    let input: Vec<f32> = net.point_input(&points).narrow(0, 0, 1024).into_data().try_to_vec().unwrap();
+    check("pc.point_input.first1024", input, 1e-6);
+    let mlp = net.pointnet.forward(net.point_input(&points));
+    check("pc.point_mlp_output.first1024", mlp.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), 1e-4);
+    // the occupied cells in the reference's (lexicographic) order
+    let (_, shape, occ) = safetensor(&acts, "pc.bev_input.occupied_rho_phi");
+    let occ: Vec<usize> = occ
+        .chunks_exact(8)
+        .map(|c| {
+            let (r, f) =
+                (i32::from_le_bytes(c[..4].try_into().unwrap()), i32::from_le_bytes(c[4..].try_into().unwrap()));
+            (r * 360 + f) as usize
+        })
+        .collect();
+    assert_eq!(shape, vec![25057, 2]);
+    assert_eq!(points.voxels, occ, "occupied cells");
+    let pooled = opal::model::voxel_max(
+        net.pointnet.forward(net.point_input(&points)),
+        points.voxel_of_point.clone(),
+        points.voxels.len(),
+    );
+    check("pc.voxel_pooled.first1024", pooled.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), 1e-4);
+    check("pc.bev_input.occupied_values", net.voxel_features(&points).into_data().try_to_vec().unwrap(), 1e-4);
+    // the dense BEV input's per-channel statistics
+    let bev: Vec<f32> =
+        net.forward(&points, &[opal::lidar::vis_mask(&p.vis_max_range)]).into_data().try_to_vec().unwrap();
+    let plane = 480 * 360;
+    assert_eq!(bev.len(), 33 * plane);
+    let (mean, std) = (
+        f64s(&safetensor(&acts, "pc.bev_input.channel_mean").2),
+        f64s(&safetensor(&acts, "pc.bev_input.channel_std").2),
+    );
+    for c in 0..33 {
+        let v = &bev[c * plane..(c + 1) * plane];
+        let m = v.iter().map(|&x| x as f64).sum::<f64>() / plane as f64;
+        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / plane as f64).sqrt();
+        let scale = std[c].max(mean[c].abs()).max(1e-6);
+        assert!(
+            (m - mean[c]).abs() <= 1e-4 * scale && (s - std[c]).abs() <= 1e-4 * scale,
+            "channel {c}: {m} {s} vs {} {}",
+            mean[c],
+            std[c]
+        );
+    }
+}
