@@ -188,6 +188,9 @@ impl PointNet {
     }
 }
 
+/// One scan's points: polar cells (`ρ * 360 + φ`), 8 features and labels.
+pub type ScanPoints<'a> = (&'a [u32], &'a [[f32; 8]], &'a [u8]);
+
 /// The points of a batch of scans, grouped into voxels (host side, no gradients).
 pub struct Points {
     /// `[N, 8]` geometric features.
@@ -203,7 +206,7 @@ pub struct Points {
 
 impl Points {
     /// From per-scan polar cells (`ρ * 360 + φ`), 8 features and labels, in any point order.
-    pub fn new(scans: &[(&[u32], &[[f32; 8]], &[u8])], device: &Device) -> Points {
+    pub fn new(scans: &[ScanPoints], device: &Device) -> Points {
         let cells_per_scan = POLAR_RINGS * POLAR_SECTORS;
         let mut keys: Vec<usize> = Vec::new();
         let mut feats: Vec<f32> = Vec::new();
