@@ -6,9 +6,11 @@ use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
 use crate::polar::sample_table;
 use crate::weights::RawTensor;
 use burn::module::{Param, RunningState};
-use burn::nn::{BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, Linear, LinearConfig};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
+use burn::tensor::activation::{leaky_relu, relu};
 use burn::tensor::IndexingUpdateOp;
 use std::collections::BTreeMap;
 
@@ -308,5 +310,118 @@ impl LidarInput {
         let vis: Vec<f32> = vis_masks.iter().flatten().map(|&b| if b { 1.0 / 50.0 } else { 0.0 }).collect();
         let vis = Tensor::<4>::from_data(TensorData::new(vis, [p.batch, 1, POLAR_RINGS, POLAR_SECTORS]), &device);
         Tensor::cat(vec![dense, vis], 1)
+    }
+}
+
+/// Slope of the encoder's LeakyReLU (PyTorch's default).
+pub const LEAKY_SLOPE: f64 = 0.01;
+/// Channel widths of the BEV encoder: `inc` then `down1`..`down4`.
+pub const ENCODER_WIDTHS: [usize; 5] = [32, 64, 128, 256, 512];
+
+/// Conv2d(3x3, padding (1, 0)) -> BatchNorm2d -> LeakyReLU.
+#[derive(Module, Debug)]
+pub struct ConvBn {
+    pub conv: Conv2d,
+    pub bn: BatchNorm,
+}
+
+impl ConvBn {
+    fn new(cin: usize, cout: usize, device: &Device) -> ConvBn {
+        ConvBn {
+            conv: Conv2dConfig::new([cin, cout], [3, 3])
+                .with_padding(PaddingConfig2d::Explicit(1, 0, 1, 0))
+                .init(device),
+            bn: BatchNormConfig::new(cout).init(device),
+        }
+    }
+
+    /// `{prefix}.0` (conv) and `{prefix}.1` (batch norm) of a state dict.
+    fn from_reference(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<ConvBn> {
+        let t = w.get(&format!("{prefix}.0.weight"))?;
+        let [cout, cin, kh, kw] = t.shape[..] else { return None };
+        let mut c = ConvBn::new(cin, cout, device);
+        c.conv.weight = Param::from_tensor(Tensor::from_data(TensorData::new(t.f32s()?, [cout, cin, kh, kw]), device));
+        c.conv.bias = Some(Param::from_tensor(param1(w, &format!("{prefix}.0.bias"), device)?));
+        c.bn = ref_batch_norm(w, &format!("{prefix}.1"), device)?;
+        Some(c)
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        leaky_relu(self.bn.forward(self.conv.forward(circular_pad(x))), LEAKY_SLOPE)
+    }
+}
+
+/// Pad the angle axis (the last) by one column on each side, circularly.
+pub fn circular_pad(x: Tensor<4>) -> Tensor<4> {
+    let w = x.dims()[3];
+    Tensor::cat(vec![x.clone().narrow(3, w - 1, 1), x.clone(), x.narrow(3, 0, 1)], 3)
+}
+
+/// `double_conv_circular`: two circularly padded 3x3 conv + BN + LeakyReLU blocks.
+#[derive(Module, Debug)]
+pub struct DoubleConv {
+    pub conv1: ConvBn,
+    pub conv2: ConvBn,
+}
+
+impl DoubleConv {
+    fn new(cin: usize, cout: usize, device: &Device) -> DoubleConv {
+        DoubleConv { conv1: ConvBn::new(cin, cout, device), conv2: ConvBn::new(cout, cout, device) }
+    }
+
+    fn from_reference(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<DoubleConv> {
+        Some(DoubleConv {
+            conv1: ConvBn::from_reference(w, &format!("{prefix}.conv1"), device)?,
+            conv2: ConvBn::from_reference(w, &format!("{prefix}.conv2"), device)?,
+        })
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.conv2.forward(self.conv1.forward(x))
+    }
+}
+
+/// The BEV U-Net's down path (`BEV_Unet.py`): input BatchNorm, `inc`, then four
+/// MaxPool(2) + double conv stages (32 -> 512 channels).
+#[derive(Module, Debug)]
+pub struct BevEncoder {
+    pub input_bn: BatchNorm,
+    pub inc: DoubleConv,
+    pub downs: Vec<DoubleConv>,
+    pub pool: MaxPool2d,
+}
+
+impl BevEncoder {
+    pub fn new(in_channels: usize, device: &Device) -> BevEncoder {
+        let w = ENCODER_WIDTHS;
+        BevEncoder {
+            input_bn: BatchNormConfig::new(in_channels).init(device),
+            inc: DoubleConv::new(in_channels, w[0], device),
+            downs: (1..w.len()).map(|i| DoubleConv::new(w[i - 1], w[i], device)).collect(),
+            pool: MaxPool2dConfig::new([2, 2]).init(),
+        }
+    }
+
+    /// `{branch}.BEV_model.*` of the reference (`branch` = `pc_encoder` or `map_encoder`).
+    pub fn from_reference(w: &BTreeMap<String, RawTensor>, branch: &str, device: &Device) -> Option<BevEncoder> {
+        let p = format!("{branch}.BEV_model");
+        Some(BevEncoder {
+            input_bn: ref_batch_norm(w, &format!("{p}.inc.conv.0"), device)?,
+            inc: DoubleConv::from_reference(w, &format!("{p}.inc.conv.1"), device)?,
+            downs: (1..=4)
+                .map(|i| DoubleConv::from_reference(w, &format!("{p}.down{i}.mpconv.1"), device))
+                .collect::<Option<_>>()?,
+            pool: MaxPool2dConfig::new([2, 2]).init(),
+        })
+    }
+
+    /// Every stage's output: `inc`, `down1`, ..., `down4` (the last is the encoder's output).
+    pub fn stages(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
+        let mut out = vec![self.inc.forward(self.input_bn.forward(x))];
+        for d in &self.downs {
+            let prev = out.last().expect("inc").clone();
+            out.push(d.forward(self.pool.forward(prev)));
+        }
+        out
     }
 }

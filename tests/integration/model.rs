@@ -135,3 +135,71 @@ fn lidar_bev_input_matches_the_reference_activations() {
         );
     }
 }
+
+/// The LiDAR and map BEV inputs of sample (a) (scan 0, tile kitti00_testdb_0000).
+fn bev_inputs(
+    w: &std::collections::BTreeMap<String, opal::weights::RawTensor>,
+    device: &Device,
+) -> (Tensor<4>, Tensor<4>) {
+    use opal::model::{LidarInput, Points};
+    let scan = shared("real/kitti_odometry/seq00/velodyne/000000.bin");
+    let label = shared("real/kitti_odometry/seq00/labels/000000.label");
+    let pts = opal::lidar::read_bin(&scan).unwrap();
+    let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
+    let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
+    let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
+    let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
+    let points = Points::new(&[(&cells, &feats, &p.labels)], device);
+    let pc =
+        LidarInput::from_reference(w, device).unwrap().forward(&points, &[opal::lidar::vis_mask(&p.vis_max_range)]);
+    let dir = shared("opal-reference/model_parity");
+    let (_, _, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
+    let first = opal::polar::first_invisible_ring(&tile);
+    let emb = MapEmbedding::from_reference(w, device).unwrap();
+    let osm = map_bev_input(&emb, &PolarResampler::new(device), &[tile], &[first], device);
+    (pc, osm)
+}
+
+#[test]
+fn bev_encoders_match_the_reference_stage_by_stage() {
+    use opal::model::BevEncoder;
+    let dir = shared("opal-reference/model_parity");
+    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let device = Device::flex();
+    let (pc, osm) = bev_inputs(&w, &device);
+    let acts = dir.join("activations.safetensors");
+    let extra = dir.join("activations_extra.safetensors");
+    for (branch, key, input, tol) in [("pc", "pc_encoder", pc, 1e-4), ("osm", "map_encoder", osm, 3e-4)] {
+        let enc = BevEncoder::from_reference(&w, key, &device).unwrap();
+        let stages = enc.stages(input);
+        for (s, name) in ["inc", "down1", "down2", "down3", "down4"].iter().enumerate() {
+            let t = &stages[s];
+            let [_, c, h, wd] = t.dims();
+            let v: Vec<f32> = t.clone().into_data().try_to_vec().unwrap();
+            let plane = h * wd;
+            let mean = f64s(&safetensor(&acts, &format!("{branch}.{name}.channel_mean")).2);
+            let std = f64s(&safetensor(&acts, &format!("{branch}.{name}.channel_std")).2);
+            assert_eq!(mean.len(), c);
+            let scale = std.iter().cloned().fold(0.0, f64::max).max(1e-6);
+            let mut worst = 0.0f64;
+            for k in 0..c {
+                let x = &v[k * plane..(k + 1) * plane];
+                let m = x.iter().map(|&a| a as f64).sum::<f64>() / plane as f64;
+                let sd = (x.iter().map(|&a| (a as f64 - m).powi(2)).sum::<f64>() / plane as f64).sqrt();
+                worst = worst.max((m - mean[k]).abs().max((sd - std[k]).abs()) / scale);
+            }
+            eprintln!(
+                "{branch}.{name} [{c}, {h}, {wd}]: worst channel mean/std deviation {worst:.2e} of the largest std"
+            );
+            assert!(worst <= tol, "{branch}.{name}");
+        }
+        let (file, full) = (&acts, format!("{branch}.down4"));
+        let want = f32s(&safetensor(file, &full).2);
+        let (rel, max, peak) = compare(&stages[4].clone().into_data().try_to_vec::<f32>().unwrap(), &want);
+        eprintln!("{full}: rel-L2 {rel:.2e}, max abs {max:.2e} (max |ref| {peak:.2})");
+        assert!(rel <= tol && max <= tol * peak, "{full}");
+        let want = f32s(&safetensor(&extra, &format!("{branch}.down3")).2);
+        let (rel, _, _) = compare(&stages[3].clone().into_data().try_to_vec::<f32>().unwrap(), &want);
+        assert!(rel <= tol, "{branch}.down3: rel-L2 {rel}");
+    }
+}
