@@ -6,11 +6,16 @@ use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
 use crate::polar::sample_table;
 use crate::weights::RawTensor;
 use burn::module::{Param, RunningState};
+use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::{
+    BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig,
+    PaddingConfig2d,
+};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, relu};
+use burn::tensor::Distribution;
 use burn::tensor::IndexingUpdateOp;
 use std::collections::BTreeMap;
 
@@ -424,4 +429,131 @@ impl BevEncoder {
         }
         out
     }
+}
+
+/// Radial proposals (queries) of the ARF: one per ring band left after four poolings.
+pub const RADIAL_PROPOSALS: usize = 30;
+/// Width of the ARF's features and attention heads.
+pub const ARF_DIM: usize = 512;
+pub const ARF_HEADS: usize = 8;
+/// The ARF head mixes the 30 radial slots into this many outputs per channel (2048 = 512 x 4).
+pub const ROW_DIM: usize = 4;
+
+/// `PositionEmbeddingCoordsSine(1, 512)` of positions 0..n: `PE[p, 2k] = sin(2πp / T^(2k/d))`,
+/// `PE[p, 2k+1] = cos(2πp / T^(2k/d))`, T = 10000, in float32 as PyTorch computes it (the
+/// argument reaches 182 rad, where float32 rounding shows at 1e-5).
+pub fn sine_position_embedding(n: usize, d: usize) -> Vec<f32> {
+    let scale = (2.0 * std::f64::consts::PI) as f32;
+    let mut pe = vec![0f32; n * d];
+    for p in 0..n {
+        for i in 0..d {
+            let dim_t = 10000f32.powf((2 * (i / 2)) as f32 / d as f32);
+            let v = (p as f32 * scale) / dim_t;
+            pe[p * d + i] = if i % 2 == 0 { v.sin() } else { v.cos() };
+        }
+    }
+    pe
+}
+
+/// An `nn.MultiheadAttention` from its `in_proj_weight` (q, k, v stacked), `in_proj_bias` and
+/// `out_proj`.
+fn ref_mha(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<MultiHeadAttention> {
+    let ip = w.get(&format!("{prefix}.in_proj_weight"))?.f32s()?;
+    let ib = w.get(&format!("{prefix}.in_proj_bias"))?.f32s()?;
+    let d = ARF_DIM;
+    let part = |k: usize| -> Linear {
+        let weight = Tensor::<2>::from_data(TensorData::new(ip[k * d * d..(k + 1) * d * d].to_vec(), [d, d]), device);
+        let bias = Tensor::<1>::from_data(TensorData::new(ib[k * d..(k + 1) * d].to_vec(), [d]), device);
+        Linear { weight: Param::from_tensor(weight.transpose()), bias: Some(Param::from_tensor(bias)) }
+    };
+    let mut mha = MultiHeadAttentionConfig::new(d, ARF_HEADS).with_dropout(0.0).init(device);
+    mha.query = part(0);
+    mha.key = part(1);
+    mha.value = part(2);
+    mha.output = ref_linear(w, &format!("{prefix}.out_proj"), device)?;
+    Some(mha)
+}
+
+fn ref_layer_norm(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<LayerNorm> {
+    let mut ln = LayerNormConfig::new(ARF_DIM).init(device);
+    ln.gamma = Param::from_tensor(param1(w, &format!("{prefix}.weight"), device)?);
+    ln.beta = Some(Param::from_tensor(param1(w, &format!("{prefix}.bias"), device)?));
+    Some(ln)
+}
+
+/// Adaptive radial fusion (`BoAq_pe` with one `BoAQ_pe_Block`, spec §8.4): 3x3 conv + BN,
+/// learned radial queries refined by self-attention, cross-attention to the angle-averaged ring
+/// features plus a sine position embedding, and a linear map of the 30 radial slots to 4.
+#[derive(Module, Debug)]
+pub struct Arf {
+    pub proj: Conv2d,
+    pub norm_input: BatchNorm,
+    pub queries: Param<Tensor<3>>,
+    pub self_attn: MultiHeadAttention,
+    pub norm_q: LayerNorm,
+    pub cross_attn: MultiHeadAttention,
+    pub norm_out: LayerNorm,
+    pub fc: Linear,
+}
+
+impl Arf {
+    pub fn new(device: &Device) -> Arf {
+        let d = ARF_DIM;
+        let mha = || MultiHeadAttentionConfig::new(d, ARF_HEADS).with_dropout(0.0).init(device);
+        Arf {
+            proj: Conv2dConfig::new([d, d], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device),
+            norm_input: BatchNormConfig::new(d).init(device),
+            queries: Param::from_tensor(Tensor::random(
+                [1, RADIAL_PROPOSALS, d],
+                Distribution::Normal(0.0, 1.0),
+                device,
+            )),
+            self_attn: mha(),
+            norm_q: LayerNormConfig::new(d).init(device),
+            cross_attn: mha(),
+            norm_out: LayerNormConfig::new(d).init(device),
+            fc: LinearConfig::new(RADIAL_PROPOSALS, ROW_DIM).init(device),
+        }
+    }
+
+    /// `{branch}.BEV_model.boaq.*` of the reference.
+    pub fn from_reference(w: &BTreeMap<String, RawTensor>, branch: &str, device: &Device) -> Option<Arf> {
+        let p = format!("{branch}.BEV_model.boaq");
+        let mut arf = Arf::new(device);
+        let t = w.get(&format!("{p}.proj_c.weight"))?;
+        arf.proj.weight =
+            Param::from_tensor(Tensor::from_data(TensorData::new(t.f32s()?, [ARF_DIM, ARF_DIM, 3, 3]), device));
+        arf.proj.bias = Some(Param::from_tensor(param1(w, &format!("{p}.proj_c.bias"), device)?));
+        arf.norm_input = ref_batch_norm(w, &format!("{p}.norm_input"), device)?;
+        let q = w.get(&format!("{p}.boqs.0.pqueries"))?;
+        arf.queries =
+            Param::from_tensor(Tensor::from_data(TensorData::new(q.f32s()?, [1, RADIAL_PROPOSALS, ARF_DIM]), device));
+        arf.self_attn = ref_mha(w, &format!("{p}.boqs.0.self_attn_pq"), device)?;
+        arf.norm_q = ref_layer_norm(w, &format!("{p}.boqs.0.norm_pq"), device)?;
+        arf.cross_attn = ref_mha(w, &format!("{p}.boqs.0.p_cross_attn"), device)?;
+        arf.norm_out = ref_layer_norm(w, &format!("{p}.boqs.0.p_norm_out"), device)?;
+        arf.fc = ref_linear(w, &format!("{p}.fc"), device)?;
+        Some(arf)
+    }
+
+    /// `[B, 512, 30, W]` encoder output to the L2-normalised `[B, 2048]` descriptor.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let [b, c, r, _] = x.dims();
+        let device = x.device();
+        let x = self.norm_input.forward(self.proj.forward(x));
+        let q = self.queries.val().repeat_dim(0, b);
+        let q = self.norm_q.forward(q.clone() + self.self_attn.forward(MhaInput::self_attn(q)).context);
+        let pe = Tensor::<3>::from_data(TensorData::new(sine_position_embedding(r, c), [1, r, c]), &device);
+        let xr = x.mean_dim(3).reshape([b, c, r]).swap_dims(1, 2) + pe;
+        let o = self.cross_attn.forward(MhaInput::new(q, xr.clone(), xr.clone())).context;
+        let o = self.norm_out.forward(o) + xr;
+        let d = self.fc.forward(o.swap_dims(1, 2)).reshape([b, c * ROW_DIM]);
+        l2_normalise(d)
+    }
+}
+
+/// `F.normalize(x, p=2, dim=1)`: rows divided by `max(‖x‖, 1e-12)`.
+pub fn l2_normalise(x: Tensor<2>) -> Tensor<2> {
+    let n = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-12);
+    x / n
 }

@@ -203,3 +203,34 @@ fn bev_encoders_match_the_reference_stage_by_stage() {
         assert!(rel <= tol, "{branch}.down3: rel-L2 {rel}");
     }
 }
+
+#[test]
+fn position_embedding_matches_the_fixture() {
+    let want =
+        crate::util::read_le(&shared("opal-reference/fixtures/boq_position_embedding_30x512.bin"), f32::from_le_bytes);
+    let ours = opal::model::sine_position_embedding(30, 512);
+    let worst = ours.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-6, "{worst}");
+}
+
+#[test]
+fn descriptors_of_both_branches_match_the_reference() {
+    use opal::model::{Arf, BevEncoder};
+    let dir = shared("opal-reference/model_parity");
+    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let device = Device::flex();
+    let (pc, osm) = bev_inputs(&w, &device);
+    let acts = dir.join("activations.safetensors");
+    for (branch, key, input, tol) in [("pc", "pc_encoder", pc, 1e-5), ("osm", "map_encoder", osm, 3e-5)] {
+        let x5 = BevEncoder::from_reference(&w, key, &device).unwrap().stages(input).pop().unwrap();
+        let d = opal::model::l2_normalise(Arf::from_reference(&w, key, &device).unwrap().forward(x5));
+        let ours: Vec<f32> = d.into_data().try_to_vec().unwrap();
+        let want = f32s(&safetensor(&acts, &format!("{branch}.desc")).2);
+        assert_eq!(ours.len(), 2048);
+        let max = ours.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max) as f64;
+        let cos: f64 = ours.iter().zip(&want).map(|(a, b)| *a as f64 * *b as f64).sum();
+        eprintln!("{branch} descriptor: max abs {max:.2e}, cosine 1 - {:.2e}", 1.0 - cos);
+        assert!(max <= tol, "{branch}: max abs {max}");
+        assert!(cos >= 1.0 - 1e-8, "{branch}: cosine {cos}");
+    }
+}
