@@ -557,3 +557,107 @@ pub fn l2_normalise(x: Tensor<2>) -> Tensor<2> {
     let n = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-12);
     x / n
 }
+
+fn bn_mode(mut bn: BatchNorm, training: bool) -> BatchNorm {
+    bn.training = Param::from_bool(training);
+    bn
+}
+
+impl PointNet {
+    fn with_bn_training(self, t: bool) -> Self {
+        PointNet { bn0: bn_mode(self.bn0, t), bn1: bn_mode(self.bn1, t), bn2: bn_mode(self.bn2, t), ..self }
+    }
+}
+
+impl ConvBn {
+    fn with_bn_training(self, t: bool) -> Self {
+        ConvBn { bn: bn_mode(self.bn, t), ..self }
+    }
+}
+
+impl DoubleConv {
+    fn with_bn_training(self, t: bool) -> Self {
+        DoubleConv { conv1: self.conv1.with_bn_training(t), conv2: self.conv2.with_bn_training(t) }
+    }
+}
+
+impl BevEncoder {
+    fn with_bn_training(self, t: bool) -> Self {
+        BevEncoder {
+            input_bn: bn_mode(self.input_bn, t),
+            inc: self.inc.with_bn_training(t),
+            downs: self.downs.into_iter().map(|d| d.with_bn_training(t)).collect(),
+            pool: self.pool,
+        }
+    }
+}
+
+/// The OPAL network: a LiDAR branch and a map branch (separate weights) that each end in a
+/// 2048-D L2-normalised descriptor (`Pcmapvpr_boaq`).
+#[derive(Module, Debug)]
+pub struct Opal {
+    pub lidar: LidarInput,
+    pub lidar_encoder: BevEncoder,
+    pub lidar_arf: Arf,
+    pub map: MapEmbedding,
+    pub map_encoder: BevEncoder,
+    pub map_arf: Arf,
+}
+
+impl Opal {
+    /// The reference configuration, randomly initialised.
+    pub fn new(device: &Device) -> Opal {
+        Opal {
+            lidar: LidarInput::new(device),
+            lidar_encoder: BevEncoder::new(VOXEL_FEATURES + 1, device),
+            lidar_arf: Arf::new(device),
+            map: MapEmbedding::new(device),
+            map_encoder: BevEncoder::new(3 * EMBEDDING_DIM + 1, device),
+            map_arf: Arf::new(device),
+        }
+    }
+
+    /// The reference's weights (`model_parity/weights-*.safetensors`), by state-dict name.
+    pub fn from_reference(w: &BTreeMap<String, RawTensor>, device: &Device) -> Option<Opal> {
+        Some(Opal {
+            lidar: LidarInput::from_reference(w, device)?,
+            lidar_encoder: BevEncoder::from_reference(w, "pc_encoder", device)?,
+            lidar_arf: Arf::from_reference(w, "pc_encoder", device)?,
+            map: MapEmbedding::from_reference(w, device)?,
+            map_encoder: BevEncoder::from_reference(w, "map_encoder", device)?,
+            map_arf: Arf::from_reference(w, "map_encoder", device)?,
+        })
+    }
+
+    /// Batch statistics (`true`, training) or running statistics (`false`) in every BatchNorm,
+    /// whatever the device; `false` on an autodiff device gives the reference's `model.eval()`
+    /// with gradients.
+    pub fn with_bn_training(self, t: bool) -> Opal {
+        Opal {
+            lidar: LidarInput { pointnet: self.lidar.pointnet.with_bn_training(t), ..self.lidar },
+            lidar_encoder: self.lidar_encoder.with_bn_training(t),
+            lidar_arf: Arf { norm_input: bn_mode(self.lidar_arf.norm_input, t), ..self.lidar_arf },
+            map: self.map,
+            map_encoder: self.map_encoder.with_bn_training(t),
+            map_arf: Arf { norm_input: bn_mode(self.map_arf.norm_input, t), ..self.map_arf },
+        }
+    }
+
+    /// Descriptors `[B, 2048]` of the scans (points and visibility masks).
+    pub fn lidar_descriptors(&self, points: &Points, vis_masks: &[Vec<bool>]) -> Tensor<2> {
+        let x = self.lidar.forward(points, vis_masks);
+        l2_normalise(self.lidar_arf.forward(self.lidar_encoder.stages(x).pop().expect("down4")))
+    }
+
+    /// Descriptors `[B, 2048]` of the tiles (rasters and their first invisible rings).
+    pub fn map_descriptors(
+        &self,
+        sampler: &PolarResampler,
+        rasters: &[Vec<u8>],
+        first_rings: &[[u16; POLAR_SECTORS]],
+    ) -> Tensor<2> {
+        let device = sampler.taps.device();
+        let x = map_bev_input(&self.map, sampler, rasters, first_rings, &device);
+        l2_normalise(self.map_arf.forward(self.map_encoder.stages(x).pop().expect("down4")))
+    }
+}

@@ -234,3 +234,75 @@ fn descriptors_of_both_branches_match_the_reference() {
         assert!(cos >= 1.0 - 1e-8, "{branch}: cosine {cos}");
     }
 }
+
+#[test]
+fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
+    use opal::model::{Opal, Points, PolarResampler};
+    let dir = shared("opal-reference/model_parity");
+    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let device = Device::flex().autodiff();
+    // the reference ran model.eval(): running statistics in every BatchNorm
+    let model = Opal::from_reference(&w, &device).unwrap().with_bn_training(false);
+    let inputs = dir.join("inputs.safetensors");
+    let tiles: Vec<Vec<u8>> =
+        ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
+    let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::polar::first_invisible_ring(t)).collect();
+    let mut scans = Vec::new();
+    for f in ["000000", "000001"] {
+        let label = shared(&format!("real/kitti_odometry/seq00/labels/{f}.label"));
+        let pts = opal::lidar::read_bin(&shared(&format!("real/kitti_odometry/seq00/velodyne/{f}.bin"))).unwrap();
+        let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
+        scans.push(opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap());
+    }
+    let cells: Vec<Vec<u32>> =
+        scans.iter().map(|p| p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect()).collect();
+    let feats: Vec<Vec<[f32; 8]>> =
+        scans.iter().map(|p| p.features.iter().map(|f| f.map(|v| v as f32)).collect()).collect();
+    let batch: Vec<opal::model::ScanPoints> =
+        (0..2).map(|i| (cells[i].as_slice(), feats[i].as_slice(), scans[i].labels.as_slice())).collect();
+    let points = Points::new(&batch, &device);
+    let vis: Vec<Vec<bool>> = scans.iter().map(|p| opal::lidar::vis_mask(&p.vis_max_range)).collect();
+    let osm = model.map_descriptors(&PolarResampler::new(&device), &tiles, &rings);
+    let pc = model.lidar_descriptors(&points, &vis);
+    let loss = opal::loss::CircleLossConfig::new().forward(osm, pc);
+    let value: f32 = loss.clone().into_scalar();
+    let g = crate::util::json(&dir.join("gradcheck.json"));
+    let want = g["loss"].as_f64().unwrap();
+    eprintln!("gradient-check loss {value} (reference {want})");
+    assert!(((value as f64 - want) / want).abs() <= 1e-5, "loss {value}");
+    let grads = loss.backward();
+    let norm = |t: Tensor<4>| -> f64 {
+        let v: Vec<f32> = t.into_data().try_to_vec().unwrap();
+        v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt()
+    };
+    let n2 = |p: &burn::module::Param<Tensor<2>>| norm(p.val().grad(&grads).expect("gradient").unsqueeze());
+    let n3 = |p: &burn::module::Param<Tensor<3>>| norm(p.val().grad(&grads).expect("gradient").unsqueeze());
+    let n4 = |p: &burn::module::Param<Tensor<4>>| norm(p.val().grad(&grads).expect("gradient"));
+    let checks = [
+        ("pc_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.lidar_arf.queries), 1e-4),
+        ("map_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.map_arf.queries), 1e-4),
+        ("pc_encoder.BEV_model.boaq.fc.weight", n2(&model.lidar_arf.fc.weight), 1e-4),
+        ("map_encoder.BEV_model.boaq.fc.weight", n2(&model.map_arf.fc.weight), 1e-4),
+        (
+            "pc_encoder.BEV_model.down4.mpconv.1.conv2.0.weight",
+            n4(&model.lidar_encoder.downs[3].conv2.conv.weight),
+            1e-4,
+        ),
+        ("pc_encoder.BEV_model.inc.conv.1.conv1.0.weight", n4(&model.lidar_encoder.inc.conv1.conv.weight), 5e-3),
+        ("pc_encoder.PPmodel.1.weight", n2(&model.lidar.pointnet.fc1.weight), 5e-3),
+        ("pc_encoder.semantic_embedding.weight", n2(&model.lidar.semantic.weight), 5e-3),
+        (
+            "map_encoder.BEV_model.down4.mpconv.1.conv2.0.weight",
+            n4(&model.map_encoder.downs[3].conv2.conv.weight),
+            5e-3,
+        ),
+        ("map_encoder.BEV_model.inc.conv.1.conv1.0.weight", n4(&model.map_encoder.inc.conv1.conv.weight), 3e-2),
+        ("map_encoder.map_encoder.embeddings.areas.weight", n2(&model.map.areas.weight), 3e-2),
+    ];
+    for (key, ours, tol) in checks {
+        let want = g["grad_norm"][key].as_f64().unwrap();
+        let rel = (ours - want).abs() / want;
+        eprintln!("grad norm {key}: {ours:.6} vs {want:.6} (rel {rel:.1e})");
+        assert!(rel <= tol, "{key}: {ours} vs {want}");
+    }
+}
