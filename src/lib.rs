@@ -2,8 +2,10 @@
 //! LiDAR-to-OpenStreetMap place recognition (OPAL, CoRL 2025).
 //!
 //! Modules follow the data flow: [`projection`] -> [`osm`] ingest -> [`classes`] -> [`mapdata`]
-//! -> [`raster`] -> [`tiles`] ([`render`] ties them together), plus [`preview`] pictures and
-//! [`output`] helpers. The constants of the reference live in [`consts`].
+//! -> [`raster`] -> [`tiles`] ([`render`] ties them together) -> [`roads`] and [`positions`] ->
+//! [`tiledb`] ([`database`] builds one) -> [`lidar`] and [`polar`] -> [`shards`] -> [`model`]
+//! with [`loss`] and [`weights`]; plus [`preview`] pictures, [`output`] helpers, [`utm`] and
+//! [`semantic`]. The constants of the reference live in [`consts`].
 
 pub mod classes;
 pub mod consts;

@@ -1,6 +1,8 @@
-//! The OPAL network in Burn (spec §7–§8), generic over the device (CPU `flex` here). Started
-//! with the map branch's input: class embeddings resampled to the polar grid with the
-//! precomputed bilinear table, plus the building visibility channel.
+//! The OPAL network in Burn (spec §7–§8), generic over the device (CPU `flex` here): the LiDAR
+//! branch to its BEV input ([`LidarInput`]), the map branch's polar input ([`MapEmbedding`],
+//! [`PolarResampler`], [`map_bev_input`]), the circular BEV encoder ([`BevEncoder`]), the
+//! adaptive radial fusion ([`Arf`]) and the whole network ([`Opal`]), each loadable from the
+//! reference's state dict.
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
 use crate::polar::sample_table;
