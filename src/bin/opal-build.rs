@@ -123,7 +123,7 @@ struct TilesArgs {
     /// KITTI odometry calib.txt (its Tr line: Velodyne -> camera 0).
     #[arg(long, value_name = "CALIB.txt")]
     kitti_calib: Option<PathBuf>,
-    /// Geo-anchor of frame 0: a trajectory CSV (its frame-0 row) or LAT,LON,ALT,YAW[,PITCH,ROLL]
+    /// Geo-anchor of frame 0: a trajectory CSV (its frame-0 row) or LAT,LON,ALT,YAW (optionally ,PITCH,ROLL)
     /// (radians, yaw counter-clockwise from East) of the frame-0 Velodyne pose.
     #[arg(long, value_name = "CSV_OR_POSE", allow_hyphen_values = true)]
     anchor: Option<String>,
