@@ -13,6 +13,22 @@ fn f64s(bytes: &[u8]) -> Vec<f64> {
     bytes.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
 }
 
+/// Per-channel mean and population std of a `[C, plane]` tensor against the reference's
+/// `{name}.channel_mean` / `.channel_std`, each within `tol` of max(std, |mean|) of its channel.
+fn check_channel_stats(values: &[f32], plane: usize, acts: &std::path::Path, name: &str, tol: f64) {
+    let mean = f64s(&safetensor(acts, &format!("{name}.channel_mean")).2);
+    let std = f64s(&safetensor(acts, &format!("{name}.channel_std")).2);
+    assert_eq!(values.len(), mean.len() * plane, "{name}: size");
+    for c in 0..mean.len() {
+        let v = &values[c * plane..(c + 1) * plane];
+        let m = v.iter().map(|&x| x as f64).sum::<f64>() / plane as f64;
+        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / plane as f64).sqrt();
+        let scale = std[c].max(mean[c].abs()).max(1e-6);
+        assert!((m - mean[c]).abs() <= tol * scale, "{name} channel {c} mean {m} vs {}", mean[c]);
+        assert!((s - std[c]).abs() <= tol * scale, "{name} channel {c} std {s} vs {}", std[c]);
+    }
+}
+
 /// (relative L2 difference, max abs difference, max |reference|).
 fn compare(ours: &[f32], want: &[f32]) -> (f64, f64, f64) {
     let (mut num, mut den, mut max, mut peak) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
@@ -52,19 +68,7 @@ fn map_bev_input_matches_the_reference_activations() {
         }
     }
     // per-channel mean and (population) std of all 49 channels
-    let acts = dir.join("activations.safetensors");
-    let (mean, std) = (
-        f64s(&safetensor(&acts, "osm.bev_input.channel_mean").2),
-        f64s(&safetensor(&acts, "osm.bev_input.channel_std").2),
-    );
-    for c in 0..49 {
-        let v = &ours[c * plane..(c + 1) * plane];
-        let m = v.iter().map(|&x| x as f64).sum::<f64>() / plane as f64;
-        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / plane as f64).sqrt();
-        let scale = std[c].max(mean[c].abs()).max(1e-6);
-        assert!((m - mean[c]).abs() <= 3e-4 * scale, "channel {c} mean {m} vs {}", mean[c]);
-        assert!((s - std[c]).abs() <= 3e-4 * scale, "channel {c} std {s} vs {}", std[c]);
-    }
+    check_channel_stats(&ours, plane, &dir.join("activations.safetensors"), "osm.bev_input", 3e-4);
 }
 
 #[test]
@@ -118,22 +122,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
         net.forward(&points, &[opal::lidar::vis_mask(&p.vis_max_range)]).into_data().try_to_vec().unwrap();
     let plane = 480 * 360;
     assert_eq!(bev.len(), 33 * plane);
-    let (mean, std) = (
-        f64s(&safetensor(&acts, "pc.bev_input.channel_mean").2),
-        f64s(&safetensor(&acts, "pc.bev_input.channel_std").2),
-    );
-    for c in 0..33 {
-        let v = &bev[c * plane..(c + 1) * plane];
-        let m = v.iter().map(|&x| x as f64).sum::<f64>() / plane as f64;
-        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / plane as f64).sqrt();
-        let scale = std[c].max(mean[c].abs()).max(1e-6);
-        assert!(
-            (m - mean[c]).abs() <= 1e-4 * scale && (s - std[c]).abs() <= 1e-4 * scale,
-            "channel {c}: {m} {s} vs {} {}",
-            mean[c],
-            std[c]
-        );
-    }
+    check_channel_stats(&bev, plane, &acts, "pc.bev_input", 1e-4);
 }
 
 /// The LiDAR and map BEV inputs of sample (a) (scan 0, tile kitti00_testdb_0000).
