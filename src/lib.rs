@@ -9,8 +9,10 @@
 
 pub mod classes;
 pub mod consts;
+pub mod data;
 pub mod database;
 pub mod error;
+pub mod eval;
 pub mod lidar;
 pub mod loss;
 pub mod mapdata;
@@ -24,11 +26,13 @@ pub mod progress;
 pub mod projection;
 pub mod raster;
 pub mod render;
+pub mod rng;
 pub mod roads;
 pub mod semantic;
 pub mod shards;
 pub mod tiledb;
 pub mod tiles;
+pub mod train;
 pub mod utm;
 pub mod weights;
 

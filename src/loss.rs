@@ -10,7 +10,7 @@
 use burn::prelude::*;
 
 /// Hyper-parameters of the circle loss (reference: m = 0.25, γ = 10).
-#[derive(Config, Debug)]
+#[derive(Config, Debug, PartialEq)]
 pub struct CircleLossConfig {
     /// Relaxation margin m.
     #[config(default = 0.25)]

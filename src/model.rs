@@ -66,58 +66,114 @@ impl MapEmbedding {
     }
 }
 
-/// The polar resampling of `[B, C, 200, 200]` maps to `[B, C, 480, 360]` by the precomputed
-/// 4-tap bilinear table (`polar::sample_table`); a gather and a weighted sum, differentiable.
+/// The polar grid the network sees: the reference grid (480 rings x 360 sectors, shared by the
+/// LiDAR cells and the map sampler) or a coarser one whose rings and sectors divide it. A coarse
+/// cell pools the LiDAR points of its `f_r x f_s` fine cells, and samples the map and both
+/// visibility masks at its first fine cell `(i f_r, j f_s)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Grid {
+    pub rings: usize,
+    pub sectors: usize,
+}
+
+impl Grid {
+    /// The reference grid.
+    pub const REFERENCE: Grid = Grid { rings: POLAR_RINGS, sectors: POLAR_SECTORS };
+
+    /// A grid of `rings x sectors`, which must divide 480 x 360.
+    pub fn new(rings: usize, sectors: usize) -> Result<Grid, String> {
+        if rings == 0 || sectors == 0 || POLAR_RINGS % rings != 0 || POLAR_SECTORS % sectors != 0 {
+            return Err(format!("a grid of {rings} x {sectors} does not divide the reference 480 x 360 grid"));
+        }
+        Ok(Grid { rings, sectors })
+    }
+
+    pub fn cells(&self) -> usize {
+        self.rings * self.sectors
+    }
+
+    /// Fine cells per coarse cell along (rings, sectors).
+    pub fn pool(&self) -> [usize; 2] {
+        [POLAR_RINGS / self.rings, POLAR_SECTORS / self.sectors]
+    }
+
+    /// The coarse cell of a fine cell `ρ * 360 + φ`.
+    pub fn cell_of(&self, fine: u32) -> usize {
+        let [fr, fs] = self.pool();
+        let (r, s) = (fine as usize / POLAR_SECTORS, fine as usize % POLAR_SECTORS);
+        (r / fr) * self.sectors + s / fs
+    }
+}
+
+/// The polar resampling of `[B, C, 200, 200]` maps to `[B, C, rings, sectors]` by the
+/// precomputed 4-tap bilinear table (`polar::sample_table`); a gather and a weighted sum,
+/// differentiable.
 pub struct PolarResampler {
     /// Flat pixel index of each tap (outside taps point at an appended zero pixel).
     taps: Tensor<1, Int>,
     /// `[1, 1, cells, 4]`.
     weights: Tensor<4>,
+    grid: Grid,
 }
 
 impl PolarResampler {
-    pub fn new(device: &Device) -> PolarResampler {
+    pub fn new(grid: Grid, device: &Device) -> PolarResampler {
         let t = sample_table();
         let zero = (TILE_PX * TILE_PX) as i64;
-        let taps: Vec<i64> = t.taps.iter().flatten().map(|&k| if k < 0 { zero } else { k as i64 }).collect();
-        let weights: Vec<f32> = t.weights.iter().flatten().copied().collect();
-        let cells = t.taps.len();
+        let [fr, fs] = grid.pool();
+        let fine = |c: usize| (c / grid.sectors) * fr * POLAR_SECTORS + (c % grid.sectors) * fs;
+        let taps: Vec<i64> =
+            (0..grid.cells()).flat_map(|c| t.taps[fine(c)]).map(|k| if k < 0 { zero } else { k as i64 }).collect();
+        let weights: Vec<f32> = (0..grid.cells()).flat_map(|c| t.weights[fine(c)]).collect();
+        let cells = grid.cells();
         PolarResampler {
             taps: Tensor::from_data(TensorData::new(taps, [cells * 4]), device),
             weights: Tensor::from_data(TensorData::new(weights, [1, 1, cells, 4]), device),
+            grid,
         }
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let [b, c, h, w] = x.dims();
         let flat = Tensor::cat(vec![x.reshape([b, c, h * w]), Tensor::zeros([b, c, 1], &self.taps.device())], 2);
-        let cells = POLAR_RINGS * POLAR_SECTORS;
+        let cells = self.grid.cells();
         let picked = flat.select(2, self.taps.clone()).reshape([b, c, cells, 4]);
-        (picked * self.weights.clone()).sum_dim(3).reshape([b, c, POLAR_RINGS, POLAR_SECTORS])
+        (picked * self.weights.clone()).sum_dim(3).reshape([b, c, self.grid.rings, self.grid.sectors])
     }
 }
 
-/// The map branch's BEV input `[B, 49, 480, 360]`: the polar class embeddings and, last, the
-/// building visibility (`r < first_ring[a]` as 0/1) of each tile.
+/// The building visibility channel `[B, 1, rings, sectors]` of tiles: 1 where the ring is
+/// before the first invisible one of its angle column (`vis_first_ring`), else 0.
+pub fn map_visibility(first_rings: &[[u16; POLAR_SECTORS]], grid: Grid, device: &Device) -> Tensor<4> {
+    let [fr, fs] = grid.pool();
+    let vis: Vec<f32> = first_rings
+        .iter()
+        .flat_map(|f| {
+            (0..grid.rings).flat_map(move |i| {
+                (0..grid.sectors).map(move |j| if i * fr < f[j * fs] as usize { 1.0 } else { 0.0 })
+            })
+        })
+        .collect();
+    Tensor::from_data(TensorData::new(vis, [first_rings.len(), 1, grid.rings, grid.sectors]), device)
+}
+
+/// The map branch's BEV input `[B, 48 (+1), rings, sectors]`: the polar class embeddings and,
+/// last, the building visibility of each tile when `first_rings` is given.
 pub fn map_bev_input(
     embedding: &MapEmbedding,
     sampler: &PolarResampler,
     rasters: &[Vec<u8>],
-    first_rings: &[[u16; POLAR_SECTORS]],
+    first_rings: Option<&[[u16; POLAR_SECTORS]]>,
     device: &Device,
 ) -> Tensor<4> {
     let b = rasters.len();
     let idx: Vec<i64> = rasters.iter().flatten().map(|&v| v as i64).collect();
     let raster = Tensor::<4, Int>::from_data(TensorData::new(idx, [b, 3, TILE_PX, TILE_PX]), device);
     let polar = sampler.forward(embedding.forward(raster));
-    let vis: Vec<f32> = first_rings
-        .iter()
-        .flat_map(|f| {
-            (0..POLAR_RINGS).flat_map(move |r| f.iter().map(move |&first| if r < first as usize { 1.0 } else { 0.0 }))
-        })
-        .collect();
-    let vis = Tensor::<4>::from_data(TensorData::new(vis, [b, 1, POLAR_RINGS, POLAR_SECTORS]), device);
-    Tensor::cat(vec![polar, vis], 1)
+    match first_rings {
+        Some(f) => Tensor::cat(vec![polar, map_visibility(f, sampler.grid, device)], 1),
+        None => polar,
+    }
 }
 
 /// Rows of the semantic embedding (`nn.Embedding(32, 16)`; classes 0..19 are used).
@@ -208,36 +264,90 @@ pub struct Points {
     pub labels: Tensor<2, Int>,
     /// `[N]` voxel of each point (index into `voxels`).
     pub voxel_of_point: Tensor<1, Int>,
-    /// Occupied voxels sorted by (scan, ρ, φ): `b * 480 * 360 + ρ * 360 + φ`.
+    /// Occupied voxels sorted by (scan, ρ, φ): `b * cells + cell` of the grid.
     pub voxels: Vec<usize>,
     pub batch: usize,
+    pub grid: Grid,
+    /// Points dropped by the per-voxel cap.
+    pub capped: usize,
 }
 
 impl Points {
-    /// From per-scan polar cells (`ρ * 360 + φ`), 8 features and labels, in any point order.
-    pub fn new(scans: &[ScanPoints], device: &Device) -> Points {
-        let cells_per_scan = POLAR_RINGS * POLAR_SECTORS;
+    /// From per-scan fine polar cells (`ρ * 360 + φ`), 8 features and labels, in any point
+    /// order, grouped into the cells of `grid`. A voxel keeps at most `cap` points, drawn at
+    /// random (seeded by `seed`) when it has more, as the reference's `max_pt_per_encode`.
+    pub fn new(scans: &[ScanPoints], grid: Grid, cap: usize, seed: u64, device: &Device) -> Points {
         let mut keys: Vec<usize> = Vec::new();
-        let mut feats: Vec<f32> = Vec::new();
-        let mut labels: Vec<i64> = Vec::new();
-        for (b, (cells, f, l)) in scans.iter().enumerate() {
-            keys.extend(cells.iter().map(|&c| b * cells_per_scan + c as usize));
-            feats.extend(f.iter().flatten());
-            labels.extend(l.iter().map(|&v| v as i64));
+        for (b, (cells, _, _)) in scans.iter().enumerate() {
+            keys.extend(cells.iter().map(|&c| b * grid.cells() + grid.cell_of(c)));
         }
-        let mut voxels = keys.clone();
+        let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+        order.sort_by_key(|&i| keys[i as usize]);
+        // the points kept: all of a voxel's, or `cap` of them at random
+        let mut keep = vec![true; keys.len()];
+        let mut capped = 0;
+        let mut rng = crate::rng::Rng::new(seed);
+        let mut start = 0;
+        while start < order.len() {
+            let key = keys[order[start] as usize];
+            let end = start + order[start..].iter().take_while(|&&i| keys[i as usize] == key).count();
+            if end - start > cap {
+                let group = &mut order[start..end];
+                for k in 0..cap {
+                    let j = k + rng.below((group.len() - k) as u64) as usize;
+                    group.swap(k, j);
+                }
+                for &i in &group[cap..] {
+                    keep[i as usize] = false;
+                }
+                capped += end - start - cap;
+            }
+            start = end;
+        }
+        let mut voxels: Vec<usize> = keys.iter().zip(&keep).filter(|(_, &k)| k).map(|(&v, _)| v).collect();
         voxels.sort_unstable();
         voxels.dedup();
-        let index: Vec<i64> = keys.iter().map(|k| voxels.binary_search(k).expect("voxel") as i64).collect();
-        let n = keys.len();
+        let (mut feats, mut labels, mut index) = (Vec::new(), Vec::new(), Vec::new());
+        let mut i = 0;
+        for (_, f, l) in scans {
+            for (p, q) in f.iter().zip(l.iter()) {
+                if keep[i] {
+                    feats.extend_from_slice(p);
+                    labels.push(*q as i64);
+                    index.push(voxels.binary_search(&keys[i]).expect("voxel") as i64);
+                }
+                i += 1;
+            }
+        }
+        let n = labels.len();
         Points {
             features: Tensor::from_data(TensorData::new(feats, [n, 8]), device),
             labels: Tensor::from_data(TensorData::new(labels, [n, 1]), device),
             voxel_of_point: Tensor::from_data(TensorData::new(index, [n]), device),
             voxels,
             batch: scans.len(),
+            grid,
+            capped,
         }
     }
+}
+
+/// The LiDAR visibility channel `[B, 1, rings, sectors]` of scans from their max range per
+/// 2π/360 sector (`vis_max_range`): 1/50 where `linspace(3, 50, 480)[ring] <= max range` (float64)
+/// at the cell's first fine ring and sector, else 0 (the reference's `mask / 50`).
+pub fn lidar_visibility(max_ranges: &[&[f32]], grid: Grid, device: &Device) -> Tensor<4> {
+    let rings = crate::lidar::vis_rings();
+    let [fr, fs] = grid.pool();
+    let vis: Vec<f32> = max_ranges
+        .iter()
+        .flat_map(|m| {
+            let rings = &rings;
+            (0..grid.rings).flat_map(move |i| {
+                (0..grid.sectors).map(move |j| if rings[i * fr] <= m[j * fs] as f64 { 1.0 / 50.0 } else { 0.0 })
+            })
+        })
+        .collect();
+    Tensor::from_data(TensorData::new(vis, [max_ranges.len(), 1, grid.rings, grid.sectors]), device)
 }
 
 /// Max over the points of each voxel, with gradients only to the winning points (Burn's
@@ -299,24 +409,26 @@ impl LidarInput {
         relu(self.compress.forward(pooled))
     }
 
-    /// The dense BEV input `[B, 33, 480, 360]`: the voxel features scattered into the grid
-    /// (empty cells 0) and, last, the visibility mask (values {0, 0.02}) of each scan.
-    pub fn forward(&self, p: &Points, vis_masks: &[Vec<bool>]) -> Tensor<4> {
+    /// The dense BEV input `[B, 32 (+1), rings, sectors]`: the voxel features scattered into
+    /// the grid (empty cells 0) and, last, the visibility channel of each scan when given
+    /// ([`lidar_visibility`]).
+    pub fn forward(&self, p: &Points, visibility: Option<Tensor<4>>) -> Tensor<4> {
         let device = p.features.device();
         let v = self.voxel_features(p);
-        let cells = POLAR_RINGS * POLAR_SECTORS;
+        let (rings, sectors) = (p.grid.rings, p.grid.sectors);
         let idx: Vec<i64> = p.voxels.iter().map(|&k| k as i64).collect();
         let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [p.voxels.len()]), &device);
-        let dense = Tensor::<2>::zeros([p.batch * cells, VOXEL_FEATURES], &device).select_assign(
+        let dense = Tensor::<2>::zeros([p.batch * p.grid.cells(), VOXEL_FEATURES], &device).select_assign(
             0,
             idx,
             v,
             IndexingUpdateOp::Assign,
         );
-        let dense = dense.reshape([p.batch, POLAR_RINGS, POLAR_SECTORS, VOXEL_FEATURES]).permute([0, 3, 1, 2]);
-        let vis: Vec<f32> = vis_masks.iter().flatten().map(|&b| if b { 1.0 / 50.0 } else { 0.0 }).collect();
-        let vis = Tensor::<4>::from_data(TensorData::new(vis, [p.batch, 1, POLAR_RINGS, POLAR_SECTORS]), &device);
-        Tensor::cat(vec![dense, vis], 1)
+        let dense = dense.reshape([p.batch, rings, sectors, VOXEL_FEATURES]).permute([0, 3, 1, 2]);
+        match visibility {
+            Some(vis) => Tensor::cat(vec![dense, vis], 1),
+            None => dense,
+        }
     }
 }
 
@@ -399,8 +511,9 @@ pub struct BevEncoder {
 }
 
 impl BevEncoder {
-    pub fn new(in_channels: usize, device: &Device) -> BevEncoder {
-        let w = ENCODER_WIDTHS;
+    /// `widths[0]` channels after `inc`, then one max-pool + double conv stage per further width.
+    pub fn new(in_channels: usize, widths: &[usize], device: &Device) -> BevEncoder {
+        let w = widths;
         BevEncoder {
             input_bn: BatchNormConfig::new(in_channels).init(device),
             inc: DoubleConv::new(in_channels, w[0], device),
@@ -499,29 +612,27 @@ pub struct Arf {
 }
 
 impl Arf {
-    pub fn new(device: &Device) -> Arf {
-        let d = ARF_DIM;
-        let mha = || MultiHeadAttentionConfig::new(d, ARF_HEADS).with_dropout(0.0).init(device);
+    /// An ARF over `dim` channels with `proposals` radial queries, `heads` attention heads and
+    /// `rows` outputs per channel (descriptor `dim * rows`).
+    pub fn new(dim: usize, proposals: usize, heads: usize, rows: usize, device: &Device) -> Arf {
+        let d = dim;
+        let mha = || MultiHeadAttentionConfig::new(d, heads).with_dropout(0.0).init(device);
         Arf {
             proj: Conv2dConfig::new([d, d], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device),
             norm_input: BatchNormConfig::new(d).init(device),
-            queries: Param::from_tensor(Tensor::random(
-                [1, RADIAL_PROPOSALS, d],
-                Distribution::Normal(0.0, 1.0),
-                device,
-            )),
+            queries: Param::from_tensor(Tensor::random([1, proposals, d], Distribution::Normal(0.0, 1.0), device)),
             self_attn: mha(),
             norm_q: LayerNormConfig::new(d).init(device),
             cross_attn: mha(),
             norm_out: LayerNormConfig::new(d).init(device),
-            fc: LinearConfig::new(RADIAL_PROPOSALS, ROW_DIM).init(device),
+            fc: LinearConfig::new(proposals, rows).init(device),
         }
     }
 
     /// `{branch}.BEV_model.boaq.*` of the reference.
     pub fn from_reference(w: &BTreeMap<String, RawTensor>, branch: &str, device: &Device) -> Option<Arf> {
         let p = format!("{branch}.BEV_model.boaq");
-        let mut arf = Arf::new(device);
+        let mut arf = Arf::new(ARF_DIM, RADIAL_PROPOSALS, ARF_HEADS, ROW_DIM, device);
         let t = w.get(&format!("{p}.proj_c.weight"))?;
         arf.proj.weight =
             Param::from_tensor(Tensor::from_data(TensorData::new(t.f32s()?, [ARF_DIM, ARF_DIM, 3, 3]), device));
@@ -538,7 +649,8 @@ impl Arf {
         Some(arf)
     }
 
-    /// `[B, 512, 30, W]` encoder output to the L2-normalised `[B, 2048]` descriptor.
+    /// `[B, C, R, W]` encoder output to the L2-normalised `[B, C * rows]` descriptor
+    /// (`[B, 512, 30, 22]` to `[B, 2048]` in the reference).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let [b, c, r, _] = x.dims();
         let device = x.device();
@@ -549,7 +661,8 @@ impl Arf {
         let xr = x.mean_dim(3).reshape([b, c, r]).swap_dims(1, 2) + pe;
         let o = self.cross_attn.forward(MhaInput::new(q, xr.clone(), xr.clone())).context;
         let o = self.norm_out.forward(o) + xr;
-        let d = self.fc.forward(o.swap_dims(1, 2)).reshape([b, c * ROW_DIM]);
+        let rows = self.fc.weight.dims()[1];
+        let d = self.fc.forward(o.swap_dims(1, 2)).reshape([b, c * rows]);
         l2_normalise(d)
     }
 }
@@ -594,64 +707,225 @@ impl BevEncoder {
     }
 }
 
-/// The OPAL network: a LiDAR branch and a map branch (separate weights) that each end in a
-/// 2048-D L2-normalised descriptor (`Pcmapvpr_boaq`).
+/// How a branch turns its encoder output `[B, C, R, W]` into a descriptor.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum Aggregator {
+    /// Adaptive radial fusion (the reference): learned radial proposals with attention.
+    Arf,
+    /// Angular average pooling: mean over φ, then a linear map of the R rings to `rows`.
+    Aap,
+    /// Global average pooling: mean over ρ and φ, then a linear map of C to `C * rows`.
+    Gap,
+}
+
+/// The descriptor head of a branch: exactly one of its parts is present.
+#[derive(Module, Debug)]
+pub struct Head {
+    pub arf: Option<Arf>,
+    /// AAP: rings -> rows.
+    pub radial: Option<Linear>,
+    /// GAP: C -> C * rows.
+    pub global: Option<Linear>,
+}
+
+impl Head {
+    /// The L2-normalised descriptor `[B, C * rows]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let [b, c, r, _] = x.dims();
+        if let Some(arf) = &self.arf {
+            return arf.forward(x);
+        }
+        let d = if let Some(fc) = &self.radial {
+            let rows = fc.weight.dims()[1];
+            fc.forward(x.mean_dim(3).reshape([b, c, r])).reshape([b, c * rows])
+        } else {
+            let fc = self.global.as_ref().expect("a descriptor head");
+            fc.forward(x.mean_dim(3).mean_dim(2).reshape([b, c]))
+        };
+        l2_normalise(d)
+    }
+}
+
+/// The network's hyper-parameters. The defaults are the reference configuration
+/// (18.4 M used parameters, a 2048-D descriptor); [`OpalConfig::small`] trains on a CPU.
+#[derive(Config, Debug, PartialEq)]
+pub struct OpalConfig {
+    /// Polar rings the network sees (divides 480; coarser grids pool the reference cells).
+    #[config(default = 480)]
+    pub rings: usize,
+    /// Polar sectors the network sees (divides 360).
+    #[config(default = 360)]
+    pub sectors: usize,
+    /// Encoder widths: `inc`, then one max-pool stage per further width.
+    #[config(default = "ENCODER_WIDTHS.to_vec()")]
+    pub widths: Vec<usize>,
+    /// Radial proposals (queries) of the ARF.
+    #[config(default = 30)]
+    pub proposals: usize,
+    /// Attention heads of the ARF (divides the last width).
+    #[config(default = 8)]
+    pub heads: usize,
+    /// Descriptor rows per channel: the descriptor has `widths.last() * rows` values.
+    #[config(default = 4)]
+    pub rows: usize,
+    #[config(default = "Aggregator::Arf")]
+    pub aggregator: Aggregator,
+    /// Feed the visibility masks as the last input channel of both branches.
+    #[config(default = true)]
+    pub visibility: bool,
+    /// Points kept per voxel (`max_pt_per_encode`), chosen at random beyond it.
+    #[config(default = 256)]
+    pub max_points_per_voxel: usize,
+}
+
+impl OpalConfig {
+    /// The small configuration for CPU training: a 120 x 90 grid, widths 16-128 over three
+    /// pooling stages, 8 proposals, a 512-D descriptor.
+    pub fn small() -> OpalConfig {
+        OpalConfig::new().with_rings(120).with_sectors(90).with_widths(vec![16, 32, 64, 128]).with_proposals(8)
+    }
+
+    pub fn grid(&self) -> Result<Grid, String> {
+        Grid::new(self.rings, self.sectors)
+    }
+
+    /// The descriptor size.
+    pub fn descriptor(&self) -> usize {
+        self.widths.last().copied().unwrap_or(0) * self.rows
+    }
+
+    /// Check that the values fit together.
+    pub fn validate(&self) -> Result<(), String> {
+        let grid = self.grid()?;
+        let stages = self.widths.len().saturating_sub(1);
+        if self.widths.len() < 2 || self.widths.contains(&0) {
+            return Err("widths needs at least two non-zero values (inc and one pooling stage)".into());
+        }
+        if grid.rings >> stages == 0 || grid.sectors >> stages == 0 {
+            return Err(format!("{stages} pooling stages leave nothing of a {} x {} grid", grid.rings, grid.sectors));
+        }
+        let dim = self.widths[stages];
+        if self.heads == 0 || dim % self.heads != 0 {
+            return Err(format!("heads ({}) must divide the last width ({dim})", self.heads));
+        }
+        if self.proposals == 0 || self.rows == 0 || self.max_points_per_voxel == 0 {
+            return Err("proposals, rows and max_points_per_voxel must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// A randomly initialised network (seed the device first for a reproducible one).
+    pub fn init(&self, device: &Device) -> Result<Opal, String> {
+        self.validate()?;
+        let vis = self.visibility as usize;
+        let dim = *self.widths.last().expect("widths");
+        let rings_out = self.rings >> (self.widths.len() - 1);
+        let head = || match self.aggregator {
+            Aggregator::Arf => Head {
+                arf: Some(Arf::new(dim, self.proposals, self.heads, self.rows, device)),
+                radial: None,
+                global: None,
+            },
+            Aggregator::Aap => {
+                Head { arf: None, radial: Some(LinearConfig::new(rings_out, self.rows).init(device)), global: None }
+            }
+            Aggregator::Gap => {
+                Head { arf: None, radial: None, global: Some(LinearConfig::new(dim, dim * self.rows).init(device)) }
+            }
+        };
+        Ok(Opal {
+            lidar: LidarInput::new(device),
+            lidar_encoder: BevEncoder::new(VOXEL_FEATURES + vis, &self.widths, device),
+            lidar_head: head(),
+            map: MapEmbedding::new(device),
+            map_encoder: BevEncoder::new(3 * EMBEDDING_DIM + vis, &self.widths, device),
+            map_head: head(),
+            rings: self.rings,
+            sectors: self.sectors,
+            visibility: self.visibility,
+            max_points_per_voxel: self.max_points_per_voxel,
+        })
+    }
+}
+
+/// The OPAL network: a LiDAR branch and a map branch (separate weights) that each end in an
+/// L2-normalised descriptor (`Pcmapvpr_boaq`).
 #[derive(Module, Debug)]
 pub struct Opal {
     pub lidar: LidarInput,
     pub lidar_encoder: BevEncoder,
-    pub lidar_arf: Arf,
+    pub lidar_head: Head,
     pub map: MapEmbedding,
     pub map_encoder: BevEncoder,
-    pub map_arf: Arf,
+    pub map_head: Head,
+    pub rings: usize,
+    pub sectors: usize,
+    pub visibility: bool,
+    pub max_points_per_voxel: usize,
 }
 
-impl Opal {
-    /// The reference configuration, randomly initialised.
-    pub fn new(device: &Device) -> Opal {
-        Opal {
-            lidar: LidarInput::new(device),
-            lidar_encoder: BevEncoder::new(VOXEL_FEATURES + 1, device),
-            lidar_arf: Arf::new(device),
-            map: MapEmbedding::new(device),
-            map_encoder: BevEncoder::new(3 * EMBEDDING_DIM + 1, device),
-            map_arf: Arf::new(device),
-        }
-    }
+/// One scan as the network takes it: fine polar cells, 8 features, labels and the max range per
+/// visibility sector.
+pub type Scan<'a> = (&'a [u32], &'a [[f32; 8]], &'a [u8], &'a [f32]);
 
-    /// The reference's weights (`model_parity/weights-*.safetensors`), by state-dict name.
+impl Opal {
+    /// The reference's weights (`model_parity/weights-*.safetensors`), by state-dict name, in
+    /// the reference configuration.
     pub fn from_reference(w: &BTreeMap<String, RawTensor>, device: &Device) -> Option<Opal> {
+        let head = |branch: &str| -> Option<Head> {
+            Some(Head { arf: Some(Arf::from_reference(w, branch, device)?), radial: None, global: None })
+        };
         Some(Opal {
             lidar: LidarInput::from_reference(w, device)?,
             lidar_encoder: BevEncoder::from_reference(w, "pc_encoder", device)?,
-            lidar_arf: Arf::from_reference(w, "pc_encoder", device)?,
+            lidar_head: head("pc_encoder")?,
             map: MapEmbedding::from_reference(w, device)?,
             map_encoder: BevEncoder::from_reference(w, "map_encoder", device)?,
-            map_arf: Arf::from_reference(w, "map_encoder", device)?,
+            map_head: head("map_encoder")?,
+            rings: POLAR_RINGS,
+            sectors: POLAR_SECTORS,
+            visibility: true,
+            max_points_per_voxel: 256,
         })
+    }
+
+    pub fn grid(&self) -> Grid {
+        Grid { rings: self.rings, sectors: self.sectors }
     }
 
     /// Batch statistics (`true`, training) or running statistics (`false`) in every BatchNorm,
     /// whatever the device; `false` on an autodiff device gives the reference's `model.eval()`
     /// with gradients.
     pub fn with_bn_training(self, t: bool) -> Opal {
+        let head = |h: Head| Head { arf: h.arf.map(|a| Arf { norm_input: bn_mode(a.norm_input, t), ..a }), ..h };
         Opal {
             lidar: LidarInput { pointnet: self.lidar.pointnet.with_bn_training(t), ..self.lidar },
             lidar_encoder: self.lidar_encoder.with_bn_training(t),
-            lidar_arf: Arf { norm_input: bn_mode(self.lidar_arf.norm_input, t), ..self.lidar_arf },
-            map: self.map,
+            lidar_head: head(self.lidar_head),
             map_encoder: self.map_encoder.with_bn_training(t),
-            map_arf: Arf { norm_input: bn_mode(self.map_arf.norm_input, t), ..self.map_arf },
+            map_head: head(self.map_head),
+            ..self
         }
     }
 
-    /// Descriptors `[B, 2048]` of the scans (points and visibility masks).
-    pub fn lidar_descriptors(&self, points: &Points, vis_masks: &[Vec<bool>]) -> Tensor<2> {
-        let x = self.lidar.forward(points, vis_masks);
-        l2_normalise(self.lidar_arf.forward(self.lidar_encoder.stages(x).pop().expect("down4")))
+    /// The points of a batch of scans on this network's grid (`seed` draws the per-voxel cap).
+    pub fn points(&self, scans: &[Scan], seed: u64, device: &Device) -> Points {
+        let s: Vec<ScanPoints> = scans.iter().map(|&(c, f, l, _)| (c, f, l)).collect();
+        Points::new(&s, self.grid(), self.max_points_per_voxel, seed, device)
     }
 
-    /// Descriptors `[B, 2048]` of the tiles (rasters and their first invisible rings).
+    /// Descriptors `[B, D]` of scans.
+    pub fn lidar_descriptors(&self, scans: &[Scan], seed: u64, device: &Device) -> Tensor<2> {
+        let points = self.points(scans, seed, device);
+        let vis = self.visibility.then(|| {
+            let ranges: Vec<&[f32]> = scans.iter().map(|s| s.3).collect();
+            lidar_visibility(&ranges, self.grid(), device)
+        });
+        let x = self.lidar.forward(&points, vis);
+        self.lidar_head.forward(self.lidar_encoder.stages(x).pop().expect("last stage"))
+    }
+
+    /// Descriptors `[B, D]` of tiles (rasters and their first invisible rings).
     pub fn map_descriptors(
         &self,
         sampler: &PolarResampler,
@@ -659,7 +933,8 @@ impl Opal {
         first_rings: &[[u16; POLAR_SECTORS]],
     ) -> Tensor<2> {
         let device = sampler.taps.device();
-        let x = map_bev_input(&self.map, sampler, rasters, first_rings, &device);
-        l2_normalise(self.map_arf.forward(self.map_encoder.stages(x).pop().expect("down4")))
+        let vis = self.visibility.then_some(first_rings);
+        let x = map_bev_input(&self.map, sampler, rasters, vis, &device);
+        self.map_head.forward(self.map_encoder.stages(x).pop().expect("last stage"))
     }
 }

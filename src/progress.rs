@@ -79,6 +79,14 @@ impl Progress {
         }
     }
 
+    /// Run `f` (which prints) with the bar out of the way.
+    pub fn suspend<R>(&self, f: impl FnOnce() -> R) -> R {
+        match &self.mode {
+            Mode::Bar(bar) => bar.suspend(f),
+            _ => f(),
+        }
+    }
+
     /// Remove the bar from the terminal.
     pub fn finish(&self) {
         if let Mode::Bar(bar) = &self.mode {

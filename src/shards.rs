@@ -644,6 +644,21 @@ pub struct ScanRecord {
     pub features: Vec<[f32; 8]>,
     pub labels: Vec<u8>,
     pub vis_max_range: Vec<f32>,
+    /// WGS84 position of the frame, when the shard set was built with a trajectory.
+    pub lat_lon: Option<[f64; 2]>,
+}
+
+/// A tile of a shard set as the trainer and evaluator need it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TileRecord {
+    pub tile_id: u64,
+    pub seq: String,
+    pub frame: i32,
+    pub lat: f64,
+    pub lon: f64,
+    /// `[3, 200, 200]` class raster.
+    pub raster: Vec<u8>,
+    pub vis_first_ring: [u16; POLAR_SECTORS],
 }
 
 /// A shard set opened for reading: which file and row group holds every scan and training tile.
@@ -777,7 +792,9 @@ impl ShardSet {
             path: self.dir.clone(),
             msg: format!("no scan of seq {seq} frame {frame}"),
         })?;
-        let b = read_columns(path, self.footers.get(path), Some(*g), &[8, 9, 10, 11])?.remove(0);
+        let b = read_columns(path, self.footers.get(path), Some(*g), &[2, 3, 8, 9, 10, 11])?.remove(0);
+        let (lat, lon) = (col::<Float64Array>(&b, "lat", path)?, col::<Float64Array>(&b, "lon", path)?);
+        let lat_lon = (lat.is_valid(*k) && lon.is_valid(*k)).then(|| [lat.value(*k), lon.value(*k)]);
         let list = |name: &str| -> Result<ArrayRef> { Ok(col::<ListArray>(&b, name, path)?.value(*k)) };
         let cells = list("cell")?;
         let cells = cells.as_any().downcast_ref::<U32>().expect("uint32 cells").values().to_vec();
@@ -788,7 +805,86 @@ impl ShardSet {
         let labels = labels.as_any().downcast_ref::<UInt8Array>().expect("uint8 labels").values().to_vec();
         let vis = col::<FixedSizeListArray>(&b, "vis_max_range", path)?.value(*k);
         let vis_max_range = vis.as_any().downcast_ref::<Float32Array>().expect("float32 ranges").values().to_vec();
-        Ok(ScanRecord { seq: seq.into(), frame, cells, features, labels, vis_max_range })
+        Ok(ScanRecord { seq: seq.into(), frame, cells, features, labels, vis_max_range, lat_lon })
+    }
+
+    /// The set named `name` of the manifest.
+    pub fn set(&self, name: &str) -> Result<&Set> {
+        self.manifest.sets.iter().find(|s| s.name == name).ok_or_else(|| Error::Invalid {
+            path: self.dir.join("manifest.json"),
+            msg: format!(
+                "no set {name:?} (the shard set has {})",
+                self.manifest.sets.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+            ),
+        })
+    }
+
+    /// The frames of a `pairs` set that have both a scan and a training tile, sorted.
+    pub fn pair_frames(&self, set: &Set) -> Vec<i32> {
+        self.frames(&set.seq)
+            .into_iter()
+            .filter(|&f| self.tiles.contains_key(&(set.tiles.clone(), set.seq.clone(), f)))
+            .collect()
+    }
+
+    /// Check every shard's sha256 against the manifest.
+    pub fn verify(&self) -> Result<()> {
+        for e in &self.manifest.shards {
+            let path = self.dir.join(&e.name);
+            let got = sha256_file(&path)?;
+            if got != e.sha256 {
+                return Err(Error::Invalid {
+                    path,
+                    msg: format!("checksum mismatch: sha256 {got}, the manifest says {}", e.sha256),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The tile shards of database `db`, in order.
+    pub fn tile_shards(&self, db: &str) -> Vec<PathBuf> {
+        let prefix = format!("tiles-{db}-");
+        self.manifest
+            .shards
+            .iter()
+            .filter(|e| e.kind == "tile" && e.name.starts_with(&prefix))
+            .map(|e| self.dir.join(&e.name))
+            .collect()
+    }
+
+    /// Every tile of one tile shard (of database `db`), in file order.
+    pub fn read_tile_shard(&self, path: &Path, db: &str) -> Result<Vec<TileRecord>> {
+        use arrow_array::{Array, FixedSizeListArray, UInt16Array, UInt64Array};
+        let mut out = Vec::new();
+        for b in read_columns(path, self.footers.get(path), None, &[0, 1, 3, 4, 5, 6, 9, 10])? {
+            let dbs = col::<StringArray>(&b, "db", path)?;
+            let id = col::<UInt64Array>(&b, "tile_id", path)?;
+            let (seq, frame) = (col::<StringArray>(&b, "seq", path)?, col::<Int32Array>(&b, "frame", path)?);
+            let (lat, lon) = (col::<Float64Array>(&b, "lat", path)?, col::<Float64Array>(&b, "lon", path)?);
+            let raster = col::<FixedSizeBinaryArray>(&b, "raster", path)?;
+            let rings = col::<FixedSizeListArray>(&b, "vis_first_ring", path)?;
+            for i in 0..b.num_rows() {
+                if dbs.value(i) != db {
+                    continue;
+                }
+                let r = rings.value(i);
+                let r = r.as_any().downcast_ref::<UInt16Array>().expect("uint16 rings").values();
+                out.push(TileRecord {
+                    tile_id: id.value(i),
+                    seq: seq.value(i).into(),
+                    frame: frame.value(i),
+                    lat: lat.value(i),
+                    lon: lon.value(i),
+                    raster: raster.value(i).to_vec(),
+                    vis_first_ring: r[..].try_into().map_err(|_| Error::Invalid {
+                        path: path.into(),
+                        msg: format!("row {i}: vis_first_ring has {} values, not {POLAR_SECTORS}", r.len()),
+                    })?,
+                });
+            }
+        }
+        Ok(out)
     }
 
     /// The training tile of (seq, frame) in database `db`: raster and first invisible rings.

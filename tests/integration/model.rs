@@ -3,7 +3,7 @@
 
 use crate::util::{safetensor, shared};
 use burn::prelude::*;
-use opal::model::{map_bev_input, MapEmbedding, PolarResampler};
+use opal::model::{map_bev_input, Grid, MapEmbedding, PolarResampler};
 
 fn f32s(bytes: &[u8]) -> Vec<f32> {
     bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
@@ -42,6 +42,11 @@ fn compare(ours: &[f32], want: &[f32]) -> (f64, f64, f64) {
     ((num / den.max(1e-30)).sqrt(), max, peak)
 }
 
+/// The visibility channel of a pre-processed scan on the reference grid.
+fn vis(p: &opal::lidar::Processed, device: &Device) -> Tensor<4> {
+    opal::model::lidar_visibility(&[&p.vis_max_range[..]], Grid::REFERENCE, device)
+}
+
 #[test]
 fn map_bev_input_matches_the_reference_activations() {
     let dir = shared("opal-reference/model_parity");
@@ -51,7 +56,7 @@ fn map_bev_input_matches_the_reference_activations() {
     let (_, shape, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
     assert_eq!(shape, vec![3, 200, 200]);
     let first = opal::polar::first_invisible_ring(&tile);
-    let x = map_bev_input(&emb, &PolarResampler::new(&device), &[tile], &[first], &device);
+    let x = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, &device), &[tile], Some(&[first]), &device);
     assert_eq!(x.dims(), [1, 49, 480, 360]);
     let ours: Vec<f32> = x.into_data().try_to_vec::<f32>().unwrap();
     let plane = 480 * 360;
@@ -85,7 +90,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
     let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
     let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
-    let points = Points::new(&[(&cells, &feats, &p.labels)], &device);
+    let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, 0, &device);
     let acts = dir.join("activations.safetensors");
     let check = |name: &str, ours: Vec<f32>, tol: f64| {
         let want = f32s(&safetensor(&acts, name).2);
@@ -119,7 +124,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     check("pc.bev_input.occupied_values", net.voxel_features(&points).into_data().try_to_vec().unwrap(), 1e-4);
     // the dense BEV input's per-channel statistics
     let bev: Vec<f32> =
-        net.forward(&points, &[opal::lidar::vis_mask(&p.vis_max_range)]).into_data().try_to_vec().unwrap();
+        net.forward(&points, Some(vis(&p, &device))).into_data().try_to_vec().unwrap();
     let plane = 480 * 360;
     assert_eq!(bev.len(), 33 * plane);
     check_channel_stats(&bev, plane, &acts, "pc.bev_input", 1e-4);
@@ -138,14 +143,13 @@ fn bev_inputs(
     let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
     let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
     let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
-    let points = Points::new(&[(&cells, &feats, &p.labels)], device);
-    let pc =
-        LidarInput::from_reference(w, device).unwrap().forward(&points, &[opal::lidar::vis_mask(&p.vis_max_range)]);
+    let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, 0, device);
+    let pc = LidarInput::from_reference(w, device).unwrap().forward(&points, Some(vis(&p, device)));
     let dir = shared("opal-reference/model_parity");
     let (_, _, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
     let first = opal::polar::first_invisible_ring(&tile);
     let emb = MapEmbedding::from_reference(w, device).unwrap();
-    let osm = map_bev_input(&emb, &PolarResampler::new(device), &[tile], &[first], device);
+    let osm = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, device), &[tile], Some(&[first]), device);
     (pc, osm)
 }
 
@@ -226,7 +230,7 @@ fn descriptors_of_both_branches_match_the_reference() {
 
 #[test]
 fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
-    use opal::model::{Opal, Points, PolarResampler};
+    use opal::model::{Opal, PolarResampler};
     let dir = shared("opal-reference/model_parity");
     let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex().autodiff();
@@ -247,12 +251,11 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
         scans.iter().map(|p| p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect()).collect();
     let feats: Vec<Vec<[f32; 8]>> =
         scans.iter().map(|p| p.features.iter().map(|f| f.map(|v| v as f32)).collect()).collect();
-    let batch: Vec<opal::model::ScanPoints> =
-        (0..2).map(|i| (cells[i].as_slice(), feats[i].as_slice(), scans[i].labels.as_slice())).collect();
-    let points = Points::new(&batch, &device);
-    let vis: Vec<Vec<bool>> = scans.iter().map(|p| opal::lidar::vis_mask(&p.vis_max_range)).collect();
-    let osm = model.map_descriptors(&PolarResampler::new(&device), &tiles, &rings);
-    let pc = model.lidar_descriptors(&points, &vis);
+    let batch: Vec<opal::model::Scan> = (0..2)
+        .map(|i| (cells[i].as_slice(), feats[i].as_slice(), scans[i].labels.as_slice(), &scans[i].vis_max_range[..]))
+        .collect();
+    let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, &device), &tiles, &rings);
+    let pc = model.lidar_descriptors(&batch, 0, &device);
     let loss = opal::loss::CircleLossConfig::new().forward(osm, pc);
     let value: f32 = loss.clone().into_scalar();
     let g = crate::util::json(&dir.join("gradcheck.json"));
@@ -268,10 +271,10 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
     let n3 = |p: &burn::module::Param<Tensor<3>>| norm(p.val().grad(&grads).expect("gradient").unsqueeze());
     let n4 = |p: &burn::module::Param<Tensor<4>>| norm(p.val().grad(&grads).expect("gradient"));
     let checks = [
-        ("pc_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.lidar_arf.queries), 1e-4),
-        ("map_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.map_arf.queries), 1e-4),
-        ("pc_encoder.BEV_model.boaq.fc.weight", n2(&model.lidar_arf.fc.weight), 1e-4),
-        ("map_encoder.BEV_model.boaq.fc.weight", n2(&model.map_arf.fc.weight), 1e-4),
+        ("pc_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.lidar_head.arf.as_ref().unwrap().queries), 1e-4),
+        ("map_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.map_head.arf.as_ref().unwrap().queries), 1e-4),
+        ("pc_encoder.BEV_model.boaq.fc.weight", n2(&model.lidar_head.arf.as_ref().unwrap().fc.weight), 1e-4),
+        ("map_encoder.BEV_model.boaq.fc.weight", n2(&model.map_head.arf.as_ref().unwrap().fc.weight), 1e-4),
         (
             "pc_encoder.BEV_model.down4.mpconv.1.conv2.0.weight",
             n4(&model.lidar_encoder.downs[3].conv2.conv.weight),
