@@ -7,9 +7,20 @@
 //! East-North frame for queries and tiles (float64), inclusive of the threshold.
 
 use crate::data::scan_inputs;
+use crate::error::{Error, Result};
 use crate::model::{Opal, PolarResampler};
-use crate::shards::{ScanRecord, TileRecord};
+use crate::output::write_atomic;
+use crate::plot::Canvas;
+use crate::progress::Progress;
+use crate::projection::Projection;
+use crate::rng::Rng;
+use crate::shards::{ScanRecord, ShardSet, TileRecord};
 use burn::prelude::*;
+use rayon::prelude::*;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
 
 /// Recall thresholds in metres.
 pub const THRESHOLDS_M: [f64; 3] = [1.0, 5.0, 10.0];
@@ -170,4 +181,395 @@ impl Recalls {
         s += &format!("{:<10}{:>9.4}{:>9.4}{:>9.4}\n", "ceiling", u[0], u[1], u[2]);
         s
     }
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalJob {
+    /// A checkpoint folder (`config.json` + `model.bpk`) or a run folder (its `best/`).
+    pub model: PathBuf,
+    pub shards: PathBuf,
+    pub set: String,
+    pub out: PathBuf,
+    /// Rotate every query by a random yaw drawn from this seed (the paper's OPAL-Rot).
+    pub rotate_queries: Option<u64>,
+    /// A tile database folder whose `preview.png` is the trajectory picture's background.
+    pub map: Option<PathBuf>,
+}
+
+/// One query's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueryResult {
+    pub frame: i32,
+    pub xy: [f64; 2],
+    pub top1: usize,
+    pub top1_xy: [f64; 2],
+    pub distance: f64,
+    pub similarity: f32,
+    /// The top-1 result is within 1, 5, 10 m.
+    pub hit: [bool; 3],
+}
+
+/// What an evaluation measured (also written as `metrics.json`).
+#[derive(Debug, Clone)]
+pub struct EvalReport {
+    pub recalls: Recalls,
+    pub queries: Vec<QueryResult>,
+    pub seconds: f64,
+}
+
+/// A checkpoint folder: `path` itself, or `path/best` for a run folder.
+pub fn checkpoint_of(path: &Path) -> PathBuf {
+    if path.join("model.bpk").exists() || !path.join("best").exists() {
+        path.into()
+    } else {
+        path.join("best")
+    }
+}
+
+/// The queries (scans with positions) and database tiles of a set. An `eval` set pairs its
+/// sequence's scans with every tile of its database; a `pairs` set with the training tiles of
+/// its sequence.
+fn set_members(shards: &ShardSet, name: &str) -> Result<(Vec<i32>, Vec<PathBuf>, String, Option<String>)> {
+    let set = shards.set(name)?;
+    let frames = shards.frames(&set.seq);
+    let files = shards.tile_shards(&set.tiles);
+    let manifest = shards.dir.join("manifest.json");
+    if frames.is_empty() {
+        return Err(Error::Invalid { path: manifest, msg: format!("set {name:?}: no scans of seq {}", set.seq) });
+    }
+    if files.is_empty() {
+        return Err(Error::Invalid { path: manifest, msg: format!("set {name:?}: no tiles of {}", set.tiles) });
+    }
+    let seq_filter = (set.kind == "pairs").then(|| set.seq.clone());
+    Ok((frames, files, set.tiles.clone(), seq_filter))
+}
+
+/// The database tiles of a set and their descriptors, streamed shard by shard.
+fn database(
+    model: &Opal,
+    shards: &ShardSet,
+    files: &[PathBuf],
+    db: &str,
+    seq: Option<&str>,
+    device: &Device,
+    progress: &Progress,
+) -> Result<(Vec<TileRecord>, Descriptors)> {
+    let sampler = PolarResampler::new(model.grid(), device);
+    let (mut metas, mut desc) = (Vec::new(), Descriptors { dim: 0, values: Vec::new() });
+    for f in files {
+        let mut tiles = shards.read_tile_shard(f, db)?;
+        tiles.retain(|t| seq.is_none_or(|s| t.seq == s));
+        for chunk in tiles.chunks(TILES_PER_BATCH) {
+            let d = tile_record_descriptors(model, &sampler, chunk);
+            desc.dim = d.dim;
+            desc.values.extend(d.values);
+            progress.inc(chunk.len() as u64);
+        }
+        // keep positions only: the rasters are done with
+        metas.extend(tiles.into_iter().map(|t| TileRecord { raster: Vec::new(), ..t }));
+    }
+    Ok((metas, desc))
+}
+
+/// The query scans of a set (rotated if asked), their positions and descriptors, streamed in
+/// batches.
+fn queries(
+    model: &Opal,
+    shards: &ShardSet,
+    seq: &str,
+    frames: &[i32],
+    rotate: Option<u64>,
+    device: &Device,
+    progress: &Progress,
+) -> Result<(Vec<Option<[f64; 2]>>, Descriptors)> {
+    let mut lat_lon = Vec::new();
+    let mut desc = Descriptors { dim: 0, values: Vec::new() };
+    for chunk in frames.chunks(SCANS_PER_BATCH) {
+        let mut scans: Vec<ScanRecord> = chunk.par_iter().map(|&f| shards.scan(seq, f)).collect::<Result<_>>()?;
+        for s in &mut scans {
+            lat_lon.push(s.lat_lon);
+            if let Some(seed) = rotate {
+                let k = Rng::derive(seed, s.frame as u64).below(crate::data::YAW_SECTORS as u64) as usize;
+                crate::data::rotate_scan(s, k);
+            }
+        }
+        let d = scan_descriptors(model, &scans, 0, device);
+        desc.dim = d.dim;
+        desc.values.extend(d.values);
+        progress.inc(chunk.len() as u64);
+    }
+    Ok((lat_lon, desc))
+}
+
+/// Evaluate a checkpoint on a set: descriptors, retrieval, recalls, and the files of `out`
+/// (`metrics.json`, `recall_curve.csv`, `recall_curve.png`, `queries.csv`, `trajectory.png`).
+pub fn evaluate(job: &EvalJob, verbose: bool) -> Result<EvalReport> {
+    let t0 = Instant::now();
+    let shards = ShardSet::open(&job.shards)?;
+    shards.verify()?;
+    let (frames, files, db, seq_filter) = set_members(&shards, &job.set)?;
+    let seq = shards.set(&job.set)?.seq.clone();
+    let device = Device::flex();
+    let ckpt = checkpoint_of(&job.model);
+    let (_, model) = crate::train::load_model(&ckpt, &device)?;
+    let model = model.valid();
+    let map = job.map.as_ref().map(|d| crate::tiledb::read_manifest(d).map(|m| (d.clone(), m))).transpose()?;
+    let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
+    let p = bar("database", files.len() * crate::shards::TILES_PER_SHARD);
+    let (tiles, db_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), &device, &p)?;
+    p.finish();
+    if tiles.is_empty() {
+        return Err(Error::Invalid { path: job.shards.clone(), msg: format!("set {:?}: the database is empty", job.set) });
+    }
+    let p = bar("queries", frames.len());
+    let (query_ll, q_desc) = queries(&model, &shards, &seq, &frames, job.rotate_queries, &device, &p)?;
+    p.finish();
+    // one local East-North frame for both: the map's projection, else one at the first tile
+    let proj = match &map {
+        Some((_, m)) => Projection::new(m.provenance.projection_origin[0], m.provenance.projection_origin[1]),
+        None => Projection::new(tiles[0].lat, tiles[0].lon),
+    };
+    let db_xy: Vec<[f64; 2]> = tiles.iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
+    let q_xy: Vec<[f64; 2]> = query_ll
+        .iter()
+        .zip(&frames)
+        .map(|(l, f)| {
+            l.map(|l| proj.project_unchecked(l[0], l[1])).ok_or_else(|| Error::Invalid {
+                path: job.shards.clone(),
+                msg: format!("seq {seq} frame {f}: the scan has no position (build the shards with --trajectory)"),
+            })
+        })
+        .collect::<Result<_>>()?;
+    let k = CURVE_N.max(top_one_percent(tiles.len()));
+    let top = top_k(&q_desc, &db_desc, k, &device);
+    let recalls = recalls(&top, &q_xy, &db_xy);
+    let results: Vec<QueryResult> = top
+        .iter()
+        .zip(&frames)
+        .zip(&q_xy)
+        .map(|((t, &frame), &xy)| {
+            let (j, sim) = t[0];
+            let d = dist(db_xy[j], xy);
+            QueryResult {
+                frame,
+                xy,
+                top1: j,
+                top1_xy: db_xy[j],
+                distance: d,
+                similarity: sim,
+                hit: THRESHOLDS_M.map(|x| d <= x),
+            }
+        })
+        .collect();
+    let report = EvalReport { recalls, queries: results, seconds: t0.elapsed().as_secs_f64() };
+    write_outputs(job, &ckpt, &report, &tiles, &db_xy, map.as_ref())?;
+    Ok(report)
+}
+
+const NAMES: [&str; 3] = ["top1", "top5", "top1pct"];
+
+fn write_outputs(
+    job: &EvalJob,
+    ckpt: &Path,
+    r: &EvalReport,
+    tiles: &[TileRecord],
+    db_xy: &[[f64; 2]],
+    map: Option<&(PathBuf, crate::tiledb::Manifest)>,
+) -> Result<()> {
+    std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
+    let rc = &r.recalls;
+    let by_threshold = |row: &[f64; 3]| {
+        serde_json::json!({"1m": row[0], "5m": row[1], "10m": row[2]})
+    };
+    let mut recall = serde_json::Map::new();
+    for (n, row) in NAMES.iter().zip(&rc.recall) {
+        recall.insert(n.to_string(), by_threshold(row));
+    }
+    let metrics = serde_json::json!({
+        "set": job.set,
+        "shards": job.shards,
+        "model": ckpt,
+        "queries": rc.queries,
+        "database": rc.database,
+        "k": {"top1": rc.k[0], "top5": rc.k[1], "top1pct": rc.k[2]},
+        "recall": recall,
+        "upper_bound": by_threshold(&rc.upper_bound),
+        "recall_at_n": rc.curve.iter().enumerate().map(|(n, c)| serde_json::json!({"n": n + 1, "1m": c[0], "5m": c[1], "10m": c[2]})).collect::<Vec<_>>(),
+        "rotate_queries": job.rotate_queries,
+        "database_tiles": tiles.len(),
+        "seconds": r.seconds,
+    });
+    let json = serde_json::to_string_pretty(&metrics).expect("json") + "\n";
+    write_atomic(&job.out.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;
+    write_atomic(&job.out.join("recall_curve.csv"), |w| {
+        writeln!(w, "n,recall_1m,recall_5m,recall_10m")?;
+        for (n, c) in rc.curve.iter().enumerate() {
+            writeln!(w, "{},{:.6},{:.6},{:.6}", n + 1, c[0], c[1], c[2])?;
+        }
+        Ok(())
+    })?;
+    write_atomic(&job.out.join("queries.csv"), |w| {
+        writeln!(w, "frame,east,north,top1_tile_id,top1_east,top1_north,distance_m,hit_1m,hit_5m,hit_10m,similarity")?;
+        for q in &r.queries {
+            writeln!(
+                w,
+                "{},{:.3},{:.3},{},{:.3},{:.3},{:.3},{},{},{},{:.6}",
+                q.frame,
+                q.xy[0],
+                q.xy[1],
+                tiles[q.top1].tile_id,
+                q.top1_xy[0],
+                q.top1_xy[1],
+                q.distance,
+                q.hit[0] as u8,
+                q.hit[1] as u8,
+                q.hit[2] as u8,
+                q.similarity
+            )?;
+        }
+        Ok(())
+    })?;
+    let (w, h, rgb) = curve_picture(rc);
+    crate::output::write_rgb_png(&job.out.join("recall_curve.png"), w, h, &rgb)?;
+    let (w, h, rgb) = trajectory_picture(&r.queries, db_xy, map)?;
+    crate::output::write_rgb_png(&job.out.join("trajectory.png"), w, h, &rgb)
+}
+
+const COLOURS: [[u8; 3]; 3] = [[214, 39, 40], [31, 119, 180], [44, 160, 44]];
+
+/// The recall@N curves (1, 5, 10 m) as a plot.
+fn curve_picture(rc: &Recalls) -> (usize, usize, Vec<u8>) {
+    let (w, h, left, top, pw, ph) = (640, 420, 56.0, 30.0, 540.0, 330.0);
+    let mut c = Canvas::new(w, h, [255, 255, 255]);
+    let x = |n: f64| left + (n - 1.0) / (CURVE_N as f64 - 1.0) * pw;
+    let y = |v: f64| top + (1.0 - v) * ph;
+    for k in 0..=10 {
+        let v = k as f64 / 10.0;
+        c.line((left, y(v)), (left + pw, y(v)), [230, 230, 230], 1);
+        c.text(8, y(v) as usize - 4, &format!("{v:.1}"));
+    }
+    for n in [1, 5, 10, 15, 20, 25] {
+        c.line((x(n as f64), top + ph), (x(n as f64), top + ph + 4.0), [0, 0, 0], 1);
+        c.text(x(n as f64) as usize - 4, (top + ph + 8.0) as usize, &n.to_string());
+    }
+    c.line((left, top), (left, top + ph), [0, 0, 0], 1);
+    c.line((left, top + ph), (left + pw, top + ph), [0, 0, 0], 1);
+    for t in 0..3 {
+        for n in 1..CURVE_N {
+            c.line((x(n as f64), y(rc.curve[n - 1][t])), (x(n as f64 + 1.0), y(rc.curve[n][t])), COLOURS[t], 2);
+        }
+        let (lx, ly) = (left as usize + 380, top as usize + 210 + 14 * t);
+        c.line((lx as f64, ly as f64 + 4.0), (lx as f64 + 20.0, ly as f64 + 4.0), COLOURS[t], 2);
+        c.text(lx + 26, ly, &format!("{} m", THRESHOLDS_M[t]));
+    }
+    c.text(left as usize, 10, &format!("recall@N, {} queries, {} tiles", rc.queries, rc.database));
+    c.text((left + pw / 2.0) as usize - 8, h - 16, "N");
+    (w, h, c.rgb)
+}
+
+/// Queries coloured by their top-1 outcome (green within 10 m, red beyond) over the map
+/// preview (with `map`) or the database tiles' positions (grey).
+fn trajectory_picture(
+    queries: &[QueryResult],
+    db_xy: &[[f64; 2]],
+    map: Option<&(PathBuf, crate::tiledb::Manifest)>,
+) -> Result<(usize, usize, Vec<u8>)> {
+    let (green, red) = ([20, 170, 60], [220, 30, 30]);
+    let (mut c, to_px): (Canvas, Box<dyn Fn([f64; 2]) -> (f64, f64)>) = match map {
+        Some((dir, m)) => {
+            let (w, h, rgb) = crate::output::read_rgb_png(&dir.join("preview.png"))?;
+            let [xmin, _, _, ymax] = m.provenance.region;
+            let ppm = m.ppm;
+            (Canvas { width: w, height: h, rgb }, Box::new(move |p| ((p[0] - xmin) * ppm, (ymax - p[1]) * ppm)))
+        }
+        None => {
+            let all = db_xy.iter().chain(queries.iter().map(|q| &q.xy));
+            let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+            for p in all {
+                for k in 0..2 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
+            let span = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
+            let s = 760.0 / span;
+            let (w, h) = (((hi[0] - lo[0]) * s) as usize + 40, ((hi[1] - lo[1]) * s) as usize + 40);
+            let mut c = Canvas::new(w, h, [255, 255, 255]);
+            let f = move |p: [f64; 2]| (20.0 + (p[0] - lo[0]) * s, 20.0 + (hi[1] - p[1]) * s);
+            for &p in db_xy {
+                c.set(f(p).0 as usize, f(p).1 as usize, [170, 170, 170]);
+            }
+            (c, Box::new(f))
+        }
+    };
+    for q in queries {
+        c.dot(to_px(q.xy), 2.5, if q.hit[2] { green } else { red });
+    }
+    let hits = queries.iter().filter(|q| q.hit[2]).count();
+    c.text_in(8, 8, &format!("top-1 within 10 m: {hits}/{}", queries.len()), [0, 0, 0]);
+    Ok((c.width, c.height, c.rgb))
+}
+
+/// Write the descriptors of a set's scans and tiles to a Parquet file: one row per scan and
+/// per tile (`kind`, `seq`, `frame`, `tile_id`, `descriptor` FixedSizeList<Float32, D>).
+/// Returns (scans, tiles) written.
+pub fn embed(model: &Opal, shards_dir: &Path, set: &str, out: &Path, verbose: bool) -> Result<(usize, usize)> {
+    use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
+    use arrow_array::{ArrayRef, Int32Array, RecordBatch, StringArray, UInt64Array};
+    use arrow_schema::{DataType, Field, Schema};
+    let shards = ShardSet::open(shards_dir)?;
+    shards.verify()?;
+    let (frames, files, db, seq_filter) = set_members(&shards, set)?;
+    let seq = shards.set(set)?.seq.clone();
+    let device = Device::flex();
+    let model = model.valid();
+    let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
+    let p = bar("tiles", files.len() * crate::shards::TILES_PER_SHARD);
+    let (tiles, t_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), &device, &p)?;
+    p.finish();
+    let p = bar("scans", frames.len());
+    let (_, s_desc) = queries(&model, &shards, &seq, &frames, None, &device, &p)?;
+    p.finish();
+    let dim = s_desc.dim;
+    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    let schema = Arc::new(Schema::new(vec![
+        Field::new("kind", DataType::Utf8, false),
+        Field::new("seq", DataType::Utf8, false),
+        Field::new("frame", DataType::Int32, false),
+        Field::new("tile_id", DataType::UInt64, true),
+        Field::new("descriptor", DataType::FixedSizeList(item.clone(), dim as i32), false),
+    ]));
+    let n = frames.len() + tiles.len();
+    let mut list = FixedSizeListBuilder::new(Float32Builder::with_capacity(n * dim), dim as i32).with_field(item);
+    for d in s_desc.values.chunks_exact(dim).chain(t_desc.values.chunks_exact(dim)) {
+        list.values().append_slice(d);
+        list.append(true);
+    }
+    let kinds = StringArray::from_iter_values(
+        std::iter::repeat_n("scan", frames.len()).chain(std::iter::repeat_n("tile", tiles.len())),
+    );
+    let seqs = StringArray::from_iter_values(
+        std::iter::repeat_n(seq.as_str(), frames.len()).chain(tiles.iter().map(|t| t.seq.as_str())),
+    );
+    let frame_col = Int32Array::from_iter_values(frames.iter().copied().chain(tiles.iter().map(|t| t.frame)));
+    let ids = UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
+    let columns: Vec<ArrayRef> =
+        vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list.finish())];
+    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::Invalid { path: out.into(), msg: e.to_string() })?;
+    let props = parquet::file::properties::WriterProperties::builder()
+        .set_max_row_group_row_count(Some(1024))
+        .set_dictionary_enabled(false)
+        .set_key_value_metadata(Some(vec![
+            parquet::file::metadata::KeyValue::new("opal:set".into(), set.to_string()),
+            parquet::file::metadata::KeyValue::new("opal:descriptor_dim".into(), dim.to_string()),
+        ]))
+        .build();
+    write_atomic(out, |w| {
+        let mut writer = parquet::arrow::ArrowWriter::try_new(w, schema, Some(props)).map_err(std::io::Error::other)?;
+        writer.write(&batch).map_err(std::io::Error::other)?;
+        writer.close().map_err(std::io::Error::other)?;
+        Ok(())
+    })?;
+    Ok((frames.len(), tiles.len()))
 }

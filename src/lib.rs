@@ -19,6 +19,7 @@ pub mod mapdata;
 pub mod model;
 pub mod osm;
 pub mod output;
+pub mod plot;
 pub mod polar;
 pub mod positions;
 pub mod preview;

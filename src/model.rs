@@ -9,11 +9,10 @@ use crate::polar::sample_table;
 use crate::weights::RawTensor;
 use burn::module::{Param, RunningState};
 use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
-use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::conv::Conv2dConfig;
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{
     BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig,
-    PaddingConfig2d,
 };
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, relu};
@@ -262,8 +261,8 @@ pub struct Points {
     pub features: Tensor<2>,
     /// `[N, 1]` training classes.
     pub labels: Tensor<2, Int>,
-    /// `[N]` voxel of each point (index into `voxels`).
-    pub voxel_of_point: Tensor<1, Int>,
+    /// Voxel of each point (index into `voxels`).
+    pub voxel_of_point: Vec<usize>,
     /// Occupied voxels sorted by (scan, ρ, φ): `b * cells + cell` of the grid.
     pub voxels: Vec<usize>,
     pub batch: usize,
@@ -276,17 +275,41 @@ impl Points {
     /// From per-scan fine polar cells (`ρ * 360 + φ`), 8 features and labels, in any point
     /// order, grouped into the cells of `grid`. A voxel keeps at most `cap` points, drawn at
     /// random (seeded by `seed`) when it has more, as the reference's `max_pt_per_encode`.
-    pub fn new(scans: &[ScanPoints], grid: Grid, cap: usize, seed: u64, device: &Device) -> Points {
+    ///
+    /// With `per_scan`, a scan keeps at most that many points, drawn at random first.
+    pub fn new(
+        scans: &[ScanPoints],
+        grid: Grid,
+        cap: usize,
+        per_scan: Option<usize>,
+        seed: u64,
+        device: &Device,
+    ) -> Points {
         let mut keys: Vec<usize> = Vec::new();
+        let mut keep = Vec::new();
+        let mut rng = crate::rng::Rng::new(seed);
         for (b, (cells, _, _)) in scans.iter().enumerate() {
             keys.extend(cells.iter().map(|&c| b * grid.cells() + grid.cell_of(c)));
+            match per_scan {
+                Some(m) if m > 0 && cells.len() > m => {
+                    let mut idx: Vec<u32> = (0..cells.len() as u32).collect();
+                    for k in 0..m {
+                        let j = k + rng.below((idx.len() - k) as u64) as usize;
+                        idx.swap(k, j);
+                    }
+                    let mut mask = vec![false; cells.len()];
+                    for &i in &idx[..m] {
+                        mask[i as usize] = true;
+                    }
+                    keep.extend(mask);
+                }
+                _ => keep.extend(std::iter::repeat_n(true, cells.len())),
+            }
         }
-        let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+        let mut order: Vec<u32> = (0..keys.len() as u32).filter(|&i| keep[i as usize]).collect();
         order.sort_by_key(|&i| keys[i as usize]);
         // the points kept: all of a voxel's, or `cap` of them at random
-        let mut keep = vec![true; keys.len()];
         let mut capped = 0;
-        let mut rng = crate::rng::Rng::new(seed);
         let mut start = 0;
         while start < order.len() {
             let key = keys[order[start] as usize];
@@ -314,7 +337,7 @@ impl Points {
                 if keep[i] {
                     feats.extend_from_slice(p);
                     labels.push(*q as i64);
-                    index.push(voxels.binary_search(&keys[i]).expect("voxel") as i64);
+                    index.push(voxels.binary_search(&keys[i]).expect("voxel"));
                 }
                 i += 1;
             }
@@ -323,7 +346,7 @@ impl Points {
         Points {
             features: Tensor::from_data(TensorData::new(feats, [n, 8]), device),
             labels: Tensor::from_data(TensorData::new(labels, [n, 1]), device),
-            voxel_of_point: Tensor::from_data(TensorData::new(index, [n]), device),
+            voxel_of_point: index,
             voxels,
             batch: scans.len(),
             grid,
@@ -350,23 +373,25 @@ pub fn lidar_visibility(max_ranges: &[&[f32]], grid: Grid, device: &Device) -> T
     Tensor::from_data(TensorData::new(vis, [max_ranges.len(), 1, grid.rings, grid.sectors]), device)
 }
 
-/// Max over the points of each voxel, with gradients only to the winning points (Burn's
-/// scatter-max backward is wrong for repeated indices; ties share the gradient).
-pub fn voxel_max(values: Tensor<2>, voxel_of_point: Tensor<1, Int>, voxels: usize) -> Tensor<2> {
+/// Max over the points of each voxel, per channel, with gradients only to the winning point
+/// (the first one on ties, as `scatter_max` gives one argmax). The winners are found on the host
+/// from the detached values and gathered on the device, so the backward pass is a plain
+/// scatter of unique indices (Burn's scatter-max backward is wrong for repeated indices).
+pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> Tensor<2> {
     let [n, c] = values.dims();
-    let device = values.device();
-    let idx = voxel_of_point.reshape([n, 1]).repeat_dim(1, c);
-    let detached = values.clone().detach();
-    let m = Tensor::<2>::full([voxels, c], f32::MIN, &device).scatter(
-        0,
-        idx.clone(),
-        detached.clone(),
-        IndexingUpdateOp::Max,
-    );
-    let win = detached.equal(m.gather(0, idx.clone())).float();
-    let zeros = Tensor::<2>::zeros([voxels, c], &device);
-    let count = zeros.clone().scatter(0, idx.clone(), win.clone(), IndexingUpdateOp::Add).clamp_min(1.0);
-    zeros.scatter(0, idx, values * win, IndexingUpdateOp::Add) / count
+    let host: Vec<f32> = values.clone().detach().into_data().try_into_vec::<f32>().expect("float32 values");
+    let mut best = vec![u32::MAX; voxels * c];
+    for (p, &v) in voxel_of_point.iter().enumerate() {
+        let (row, slots) = (&host[p * c..(p + 1) * c], &mut best[v * c..(v + 1) * c]);
+        for (k, (&x, slot)) in row.iter().zip(slots.iter_mut()).enumerate() {
+            if *slot == u32::MAX || x > host[*slot as usize] {
+                *slot = (p * c + k) as u32;
+            }
+        }
+    }
+    let idx: Vec<i64> = best.into_iter().map(|i| i as i64).collect();
+    let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [voxels * c]), &values.device());
+    values.reshape([n * c]).select(0, idx).reshape([voxels, c])
 }
 
 /// The LiDAR branch up to its BEV input (`ptBEVnet`, spec §8.1 steps 1-10).
@@ -405,7 +430,7 @@ impl LidarInput {
 
     /// The compressed voxel features `[voxels, 32]`, in `p.voxels` order.
     pub fn voxel_features(&self, p: &Points) -> Tensor<2> {
-        let pooled = voxel_max(self.pointnet.forward(self.point_input(p)), p.voxel_of_point.clone(), p.voxels.len());
+        let pooled = voxel_max(self.pointnet.forward(self.point_input(p)), &p.voxel_of_point, p.voxels.len());
         relu(self.compress.forward(pooled))
     }
 
@@ -437,36 +462,86 @@ pub const LEAKY_SLOPE: f64 = 0.01;
 /// Channel widths of the BEV encoder: `inc` then `down1`..`down4`.
 pub const ENCODER_WIDTHS: [usize; 5] = [32, 64, 128, 256, 512];
 
-/// Conv2d(3x3, padding (1, 0)) -> BatchNorm2d -> LeakyReLU.
+/// A 3 x 3 convolution (stride 1) of an already padded input, as one matrix product of the
+/// weights `[C_out, C_in * 9]` with the input's 3 x 3 patches `[B, C_in * 9, H * W]`.
+///
+/// Burn's `Conv2d` is as fast forward, but on the CPU (`flex`) its weight gradient is a
+/// convolution whose kernel is the whole output plane, several times slower than this product's
+/// backward pass (two more matrix products); see `scripts/bench-train`.
+#[derive(Module, Debug)]
+pub struct Conv3x3 {
+    /// `[C_out, C_in, 3, 3]`, PyTorch's layout.
+    pub weight: Param<Tensor<4>>,
+    pub bias: Param<Tensor<1>>,
+}
+
+impl Conv3x3 {
+    /// PyTorch's default initialisation (Kaiming uniform over the fan-in, as Burn's `Conv2d`).
+    pub fn new(cin: usize, cout: usize, device: &Device) -> Conv3x3 {
+        let c = Conv2dConfig::new([cin, cout], [3, 3]).init(device);
+        Conv3x3 { weight: c.weight, bias: c.bias.expect("a bias") }
+    }
+
+    fn from_reference(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<Conv3x3> {
+        let t = w.get(&format!("{prefix}.weight"))?;
+        let [cout, cin, 3, 3] = t.shape[..] else { return None };
+        Some(Conv3x3 {
+            weight: Param::from_tensor(Tensor::from_data(TensorData::new(t.f32s()?, [cout, cin, 3, 3]), device)),
+            bias: Param::from_tensor(param1(w, &format!("{prefix}.bias"), device)?),
+        })
+    }
+
+    /// `[B, C_in, H + 2, W + 2]` to `[B, C_out, H, W]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let [b, c, hp, wp] = x.dims();
+        let (h, w) = (hp - 2, wp - 2);
+        let [cout, ..] = self.weight.dims();
+        let patches: Vec<Tensor<5>> = (0..9)
+            .map(|k| x.clone().narrow(2, k / 3, h).narrow(3, k % 3, w).unsqueeze_dim::<5>(2))
+            .collect();
+        let patches = Tensor::cat(patches, 2).reshape([b, c * 9, h * w]);
+        let out = self.weight.val().reshape([1, cout, c * 9]).matmul(patches) + self.bias.val().reshape([1, cout, 1]);
+        out.reshape([b, cout, h, w])
+    }
+}
+
+/// Zero rows above and below (the radius axis, dim 2).
+fn zero_pad_rows(x: Tensor<4>) -> Tensor<4> {
+    let [b, c, _, w] = x.dims();
+    let z = Tensor::<4>::zeros([b, c, 1, w], &x.device());
+    Tensor::cat(vec![z.clone(), x, z], 2)
+}
+
+/// Zero columns left and right (dim 3).
+fn zero_pad_cols(x: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, _] = x.dims();
+    let z = Tensor::<4>::zeros([b, c, h, 1], &x.device());
+    Tensor::cat(vec![z.clone(), x, z], 3)
+}
+
+/// Conv 3x3 (zero padding along the radius, circular along the angle) -> BatchNorm2d ->
+/// LeakyReLU.
 #[derive(Module, Debug)]
 pub struct ConvBn {
-    pub conv: Conv2d,
+    pub conv: Conv3x3,
     pub bn: BatchNorm,
 }
 
 impl ConvBn {
     fn new(cin: usize, cout: usize, device: &Device) -> ConvBn {
-        ConvBn {
-            conv: Conv2dConfig::new([cin, cout], [3, 3])
-                .with_padding(PaddingConfig2d::Explicit(1, 0, 1, 0))
-                .init(device),
-            bn: BatchNormConfig::new(cout).init(device),
-        }
+        ConvBn { conv: Conv3x3::new(cin, cout, device), bn: BatchNormConfig::new(cout).init(device) }
     }
 
     /// `{prefix}.0` (conv) and `{prefix}.1` (batch norm) of a state dict.
     fn from_reference(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device) -> Option<ConvBn> {
-        let t = w.get(&format!("{prefix}.0.weight"))?;
-        let [cout, cin, kh, kw] = t.shape[..] else { return None };
-        let mut c = ConvBn::new(cin, cout, device);
-        c.conv.weight = Param::from_tensor(Tensor::from_data(TensorData::new(t.f32s()?, [cout, cin, kh, kw]), device));
-        c.conv.bias = Some(Param::from_tensor(param1(w, &format!("{prefix}.0.bias"), device)?));
-        c.bn = ref_batch_norm(w, &format!("{prefix}.1"), device)?;
-        Some(c)
+        Some(ConvBn {
+            conv: Conv3x3::from_reference(w, &format!("{prefix}.0"), device)?,
+            bn: ref_batch_norm(w, &format!("{prefix}.1"), device)?,
+        })
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        leaky_relu(self.bn.forward(self.conv.forward(circular_pad(x))), LEAKY_SLOPE)
+        leaky_relu(self.bn.forward(self.conv.forward(zero_pad_rows(circular_pad(x)))), LEAKY_SLOPE)
     }
 }
 
@@ -601,7 +676,8 @@ fn ref_layer_norm(w: &BTreeMap<String, RawTensor>, prefix: &str, device: &Device
 /// features plus a sine position embedding, and a linear map of the 30 radial slots to 4.
 #[derive(Module, Debug)]
 pub struct Arf {
-    pub proj: Conv2d,
+    /// 3x3, zero padding on both axes.
+    pub proj: Conv3x3,
     pub norm_input: BatchNorm,
     pub queries: Param<Tensor<3>>,
     pub self_attn: MultiHeadAttention,
@@ -618,7 +694,7 @@ impl Arf {
         let d = dim;
         let mha = || MultiHeadAttentionConfig::new(d, heads).with_dropout(0.0).init(device);
         Arf {
-            proj: Conv2dConfig::new([d, d], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device),
+            proj: Conv3x3::new(d, d, device),
             norm_input: BatchNormConfig::new(d).init(device),
             queries: Param::from_tensor(Tensor::random([1, proposals, d], Distribution::Normal(0.0, 1.0), device)),
             self_attn: mha(),
@@ -633,10 +709,7 @@ impl Arf {
     pub fn from_reference(w: &BTreeMap<String, RawTensor>, branch: &str, device: &Device) -> Option<Arf> {
         let p = format!("{branch}.BEV_model.boaq");
         let mut arf = Arf::new(ARF_DIM, RADIAL_PROPOSALS, ARF_HEADS, ROW_DIM, device);
-        let t = w.get(&format!("{p}.proj_c.weight"))?;
-        arf.proj.weight =
-            Param::from_tensor(Tensor::from_data(TensorData::new(t.f32s()?, [ARF_DIM, ARF_DIM, 3, 3]), device));
-        arf.proj.bias = Some(Param::from_tensor(param1(w, &format!("{p}.proj_c.bias"), device)?));
+        arf.proj = Conv3x3::from_reference(w, &format!("{p}.proj_c"), device)?;
         arf.norm_input = ref_batch_norm(w, &format!("{p}.norm_input"), device)?;
         let q = w.get(&format!("{p}.boqs.0.pqueries"))?;
         arf.queries =
@@ -654,7 +727,7 @@ impl Arf {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let [b, c, r, _] = x.dims();
         let device = x.device();
-        let x = self.norm_input.forward(self.proj.forward(x));
+        let x = self.norm_input.forward(self.proj.forward(zero_pad_cols(zero_pad_rows(x))));
         let q = self.queries.val().repeat_dim(0, b);
         let q = self.norm_q.forward(q.clone() + self.self_attn.forward(MhaInput::self_attn(q)).context);
         let pe = Tensor::<3>::from_data(TensorData::new(sine_position_embedding(r, c), [1, r, c]), &device);
@@ -759,7 +832,8 @@ pub struct OpalConfig {
     /// Encoder widths: `inc`, then one max-pool stage per further width.
     #[config(default = "ENCODER_WIDTHS.to_vec()")]
     pub widths: Vec<usize>,
-    /// Radial proposals (queries) of the ARF.
+    /// Radial proposals (queries) of the ARF: one per ring band of the encoder output (its
+    /// residual adds them to the rings), so `rings / 2^stages`.
     #[config(default = 30)]
     pub proposals: usize,
     /// Attention heads of the ARF (divides the last width).
@@ -776,13 +850,22 @@ pub struct OpalConfig {
     /// Points kept per voxel (`max_pt_per_encode`), chosen at random beyond it.
     #[config(default = 256)]
     pub max_points_per_voxel: usize,
+    /// Points kept per scan, chosen at random (not in the reference, which keeps all; the small
+    /// configuration keeps 16384 so that the point MLP fits a CPU budget). 0 keeps all.
+    pub points_per_scan: Option<usize>,
 }
 
 impl OpalConfig {
     /// The small configuration for CPU training: a 120 x 90 grid, widths 16-128 over three
-    /// pooling stages, 8 proposals, a 512-D descriptor.
+    /// pooling stages, 15 proposals, 4 heads, a 512-D descriptor.
     pub fn small() -> OpalConfig {
-        OpalConfig::new().with_rings(120).with_sectors(90).with_widths(vec![16, 32, 64, 128]).with_proposals(8)
+        OpalConfig::new()
+            .with_rings(120)
+            .with_sectors(90)
+            .with_widths(vec![16, 32, 64, 128])
+            .with_proposals(15)
+            .with_heads(4)
+            .with_points_per_scan(Some(16384))
     }
 
     pub fn grid(&self) -> Result<Grid, String> {
@@ -807,6 +890,14 @@ impl OpalConfig {
         let dim = self.widths[stages];
         if self.heads == 0 || dim % self.heads != 0 {
             return Err(format!("heads ({}) must divide the last width ({dim})", self.heads));
+        }
+        let rings_out = grid.rings >> stages;
+        if self.aggregator == Aggregator::Arf && self.proposals != rings_out {
+            return Err(format!(
+                "the ARF needs one radial proposal per ring band of the encoder output: proposals must be {rings_out} \
+                 ({} rings after {stages} poolings), not {}",
+                grid.rings, self.proposals
+            ));
         }
         if self.proposals == 0 || self.rows == 0 || self.max_points_per_voxel == 0 {
             return Err("proposals, rows and max_points_per_voxel must be positive".into());
@@ -844,6 +935,7 @@ impl OpalConfig {
             sectors: self.sectors,
             visibility: self.visibility,
             max_points_per_voxel: self.max_points_per_voxel,
+            points_per_scan: self.points_per_scan,
         })
     }
 }
@@ -862,6 +954,7 @@ pub struct Opal {
     pub sectors: usize,
     pub visibility: bool,
     pub max_points_per_voxel: usize,
+    pub points_per_scan: Option<usize>,
 }
 
 /// One scan as the network takes it: fine polar cells, 8 features, labels and the max range per
@@ -886,6 +979,7 @@ impl Opal {
             sectors: POLAR_SECTORS,
             visibility: true,
             max_points_per_voxel: 256,
+            points_per_scan: None,
         })
     }
 
@@ -911,7 +1005,7 @@ impl Opal {
     /// The points of a batch of scans on this network's grid (`seed` draws the per-voxel cap).
     pub fn points(&self, scans: &[Scan], seed: u64, device: &Device) -> Points {
         let s: Vec<ScanPoints> = scans.iter().map(|&(c, f, l, _)| (c, f, l)).collect();
-        Points::new(&s, self.grid(), self.max_points_per_voxel, seed, device)
+        Points::new(&s, self.grid(), self.max_points_per_voxel, self.points_per_scan, seed, device)
     }
 
     /// Descriptors `[B, D]` of scans.

@@ -3,7 +3,7 @@
 
 use crate::classes::Channel;
 use crate::tiles::Mosaic;
-use font8x8::UnicodeFonts;
+use crate::plot::Canvas;
 
 const BACKGROUND: [u8; 3] = [245, 245, 240];
 const LEGEND_W: usize = 220;
@@ -56,44 +56,13 @@ fn colour(channel: Channel, value: u8) -> [u8; 3] {
     }
 }
 
-struct Canvas {
-    width: usize,
-    height: usize,
-    rgb: Vec<u8>,
-}
-
-impl Canvas {
-    fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
-        if x < self.width && y < self.height {
-            let i = 3 * (y * self.width + x);
-            self.rgb[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    fn text(&mut self, x: usize, y: usize, s: &str) {
-        for (k, ch) in s.chars().enumerate() {
-            let Some(glyph) = font8x8::BASIC_FONTS.get(ch) else {
-                continue;
-            };
-            for (row, bits) in glyph.iter().enumerate() {
-                for col in 0..8 {
-                    if bits & (1 << col) != 0 {
-                        self.set(x + 8 * k + col, y + row, [0, 0, 0]);
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// Render the preview as interleaved RGB; returns (width, height, pixels).
 pub fn render(mosaic: &Mosaic) -> (usize, usize, Vec<u8>) {
     let (w, h) = (mosaic.width, mosaic.height);
     let hist = mosaic.histogram();
     let entries: usize = hist.iter().map(|hc| hc.iter().skip(1).filter(|&&n| n > 0).count() + 2).sum();
     let legend_h = (entries + 4) * LINE_H;
-    let mut cv = Canvas { width: w + LEGEND_W, height: h.max(legend_h), rgb: Vec::new() };
-    cv.rgb = BACKGROUND.iter().copied().cycle().take(3 * cv.width * cv.height).collect();
+    let mut cv = Canvas::new(w + LEGEND_W, h.max(legend_h), BACKGROUND);
     let plane = w * h;
     let (areas, ways, nodes) = (&mosaic.data[..plane], &mosaic.data[plane..2 * plane], &mosaic.data[2 * plane..]);
     for y in 0..h {

@@ -86,6 +86,9 @@ pub struct TrainConfig {
     /// Also report the train-set top-1 (own tile first among the training tiles) every epoch.
     #[config(default = false)]
     pub train_top1: bool,
+    /// Epoch checkpoints kept (the oldest are removed; `best/` is kept apart). 0 keeps all.
+    #[config(default = 3)]
+    pub keep_checkpoints: usize,
     #[config(default = 42)]
     pub seed: u64,
 }
@@ -560,6 +563,9 @@ pub fn train(shards_dir: &Path, cfg: &TrainConfig, run_dir: &Path, resume: bool,
         }
         let state = CheckpointState { stats: stats.clone(), best };
         save_checkpoint(&checkpoint_dir(run_dir, epoch), cfg, &model, Some(&opt), &state)?;
+        if cfg.keep_checkpoints > 0 && epoch > cfg.keep_checkpoints {
+            let _ = std::fs::remove_dir_all(checkpoint_dir(run_dir, epoch - cfg.keep_checkpoints));
+        }
         if improved {
             save_checkpoint(&run_dir.join("best"), cfg, &model, None, &state)?;
         }

@@ -90,7 +90,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
     let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
     let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
-    let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, 0, &device);
+    let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, None, 0, &device);
     let acts = dir.join("activations.safetensors");
     let check = |name: &str, ours: Vec<f32>, tol: f64| {
         let want = f32s(&safetensor(&acts, name).2);
@@ -117,7 +117,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     assert_eq!(points.voxels, occ, "occupied cells");
     let pooled = opal::model::voxel_max(
         net.pointnet.forward(net.point_input(&points)),
-        points.voxel_of_point.clone(),
+        &points.voxel_of_point,
         points.voxels.len(),
     );
     check("pc.voxel_pooled.first1024", pooled.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), 1e-4);
@@ -143,7 +143,7 @@ fn bev_inputs(
     let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
     let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
     let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
-    let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, 0, device);
+    let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, None, 0, device);
     let pc = LidarInput::from_reference(w, device).unwrap().forward(&points, Some(vis(&p, device)));
     let dir = shared("opal-reference/model_parity");
     let (_, _, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");

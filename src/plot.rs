@@ -1,0 +1,92 @@
+//! A small RGB canvas for the pictures the tools write (map previews, recall curves,
+//! trajectories): pixels, lines, dots and 8 x 8 bitmap text.
+
+use font8x8::UnicodeFonts;
+
+/// Interleaved 8-bit RGB, row-major.
+pub struct Canvas {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<u8>,
+}
+
+impl Canvas {
+    /// A canvas filled with `background`.
+    pub fn new(width: usize, height: usize, background: [u8; 3]) -> Canvas {
+        Canvas { width, height, rgb: background.iter().copied().cycle().take(3 * width * height).collect() }
+    }
+
+    pub fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
+        if x < self.width && y < self.height {
+            let i = 3 * (y * self.width + x);
+            self.rgb[i..i + 3].copy_from_slice(&c);
+        }
+    }
+
+    /// Set a pixel given in signed coordinates (outside pixels are ignored).
+    fn set_i(&mut self, x: i64, y: i64, c: [u8; 3]) {
+        if x >= 0 && y >= 0 {
+            self.set(x as usize, y as usize, c);
+        }
+    }
+
+    /// Text in black, 8 px per character, top-left at (x, y).
+    pub fn text(&mut self, x: usize, y: usize, s: &str) {
+        self.text_in(x, y, s, [0, 0, 0]);
+    }
+
+    pub fn text_in(&mut self, x: usize, y: usize, s: &str, c: [u8; 3]) {
+        for (k, ch) in s.chars().enumerate() {
+            let Some(glyph) = font8x8::BASIC_FONTS.get(ch) else {
+                continue;
+            };
+            for (row, bits) in glyph.iter().enumerate() {
+                for col in 0..8 {
+                    if bits & (1 << col) != 0 {
+                        self.set(x + 8 * k + col, y + row, c);
+                    }
+                }
+            }
+        }
+    }
+
+    /// A line from (x0, y0) to (x1, y1), `width` px thick (Bresenham, square pen).
+    pub fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3], width: i64) {
+        let (mut x, mut y, x1, y1) = (x0.round() as i64, y0.round() as i64, x1.round() as i64, y1.round() as i64);
+        let (dx, dy) = ((x1 - x).abs(), -(y1 - y).abs());
+        let (sx, sy) = (if x < x1 { 1 } else { -1 }, if y < y1 { 1 } else { -1 });
+        let mut err = dx + dy;
+        let h = width / 2;
+        loop {
+            for oy in -h..width - h {
+                for ox in -h..width - h {
+                    self.set_i(x + ox, y + oy, c);
+                }
+            }
+            if x == x1 && y == y1 {
+                break;
+            }
+            let e2 = 2 * err;
+            if e2 >= dy {
+                err += dy;
+                x += sx;
+            }
+            if e2 <= dx {
+                err += dx;
+                y += sy;
+            }
+        }
+    }
+
+    /// A filled disc of radius `r` px centred at (x, y).
+    pub fn dot(&mut self, (x, y): (f64, f64), r: f64, c: [u8; 3]) {
+        let (cx, cy, ri) = (x.round() as i64, y.round() as i64, r.ceil() as i64);
+        for oy in -ri..=ri {
+            for ox in -ri..=ri {
+                if (ox * ox + oy * oy) as f64 <= r * r {
+                    self.set_i(cx + ox, cy + oy, c);
+                }
+            }
+        }
+    }
+}
