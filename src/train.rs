@@ -330,7 +330,9 @@ pub fn latest_checkpoint(run: &Path) -> Option<(PathBuf, CheckpointState)> {
 pub fn read_config(dir: &Path) -> Result<TrainConfig> {
     let path = dir.join("config.json");
     let bytes = std::fs::read(&path).map_err(io(&path))?;
-    serde_json::from_slice(&bytes).map_err(|e| Error::Invalid { path: path.clone(), msg: e.to_string() })
+    let bad = |msg: String| Error::Invalid { path: path.clone(), msg };
+    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
+    TrainConfig::new().overridden(v).map_err(bad)
 }
 
 /// Load the network of a checkpoint folder (`config.json` + `model.bpk`) onto `device`.
