@@ -10,6 +10,9 @@ fn main() {
         let model = if ad { model } else { model.valid() };
         let (t, s) = opal::train::pair_descriptors(&model, &shards, &set, &frames, &device).unwrap();
         let n = t.len();
-        for i in 0..n { let row: Vec<f32> = (0..n).map(|j| t.row(i).iter().zip(s.row(j)).map(|(a,b)| a*b).sum()).collect(); eprintln!("ad {ad} tile {i}: {row:?}"); }
+        for i in 0..n {
+            let row: Vec<f32> = (0..n).map(|j| t.row(i).iter().zip(s.row(j)).map(|(a, b)| a * b).sum()).collect();
+            eprintln!("ad {ad} tile {i}: {row:?}");
+        }
     }
 }

@@ -12,8 +12,16 @@ fn main() {
     let model = cfg.init(&device).unwrap();
     let sampler = PolarResampler::new(model.grid(), &device);
     let b: usize = std::env::var("B").map(|v| v.parse().unwrap()).unwrap_or(3);
-    let mut scans = vec![]; let mut rasters = vec![]; let mut rings = vec![];
-    for f in 0..b { let s = shards.scan("00", (f % 3) as i32).unwrap(); scans.push(s); let (r, g) = shards.train_tile(&set.tiles, "00", (f%3) as i32).unwrap(); rasters.push(r); rings.push(<[u16;360]>::try_from(g).unwrap()); }
+    let mut scans = vec![];
+    let mut rasters = vec![];
+    let mut rings = vec![];
+    for f in 0..b {
+        let s = shards.scan("00", (f % 3) as i32).unwrap();
+        scans.push(s);
+        let (r, g) = shards.train_tile(&set.tiles, "00", (f % 3) as i32).unwrap();
+        rasters.push(r);
+        rings.push(<[u16; 360]>::try_from(g).unwrap());
+    }
     for _ in 0..3 {
         let t = Instant::now();
         let inp = opal::data::scan_inputs(&scans);
@@ -42,6 +50,13 @@ fn main() {
         let g = loss.backward();
         let t_bwd = t.elapsed();
         drop(g);
-        eprintln!("points {:?} lidar-input {:?} map {:?} lidar-desc {:?} backward {:?}", t_pts, t_lin - t_pts, t_map - t_lin, t_pc - t_map, t_bwd - t_pc);
+        eprintln!(
+            "points {:?} lidar-input {:?} map {:?} lidar-desc {:?} backward {:?}",
+            t_pts,
+            t_lin - t_pts,
+            t_map - t_lin,
+            t_pc - t_map,
+            t_bwd - t_pc
+        );
     }
 }

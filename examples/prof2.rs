@@ -1,5 +1,5 @@
-use burn::prelude::*;
 use burn::nn::{BatchNormConfig, LinearConfig};
+use burn::prelude::*;
 use std::time::Instant;
 fn main() {
     for ad in [false, true] {

@@ -146,3 +146,51 @@ impl Pair {
 pub fn scan_inputs(scans: &[ScanRecord]) -> Vec<crate::model::Scan<'_>> {
     scans.iter().map(|s| (&s.cells[..], &s.features[..], &s.labels[..], &s.vis_max_range[..])).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raster() -> Vec<u8> {
+        (0..3 * TILE_PX * TILE_PX).map(|i| (i * 7 % 251) as u8).collect()
+    }
+
+    #[test]
+    fn rot90_is_numpys_and_four_turns_are_the_identity() {
+        let r = raster();
+        let n = TILE_PX;
+        let once = augment_tile(&r, 1, Flip::None);
+        // np.rot90(m, 1): out[i, j] = m[j, n - 1 - i]
+        for (i, j) in [(0, 0), (3, 17), (199, 5), (120, 199)] {
+            assert_eq!(once[n * n + i * n + j], r[n * n + j * n + (n - 1 - i)]);
+        }
+        let mut t = r.clone();
+        for _ in 0..4 {
+            t = augment_tile(&t, 1, Flip::None);
+        }
+        assert_eq!(t, r);
+        assert_eq!(augment_tile(&r, 2, Flip::None), augment_tile(&once, 1, Flip::None));
+        let cols = augment_tile(&r, 0, Flip::Columns);
+        assert_eq!(cols[5 * n + 2], r[5 * n + n - 3]);
+        let rows = augment_tile(&r, 0, Flip::Rows);
+        assert_eq!(rows[5 * n + 2], r[(n - 6) * n + 2]);
+    }
+
+    #[test]
+    fn augmentations_are_drawn_as_the_reference_draws_them() {
+        let mut rng = Rng::new(5);
+        let (mut rot, mut flip, mut yaw_max) = ([0usize; 4], [0usize; 3], 0);
+        let n = 20000;
+        for _ in 0..n {
+            let a = Augmentation::draw(&mut rng);
+            rot[a.rot as usize] += 1;
+            flip[a.flip as usize] += 1;
+            yaw_max = yaw_max.max(a.yaw);
+        }
+        assert!(rot.iter().all(|&c| (c as f64 / n as f64 - 0.25).abs() < 0.02), "{rot:?}");
+        let share = |c: usize| c as f64 / n as f64;
+        // P(none) = 0.25, P(columns) = 0.5, P(rows) = 0.25
+        assert!((share(flip[0]) - 0.25).abs() < 0.02 && (share(flip[1]) - 0.5).abs() < 0.02, "{flip:?}");
+        assert_eq!(yaw_max, YAW_SECTORS - 1);
+    }
+}

@@ -320,7 +320,10 @@ pub fn evaluate(job: &EvalJob, verbose: bool) -> Result<EvalReport> {
     let (tiles, db_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), &device, &p)?;
     p.finish();
     if tiles.is_empty() {
-        return Err(Error::Invalid { path: job.shards.clone(), msg: format!("set {:?}: the database is empty", job.set) });
+        return Err(Error::Invalid {
+            path: job.shards.clone(),
+            msg: format!("set {:?}: the database is empty", job.set),
+        });
     }
     let p = bar("queries", frames.len());
     let (query_ll, q_desc) = queries(&model, &shards, &seq, &frames, job.rotate_queries, &device, &p)?;
@@ -379,9 +382,7 @@ fn write_outputs(
 ) -> Result<()> {
     std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
     let rc = &r.recalls;
-    let by_threshold = |row: &[f64; 3]| {
-        serde_json::json!({"1m": row[0], "5m": row[1], "10m": row[2]})
-    };
+    let by_threshold = |row: &[f64; 3]| serde_json::json!({"1m": row[0], "5m": row[1], "10m": row[2]});
     let mut recall = serde_json::Map::new();
     for (n, row) in NAMES.iter().zip(&rc.recall) {
         recall.insert(n.to_string(), by_threshold(row));
@@ -553,10 +554,12 @@ pub fn embed(model: &Opal, shards_dir: &Path, set: &str, out: &Path, verbose: bo
         std::iter::repeat_n(seq.as_str(), frames.len()).chain(tiles.iter().map(|t| t.seq.as_str())),
     );
     let frame_col = Int32Array::from_iter_values(frames.iter().copied().chain(tiles.iter().map(|t| t.frame)));
-    let ids = UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
+    let ids =
+        UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
     let columns: Vec<ArrayRef> =
         vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list.finish())];
-    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::Invalid { path: out.into(), msg: e.to_string() })?;
+    let batch = RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::Invalid { path: out.into(), msg: e.to_string() })?;
     let props = parquet::file::properties::WriterProperties::builder()
         .set_max_row_group_row_count(Some(1024))
         .set_dictionary_enabled(false)

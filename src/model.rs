@@ -148,9 +148,8 @@ pub fn map_visibility(first_rings: &[[u16; POLAR_SECTORS]], grid: Grid, device: 
     let vis: Vec<f32> = first_rings
         .iter()
         .flat_map(|f| {
-            (0..grid.rings).flat_map(move |i| {
-                (0..grid.sectors).map(move |j| if i * fr < f[j * fs] as usize { 1.0 } else { 0.0 })
-            })
+            (0..grid.rings)
+                .flat_map(move |i| (0..grid.sectors).map(move |j| if i * fr < f[j * fs] as usize { 1.0 } else { 0.0 }))
         })
         .collect();
     Tensor::from_data(TensorData::new(vis, [first_rings.len(), 1, grid.rings, grid.sectors]), device)
@@ -496,9 +495,8 @@ impl Conv3x3 {
         let [b, c, hp, wp] = x.dims();
         let (h, w) = (hp - 2, wp - 2);
         let [cout, ..] = self.weight.dims();
-        let patches: Vec<Tensor<5>> = (0..9)
-            .map(|k| x.clone().narrow(2, k / 3, h).narrow(3, k % 3, w).unsqueeze_dim::<5>(2))
-            .collect();
+        let patches: Vec<Tensor<5>> =
+            (0..9).map(|k| x.clone().narrow(2, k / 3, h).narrow(3, k % 3, w).unsqueeze_dim::<5>(2)).collect();
         let patches = Tensor::cat(patches, 2).reshape([b, c * 9, h * w]);
         let out = self.weight.val().reshape([1, cout, c * 9]).matmul(patches) + self.bias.val().reshape([1, cout, 1]);
         out.reshape([b, cout, h, w])

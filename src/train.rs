@@ -250,7 +250,10 @@ pub struct TrainSummary {
 }
 
 /// The pairs (set index, frame) of the training sets and the validation set.
-fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<(Vec<Set>, Vec<(usize, i32)>, Option<(Set, Vec<i32>)>)> {
+fn resolve_sets(
+    shards: &ShardSet,
+    cfg: &TrainConfig,
+) -> Result<(Vec<Set>, Vec<(usize, i32)>, Option<(Set, Vec<i32>)>)> {
     let pairs_set = |name: &str| -> Result<Set> {
         let s = shards.set(name)?.clone();
         if s.kind != "pairs" {
@@ -278,7 +281,11 @@ fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<(Vec<Set>, Vec<(
     if pairs.len() < 2 {
         return Err(Error::Invalid {
             path: shards.dir.join("manifest.json"),
-            msg: format!("the training sets [{}] hold {} pairs; training needs at least 2", names.join(", "), pairs.len()),
+            msg: format!(
+                "the training sets [{}] hold {} pairs; training needs at least 2",
+                names.join(", "),
+                pairs.len()
+            ),
         });
     }
     let val = match &cfg.val_set {
@@ -413,7 +420,13 @@ fn opt_csv(v: Option<f64>) -> String {
 
 /// Train on the shard set `shards_dir` into `run_dir` (`resume`: continue from its latest
 /// checkpoint, which must have the same network configuration).
-pub fn train(shards_dir: &Path, cfg: &TrainConfig, run_dir: &Path, resume: bool, verbose: bool) -> Result<TrainSummary> {
+pub fn train(
+    shards_dir: &Path,
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    verbose: bool,
+) -> Result<TrainSummary> {
     cfg.validate().map_err(Error::Usage)?;
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
@@ -552,7 +565,8 @@ pub fn train(shards_dir: &Path, cfg: &TrainConfig, run_dir: &Path, resume: bool,
             None
         };
         let train_loss = epoch_losses.iter().sum::<f64>() / epoch_losses.len().max(1) as f64;
-        let stats = EpochStats { epoch, step, train_loss, val_loss, val_top1, train_top1, seconds: t0.elapsed().as_secs_f64() };
+        let stats =
+            EpochStats { epoch, step, train_loss, val_loss, val_top1, train_top1, seconds: t0.elapsed().as_secs_f64() };
         let metric = match (cfg.select_best_by, val_loss, val_top1) {
             (Selection::Loss, Some(l), _) => Some(l),
             (Selection::Top1, _, Some(t)) => Some(-t),
@@ -600,4 +614,42 @@ pub fn train(shards_dir: &Path, cfg: &TrainConfig, run_dir: &Path, resume: bool,
     }
     progress.finish();
     Ok(TrainSummary { epochs: summary_epochs, losses, best, pairs: pairs.len(), run_dir: run_dir.into() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_overrides_the_defaults_and_rejects_unknown_keys() {
+        let p = Path::new("run.toml");
+        let cfg = TrainConfig::from_toml(
+            "epochs = 3\nbatch_size = 4\nschedule = \"Cosine\"\n[model]\nrings = 120\nsectors = 90\n\
+             widths = [16, 32, 64, 128]\nproposals = 15\nheads = 4\n",
+            p,
+        )
+        .unwrap();
+        assert_eq!((cfg.epochs, cfg.batch_size, cfg.schedule), (3, 4, Schedule::Cosine));
+        assert_eq!(cfg.model.rings, 120);
+        assert_eq!(cfg.lr, 1e-3, "unset keys keep their defaults");
+        assert_eq!(cfg.model.descriptor(), 512);
+        let e = TrainConfig::from_toml("epoch = 3\n", p).unwrap_err().to_string();
+        assert!(e.contains("run.toml") && e.contains("unknown key \"epoch\""), "{e}");
+        let e = TrainConfig::from_toml("[model]\nrings = 100\n", p).unwrap_err().to_string();
+        assert!(e.contains("does not divide"), "{e}");
+        let e = TrainConfig::from_toml("[model]\nrings = 240\n", p).unwrap_err().to_string();
+        assert!(e.contains("proposals must be 15"), "{e}");
+    }
+
+    #[test]
+    fn schedules() {
+        let c = TrainConfig::new();
+        assert_eq!(c.lr_at(7, 100, 1000), 1e-3);
+        let s = TrainConfig::new().with_schedule(Schedule::Step).with_step_size(2);
+        assert!((s.lr_at(5, 0, 10) - 1e-5).abs() < 1e-12);
+        let cos = TrainConfig::new().with_schedule(Schedule::Cosine);
+        assert_eq!(cos.lr_at(0, 0, 10), 1e-3);
+        assert!((cos.lr_at(0, 5, 10) - 5e-4).abs() < 1e-12);
+        assert!(cos.lr_at(0, 10, 10).abs() < 1e-12);
+    }
 }

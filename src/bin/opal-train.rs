@@ -131,7 +131,12 @@ struct EvalArgs {
 #[derive(Args)]
 struct EmbedArgs {
     /// A checkpoint folder or a run folder.
-    #[arg(long, value_name = "CKPT", required_unless_present = "reference_weights", conflicts_with = "reference_weights")]
+    #[arg(
+        long,
+        value_name = "CKPT",
+        required_unless_present = "reference_weights",
+        conflicts_with = "reference_weights"
+    )]
     model: Option<PathBuf>,
     /// The reference's sharded safetensors (folder with weights.safetensors.index.json).
     #[arg(long, value_name = "DIR")]

@@ -134,19 +134,13 @@ fn written_file_follows_the_published_schema() {
     }
 }
 
-/// The Python of the interop tests: `OPAL_PYTHON` (set by `make test`) or `.venv/bin/python`.
-fn python() -> PathBuf {
-    let p = std::env::var_os("OPAL_PYTHON").map(PathBuf::from).unwrap_or_else(|| root().join(".venv/bin/python"));
-    assert!(p.exists(), "no Python with pyarrow at {}: run the tests with `make test`", p.display());
-    p
-}
 
 #[test]
 fn pyarrow_reads_the_database() {
     let dir = scratch("db-pyarrow");
     build_roads(&dir);
     let db = TileDb::open(&dir).unwrap();
-    let out = Command::new(python())
+    let out = Command::new(crate::util::python())
         .arg(root().join("scripts/read_tiles.py"))
         .arg(&dir)
         .args(["--json", "--check"])

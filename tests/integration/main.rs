@@ -14,5 +14,6 @@ mod projection;
 mod readers;
 mod roads;
 mod shards;
+mod train;
 mod util;
 mod weights;

@@ -123,8 +123,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     check("pc.voxel_pooled.first1024", pooled.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), 1e-4);
     check("pc.bev_input.occupied_values", net.voxel_features(&points).into_data().try_to_vec().unwrap(), 1e-4);
     // the dense BEV input's per-channel statistics
-    let bev: Vec<f32> =
-        net.forward(&points, Some(vis(&p, &device))).into_data().try_to_vec().unwrap();
+    let bev: Vec<f32> = net.forward(&points, Some(vis(&p, &device))).into_data().try_to_vec().unwrap();
     let plane = 480 * 360;
     assert_eq!(bev.len(), 33 * plane);
     check_channel_stats(&bev, plane, &acts, "pc.bev_input", 1e-4);

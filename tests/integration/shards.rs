@@ -210,11 +210,7 @@ fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
         "--out",
         out.to_str().unwrap(),
     ]));
-    let py = std::env::var_os("OPAL_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| crate::util::root().join(".venv/bin/python"));
-    assert!(py.exists(), "no Python with pyarrow at {}: run the tests with `make test`", py.display());
-    let o = std::process::Command::new(py)
+    let o = std::process::Command::new(crate::util::python())
         .arg(crate::util::root().join("scripts/read_shards.py"))
         .arg(&out)
         .args(["--set", "train-00", "--frame", "1", "--json"])

@@ -74,6 +74,13 @@ pub fn safetensor(path: &Path, name: &str) -> (String, Vec<usize>, Vec<u8>) {
     (t["dtype"].as_str().unwrap().to_string(), shape, bytes[8 + n + off[0]..8 + n + off[1]].to_vec())
 }
 
+/// The Python of the interop tests: `OPAL_PYTHON` (set by `make test`) or `.venv/bin/python`.
+pub fn python() -> PathBuf {
+    let p = std::env::var_os("OPAL_PYTHON").map(PathBuf::from).unwrap_or_else(|| root().join(".venv/bin/python"));
+    assert!(p.exists(), "no Python with pyarrow at {}: run the tests with `make test`", p.display());
+    p
+}
+
 /// Run `opal-build` with `args`.
 pub fn opal_build(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()

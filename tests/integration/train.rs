@@ -1,0 +1,510 @@
+//! `opal-train`: the augmentations on real scans, the learning check, determinism and resume,
+//! evaluation, descriptors to Parquet (read back by pyarrow), and bad input.
+
+use crate::util::{json, ok, opal_build, sample, scratch, shared};
+use burn::prelude::Module;
+use opal::model::OpalConfig;
+use opal::shards::ShardSet;
+use opal::train::{own_tile_top1, pair_descriptors, train, TrainConfig};
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::sync::OnceLock;
+
+/// The demo's shard set: the 3 labelled sample scans of KITTI 00, the training tiles along
+/// KITTI 00 and a road database around the first frames.
+struct Fixture {
+    shards: PathBuf,
+    road_db: PathBuf,
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = scratch("train-fixture");
+        let db = dir.join("kitti00_train");
+        crate::database::build_train(&db);
+        let start = dir.join("kitti_00_start.csv");
+        let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
+        std::fs::write(&start, csv.lines().take(4).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+        let road_db = dir.join("roads00");
+        ok(opal_build(&[
+            "tiles",
+            "--osm",
+            sample("osm/ira_kitti_00.osm").to_str().unwrap(),
+            "--mode",
+            "db",
+            "--around",
+            start.to_str().unwrap(),
+            "--margin",
+            "30",
+            "--out",
+            road_db.to_str().unwrap(),
+        ]));
+        let shards = dir.join("shards");
+        ok(opal_build(&[
+            "shards",
+            "--tiles",
+            db.to_str().unwrap(),
+            "--tiles",
+            road_db.to_str().unwrap(),
+            "--scans",
+            sample("kitti").to_str().unwrap(),
+            "--sequences",
+            "00",
+            "--trajectory",
+            sample("kitti/kitti_00.csv").to_str().unwrap(),
+            "--out",
+            shards.to_str().unwrap(),
+        ]));
+        Fixture { shards, road_db }
+    })
+}
+
+/// A short small-configuration run (2 epochs) for the evaluation and bad-input tests.
+fn tiny_run() -> &'static PathBuf {
+    static R: OnceLock<PathBuf> = OnceLock::new();
+    R.get_or_init(|| {
+        let run = scratch("train-tiny");
+        let cfg = small().with_epochs(2);
+        train(&fixture().shards, &cfg, &run, false, false).unwrap();
+        run
+    })
+}
+
+/// The small configuration on the 3 demo pairs (one batch of 3).
+fn small() -> TrainConfig {
+    TrainConfig::new()
+        .with_model(OpalConfig::small().with_points_per_scan(Some(8192)))
+        .with_batch_size(3)
+        .with_keep_checkpoints(1)
+}
+
+fn opal_train(args: &[&str]) -> Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_opal-train")).args(args).output().unwrap()
+}
+
+fn fails_with(out: Output, what: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "expected a failure, stderr: {err}");
+    assert!(err.starts_with("opal-train: error: "), "{err}");
+    for w in what {
+        assert!(err.contains(w), "{w:?} not in: {err}");
+    }
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
+    use opal::data::{rotate_scan, vis_max_range, YAW_SECTORS};
+    let shards = ShardSet::open(&fixture().shards).unwrap();
+    let scan = shards.scan("00", 0).unwrap();
+    // the stored visibility is the one recomputed from the stored points
+    assert_eq!(vis_max_range(&scan.features), scan.vis_max_range);
+    let k = 77;
+    let mut rotated = scan.clone();
+    rotate_scan(&mut rotated, k);
+    // the same yaw applied to the raw points, then the reference pre-processing
+    let theta = k as f64 * 2.0 * std::f64::consts::PI / YAW_SECTORS as f64;
+    let (sin, cos) = theta.sin_cos();
+    let raw = opal::lidar::read_bin(&shared("real/kitti_odometry/seq00/velodyne/000000.bin")).unwrap();
+    let turned: Vec<[f32; 4]> = raw
+        .iter()
+        .map(|p| {
+            let (x, y) = (p[0] as f64, p[1] as f64);
+            [(x * cos - y * sin) as f32, (x * sin + y * cos) as f32, p[2], p[3]]
+        })
+        .collect();
+    let p = opal::lidar::process(&turned, None, Default::default()).unwrap();
+    let mut want: Vec<(u32, [f32; 8])> =
+        p.grid.iter().zip(&p.features).map(|(g, f)| ((g[0] * 360 + g[1]) as u32, f.map(|v| v as f32))).collect();
+    let mut got: Vec<(u32, [f32; 8])> = rotated.cells.iter().copied().zip(rotated.features.iter().copied()).collect();
+    assert_eq!(got.len(), want.len());
+    let key = |a: &(u32, [f32; 8]), b: &(u32, [f32; 8])| a.1[6].total_cmp(&b.1[6]).then(a.1[7].total_cmp(&b.1[7]));
+    got.sort_by(key);
+    want.sort_by(key);
+    let same_cell = got.iter().zip(&want).filter(|(a, b)| a.0 == b.0).count();
+    let worst =
+        got.iter().zip(&want).flat_map(|(a, b)| (0..8).map(move |i| (a.1[i] - b.1[i]).abs())).fold(0f32, f32::max);
+    eprintln!("yaw {k} sectors: {same_cell}/{} points in the same cell, max feature diff {worst:.2e}", got.len());
+    // a rotation by whole sectors moves cells exactly; only points within float rounding of a
+    // sector edge may land in the neighbour
+    assert!(same_cell as f64 >= 0.9999 * got.len() as f64, "{same_cell}");
+    assert!(worst < 1e-4, "{worst}");
+    // and rotating back restores the scan
+    rotate_scan(&mut rotated, YAW_SECTORS - k);
+    assert_eq!(rotated.cells, scan.cells);
+    let back = rotated.features.iter().zip(&scan.features).flat_map(|(a, b)| (0..8).map(move |i| (a[i] - b[i]).abs()));
+    assert!(back.fold(0f32, f32::max) < 1e-4);
+    assert_eq!(rotated.vis_max_range, scan.vis_max_range);
+}
+
+#[test]
+fn learning_check_the_small_configuration_overfits_the_demo_pairs() {
+    let run = scratch("train-learning");
+    let cfg = small().with_epochs(70).with_augment(false);
+    let t0 = std::time::Instant::now();
+    let s = train(&fixture().shards, &cfg, &run, false, false).unwrap();
+    let secs = t0.elapsed().as_secs_f64();
+    let (first, last) = (s.losses[0], *s.losses.last().unwrap());
+    let shards = ShardSet::open(&fixture().shards).unwrap();
+    let set = shards.set("train-00").unwrap().clone();
+    let frames = shards.pair_frames(&set);
+    assert_eq!(frames, vec![0, 1, 2]);
+    let device = burn::prelude::Device::flex();
+    let (_, model) = opal::train::load_model(&opal::train::checkpoint_dir(&run, 70), &device).unwrap();
+    let (tiles, scans) = pair_descriptors(&model.valid(), &shards, &set, &frames, &device).unwrap();
+    let top1 = own_tile_top1(&tiles, &scans, &device);
+    eprintln!(
+        "learning check: loss {first:.4} -> {last:.4} in {} steps, train top-1 {top1}, {secs:.1} s",
+        s.losses.len()
+    );
+    assert_eq!(s.losses.len(), 70);
+    assert!(last <= 0.5 * first, "the loss fell from {first} to {last} only");
+    assert_eq!(top1, 1.0, "every scan must retrieve its own tile first");
+}
+
+#[test]
+fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
+    let cfg = small().with_epochs(3).with_keep_checkpoints(0);
+    let (a, b) = (scratch("train-det-a"), scratch("train-det-b"));
+    let full = train(&fixture().shards, &cfg, &a, false, false).unwrap();
+    let part = train(&fixture().shards, &cfg.clone().with_epochs(1), &b, false, false).unwrap();
+    assert_eq!(part.losses[..], full.losses[..1], "two runs with one seed give the same losses");
+    // an interrupted run (its last checkpoint gone) resumes from the one before
+    let rest = train(&fixture().shards, &cfg, &b, true, false).unwrap();
+    let joined: Vec<f64> = part.losses.iter().chain(&rest.losses).copied().collect();
+    assert_eq!(joined, full.losses, "resuming continues the uninterrupted run");
+    let csv = |d: &Path| -> Vec<String> {
+        std::fs::read_to_string(d.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.into())
+            .collect()
+    };
+    assert_eq!(csv(&a), csv(&b), "metrics.csv without the timing column");
+    assert_eq!(csv(&a).len(), 4);
+    assert!(a.join("checkpoints/epoch-0003/optimizer.bpk").exists() && a.join("best/model.bpk").exists());
+    // augmentations change the losses, and a different seed too
+    let other =
+        train(&fixture().shards, &cfg.clone().with_epochs(1).with_seed(7), &scratch("train-det-c"), false, false)
+            .unwrap();
+    assert_ne!(other.losses[0], full.losses[0]);
+}
+
+#[test]
+fn eval_writes_recalls_consistent_with_its_per_query_table() {
+    let f = fixture();
+    let out = scratch("train-eval");
+    let stdout = ok(opal_train(&[
+        "eval",
+        "--model",
+        s(tiny_run()),
+        "--shards",
+        s(&f.shards),
+        "--set",
+        "eval-00-roads00",
+        "--out",
+        s(&out),
+        "--map",
+        s(&f.road_db),
+    ]));
+    assert!(stdout.contains("top-1 %") && stdout.contains("ceiling"), "{stdout}");
+    let m = json(&out.join("metrics.json"));
+    let db = opal::tiledb::TileDb::open(&f.road_db).unwrap();
+    assert_eq!(m["database"].as_u64().unwrap() as usize, db.len());
+    assert_eq!(m["queries"], 3);
+    assert_eq!(m["k"]["top1pct"].as_u64().unwrap() as usize, (db.len() / 100).max(1));
+    // top-1 recalls from the per-query table
+    let rows: Vec<Vec<String>> = std::fs::read_to_string(out.join("queries.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    assert_eq!(rows.len(), 3);
+    for (x, name) in [(7, "1m"), (8, "5m"), (9, "10m")] {
+        let hits = rows.iter().filter(|r| r[x] == "1").count() as f64 / 3.0;
+        assert_eq!(m["recall"]["top1"][name].as_f64().unwrap(), hits, "{name}");
+        let d = rows.iter().map(|r| r[6].parse::<f64>().unwrap());
+        let thr = [1.0, 5.0, 10.0][x - 7];
+        assert_eq!(d.filter(|&d| d <= thr).count() as f64 / 3.0, hits);
+    }
+    // the ceilings, from the database and the trajectory directly
+    let proj = opal::projection::Projection::new(
+        db.manifest.provenance.projection_origin[0],
+        db.manifest.provenance.projection_origin[1],
+    );
+    let traj = opal::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
+    let tiles: Vec<[f64; 2]> = db.metas().iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
+    for (thr, name) in [(1.0, "1m"), (5.0, "5m"), (10.0, "10m")] {
+        let near = traj[..3]
+            .iter()
+            .filter(|p| {
+                let q = proj.project_unchecked(p.lat, p.lon);
+                tiles.iter().any(|t| ((t[0] - q[0]).powi(2) + (t[1] - q[1]).powi(2)).sqrt() <= thr)
+            })
+            .count() as f64
+            / 3.0;
+        assert_eq!(m["upper_bound"][name].as_f64().unwrap(), near, "ceiling {name}");
+    }
+    // the curve starts at the top-1 row, passes the top-5 row and never falls
+    let curve: Vec<Vec<f64>> = std::fs::read_to_string(out.join("recall_curve.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').skip(1).map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(curve.len(), 25);
+    assert_eq!(curve[4][2], m["recall"]["top5"]["10m"].as_f64().unwrap());
+    assert_eq!(curve[0][0], m["recall"]["top1"]["1m"].as_f64().unwrap());
+    assert!(curve.windows(2).all(|w| (0..3).all(|i| w[1][i] >= w[0][i])));
+    let (w, h, _) = opal::output::read_rgb_png(&out.join("recall_curve.png")).unwrap();
+    assert!(w > 100 && h > 100);
+    let (w, _, _) = opal::output::read_rgb_png(&out.join("trajectory.png")).unwrap();
+    let (pw, _, _) = opal::output::read_rgb_png(&f.road_db.join("preview.png")).unwrap();
+    assert_eq!(w, pw, "the trajectory is drawn over the map preview");
+    // rotated queries: the same database, other similarities, the seed recorded
+    let rot = scratch("train-eval-rot");
+    ok(opal_train(&[
+        "eval",
+        "--model",
+        s(tiny_run()),
+        "--shards",
+        s(&f.shards),
+        "--set",
+        "eval-00-roads00",
+        "--out",
+        s(&rot),
+        "--rotate-queries",
+        "3",
+        "-q",
+    ]));
+    assert_eq!(json(&rot.join("metrics.json"))["rotate_queries"], 3);
+    assert_ne!(std::fs::read(rot.join("queries.csv")).unwrap(), std::fs::read(out.join("queries.csv")).unwrap());
+}
+
+/// Read a descriptor file with pyarrow: (kind, frame, norm) per row, the list size and row count.
+fn read_with_pyarrow(file: &Path) -> serde_json::Value {
+    let py = crate::util::python();
+    let code = "import sys, json, numpy as np, pyarrow.parquet as pq\n\
+        t = pq.read_table(sys.argv[1])\n\
+        d = np.stack(t.column('descriptor').to_numpy(zero_copy_only=False))\n\
+        print(json.dumps({'rows': t.num_rows, 'dim': t.schema.field('descriptor').type.list_size,\n\
+          'kinds': t.column('kind').to_pylist(), 'frames': t.column('frame').to_pylist(),\n\
+          'norms': np.linalg.norm(d, axis=1).tolist(), 'first': d[0].tolist()}))";
+    let out = std::process::Command::new(py).args(["-c", code, s(file)]).output().unwrap();
+    serde_json::from_str(&ok(out)).unwrap()
+}
+
+#[test]
+fn embed_writes_unit_descriptors_that_pyarrow_reads() {
+    let f = fixture();
+    let file = scratch("train-embed").join("desc.parquet");
+    ok(opal_train(&[
+        "embed",
+        "--model",
+        s(tiny_run()),
+        "--shards",
+        s(&f.shards),
+        "--set",
+        "eval-00-roads00",
+        "--out",
+        s(&file),
+        "-q",
+    ]));
+    let v = read_with_pyarrow(&file);
+    let db = opal::tiledb::TileDb::open(&f.road_db).unwrap();
+    assert_eq!(v["rows"].as_u64().unwrap() as usize, 3 + db.len());
+    assert_eq!(v["dim"], 512);
+    assert_eq!(v["kinds"][0], "scan");
+    assert_eq!(v["kinds"][3], "tile");
+    assert_eq!(v["frames"][2], 2);
+    assert!(v["norms"].as_array().unwrap().iter().all(|n| (n.as_f64().unwrap() - 1.0).abs() < 1e-5));
+}
+
+#[test]
+fn embed_with_the_reference_weights_reproduces_the_reference_descriptor() {
+    // a database of the training tiles of frames 0 and 1 only, and their scans
+    let dir = scratch("train-embed-ref");
+    std::fs::create_dir_all(dir.join("two-frames")).unwrap();
+    let two = dir.join("two-frames/kitti_00.csv");
+    let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
+    std::fs::write(&two, csv.lines().take(3).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+    let db = dir.join("two");
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        s(&sample("osm/ira_kitti_00.osm")),
+        "--trajectory",
+        s(&two),
+        "--out",
+        s(&db),
+        "--mode",
+        "train",
+    ]));
+    let shards = dir.join("shards");
+    ok(opal_build(&[
+        "shards",
+        "--tiles",
+        s(&db),
+        "--scans",
+        s(&sample("kitti")),
+        "--sequences",
+        "00",
+        "--trajectory",
+        s(&two),
+        "--out",
+        s(&shards),
+    ]));
+    let file = dir.join("desc.parquet");
+    let weights = shared("opal-reference/model_parity");
+    ok(opal_train(&[
+        "embed",
+        "--reference-weights",
+        s(&weights),
+        "--shards",
+        s(&shards),
+        "--set",
+        "train-00",
+        "--out",
+        s(&file),
+        "-q",
+    ]));
+    let v = read_with_pyarrow(&file);
+    assert_eq!(v["dim"], 2048);
+    assert_eq!(v["kinds"], serde_json::json!(["scan", "scan", "scan", "tile", "tile"]));
+    // scan 0 with all its points: the reference's pc descriptor (model_parity/activations)
+    let (_, _, want) = crate::util::safetensor(&weights.join("activations.safetensors"), "pc.desc");
+    let want: Vec<f32> = want.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+    let got: Vec<f64> = v["first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let worst = got.iter().zip(&want).map(|(a, b)| (a - *b as f64).abs()).fold(0.0, f64::max);
+    eprintln!("reference-weights embed of scan 0: max abs diff {worst:.2e} to the reference descriptor");
+    assert!(worst < 1e-5, "{worst}");
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let f = fixture();
+    let run = tiny_run();
+    let tmp = scratch("train-bad");
+    // a copy of the shard set to damage
+    let copy = |name: &str| -> PathBuf {
+        let d = tmp.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        for e in std::fs::read_dir(&f.shards).unwrap().flatten() {
+            std::fs::copy(e.path(), d.join(e.file_name())).unwrap();
+        }
+        d
+    };
+    let train_args = |shards: &Path, out: &Path| -> Vec<String> {
+        ["train", "--shards", s(shards), "--small", "--batch-size", "3", "--epochs", "1", "--out", s(out), "-q"]
+            .iter()
+            .map(|a| a.to_string())
+            .collect()
+    };
+    let run_train = |args: Vec<String>| opal_train(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    // wrong schema version
+    let d = copy("version");
+    let m = std::fs::read_to_string(d.join("manifest.json")).unwrap().replacen(
+        "\"schema_version\": 1",
+        "\"schema_version\": 99",
+        1,
+    );
+    std::fs::write(d.join("manifest.json"), m).unwrap();
+    fails_with(run_train(train_args(&d, &tmp.join("r1"))), &["manifest.json", "schema version 99"]);
+    // a missing shard
+    let d = copy("missing");
+    std::fs::remove_file(d.join("scans-00-00000.parquet")).unwrap();
+    fails_with(run_train(train_args(&d, &tmp.join("r2"))), &["scans-00-00000.parquet"]);
+    // a failed checksum
+    let d = copy("checksum");
+    let p = d.join("polar_table.parquet");
+    let mut bytes = std::fs::read(&p).unwrap();
+    bytes[1000] ^= 0xff;
+    std::fs::write(&p, bytes).unwrap();
+    fails_with(run_train(train_args(&d, &tmp.join("r3"))), &["polar_table.parquet", "checksum mismatch"]);
+    // resuming a checkpoint of another configuration
+    let r = tmp.join("r4");
+    copy_dir(run, &r);
+    let mut args = train_args(&f.shards, &r);
+    args.retain(|a| a != "--small");
+    args.push("--resume".into());
+    fails_with(run_train(args), &["config.json", "another network configuration"]);
+    // a checkpoint whose weights do not fit its configuration
+    let r = tmp.join("r5");
+    copy_dir(&run.join("best"), &r);
+    let c = std::fs::read_to_string(r.join("config.json")).unwrap().replacen("\"rows\": 4", "\"rows\": 2", 1);
+    std::fs::write(r.join("config.json"), c).unwrap();
+    let ev = |model: &Path, set: &str| {
+        opal_train(&[
+            "eval",
+            "--model",
+            s(model),
+            "--shards",
+            s(&f.shards),
+            "--set",
+            set,
+            "--out",
+            s(&tmp.join("e")),
+            "-q",
+        ])
+    };
+    fails_with(ev(&r, "eval-00-roads00"), &["model.bpk", "does not fit"]);
+    // an evaluation set without queries, and an unknown set
+    let d = copy("empty");
+    let m = std::fs::read_to_string(d.join("manifest.json")).unwrap();
+    let m = m.replacen(
+        "\"sets\": [",
+        "\"sets\": [\n    {\"name\": \"eval-07\", \"kind\": \"eval\", \"seq\": \"07\", \"tiles\": \"roads00\"},",
+        1,
+    );
+    std::fs::write(d.join("manifest.json"), m).unwrap();
+    let out = opal_train(&[
+        "eval",
+        "--model",
+        s(run),
+        "--shards",
+        s(&d),
+        "--set",
+        "eval-07",
+        "--out",
+        s(&tmp.join("e")),
+        "-q",
+    ]);
+    fails_with(out, &["eval-07", "no scans of seq 07"]);
+    fails_with(ev(run, "nope"), &["no set \"nope\""]);
+    assert!(!tmp.join("e/metrics.json").exists(), "no metrics from a failed evaluation");
+    // a diverging loss stops at once, naming the step
+    let cfg = tmp.join("nan.toml");
+    std::fs::write(&cfg, "[loss]\ngamma = 1e30\n").unwrap();
+    let mut args = train_args(&f.shards, &tmp.join("r6"));
+    args.extend(["--config".into(), s(&cfg).into()]);
+    fails_with(run_train(args), &["step 1 (epoch 1, batch 1)", "the loss is"]);
+    // a config key that does not exist
+    std::fs::write(&cfg, "learning_rate = 0.1\n").unwrap();
+    let mut args = train_args(&f.shards, &tmp.join("r7"));
+    args.extend(["--config".into(), s(&cfg).into()]);
+    fails_with(run_train(args), &["nan.toml", "unknown key \"learning_rate\""]);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn every_command_has_help() {
+    for sub in [&["--help"][..], &["train", "--help"], &["eval", "--help"], &["embed", "--help"]] {
+        let out = ok(opal_train(sub));
+        assert!(out.contains("Usage"), "{out}");
+    }
+}
