@@ -6,6 +6,7 @@
 CARGO   ?= cargo
 PROFILE ?= ci
 BIN     := target/$(PROFILE)/opal-build
+TRAIN   := target/$(PROFILE)/opal-train
 OUT     ?= out
 SAMPLES := samples
 # Python with pyarrow + numpy for the interop tests and scripts/read_*.py, from PyPI.
@@ -37,14 +38,29 @@ demo: build $(PYTHON)
 	@echo "== training tiles along the KITTI 00 trajectory (roads only)"
 	$(BIN) tiles --osm $(SAMPLES)/osm/ira_kitti_00.osm \
 	  --trajectory $(SAMPLES)/kitti/kitti_00.csv --out $(OUT)/kitti00_train --mode train
-	@echo "== training shards: the real KITTI 00 scans 0-2 (SemanticKITTI labels) + both tile databases"
-	$(BIN) shards --tiles $(OUT)/kitti00_train --tiles $(OUT)/karlsruhe_roads_db \
+	@echo "== road database around the start of KITTI 00 (the evaluation database)"
+	head -4 $(SAMPLES)/kitti/kitti_00.csv > $(OUT)/kitti_00_start.csv
+	$(BIN) tiles --osm $(SAMPLES)/osm/ira_kitti_00.osm --mode db \
+	  --around $(OUT)/kitti_00_start.csv --margin 30 --out $(OUT)/kitti00_roads
+	@echo "== training shards: the real KITTI 00 scans 0-2 (SemanticKITTI labels) + the tile databases"
+	$(BIN) shards --tiles $(OUT)/kitti00_train --tiles $(OUT)/kitti00_roads --tiles $(OUT)/karlsruhe_roads_db \
 	  --scans $(SAMPLES)/kitti --sequences 00 --trajectory $(SAMPLES)/kitti/kitti_00.csv \
 	  --out $(OUT)/shards
+	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
+	rm -rf $(OUT)/run
+	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \
+	  --no-augment --train-top1 --out $(OUT)/run
+	@echo "== evaluation on the road database, descriptors to Parquet"
+	$(TRAIN) eval --model $(OUT)/run --shards $(OUT)/shards --set eval-00-kitti00_roads \
+	  --map $(OUT)/kitti00_roads --out $(OUT)/eval
+	$(TRAIN) embed --model $(OUT)/run --shards $(OUT)/shards --set eval-00-kitti00_roads \
+	  --out $(OUT)/descriptors.parquet
 	@echo "== read back with pyarrow"
 	$(PYTHON) scripts/read_tiles.py $(OUT)/karlsruhe_roads_db --check
 	$(PYTHON) scripts/read_tiles.py $(OUT)/kitti00_train --check
-	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/shards
+	$(PYTHON) -c "import pyarrow.parquet as pq; t = pq.read_table('$(OUT)/descriptors.parquet'); \
+	  print(t.num_rows, 'descriptors of', t.schema.field('descriptor').type.list_size, 'floats')"
+	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/kitti00_roads $(OUT)/shards $(OUT)/run
 
 test: $(PYTHON)
 	OPAL_PYTHON=$(abspath $(PYTHON)) $(CARGO) test --profile $(PROFILE) --locked
@@ -52,6 +68,7 @@ test: $(PYTHON)
 bench: build
 	scripts/bench-tiles
 	scripts/bench-shards
+	scripts/bench-train
 
 clean:
 	rm -rf $(OUT) target/test-scratch $(VENV)

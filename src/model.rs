@@ -490,8 +490,13 @@ impl Conv3x3 {
         })
     }
 
-    /// `[B, C_in, H + 2, W + 2]` to `[B, C_out, H, W]`.
+    /// `[B, C_in, H + 2, W + 2]` to `[B, C_out, H, W]`. Without autodiff (inference), Burn's
+    /// direct convolution, which needs no patch matrix.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        if !x.device().is_autodiff() {
+            let options = burn::tensor::ops::ConvOptions::new([1, 1], [0, 0], [1, 1], 1);
+            return burn::tensor::module::conv2d(x, self.weight.val(), Some(self.bias.val()), options);
+        }
         let [b, c, hp, wp] = x.dims();
         let (h, w) = (hp - 2, wp - 2);
         let [cout, ..] = self.weight.dims();
