@@ -310,7 +310,7 @@ pub fn evaluate(job: &EvalJob, verbose: bool) -> Result<EvalReport> {
     shards.verify()?;
     let (frames, files, db, seq_filter) = set_members(&shards, &job.set)?;
     let seq = shards.set(&job.set)?.seq.clone();
-    let device = Device::flex();
+    let device = crate::train::compute_device();
     let ckpt = checkpoint_of(&job.model);
     let (_, model) = crate::train::load_model(&ckpt, &device)?;
     let model = model.valid();
@@ -523,7 +523,7 @@ pub fn embed(model: &Opal, shards_dir: &Path, set: &str, out: &Path, verbose: bo
     shards.verify()?;
     let (frames, files, db, seq_filter) = set_members(&shards, set)?;
     let seq = shards.set(set)?.seq.clone();
-    let device = Device::flex();
+    let device = crate::train::compute_device();
     let model = model.valid();
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
     let p = bar("tiles", files.len() * crate::shards::TILES_PER_SHARD);

@@ -158,6 +158,16 @@ impl TrainConfig {
     }
 }
 
+/// The compute device: Burn's `flex` CPU backend; built with the `wgpu` feature, the default
+/// GPU when `OPAL_DEVICE=wgpu` is set.
+pub fn compute_device() -> Device {
+    #[cfg(feature = "wgpu")]
+    if std::env::var("OPAL_DEVICE").as_deref() == Ok("wgpu") {
+        return Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
+    }
+    Device::flex()
+}
+
 /// One training pair of a set.
 fn load_pair(shards: &ShardSet, set: &Set, frame: i32) -> Result<Pair> {
     let scan = shards.scan(&set.seq, frame)?;
@@ -432,7 +442,7 @@ pub fn train(
     shards.verify()?;
     let (sets, pairs, val) = resolve_sets(&shards, cfg)?;
     std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
-    let device = Device::flex().autodiff();
+    let device = compute_device().autodiff();
     device.seed(cfg.seed);
     let mut model = cfg.model.init(&device).map_err(Error::Usage)?;
     let mut opt = AdamWConfig::new()
@@ -477,7 +487,7 @@ pub fn train(
         if cfg.drop_last { pairs.len() / cfg.batch_size } else { pairs.len().div_ceil(cfg.batch_size) }.max(1);
     let total = cfg.max_steps.map_or(per_epoch * cfg.epochs, |m| m.min(per_epoch * cfg.epochs));
     let sampler = PolarResampler::new(model.grid(), &device);
-    let plain = Device::flex();
+    let plain = compute_device();
     let progress = if verbose { Progress::new("train", (total - step.min(total)) as u64) } else { Progress::hidden() };
     let (mut summary_epochs, mut losses) = (Vec::new(), Vec::new());
     let t_run = Instant::now();

@@ -248,7 +248,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
 }
 
 fn run_embed(a: EmbedArgs) -> Result<()> {
-    let device = burn::prelude::Device::flex();
+    let device = opal::train::compute_device();
     let model = match (&a.model, &a.reference_weights) {
         (Some(m), _) => load_model(&checkpoint_of(m), &device)?.1,
         (None, Some(dir)) => {
