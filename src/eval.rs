@@ -245,6 +245,12 @@ fn set_members(shards: &ShardSet, name: &str) -> Result<(Vec<i32>, Vec<PathBuf>,
     Ok((frames, files, set.tiles.clone(), seq_filter))
 }
 
+/// Rows of these shards, from the manifest.
+fn shard_rows(shards: &ShardSet, files: &[PathBuf]) -> usize {
+    let names: Vec<_> = files.iter().filter_map(|f| f.file_name()).collect();
+    shards.manifest.shards.iter().filter(|e| names.iter().any(|n| *n == e.name.as_str())).map(|e| e.rows).sum()
+}
+
 /// The database tiles of a set and their descriptors, streamed shard by shard.
 fn database(
     model: &Opal,
@@ -316,7 +322,7 @@ pub fn evaluate(job: &EvalJob, verbose: bool) -> Result<EvalReport> {
     let model = model.valid();
     let map = job.map.as_ref().map(|d| crate::tiledb::read_manifest(d).map(|m| (d.clone(), m))).transpose()?;
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
-    let p = bar("database", files.len() * crate::shards::TILES_PER_SHARD);
+    let p = bar("database", shard_rows(&shards, &files));
     let (tiles, db_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), &device, &p)?;
     p.finish();
     if tiles.is_empty() {
@@ -526,7 +532,7 @@ pub fn embed(model: &Opal, shards_dir: &Path, set: &str, out: &Path, verbose: bo
     let device = crate::train::compute_device();
     let model = model.valid();
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
-    let p = bar("tiles", files.len() * crate::shards::TILES_PER_SHARD);
+    let p = bar("tiles", shard_rows(&shards, &files));
     let (tiles, t_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), &device, &p)?;
     p.finish();
     let p = bar("scans", frames.len());

@@ -1,11 +1,13 @@
 //! opal-rs: OpenStreetMap extracts and KITTI LiDAR drives to a ready-to-train database for
-//! LiDAR-to-OpenStreetMap place recognition (OPAL, CoRL 2025).
+//! LiDAR-to-OpenStreetMap place recognition (OPAL, CoRL 2025), and the OPAL network trained and
+//! evaluated on it.
 //!
 //! Modules follow the data flow: [`projection`] -> [`osm`] ingest -> [`classes`] -> [`mapdata`]
 //! -> [`raster`] -> [`tiles`] ([`render`] ties them together) -> [`roads`] and [`positions`] ->
-//! [`tiledb`] ([`database`] builds one) -> [`lidar`] and [`polar`] -> [`shards`] -> [`model`]
-//! with [`loss`] and [`weights`]; plus [`preview`] pictures, [`output`] helpers, [`utm`] and
-//! [`semantic`]. The constants of the reference live in [`consts`].
+//! [`tiledb`] ([`database`] builds one) -> [`lidar`] and [`polar`] -> [`shards`] -> [`data`]
+//! (pairs and augmentations) -> [`model`] with [`loss`] and [`weights`] -> [`train`] and
+//! [`eval`]; plus [`preview`] and [`plot`] pictures, [`output`] helpers, [`progress`], [`rng`],
+//! [`utm`] and [`semantic`]. The constants of the reference live in [`consts`].
 
 pub mod classes;
 pub mod consts;

@@ -244,7 +244,7 @@ pub struct EpochStats {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CheckpointState {
     pub stats: EpochStats,
-    /// The best epoch so far and its metric value.
+    /// The best epoch so far and its metric value (lower is better: a top-1 share is negated).
     pub best: Option<(usize, f64)>,
 }
 
@@ -288,13 +288,15 @@ fn resolve_sets(
     let sets: Vec<Set> = names.iter().map(|n| pairs_set(n)).collect::<Result<_>>()?;
     let pairs: Vec<(usize, i32)> =
         sets.iter().enumerate().flat_map(|(i, s)| shards.pair_frames(s).into_iter().map(move |f| (i, f))).collect();
-    if pairs.len() < 2 {
+    if pairs.len() < 2 || (cfg.drop_last && pairs.len() < cfg.batch_size) {
         return Err(Error::Invalid {
             path: shards.dir.join("manifest.json"),
             msg: format!(
-                "the training sets [{}] hold {} pairs; training needs at least 2",
+                "the training sets [{}] hold {} pairs; training needs at least 2 and, with drop_last, a whole batch \
+                 of {}",
                 names.join(", "),
-                pairs.len()
+                pairs.len(),
+                cfg.batch_size
             ),
         });
     }

@@ -109,7 +109,8 @@ fn main() {
     unsafe { libmimalloc_sys::mi_option_set(15, -1) };
     let mode = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_else(|| "step-small-2".into());
     let pairs = pairs();
-    let (cfg, name) = if mode.contains("ref") { (OpalConfig::new(), "reference") } else { (OpalConfig::small(), "small") };
+    let (cfg, name) =
+        if mode.contains("ref") { (OpalConfig::new(), "reference") } else { (OpalConfig::small(), "small") };
     if let Some(b) = mode.strip_prefix("step-").and_then(|m| m.rsplit('-').next()?.parse::<usize>().ok()) {
         let steps = if name == "small" { 6 } else { 3 };
         let t = step(&cfg, &pairs, b, steps);

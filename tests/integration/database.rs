@@ -134,7 +134,6 @@ fn written_file_follows_the_published_schema() {
     }
 }
 
-
 #[test]
 fn pyarrow_reads_the_database() {
     let dir = scratch("db-pyarrow");

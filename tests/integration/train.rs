@@ -373,6 +373,7 @@ fn embed_with_the_reference_weights_reproduces_the_reference_descriptor() {
         s(&file),
         "-q",
     ]));
+    crate::util::check_schema(&file, &crate::util::root().join("schemas/descriptors.json"));
     let v = read_with_pyarrow(&file);
     assert_eq!(v["dim"], 2048);
     assert_eq!(v["kinds"], serde_json::json!(["scan", "scan", "scan", "tile", "tile"]));
