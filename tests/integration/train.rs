@@ -65,7 +65,7 @@ fn tiny_run() -> &'static PathBuf {
     static R: OnceLock<PathBuf> = OnceLock::new();
     R.get_or_init(|| {
         let run = scratch("train-tiny");
-        let cfg = small().with_epochs(2);
+        let cfg = small().with_epochs(2).with_train_sets(vec!["train-00".into()]).with_val_set(Some("train-00".into()));
         train(&fixture().shards, &cfg, &run, false, false).unwrap();
         run
     })
@@ -192,6 +192,46 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
         train(&fixture().shards, &cfg.clone().with_epochs(1).with_seed(7), &scratch("train-det-c"), false, false)
             .unwrap();
     assert_ne!(other.losses[0], full.losses[0]);
+}
+
+#[test]
+fn validation_fills_the_epoch_table_and_picks_the_best_checkpoint() {
+    let run = tiny_run();
+    let rows: Vec<Vec<String>> = std::fs::read_to_string(run.join("epochs.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    assert_eq!(rows.len(), 2);
+    let val: Vec<f64> = rows.iter().map(|r| r[3].parse().unwrap()).collect();
+    assert!(rows.iter().all(|r| r[4].parse::<f64>().is_ok()), "val top-1 in every row");
+    let best = json(&run.join("best/state.json"));
+    let want = if val[1] < val[0] { 2 } else { 1 };
+    assert_eq!(best["stats"]["epoch"], want, "the best checkpoint has the lowest validation loss");
+}
+
+#[test]
+fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
+    use opal::model::{Aggregator, PolarResampler};
+    let shards = ShardSet::open(&fixture().shards).unwrap();
+    let scan = shards.scan("00", 0).unwrap();
+    let (raster, rings) = shards.train_tile("kitti00_train", "00", 0).unwrap();
+    let device = burn::prelude::Device::flex();
+    for (agg, vis) in [(Aggregator::Arf, false), (Aggregator::Aap, true), (Aggregator::Gap, true)] {
+        let cfg = OpalConfig::small().with_aggregator(agg).with_visibility(vis).with_rows(2);
+        let model = cfg.init(&device).unwrap();
+        assert_eq!(model.lidar_encoder.input_bn.gamma.dims(), [32 + vis as usize]);
+        let d = model.lidar_descriptors(&opal::data::scan_inputs(std::slice::from_ref(&scan)), 0, &device);
+        let sampler = PolarResampler::new(model.grid(), &device);
+        let t = model.map_descriptors(&sampler, &[raster.clone()], &[rings.clone().try_into().unwrap()]);
+        for x in [d, t] {
+            assert_eq!(x.dims(), [1, cfg.descriptor()], "{agg:?}");
+            let v: Vec<f32> = x.into_data().try_to_vec().unwrap();
+            let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+            assert!((norm - 1.0).abs() < 1e-5, "{agg:?}: {norm}");
+        }
+    }
 }
 
 #[test]
