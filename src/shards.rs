@@ -829,17 +829,7 @@ impl ShardSet {
 
     /// Check every shard's sha256 against the manifest.
     pub fn verify(&self) -> Result<()> {
-        for e in &self.manifest.shards {
-            let path = self.dir.join(&e.name);
-            let got = sha256_file(&path)?;
-            if got != e.sha256 {
-                return Err(Error::Invalid {
-                    path,
-                    msg: format!("checksum mismatch: sha256 {got}, the manifest says {}", e.sha256),
-                });
-            }
-        }
-        Ok(())
+        self.manifest.shards.iter().try_for_each(|e| crate::tiledb::verify_sha256(&self.dir.join(&e.name), &e.sha256))
     }
 
     /// The tile shards of database `db`, in order.

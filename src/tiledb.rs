@@ -146,6 +146,18 @@ pub fn sha256_file(path: &Path) -> Result<String> {
     Ok(format!("{:x}", h.finalize()))
 }
 
+/// Check a file's sha256 against the one its manifest records.
+pub fn verify_sha256(path: &Path, want: &str) -> Result<()> {
+    let got = sha256_file(path)?;
+    if got != want {
+        return Err(Error::Invalid {
+            path: path.into(),
+            msg: format!("checksum mismatch: sha256 {got}, the manifest says {want}"),
+        });
+    }
+    Ok(())
+}
+
 /// The fields of a tile, `tile_id` to `raster`, shared by tile files and tile shards.
 pub fn tile_fields() -> Vec<Field> {
     vec![
@@ -483,17 +495,7 @@ impl TileDb {
 
     /// Check every file's sha256 against the manifest.
     pub fn verify(&self) -> Result<()> {
-        for f in &self.manifest.files {
-            let path = self.dir.join(&f.name);
-            let got = sha256_file(&path)?;
-            if got != f.sha256 {
-                return Err(Error::Invalid {
-                    path,
-                    msg: format!("sha256 {got} differs from the manifest's {}", f.sha256),
-                });
-            }
-        }
-        Ok(())
+        self.manifest.files.iter().try_for_each(|f| verify_sha256(&self.dir.join(&f.name), &f.sha256))
     }
 
     fn group(&self, part: usize, group: usize) -> Result<Arc<FixedSizeBinaryArray>> {

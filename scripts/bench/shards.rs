@@ -14,6 +14,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+#[path = "kitti00.rs"]
+mod kitti00;
+
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     (v[0], v[v.len() / 2])
@@ -22,14 +25,9 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 const FRAMES: [&str; 7] = ["000000", "000001", "000002", "000003", "000004", "000005", "000015"];
 
 fn main() {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let shared = root.join("../shared/data/real/kitti_odometry/seq00/velodyne");
+    let root = kitti00::root();
     let tmp = std::env::temp_dir().join(format!("opal-bench-shards-{}", std::process::id()));
-    let seq = tmp.join("kitti/sequences/00/velodyne");
-    std::fs::create_dir_all(&seq).unwrap();
-    for f in FRAMES {
-        std::os::unix::fs::symlink(shared.join(format!("{f}.bin")), seq.join(format!("{f}.bin"))).unwrap();
-    }
+    let seq = kitti00::link_scans(&tmp, &FRAMES);
     // (1) pre-processing alone: read + filter + polar + grid + features + mask
     let mut pre = Vec::new();
     for _ in 0..5 {
@@ -44,21 +42,9 @@ fn main() {
     let (a, b) = stats(pre);
     println!("pre-processing per scan (read .bin + compute, one thread): min {:.2} ms, median {:.2} ms (reference numpy loader: 24 ms median, incl. labels)", a * 1e3, b * 1e3);
     // a training database along KITTI 00 for the tile shards and the pairs
-    let db = tmp.join("kitti00_train");
-    let traj = root.join("samples/kitti/kitti_00.csv");
-    build(&Job {
-        osm: root.join("samples/osm/ira_kitti_00.osm"),
-        kind: Kind::Train,
-        tiles: Tiles::At(opal::positions::read_csv(&traj, "00", false).unwrap()),
-        origin: None,
-        region: None,
-        out: db.clone(),
-        command_line: "bench".into(),
-    })
-    .unwrap();
+    let db = kitti00::train_db(&tmp);
     // (2) the full build: 7 scans (read + compute + sort + write) and 4541 tiles (masks + write)
-    let mut src = shards::find_scans(&tmp.join("kitti"), shards::Layout::Kitti, "00", &Labels::None).unwrap();
-    src.positions = opal::positions::read_csv(&traj, "00", false).unwrap();
+    let src = kitti00::scan_source(&tmp);
     let job = |out: &Path, dbs: Vec<PathBuf>, scans: Vec<shards::ScanSource>| shards::Job {
         out: out.into(),
         tile_dbs: dbs,

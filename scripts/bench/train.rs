@@ -9,12 +9,12 @@
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::prelude::*;
 use opal::data::{scan_inputs, Pair};
-use opal::database::{build, Job, Tiles};
 use opal::model::{OpalConfig, PolarResampler};
 use opal::shards::{self, Labels, ShardSet};
-use opal::tiledb::Kind;
-use std::path::PathBuf;
 use std::time::Instant;
+
+#[path = "kitti00.rs"]
+mod kitti00;
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -29,28 +29,9 @@ fn peak_rss_mib() -> f64 {
 
 /// A shard set of 4 real scans (no labels) and their training tiles, in a temporary folder.
 fn pairs() -> Vec<Pair> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let tmp = std::env::temp_dir().join(format!("opal-bench-train-{}", std::process::id()));
-    let seq = tmp.join("kitti/sequences/00/velodyne");
-    std::fs::create_dir_all(&seq).unwrap();
-    for f in FRAMES {
-        let src = root.join(format!("../shared/data/real/kitti_odometry/seq00/velodyne/{f}.bin"));
-        std::os::unix::fs::symlink(src, seq.join(format!("{f}.bin"))).unwrap();
-    }
-    let traj = root.join("samples/kitti/kitti_00.csv");
-    let db = tmp.join("kitti00_train");
-    build(&Job {
-        osm: root.join("samples/osm/ira_kitti_00.osm"),
-        kind: Kind::Train,
-        tiles: Tiles::At(opal::positions::read_csv(&traj, "00", false).unwrap()),
-        origin: None,
-        region: None,
-        out: db.clone(),
-        command_line: "bench".into(),
-    })
-    .unwrap();
-    let mut src = shards::find_scans(&tmp.join("kitti"), shards::Layout::Kitti, "00", &Labels::None).unwrap();
-    src.positions = opal::positions::read_csv(&traj, "00", false).unwrap();
+    kitti00::link_scans(&tmp, &FRAMES);
+    let (db, src) = (kitti00::train_db(&tmp), kitti00::scan_source(&tmp));
     let out = tmp.join("shards");
     shards::build(&shards::Job {
         out: out.clone(),

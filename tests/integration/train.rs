@@ -234,23 +234,21 @@ fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
     }
 }
 
+/// `opal-train eval` of the tiny run on the road database set.
+fn eval_tiny(out: &Path, extra: &[&str]) -> Output {
+    let f = fixture();
+    let mut args = vec!["eval", "--model", s(tiny_run()), "--shards", s(&f.shards), "--set", "eval-00-roads00"];
+    args.extend(["--out", s(out)]);
+    args.extend_from_slice(extra);
+    opal_train(&args)
+}
+
 #[test]
 fn eval_writes_recalls_consistent_with_its_per_query_table() {
     let f = fixture();
     let out = scratch("train-eval");
-    let stdout = ok(opal_train(&[
-        "eval",
-        "--model",
-        s(tiny_run()),
-        "--shards",
-        s(&f.shards),
-        "--set",
-        "eval-00-roads00",
-        "--out",
-        s(&out),
-        "--map",
-        s(&f.road_db),
-    ]));
+    let stdout = ok(eval_tiny(&out, &["--map", s(&f.road_db)]));
+
     assert!(stdout.contains("top-1 %") && stdout.contains("ceiling"), "{stdout}");
     let m = json(&out.join("metrics.json"));
     let db = opal::tiledb::TileDb::open(&f.road_db).unwrap();
@@ -308,20 +306,8 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
     assert_eq!(w, pw, "the trajectory is drawn over the map preview");
     // rotated queries: the same database, other similarities, the seed recorded
     let rot = scratch("train-eval-rot");
-    ok(opal_train(&[
-        "eval",
-        "--model",
-        s(tiny_run()),
-        "--shards",
-        s(&f.shards),
-        "--set",
-        "eval-00-roads00",
-        "--out",
-        s(&rot),
-        "--rotate-queries",
-        "3",
-        "-q",
-    ]));
+    ok(eval_tiny(&rot, &["--rotate-queries", "3", "-q"]));
+
     assert_eq!(json(&rot.join("metrics.json"))["rotate_queries"], 3);
     assert_ne!(std::fs::read(rot.join("queries.csv")).unwrap(), std::fs::read(out.join("queries.csv")).unwrap());
 }
