@@ -47,22 +47,28 @@ struct TrainArgs {
     /// The small network configuration (120 x 90 grid, 16384 points per scan, widths 16-128, 512-D descriptor).
     #[arg(long)]
     small: bool,
+    /// Epochs (default 50).
     #[arg(long, value_name = "N")]
     epochs: Option<usize>,
+    /// Pairs per batch; the other pairs of a batch are each pair's negatives (default 16).
     #[arg(long, value_name = "N")]
     batch_size: Option<usize>,
     /// Stop after this many steps in all.
     #[arg(long, value_name = "N")]
     max_steps: Option<usize>,
+    /// AdamW learning rate (default 1e-3).
     #[arg(long, value_name = "LR")]
     lr: Option<f64>,
+    /// AdamW weight decay (default 0.01, the reference's effective value).
     #[arg(long, value_name = "WD")]
     weight_decay: Option<f64>,
+    /// Learning-rate schedule (default constant, as the reference effectively trains).
     #[arg(long, value_enum)]
     schedule: Option<ScheduleArg>,
     /// Clip gradients to this global L2 norm.
     #[arg(long, value_name = "NORM")]
     grad_clip_norm: Option<f64>,
+    /// Seed of the initialisation, the shuffling and the augmentations (default 42).
     #[arg(long, value_name = "N")]
     seed: Option<u64>,
     /// Train without the random yaw / rot90 / flip augmentations.
@@ -110,6 +116,7 @@ struct EvalArgs {
     /// A checkpoint folder (run/checkpoints/epoch-NNNN or run/best) or a run folder (its best).
     #[arg(long, value_name = "CKPT")]
     model: PathBuf,
+    /// Shard set folder (from `opal-build shards`).
     #[arg(long, value_name = "DIR")]
     shards: PathBuf,
     /// The set to evaluate (an `eval` set: scans + road database; or a `pairs` set).
@@ -124,6 +131,7 @@ struct EvalArgs {
     /// Tile database folder whose preview.png is the background of trajectory.png.
     #[arg(long, value_name = "DB_DIR")]
     map: Option<PathBuf>,
+    /// Print the recall table only.
     #[arg(long, short)]
     quiet: bool,
 }
@@ -141,12 +149,16 @@ struct EmbedArgs {
     /// The reference's sharded safetensors (folder with weights.safetensors.index.json).
     #[arg(long, value_name = "DIR")]
     reference_weights: Option<PathBuf>,
+    /// Shard set folder (from `opal-build shards`).
     #[arg(long, value_name = "DIR")]
     shards: PathBuf,
+    /// The set whose scans and tiles to describe.
     #[arg(long, value_name = "NAME")]
     set: String,
+    /// Output Parquet file (schemas/descriptors.json), written atomically.
     #[arg(long, value_name = "FILE.parquet")]
     out: PathBuf,
+    /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
 }
