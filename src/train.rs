@@ -479,6 +479,11 @@ pub fn train(
         if verbose {
             eprintln!("resuming after epoch {start_epoch} (step {step}) from {}", dir.display());
         }
+    } else if latest_checkpoint(run_dir).is_some() {
+        return Err(Error::Invalid {
+            path: run_dir.into(),
+            msg: "the folder already holds a run: continue it with --resume, or train into another folder".into(),
+        });
     } else {
         for f in [&metrics, &epochs_csv] {
             let _ = std::fs::remove_file(f);

@@ -460,6 +460,8 @@ fn bad_input_is_a_clear_error() {
     args.retain(|a| a != "--small");
     args.push("--resume".into());
     fails_with(run_train(args), &["config.json", "another network configuration"]);
+    // a fresh run into a folder that holds one
+    fails_with(run_train(train_args(&f.shards, &r)), &["r4", "already holds a run", "--resume"]);
     // a checkpoint whose weights do not fit its configuration
     let r = tmp.join("r5");
     copy_dir(&run.join("best"), &r);
