@@ -134,7 +134,7 @@ impl Pair {
     /// Apply an augmentation (the tile's visibility is recomputed when the tile changes).
     pub fn augment(mut self, a: Augmentation) -> Pair {
         rotate_scan(&mut self.scan, a.yaw);
-        if a.rot % 4 != 0 || a.flip != Flip::None {
+        if !a.rot.is_multiple_of(4) || a.flip != Flip::None {
             self.raster = augment_tile(&self.raster, a.rot, a.flip);
             self.first_ring = crate::polar::first_invisible_ring(&self.raster);
         }

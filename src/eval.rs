@@ -227,10 +227,19 @@ pub fn checkpoint_of(path: &Path) -> PathBuf {
     }
 }
 
+/// What a set evaluates: the query frames, the database's tile shards and name, and the
+/// sequence its tiles must have (`pairs` sets).
+struct Members {
+    frames: Vec<i32>,
+    files: Vec<PathBuf>,
+    db: String,
+    seq_filter: Option<String>,
+}
+
 /// The queries (scans with positions) and database tiles of a set. An `eval` set pairs its
 /// sequence's scans with every tile of its database; a `pairs` set with the training tiles of
 /// its sequence.
-fn set_members(shards: &ShardSet, name: &str) -> Result<(Vec<i32>, Vec<PathBuf>, String, Option<String>)> {
+fn set_members(shards: &ShardSet, name: &str) -> Result<Members> {
     let set = shards.set(name)?;
     let frames = shards.frames(&set.seq);
     let files = shards.tile_shards(&set.tiles);
@@ -242,7 +251,7 @@ fn set_members(shards: &ShardSet, name: &str) -> Result<(Vec<i32>, Vec<PathBuf>,
         return Err(Error::Invalid { path: manifest, msg: format!("set {name:?}: no tiles of {}", set.tiles) });
     }
     let seq_filter = (set.kind == "pairs").then(|| set.seq.clone());
-    Ok((frames, files, set.tiles.clone(), seq_filter))
+    Ok(Members { frames, files, db: set.tiles.clone(), seq_filter })
 }
 
 /// Rows of these shards, from the manifest.
@@ -314,7 +323,7 @@ pub fn evaluate(job: &EvalJob, verbose: bool) -> Result<EvalReport> {
     let t0 = Instant::now();
     let shards = ShardSet::open(&job.shards)?;
     shards.verify()?;
-    let (frames, files, db, seq_filter) = set_members(&shards, &job.set)?;
+    let Members { frames, files, db, seq_filter } = set_members(&shards, &job.set)?;
     let seq = shards.set(&job.set)?.seq.clone();
     let device = crate::train::compute_device();
     let ckpt = checkpoint_of(&job.model);
@@ -475,6 +484,9 @@ fn curve_picture(rc: &Recalls) -> (usize, usize, Vec<u8>) {
     (w, h, c.rgb)
 }
 
+/// East-North metres to picture pixels.
+type ToPixel = Box<dyn Fn([f64; 2]) -> (f64, f64)>;
+
 /// Queries coloured by their top-1 outcome (green within 10 m, red beyond) over the map
 /// preview (with `map`) or the database tiles' positions (grey).
 fn trajectory_picture(
@@ -483,7 +495,7 @@ fn trajectory_picture(
     map: Option<&(PathBuf, crate::tiledb::Manifest)>,
 ) -> Result<(usize, usize, Vec<u8>)> {
     let (green, red) = ([20, 170, 60], [220, 30, 30]);
-    let (mut c, to_px): (Canvas, Box<dyn Fn([f64; 2]) -> (f64, f64)>) = match map {
+    let (mut c, to_px): (Canvas, ToPixel) = match map {
         Some((dir, m)) => {
             let (w, h, rgb) = crate::output::read_rgb_png(&dir.join("preview.png"))?;
             let [xmin, _, _, ymax] = m.provenance.region;
@@ -527,7 +539,7 @@ pub fn embed(model: &Opal, shards_dir: &Path, set: &str, out: &Path, verbose: bo
     use arrow_schema::{DataType, Field, Schema};
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
-    let (frames, files, db, seq_filter) = set_members(&shards, set)?;
+    let Members { frames, files, db, seq_filter } = set_members(&shards, set)?;
     let seq = shards.set(set)?.seq.clone();
     let device = crate::train::compute_device();
     let model = model.valid();

@@ -81,7 +81,7 @@ impl Grid {
 
     /// A grid of `rings x sectors`, which must divide 480 x 360.
     pub fn new(rings: usize, sectors: usize) -> Result<Grid, String> {
-        if rings == 0 || sectors == 0 || POLAR_RINGS % rings != 0 || POLAR_SECTORS % sectors != 0 {
+        if rings == 0 || sectors == 0 || !POLAR_RINGS.is_multiple_of(rings) || !POLAR_SECTORS.is_multiple_of(sectors) {
             return Err(format!("a grid of {rings} x {sectors} does not divide the reference 480 x 360 grid"));
         }
         Ok(Grid { rings, sectors })
@@ -891,7 +891,7 @@ impl OpalConfig {
             return Err(format!("{stages} pooling stages leave nothing of a {} x {} grid", grid.rings, grid.sectors));
         }
         let dim = self.widths[stages];
-        if self.heads == 0 || dim % self.heads != 0 {
+        if self.heads == 0 || !dim.is_multiple_of(self.heads) {
             return Err(format!("heads ({}) must divide the last width ({dim})", self.heads));
         }
         let rings_out = grid.rings >> stages;

@@ -259,11 +259,15 @@ pub struct TrainSummary {
     pub run_dir: PathBuf,
 }
 
+/// The training sets, their pairs (set index, frame) and the validation set with its frames.
+struct Sets {
+    train: Vec<Set>,
+    pairs: Vec<(usize, i32)>,
+    val: Option<(Set, Vec<i32>)>,
+}
+
 /// The pairs (set index, frame) of the training sets and the validation set.
-fn resolve_sets(
-    shards: &ShardSet,
-    cfg: &TrainConfig,
-) -> Result<(Vec<Set>, Vec<(usize, i32)>, Option<(Set, Vec<i32>)>)> {
+fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<Sets> {
     let pairs_set = |name: &str| -> Result<Set> {
         let s = shards.set(name)?.clone();
         if s.kind != "pairs" {
@@ -314,7 +318,7 @@ fn resolve_sets(
         }
         None => None,
     };
-    Ok((sets, pairs, val))
+    Ok(Sets { train: sets, pairs, val })
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
@@ -442,7 +446,7 @@ pub fn train(
     cfg.validate().map_err(Error::Usage)?;
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
-    let (sets, pairs, val) = resolve_sets(&shards, cfg)?;
+    let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg)?;
     std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
     let device = compute_device().autodiff();
     device.seed(cfg.seed);
