@@ -8,7 +8,7 @@
 //! the rotated points with the reference's 2π/360 binning. The tile is rotated and flipped as a
 //! whole and its building visibility recomputed, as the reference does.
 
-use crate::consts::{LIDAR_GRID, POLAR_SECTORS, TILE_PX, VIS_MAX_RANGE, VIS_MIN_RANGE, VIS_SECTORS};
+use crate::consts::{LIDAR_GRID, POLAR_SECTORS, TILE_PX, VIS_SECTORS};
 use crate::rng::Rng;
 use crate::shards::ScanRecord;
 
@@ -16,20 +16,14 @@ use crate::shards::ScanRecord;
 /// φ = π exactly, the same direction as −π).
 pub const YAW_SECTORS: usize = LIDAR_GRID[1] - 1;
 
-/// The max range per 2π/360 sector of points `[ρ − c, φ − c, z − c, ρ, φ, z, x, y]`, over
-/// points with 3 <= ρ <= 50, in float32 as the loader computes it (0 where empty).
+/// The max range per 2π/360 sector ([`crate::lidar::add_to_vis`]) of points
+/// `[ρ − c, φ − c, z − c, ρ, φ, z, x, y]` (0 where empty).
 pub fn vis_max_range(features: &[[f32; 8]]) -> Vec<f32> {
-    let pi = std::f64::consts::PI as f32;
-    let step = (2.0 * std::f64::consts::PI / VIS_SECTORS as f64) as f32;
-    let mut m = vec![0f32; VIS_SECTORS];
+    let mut m = [0f32; VIS_SECTORS];
     for f in features {
-        let (rho, phi) = (f[3], f[4]);
-        if rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32 {
-            let s = (((phi + pi) / step) as i64).clamp(0, VIS_SECTORS as i64 - 1) as usize;
-            m[s] = m[s].max(rho);
-        }
+        crate::lidar::add_to_vis(&mut m, f[3], f[4]);
     }
-    m
+    m.to_vec()
 }
 
 /// Rotate a scan counter-clockwise by `k` sectors of the LiDAR grid (`k · 2π/359`).
@@ -143,8 +137,8 @@ impl Pair {
 }
 
 /// The network's view of scans: (cells, features, labels, max ranges) per scan.
-pub fn scan_inputs(scans: &[ScanRecord]) -> Vec<crate::model::Scan<'_>> {
-    scans.iter().map(|s| (&s.cells[..], &s.features[..], &s.labels[..], &s.vis_max_range[..])).collect()
+pub fn scan_inputs<'a>(scans: impl IntoIterator<Item = &'a ScanRecord>) -> Vec<crate::model::Scan<'a>> {
+    scans.into_iter().map(|s| (&s.cells[..], &s.features[..], &s.labels[..], &s.vis_max_range[..])).collect()
 }
 
 #[cfg(test)]

@@ -72,7 +72,7 @@ pub fn scan_descriptors(model: &Opal, scans: &[ScanRecord], seed: u64, device: &
 pub fn tile_descriptors(model: &Opal, sampler: &PolarResampler, tiles: &[(&[u8], [u16; 360])]) -> Descriptors {
     let mut d = Descriptors { dim: 0, values: Vec::new() };
     for chunk in tiles.chunks(TILES_PER_BATCH) {
-        let rasters: Vec<Vec<u8>> = chunk.iter().map(|t| t.0.to_vec()).collect();
+        let rasters: Vec<&[u8]> = chunk.iter().map(|t| t.0).collect();
         let rings: Vec<[u16; 360]> = chunk.iter().map(|t| t.1).collect();
         d.push(model.map_descriptors(sampler, &rasters, &rings));
     }
@@ -230,6 +230,7 @@ pub fn checkpoint_of(path: &Path) -> PathBuf {
 /// What a set evaluates: the query frames, the database's tile shards and name, and the
 /// sequence its tiles must have (`pairs` sets).
 struct Members {
+    seq: String,
     frames: Vec<i32>,
     files: Vec<PathBuf>,
     db: String,
@@ -251,7 +252,7 @@ fn set_members(shards: &ShardSet, name: &str) -> Result<Members> {
         return Err(Error::Invalid { path: manifest, msg: format!("set {name:?}: no tiles of {}", set.tiles) });
     }
     let seq_filter = (set.kind == "pairs").then(|| set.seq.clone());
-    Ok(Members { frames, files, db: set.tiles.clone(), seq_filter })
+    Ok(Members { seq: set.seq.clone(), frames, files, db: set.tiles.clone(), seq_filter })
 }
 
 /// Rows of these shards, from the manifest.
@@ -323,8 +324,7 @@ pub fn evaluate(job: &EvalJob, verbose: bool) -> Result<EvalReport> {
     let t0 = Instant::now();
     let shards = ShardSet::open(&job.shards)?;
     shards.verify()?;
-    let Members { frames, files, db, seq_filter } = set_members(&shards, &job.set)?;
-    let seq = shards.set(&job.set)?.seq.clone();
+    let Members { seq, frames, files, db, seq_filter } = set_members(&shards, &job.set)?;
     let device = crate::train::compute_device();
     let ckpt = checkpoint_of(&job.model);
     let (_, model) = crate::train::load_model(&ckpt, &device)?;
@@ -539,8 +539,7 @@ pub fn embed(model: &Opal, shards_dir: &Path, set: &str, out: &Path, verbose: bo
     use arrow_schema::{DataType, Field, Schema};
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
-    let Members { frames, files, db, seq_filter } = set_members(&shards, set)?;
-    let seq = shards.set(set)?.seq.clone();
+    let Members { seq, frames, files, db, seq_filter } = set_members(&shards, set)?;
     let device = crate::train::compute_device();
     let model = model.valid();
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };

@@ -89,8 +89,6 @@ pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Optio
         non_finite: 0,
         moving: 0,
     };
-    let pi32 = std::f64::consts::PI as f32;
-    let sector_step = (2.0 * std::f64::consts::PI / VIS_SECTORS as f64) as f32;
     for (i, p) in points.iter().enumerate() {
         let [x, y, z, _] = *p;
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
@@ -122,12 +120,20 @@ pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Optio
         out.grid.push(g);
         out.features.push([pol[0] - c[0], pol[1] - c[1], pol[2] - c[2], pol[0], pol[1], pol[2], x as f64, y as f64]);
         out.labels.push(label);
-        if rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32 {
-            let s = (((phi + pi32) / sector_step) as i64).clamp(0, VIS_SECTORS as i64 - 1) as usize;
-            out.vis_max_range[s] = out.vis_max_range[s].max(rho);
-        }
+        add_to_vis(&mut out.vis_max_range, rho, phi);
     }
     Ok(out)
+}
+
+/// Count one point (ρ, φ in float32) into the max range per 2π/360 sector: only points with
+/// 3 <= ρ <= 50, sector `clip(int((φ + π) / (2π/360)), 0, 359)`, in float32 as the loader.
+pub fn add_to_vis(max_range: &mut [f32; VIS_SECTORS], rho: f32, phi: f32) {
+    if rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32 {
+        let pi = std::f64::consts::PI as f32;
+        let step = (2.0 * std::f64::consts::PI / VIS_SECTORS as f64) as f32;
+        let s = (((phi + pi) / step) as i64).clamp(0, VIS_SECTORS as i64 - 1) as usize;
+        max_range[s] = max_range[s].max(rho);
+    }
 }
 
 /// `linspace(3, 50, 480)`: the visibility mask's ring radii, as numpy computes them.

@@ -160,12 +160,12 @@ pub fn map_visibility(first_rings: &[[u16; POLAR_SECTORS]], grid: Grid, device: 
 pub fn map_bev_input(
     embedding: &MapEmbedding,
     sampler: &PolarResampler,
-    rasters: &[Vec<u8>],
+    rasters: &[impl AsRef<[u8]>],
     first_rings: Option<&[[u16; POLAR_SECTORS]]>,
     device: &Device,
 ) -> Tensor<4> {
     let b = rasters.len();
-    let idx: Vec<i64> = rasters.iter().flatten().map(|&v| v as i64).collect();
+    let idx: Vec<i64> = rasters.iter().flat_map(|r| r.as_ref()).map(|&v| v as i64).collect();
     let raster = Tensor::<4, Int>::from_data(TensorData::new(idx, [b, 3, TILE_PX, TILE_PX]), device);
     let polar = sampler.forward(embedding.forward(raster));
     match first_rings {
@@ -1026,7 +1026,7 @@ impl Opal {
     pub fn map_descriptors(
         &self,
         sampler: &PolarResampler,
-        rasters: &[Vec<u8>],
+        rasters: &[impl AsRef<[u8]>],
         first_rings: &[[u16; POLAR_SECTORS]],
     ) -> Tensor<2> {
         let device = sampler.taps.device();

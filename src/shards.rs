@@ -710,6 +710,14 @@ fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'
         .ok_or_else(|| Error::Invalid { path: path.into(), msg: format!("column {name:?} missing or mistyped") })
 }
 
+/// A `vis_first_ring` value (360 rings) of row `row` of `path`.
+fn first_rings(r: &[u16], path: &Path, row: usize) -> Result<[u16; POLAR_SECTORS]> {
+    r.try_into().map_err(|_| Error::Invalid {
+        path: path.into(),
+        msg: format!("row {row}: vis_first_ring has {} values, not {POLAR_SECTORS}", r.len()),
+    })
+}
+
 /// (row group, row within it) of file row `row`.
 fn locate(groups: &[usize], row: usize) -> (usize, usize) {
     let mut start = 0;
@@ -860,6 +868,7 @@ impl ShardSet {
                 }
                 let r = rings.value(i);
                 let r = r.as_any().downcast_ref::<UInt16Array>().expect("uint16 rings").values();
+                let vis_first_ring = first_rings(r, path, i)?;
                 out.push(TileRecord {
                     tile_id: id.value(i),
                     seq: seq.value(i).into(),
@@ -867,10 +876,7 @@ impl ShardSet {
                     lat: lat.value(i),
                     lon: lon.value(i),
                     raster: raster.value(i).to_vec(),
-                    vis_first_ring: r[..].try_into().map_err(|_| Error::Invalid {
-                        path: path.into(),
-                        msg: format!("row {i}: vis_first_ring has {} values, not {POLAR_SECTORS}", r.len()),
-                    })?,
+                    vis_first_ring,
                 });
             }
         }
@@ -878,7 +884,7 @@ impl ShardSet {
     }
 
     /// The training tile of (seq, frame) in database `db`: raster and first invisible rings.
-    pub fn train_tile(&self, db: &str, seq: &str, frame: i32) -> Result<(Vec<u8>, Vec<u16>)> {
+    pub fn train_tile(&self, db: &str, seq: &str, frame: i32) -> Result<(Vec<u8>, [u16; POLAR_SECTORS])> {
         use arrow_array::{Array, FixedSizeListArray, UInt16Array};
         let (path, g, k) = self.tiles.get(&(db.to_string(), seq.to_string(), frame)).ok_or_else(|| Error::Invalid {
             path: self.dir.clone(),
@@ -887,7 +893,7 @@ impl ShardSet {
         let b = read_columns(path, self.footers.get(path), Some(*g), &[9, 10])?.remove(0);
         let raster = col::<FixedSizeBinaryArray>(&b, "raster", path)?.value(*k).to_vec();
         let rings = col::<FixedSizeListArray>(&b, "vis_first_ring", path)?.value(*k);
-        let rings = rings.as_any().downcast_ref::<UInt16Array>().expect("uint16 rings").values().to_vec();
-        Ok((raster, rings))
+        let rings = rings.as_any().downcast_ref::<UInt16Array>().expect("uint16 rings").values();
+        Ok((raster, first_rings(rings, path, *k)?))
     }
 }

@@ -6,7 +6,7 @@
 //! Every random choice derives from the seed and the (epoch, step, sample) it belongs to, so a run
 //! is deterministic on the CPU backend and a resumed run continues as the uninterrupted one would.
 
-use crate::data::{Augmentation, Pair};
+use crate::data::{scan_inputs, Augmentation, Pair};
 use crate::error::{Error, Result};
 use crate::eval::{self, Descriptors};
 use crate::loss::CircleLossConfig;
@@ -158,6 +158,18 @@ impl TrainConfig {
     }
 }
 
+/// `mi_option_purge_delay` of mimalloc's `mi_option_e`.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Tell mimalloc (the trainer's global allocator) never to return freed memory to the kernel.
+/// Training allocates and frees the same large tensors every step; with glibc each went back to
+/// the kernel and every step paid for zeroing fresh pages again (a third of the small
+/// configuration's step time). Call it first thing in `main`, with mimalloc as the allocator.
+pub fn keep_freed_memory() {
+    // SAFETY: sets one process-wide option of the allocator; mimalloc reads options atomically.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+}
+
 /// The compute device: Burn's `flex` CPU backend; built with the `wgpu` feature, the default
 /// GPU when `OPAL_DEVICE=wgpu` is set.
 pub fn compute_device() -> Device {
@@ -171,11 +183,7 @@ pub fn compute_device() -> Device {
 /// One training pair of a set.
 fn load_pair(shards: &ShardSet, set: &Set, frame: i32) -> Result<Pair> {
     let scan = shards.scan(&set.seq, frame)?;
-    let (raster, rings) = shards.train_tile(&set.tiles, &set.seq, frame)?;
-    let first_ring = rings.try_into().map_err(|_| Error::Invalid {
-        path: shards.dir.clone(),
-        msg: format!("seq {} frame {frame}: vis_first_ring is not 360 values", set.seq),
-    })?;
+    let (raster, first_ring) = shards.train_tile(&set.tiles, &set.seq, frame)?;
     Ok(Pair { scan, raster, first_ring })
 }
 
@@ -533,12 +541,9 @@ pub fn train(
                 })
                 .collect::<Result<_>>()?;
             let lr = cfg.lr_at(epoch - 1, step, total);
-            let rasters: Vec<Vec<u8>> = batch_pairs.iter().map(|p| p.raster.clone()).collect();
+            let rasters: Vec<&[u8]> = batch_pairs.iter().map(|p| &p.raster[..]).collect();
             let rings: Vec<[u16; 360]> = batch_pairs.iter().map(|p| p.first_ring).collect();
-            let scans: Vec<_> = batch_pairs
-                .iter()
-                .map(|p| (&p.scan.cells[..], &p.scan.features[..], &p.scan.labels[..], &p.scan.vis_max_range[..]))
-                .collect();
+            let scans = scan_inputs(batch_pairs.iter().map(|p| &p.scan));
             let osm = model.map_descriptors(&sampler, &rasters, &rings);
             let pc = model.lidar_descriptors(&scans, Rng::derive(cfg.seed, !(step as u64)).next_u64(), &device);
             let loss = cfg.loss.forward(osm, pc);

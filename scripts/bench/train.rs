@@ -49,7 +49,7 @@ fn pairs() -> Vec<Pair> {
         .map(|f| {
             let scan = set.scan("00", f).unwrap();
             let (raster, rings) = set.train_tile("kitti00_train", "00", f).unwrap();
-            Pair { scan, raster, first_ring: rings.try_into().unwrap() }
+            Pair { scan, raster, first_ring: rings }
         })
         .collect();
     let _ = std::fs::remove_dir_all(&tmp);
@@ -86,8 +86,7 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 fn main() {
-    // SAFETY: a process-wide allocator option, set before any thread starts (as opal-train does).
-    unsafe { libmimalloc_sys::mi_option_set(15, -1) };
+    opal::train::keep_freed_memory();
     let mode = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_else(|| "step-small-2".into());
     let pairs = pairs();
     let (cfg, name) =

@@ -283,18 +283,12 @@ fn run_embed(a: EmbedArgs) -> Result<()> {
     Ok(())
 }
 
-/// mimalloc, told to keep freed memory (`purge_delay` = -1): training allocates and frees the
-/// same large tensors every step, and glibc returns each to the kernel, so every step paid for
-/// zeroing fresh pages again (a third of the small configuration's step time).
+/// mimalloc, told to keep freed memory ([`opal::train::keep_freed_memory`]).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// `mi_option_purge_delay` of mimalloc's `mi_option_e`.
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
 fn main() -> ExitCode {
-    // SAFETY: sets a process-wide allocator option before any thread starts.
-    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+    opal::train::keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(a) => run_train(*a),

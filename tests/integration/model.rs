@@ -42,6 +42,19 @@ fn compare(ours: &[f32], want: &[f32]) -> (f64, f64, f64) {
     ((num / den.max(1e-30)).sqrt(), max, peak)
 }
 
+/// A real KITTI 00 scan with its labels, pre-processed: the result, its fine polar cells and its
+/// float32 features (as the shards store them).
+fn real_scan(frame: &str) -> (opal::lidar::Processed, Vec<u32>, Vec<[f32; 8]>) {
+    let scan = shared(&format!("real/kitti_odometry/seq00/velodyne/{frame}.bin"));
+    let label = shared(&format!("real/kitti_odometry/seq00/labels/{frame}.label"));
+    let pts = opal::lidar::read_bin(&scan).unwrap();
+    let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
+    let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
+    let cells = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
+    let feats = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
+    (p, cells, feats)
+}
+
 /// The visibility channel of a pre-processed scan on the reference grid.
 fn vis(p: &opal::lidar::Processed, device: &Device) -> Tensor<4> {
     opal::model::lidar_visibility(&[&p.vis_max_range[..]], Grid::REFERENCE, device)
@@ -83,13 +96,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex();
     let net = LidarInput::from_reference(&w, &device).unwrap();
-    let scan = shared("real/kitti_odometry/seq00/velodyne/000000.bin");
-    let label = shared("real/kitti_odometry/seq00/labels/000000.label");
-    let pts = opal::lidar::read_bin(&scan).unwrap();
-    let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
-    let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
-    let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
-    let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
+    let (p, cells, feats) = real_scan("000000");
     let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, None, 0, &device);
     let acts = dir.join("activations.safetensors");
     let check = |name: &str, ours: Vec<f32>, tol: f64| {
@@ -135,13 +142,7 @@ fn bev_inputs(
     device: &Device,
 ) -> (Tensor<4>, Tensor<4>) {
     use opal::model::{LidarInput, Points};
-    let scan = shared("real/kitti_odometry/seq00/velodyne/000000.bin");
-    let label = shared("real/kitti_odometry/seq00/labels/000000.label");
-    let pts = opal::lidar::read_bin(&scan).unwrap();
-    let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
-    let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
-    let cells: Vec<u32> = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
-    let feats: Vec<[f32; 8]> = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
+    let (p, cells, feats) = real_scan("000000");
     let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, None, 0, device);
     let pc = LidarInput::from_reference(w, device).unwrap().forward(&points, Some(vis(&p, device)));
     let dir = shared("opal-reference/model_parity");
@@ -239,20 +240,9 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
     let tiles: Vec<Vec<u8>> =
         ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
     let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::polar::first_invisible_ring(t)).collect();
-    let mut scans = Vec::new();
-    for f in ["000000", "000001"] {
-        let label = shared(&format!("real/kitti_odometry/seq00/labels/{f}.label"));
-        let pts = opal::lidar::read_bin(&shared(&format!("real/kitti_odometry/seq00/velodyne/{f}.bin"))).unwrap();
-        let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
-        scans.push(opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap());
-    }
-    let cells: Vec<Vec<u32>> =
-        scans.iter().map(|p| p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect()).collect();
-    let feats: Vec<Vec<[f32; 8]>> =
-        scans.iter().map(|p| p.features.iter().map(|f| f.map(|v| v as f32)).collect()).collect();
-    let batch: Vec<opal::model::Scan> = (0..2)
-        .map(|i| (cells[i].as_slice(), feats[i].as_slice(), scans[i].labels.as_slice(), &scans[i].vis_max_range[..]))
-        .collect();
+    let scans = ["000000", "000001"].map(real_scan);
+    let batch: Vec<opal::model::Scan> =
+        scans.iter().map(|(p, c, f)| (&c[..], &f[..], &p.labels[..], &p.vis_max_range[..])).collect();
     let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, &device), &tiles, &rings);
     let pc = model.lidar_descriptors(&batch, 0, &device);
     let loss = opal::loss::CircleLossConfig::new().forward(osm, pc);

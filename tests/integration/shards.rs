@@ -151,7 +151,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let (raster, rings) = set.train_tile("kitti00_train", "00", 2).unwrap();
     let t2 = tiledb.get(2).unwrap();
     assert_eq!(raster, t2.raster);
-    assert_eq!(rings, opal::polar::first_invisible_ring(&t2.raster).to_vec());
+    assert_eq!(rings, opal::polar::first_invisible_ring(&t2.raster));
     // the files follow the published schemas
     let root_dir = crate::util::root();
     crate::util::check_schema(&out.join(&scans[0].name), &root_dir.join("schemas/scan_shard.json"));

@@ -224,7 +224,7 @@ fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
         assert_eq!(model.lidar_encoder.input_bn.gamma.dims(), [32 + vis as usize]);
         let d = model.lidar_descriptors(&opal::data::scan_inputs(std::slice::from_ref(&scan)), 0, &device);
         let sampler = PolarResampler::new(model.grid(), &device);
-        let t = model.map_descriptors(&sampler, std::slice::from_ref(&raster), &[rings.clone().try_into().unwrap()]);
+        let t = model.map_descriptors(&sampler, std::slice::from_ref(&raster), &[rings]);
         for x in [d, t] {
             assert_eq!(x.dims(), [1, cfg.descriptor()], "{agg:?}");
             let v: Vec<f32> = x.into_data().try_to_vec().unwrap();
