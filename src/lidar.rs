@@ -6,12 +6,13 @@
 //! filter are float32 (numpy on float32 points), grid indices and features float64.
 
 use crate::consts::{
-    LIDAR_GRID, LIDAR_KEEP_ABS_Z, LIDAR_KEEP_RANGE, LIDAR_MAX_BOUND, LIDAR_MIN_BOUND, VIS_MAX_RANGE, VIS_MIN_RANGE,
-    VIS_RINGS, VIS_SECTORS,
+    LIDAR_GRID, LIDAR_MAX_BOUND, LIDAR_MIN_BOUND, VIS_MAX_RANGE, VIS_MIN_RANGE, VIS_RINGS, VIS_SECTORS,
 };
 use crate::error::{Error, Result};
 use crate::semantic::{learning_class, MOVING};
 use std::path::Path;
+
+mod kernels;
 
 /// Read a KITTI `.bin` scan: float32 x, y, z, reflectance per point, little endian.
 pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
@@ -49,15 +50,16 @@ pub struct Options {
     pub drop_moving: bool,
 }
 
-/// A pre-processed scan: the kept points in input order.
+/// A pre-processed scan: the kept points in input order (or by cell, [`Processed::sort_by_cell`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Processed {
     /// Indices of the kept points in the input scan.
     pub kept: Vec<u32>,
     /// `(ρ, φ, z)` grid indices (`grid_ind`, int32).
     pub grid: Vec<[i32; 3]>,
-    /// `[ρ − c_ρ, φ − c_φ, z − c_z, ρ, φ, z, x, y]` (float64 as the loader computes them).
-    pub features: Vec<[f64; 8]>,
+    /// `[ρ − c_ρ, φ − c_φ, z − c_z, ρ, φ, z, x, y]`, computed in float64 as the loader does and
+    /// cast to float32 as the model takes them.
+    pub features: Vec<[f32; 8]>,
     /// Training classes 0..19 (all 0 without labels).
     pub labels: Vec<u8>,
     /// The visibility mask's data: max ρ per 2π/360 sector over points with 3 <= ρ <= 50, 0 when
@@ -71,69 +73,187 @@ pub struct Processed {
 
 /// `intervals = (max_bound − min_bound) / (grid_size − 1)`.
 pub fn intervals() -> [f64; 3] {
-    std::array::from_fn(|k| (LIDAR_MAX_BOUND[k] - LIDAR_MIN_BOUND[k]) / (LIDAR_GRID[k] - 1) as f64)
+    std::array::from_fn(interval)
 }
 
 /// Pre-process one scan. `labels` are raw semantic ids (from [`read_labels`]); `label_file`
 /// names them in errors. Without labels every label is 0.
 pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Options) -> Result<Processed> {
-    let iv = intervals();
-    let (lo, hi) = (LIDAR_MIN_BOUND, LIDAR_MAX_BOUND);
-    let n = points.len();
-    let mut out = Processed {
-        kept: Vec::with_capacity(n),
-        grid: Vec::with_capacity(n),
-        features: Vec::with_capacity(n),
-        labels: Vec::with_capacity(n),
-        vis_max_range: [0.0; VIS_SECTORS],
-        non_finite: 0,
-        moving: 0,
-    };
-    for (i, p) in points.iter().enumerate() {
-        let [x, y, z, _] = *p;
-        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
-            out.non_finite += 1;
-            continue;
+    // which points are kept (finite, not moving when asked, ρ < 50 and |z| < 3), as columns
+    let mut class = kernels::classify(points);
+    if let (true, Some((raw, _))) = (opts.drop_moving, labels) {
+        for (c, r) in class.iter_mut().zip(raw) {
+            if *c != kernels::NON_FINITE && MOVING.contains(r) {
+                *c = MOVING_CLASS;
+            }
         }
-        let raw = labels.map(|(l, _)| l[i]);
-        if opts.drop_moving && raw.is_some_and(|r| MOVING.contains(&r)) {
-            out.moving += 1;
-            continue;
-        }
-        let rho = (x * x + y * y).sqrt();
-        if !(rho < LIDAR_KEEP_RANGE && z.abs() < LIDAR_KEEP_ABS_Z) {
-            continue;
-        }
-        let label = match (raw, labels) {
-            (Some(r), Some((_, path))) => learning_class(r).ok_or_else(|| Error::Invalid {
-                path: path.into(),
-                msg: format!("point {i}: semantic id {r} is not in the SemanticKITTI learning_map"),
-            })?,
-            _ => 0,
-        };
-        let phi = y.atan2(x);
-        let pol = [rho as f64, phi as f64, z as f64];
-        // `clamp(v) - lo >= 0`, so truncation is the reference's floor (and needs no libm call)
-        let g: [i32; 3] = std::array::from_fn(|k| ((pol[k].clamp(lo[k], hi[k]) - lo[k]) / iv[k]) as i32);
-        let c: [f64; 3] = std::array::from_fn(|k| (g[k] as f32 + 0.5) as f64 * iv[k] + lo[k]);
-        out.kept.push(i as u32);
-        out.grid.push(g);
-        out.features.push([pol[0] - c[0], pol[1] - c[1], pol[2] - c[2], pol[0], pol[1], pol[2], x as f64, y as f64]);
-        out.labels.push(label);
-        add_to_vis(&mut out.vis_max_range, rho, phi);
     }
-    Ok(out)
+    let count = |k: u8| class.iter().filter(|&&c| c == k).count();
+    let (non_finite, moving) = (count(kernels::NON_FINITE), count(MOVING_CLASS));
+    // a compaction without branches: every point is written, the next one overwrites it unless
+    // it is kept
+    let n = points.len();
+    let (mut kept, mut xs, mut ys, mut zs) = (vec![0u32; n], vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    let mut m = 0;
+    for (i, (&[x, y, z, _], &c)) in points.iter().zip(&class).enumerate() {
+        (kept[m], xs[m], ys[m], zs[m]) = (i as u32, x, y, z);
+        m += (c == kernels::IN_RANGE) as usize;
+    }
+    for v in [&mut xs, &mut ys, &mut zs] {
+        v.truncate(m);
+    }
+    kept.truncate(m);
+    let classes = match labels {
+        Some((raw, path)) => kept
+            .iter()
+            .map(|&i| {
+                let r = raw[i as usize];
+                learning_class(r).ok_or_else(|| Error::Invalid {
+                    path: path.into(),
+                    msg: format!("point {i}: semantic id {r} is not in the SemanticKITTI learning_map"),
+                })
+            })
+            .collect::<Result<Vec<u8>>>()?,
+        None => vec![0; kept.len()],
+    };
+    let polar = kernels::polar(&xs, &ys, &zs);
+    // four running maxima, so that neighbouring points (often of one sector) do not wait for
+    // each other
+    let mut max4 = [[0.0f32; VIS_SECTORS]; 4];
+    for (j, (&s, &rho)) in polar.sector.iter().zip(&polar.rho).enumerate() {
+        if let Some(m) = max4[j % 4].get_mut(s as usize) {
+            *m = m.max(rho);
+        }
+    }
+    let vis_max_range = std::array::from_fn(|s| max4.iter().map(|m| m[s]).fold(0.0, f32::max));
+    Ok(Processed {
+        kept,
+        grid: polar.grid,
+        features: polar.features,
+        labels: classes,
+        vis_max_range,
+        non_finite,
+        moving,
+    })
 }
 
-/// Count one point (ρ, φ in float32) into the max range per 2π/360 sector: only points with
-/// 3 <= ρ <= 50, sector `clip(int((φ + π) / (2π/360)), 0, 359)`, in float32 as the loader.
+/// A point dropped as a moving object (beside the classes of `kernels::classify`).
+const MOVING_CLASS: u8 = 3;
+
+/// Grid index `k` (0 = ρ, 1 = φ, 2 = z) of a polar coordinate: `floor((clip(v) − lo) / interval)`.
+/// `clip(v) − lo >= 0`, so truncation is the floor.
+#[inline(always)]
+fn cell_index(v: f64, k: usize) -> i32 {
+    let (lo, hi) = (LIDAR_MIN_BOUND[k], LIDAR_MAX_BOUND[k]);
+    ((v.max(lo).min(hi) - lo) / interval(k)) as i32
+}
+
+/// The centre of grid cell `g` along `k`, as the loader computes it: `(g + 0.5) * interval + lo`
+/// with `g + 0.5` in float32.
+#[inline(always)]
+fn cell_centre(g: i32, k: usize) -> f64 {
+    (g as f32 + 0.5) as f64 * interval(k) + LIDAR_MIN_BOUND[k]
+}
+
+#[inline(always)]
+fn interval(k: usize) -> f64 {
+    (LIDAR_MAX_BOUND[k] - LIDAR_MIN_BOUND[k]) / (LIDAR_GRID[k] - 1) as f64
+}
+
+impl Processed {
+    /// Reorder the points by polar cell (ρ index * 360 + φ index), keeping input order within a
+    /// cell: the order of the scan shards.
+    pub fn sort_by_cell(&mut self) {
+        let cell = |g: &[i32; 3]| g[0] as usize * LIDAR_GRID[1] + g[1] as usize;
+        let mut start = vec![0u32; LIDAR_GRID[0] * LIDAR_GRID[1] + 1];
+        for g in &self.grid {
+            start[cell(g) + 1] += 1;
+        }
+        for c in 1..start.len() {
+            start[c] += start[c - 1];
+        }
+        let mut order = vec![0u32; self.kept.len()];
+        for (i, g) in self.grid.iter().enumerate() {
+            let slot = &mut start[cell(g)];
+            order[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+        fn gather<T: Copy>(v: &[T], order: &[u32]) -> Vec<T> {
+            order.iter().map(|&i| v[i as usize]).collect()
+        }
+        self.kept = gather(&self.kept, &order);
+        self.grid = gather(&self.grid, &order);
+        self.features = gather(&self.features, &order);
+        self.labels = gather(&self.labels, &order);
+    }
+}
+
+/// `atan2` of float32 coordinates, correctly rounded to float32 (computed in float64 to about
+/// 1e-16 rad and rounded once; a result could be off by one ulp only within ~1e-16 of a rounding
+/// midpoint). The reference's φ is numpy's vectorised float32 `arctan2`, whose bits no portable
+/// code reproduces; the correctly rounded value is the nearest one can get (real scan 0: 39 % of
+/// the φ differ from the reference by one ulp, none by more; glibc's `atan2f` differs in 41 %, by
+/// up to two ulps) and it is four times as fast as the libm call, which was a quarter of the
+/// pre-processing time. Zeros follow IEEE `atan2` (atan2(±0, −0) = ±π); finite inputs only.
+#[inline(always)]
+pub fn atan2f(y: f32, x: f32) -> f32 {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    // written without branches (selects only), so that it vectorises
+    let (ax, ay) = (x.abs(), y.abs());
+    let steep = ay > ax;
+    let (num, den) = (if steep { ax } else { ay }, if steep { ay } else { ax });
+    // atan(num / den), in [0, π/4]: atan(k/16) from the table plus atan(u), where
+    // u = (num − c den) / (den + c num) = tan(atan(num / den) − atan(c)) for c = k/16 nearest to
+    // num / den, |u| <= 1/32; both sums are exact in float64 (c has 5 significant bits, num and
+    // den 24), so u is correctly rounded, and its series to u^11 leaves an error below u^13 / 13
+    let k = if den > 0.0 { (num / den * 16.0 + 0.5) as usize } else { 0 };
+    let c = k as f64 / 16.0;
+    let (num, den) = (num as f64, den as f64);
+    let u = if den > 0.0 { (num - c * den) / (den + c * num) } else { 0.0 };
+    let u2 = u * u;
+    let series = u2 * (-1.0 / 3.0 + u2 * (1.0 / 5.0 + u2 * (-1.0 / 7.0 + u2 * (1.0 / 9.0 - u2 / 11.0))));
+    let mut a = ATAN_SIXTEENTHS[k.min(16)] + (u + u * series);
+    a = if steep { FRAC_PI_2 - a } else { a };
+    a = if x.is_sign_negative() { PI - a } else { a };
+    (if y.is_sign_negative() { -a } else { a }) as f32
+}
+
+/// `atan(k / 16)` for k = 0..=16.
+const ATAN_SIXTEENTHS: [f64; 17] = [
+    0.0,
+    0.06241880999595735,
+    0.12435499454676144,
+    0.18534794999569476,
+    0.24497866312686414,
+    0.3028848683749714,
+    0.35877067027057225,
+    0.4124104415973873,
+    0.4636476090008061,
+    0.5123894603107377,
+    0.5585993153435624,
+    0.6022873461349642,
+    0.6435011087932844,
+    0.6823165548747481,
+    0.7188299996216245,
+    0.7531512809621944,
+    0.7853981633974483,
+];
+
+/// Count one point (ρ, φ in float32) into the max range per 2π/360 sector (see [`vis_sector`]).
 pub fn add_to_vis(max_range: &mut [f32; VIS_SECTORS], rho: f32, phi: f32) {
-    if rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32 {
-        let pi = std::f64::consts::PI as f32;
-        let step = (2.0 * std::f64::consts::PI / VIS_SECTORS as f64) as f32;
-        let s = (((phi + pi) / step) as i64).clamp(0, VIS_SECTORS as i64 - 1) as usize;
+    if let Some(s) = vis_sector(rho, phi) {
         max_range[s] = max_range[s].max(rho);
     }
+}
+
+/// The visibility sector of a point: only points with 3 <= ρ <= 50 count, in sector
+/// `clip(int((φ + π) / (2π/360)), 0, 359)`, in float32 as the loader.
+#[inline(always)]
+pub fn vis_sector(rho: f32, phi: f32) -> Option<usize> {
+    let pi = std::f64::consts::PI as f32;
+    let step = (2.0 * std::f64::consts::PI / VIS_SECTORS as f64) as f32;
+    (rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32)
+        .then(|| (((phi + pi) / step) as i64).clamp(0, VIS_SECTORS as i64 - 1) as usize)
 }
 
 /// `linspace(3, 50, 480)`: the visibility mask's ring radii, as numpy computes them.
@@ -155,4 +275,37 @@ pub fn vis_mask(max_range: &[f32; VIS_SECTORS]) -> Vec<bool> {
         }
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`atan2f`] against float64 `atan2` rounded to float32, on LiDAR-like coordinates,
+    /// arbitrary finite bit patterns and the signed zeros and axes.
+    #[test]
+    fn atan2f_is_correctly_rounded() {
+        let mut rng = crate::rng::Rng::new(7);
+        let mut differ = 0;
+        for i in 0..4_000_000 {
+            let (x, y) = if i % 2 == 0 {
+                ((rng.unit() as f32 - 0.5) * 160.0, (rng.unit() as f32 - 0.5) * 160.0)
+            } else {
+                let b = rng.next_u64();
+                (f32::from_bits(b as u32), f32::from_bits((b >> 32) as u32))
+            };
+            if x.is_finite() && y.is_finite() && atan2f(y, x).to_bits() != ((y as f64).atan2(x as f64) as f32).to_bits()
+            {
+                differ += 1;
+            }
+        }
+        assert_eq!(differ, 0);
+        let (z, pi) = (0.0f32, std::f32::consts::PI);
+        for (y, x, want) in
+            [(z, z, z), (-z, z, -z), (z, -z, pi), (-z, -z, -pi), (1.0, z, pi / 2.0), (-1.0, -z, -pi / 2.0)]
+        {
+            assert_eq!(atan2f(y, x).to_bits(), want.to_bits(), "atan2({y}, {x})");
+        }
+        assert_eq!(atan2f(-1.0, -1.0), -3.0 * std::f32::consts::FRAC_PI_4);
+    }
 }

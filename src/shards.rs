@@ -237,7 +237,7 @@ struct Frame {
     data: lidar::Processed,
 }
 
-/// Pre-process one frame and sort its points by polar cell (ρ index * 360 + φ index; stable).
+/// Pre-process one frame, its points sorted by polar cell.
 fn frame(src: &ScanSource, k: usize, options: Options, proj: Option<&Projection>) -> Result<Frame> {
     let (f, path) = &src.frames[k];
     let points = lidar::read_bin(path)?;
@@ -246,25 +246,7 @@ fn frame(src: &ScanSource, k: usize, options: Options, proj: Option<&Projection>
         None => None,
     };
     let mut data = lidar::process(&points, raw.as_ref().map(|(r, p)| (r.as_slice(), p.as_path())), options)?;
-    // a stable counting sort by cell (cells are 0..480*360)
-    let cell = |g: &[i32; 3]| g[0] as usize * LIDAR_GRID[1] + g[1] as usize;
-    let mut start = vec![0usize; LIDAR_GRID[0] * LIDAR_GRID[1] + 1];
-    for g in &data.grid {
-        start[cell(g) + 1] += 1;
-    }
-    for c in 1..start.len() {
-        start[c] += start[c - 1];
-    }
-    let mut order = vec![0usize; data.kept.len()];
-    for (i, g) in data.grid.iter().enumerate() {
-        let slot = &mut start[cell(g)];
-        order[*slot] = i;
-        *slot += 1;
-    }
-    data.kept = order.iter().map(|&i| data.kept[i]).collect();
-    data.grid = order.iter().map(|&i| data.grid[i]).collect();
-    data.features = order.iter().map(|&i| data.features[i]).collect();
-    data.labels = order.iter().map(|&i| data.labels[i]).collect();
+    data.sort_by_cell();
     let position = src.positions.iter().find(|p| p.frame == *f).map(|p| {
         let en = proj.map(|pr| pr.project_unchecked(p.lat, p.lon)).unwrap_or([f64::NAN; 2]);
         ([p.lat, p.lon], en)
@@ -289,11 +271,7 @@ fn scan_batch(seq: &str, frames: &[Frame]) -> RecordBatch {
             cell.values().append_value(g[0] as u32 * LIDAR_GRID[1] as u32 + g[1] as u32);
         }
         cell.append(true);
-        for p in &f.data.features {
-            for v in p {
-                feats.values().append_value(*v as f32);
-            }
-        }
+        feats.values().append_slice(f.data.features.as_flattened());
         feats.append(true);
         labels.values().append_slice(&f.data.labels);
         labels.append(true);

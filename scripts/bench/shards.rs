@@ -17,6 +17,10 @@ use std::time::Instant;
 #[path = "kitti00.rs"]
 mod kitti00;
 
+/// The allocator of `opal-build` and `opal-train`.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     (v[0], v[v.len() / 2])
@@ -38,6 +42,21 @@ fn main() {
             pre.push(t.elapsed().as_secs_f64());
             assert!(p.kept.len() > 100_000);
         }
+    }
+    if std::env::var("PRE_ONLY").is_ok() {
+        let (mut tr, mut tp) = (0.0, 0.0);
+        for _ in 0..100 {
+            for f in FRAMES {
+                let t = Instant::now();
+                let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
+                tr += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                std::hint::black_box(opal::lidar::process(&pts, None, Default::default()).unwrap());
+                tp += t.elapsed().as_secs_f64();
+            }
+        }
+        println!("read {:.3} ms, process {:.3} ms", tr / 0.7, tp / 0.7);
+        return;
     }
     let (a, b) = stats(pre);
     println!("pre-processing per scan (read .bin + compute, one thread): min {:.2} ms, median {:.2} ms (reference numpy loader: 24 ms median, incl. labels)", a * 1e3, b * 1e3);

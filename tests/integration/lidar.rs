@@ -16,12 +16,35 @@ fn synthetic_scan_matches_the_reference_loader() {
     let ours: Vec<i32> = p.grid.iter().flatten().copied().collect();
     assert_eq!(ours, grid, "grid indices");
     let fea = read_le(&dir.join("lidar_synthetic_features.bin"), f64::from_le_bytes);
-    let worst = p.features.iter().flatten().zip(&fea).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-    eprintln!("synthetic scan: {} kept points, max feature difference {worst:.2e}", p.kept.len());
-    assert!(worst <= 1e-6, "features differ by {worst}");
+    // the loader's float64 features, cast to float32 as the model takes them
+    let phi_differ = same_features(&p.features, &fea.iter().map(|&v| v as f32).collect::<Vec<_>>());
+    eprintln!(
+        "synthetic scan: {} kept points, φ differs from the loader's at {phi_differ:?} (points, ulps)",
+        p.kept.len()
+    );
     let mask = std::fs::read(dir.join("lidar_synthetic_vis_mask.bin")).unwrap();
     let ours: Vec<u8> = vis_mask(&p.vis_max_range).iter().map(|&b| b as u8).collect();
     assert_eq!(ours, mask, "visibility mask");
+}
+
+/// Assert that float32 features equal the reference's bit for bit, but for φ (features 1 and 4):
+/// the reference's numpy float32 arctan2 is not correctly rounded (ours is, see
+/// `opal::lidar::atan2f`), so those are held to the 1e-6. Returns the number of points
+/// whose φ differs and the largest difference in ulps of φ.
+fn same_features(ours: &[[f32; 8]], theirs: &[f32]) -> (usize, i32) {
+    assert_eq!(ours.len() * 8, theirs.len(), "feature count");
+    let (mut differ, mut ulps) = (0, 0);
+    for (i, (a, b)) in ours.iter().zip(theirs.chunks_exact(8)).enumerate() {
+        for k in [0, 2, 3, 5, 6, 7] {
+            assert_eq!(a[k].to_bits(), b[k].to_bits(), "point {i}, feature {k}: {} vs {}", a[k], b[k]);
+        }
+        for k in [1, 4] {
+            assert!((a[k] - b[k]).abs() <= 1e-6, "point {i}, feature {k}: {} vs {}", a[k], b[k]);
+        }
+        differ += (a[4] != b[4]) as usize;
+        ulps = ulps.max((a[4].to_bits() as i32 - b[4].to_bits() as i32).abs());
+    }
+    (differ, ulps)
 }
 
 #[test]
@@ -39,9 +62,11 @@ fn real_scan_matches_the_model_parity_inputs() {
     assert_eq!(ours, grid, "grid indices");
     let (_, _, fea) = safetensor(&inputs, "scan000000.features");
     let fea: Vec<f32> = fea.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-    let worst = p.features.iter().flatten().zip(&fea).map(|(a, b)| (*a as f32 - b).abs()).fold(0.0f32, f32::max);
-    eprintln!("real scan 0: {} kept points, max feature difference (float32) {worst:.2e}", p.kept.len());
-    assert!(worst <= 1e-6, "features differ by {worst}");
+    let phi_differ = same_features(&p.features, &fea);
+    eprintln!(
+        "real scan 0: {} kept points, φ differs from the reference's at {phi_differ:?} (points, ulps)",
+        p.kept.len()
+    );
     let (_, _, labels) = safetensor(&inputs, "scan000000.labels");
     assert_eq!(p.labels, labels, "labels");
     let (_, _, vis) = safetensor(&inputs, "scan000000.vis_mask");

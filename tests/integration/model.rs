@@ -51,7 +51,7 @@ fn real_scan(frame: &str) -> (opal::lidar::Processed, Vec<u32>, Vec<[f32; 8]>) {
     let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
     let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
     let cells = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
-    let feats = p.features.iter().map(|f| f.map(|v| v as f32)).collect();
+    let feats = p.features.clone();
     (p, cells, feats)
 }
 

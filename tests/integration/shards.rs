@@ -120,7 +120,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     assert_eq!(cell.values().to_vec(), want);
     let feats = list("features");
     let values = feats.as_any().downcast_ref::<Float32Array>().unwrap();
-    let want: Vec<f32> = order.iter().flat_map(|&i| p.features[i].map(|v| v as f32)).collect();
+    let want: Vec<f32> = order.iter().flat_map(|&i| p.features[i]).collect();
     assert_eq!(values.values().to_vec(), want);
     let labels = list("labels");
     let want: Vec<u8> = order.iter().map(|&i| p.labels[i]).collect();
@@ -146,7 +146,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let rec = set.scan("00", 0).unwrap();
     assert_eq!(rec.cells.len(), p.kept.len());
     assert_eq!(rec.labels, order.iter().map(|&i| p.labels[i]).collect::<Vec<_>>());
-    assert_eq!(rec.features[7], p.features[order[7]].map(|v| v as f32));
+    assert_eq!(rec.features[7], p.features[order[7]]);
     assert_eq!(rec.vis_max_range, p.vis_max_range.to_vec());
     let (raster, rings) = set.train_tile("kitti00_train", "00", 2).unwrap();
     let t2 = tiledb.get(2).unwrap();
@@ -227,7 +227,7 @@ fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
     let gsum = [0, 1].map(|k| p.grid.iter().map(|g| g[k] as i64).sum::<i64>());
     assert_eq!(s["grid_ind_sum"], serde_json::json!(gsum));
     for k in 0..8 {
-        let want: f64 = p.features.iter().map(|f| f[k] as f32 as f64).sum();
+        let want: f64 = p.features.iter().map(|f| f[k] as f64).sum();
         let got = s["features_sum"][k].as_f64().unwrap();
         assert!((got - want).abs() <= 1e-6 * want.abs().max(1.0), "feature {k}: {got} vs {want}");
     }

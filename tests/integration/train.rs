@@ -119,7 +119,7 @@ fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
         .collect();
     let p = opal::lidar::process(&turned, None, Default::default()).unwrap();
     let mut want: Vec<(u32, [f32; 8])> =
-        p.grid.iter().zip(&p.features).map(|(g, f)| ((g[0] * 360 + g[1]) as u32, f.map(|v| v as f32))).collect();
+        p.grid.iter().zip(&p.features).map(|(g, f)| ((g[0] * 360 + g[1]) as u32, *f)).collect();
     let mut got: Vec<(u32, [f32; 8])> = rotated.cells.iter().copied().zip(rotated.features.iter().copied()).collect();
     assert_eq!(got.len(), want.len());
     let key = |a: &(u32, [f32; 8]), b: &(u32, [f32; 8])| a.1[6].total_cmp(&b.1[6]).then(a.1[7].total_cmp(&b.1[7]));
