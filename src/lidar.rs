@@ -16,17 +16,27 @@ mod kernels;
 
 /// Read a KITTI `.bin` scan: float32 x, y, z, reflectance per point, little endian.
 pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    if bytes.len() % 16 != 0 {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len() as usize;
+    if !len.is_multiple_of(16) {
         return Err(Error::Invalid {
             path: path.into(),
-            msg: format!("{} bytes is not a whole number of 16-byte points (x, y, z, reflectance)", bytes.len()),
+            msg: format!("{len} bytes is not a whole number of 16-byte points (x, y, z, reflectance)"),
         });
     }
-    Ok(bytes
-        .chunks_exact(16)
-        .map(|p| std::array::from_fn(|k| f32::from_le_bytes(p[4 * k..4 * k + 4].try_into().unwrap())))
-        .collect())
+    let mut points = vec![[0f32; 4]; len / 16];
+    // read straight into the points (a copy of the scan less, a tenth of the pre-processing)
+    // SAFETY: `[f32; 4]` is 16 bytes without padding and every bit pattern is a valid f32, so
+    // the points may be viewed and written as their `len` bytes.
+    let bytes = unsafe { std::slice::from_raw_parts_mut(points.as_mut_ptr().cast::<u8>(), len) };
+    file.read_exact(bytes).map_err(|e| Error::io(path, e))?;
+    if cfg!(target_endian = "big") {
+        for v in points.as_flattened_mut() {
+            *v = f32::from_bits(u32::from_le(v.to_bits()));
+        }
+    }
+    Ok(points)
 }
 
 /// Read a SemanticKITTI `.label` file (uint32 per point) for a scan of `points` points; returns
@@ -78,63 +88,71 @@ pub fn intervals() -> [f64; 3] {
 
 /// Pre-process one scan. `labels` are raw semantic ids (from [`read_labels`]); `label_file`
 /// names them in errors. Without labels every label is 0.
+///
+/// The points go through in blocks of [`kernels::BLOCK`]: every intermediate (the kept points'
+/// coordinates, ρ, φ, the indices per axis) lives in buffers the size of a block, in the CPU's
+/// cache, and only the results are written to memory (with two threads the pre-processing was
+/// bound by memory traffic).
 pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Options) -> Result<Processed> {
-    // which points are kept (finite, not moving when asked, ρ < 50 and |z| < 3), as columns
-    let mut class = kernels::classify(points);
-    if let (true, Some((raw, _))) = (opts.drop_moving, labels) {
-        for (c, r) in class.iter_mut().zip(raw) {
-            if *c != kernels::NON_FINITE && MOVING.contains(r) {
-                *c = MOVING_CLASS;
-            }
-        }
-    }
-    let count = |k: u8| class.iter().filter(|&&c| c == k).count();
-    let (non_finite, moving) = (count(kernels::NON_FINITE), count(MOVING_CLASS));
-    // a compaction without branches: every point is written, the next one overwrites it unless
-    // it is kept
     let n = points.len();
-    let (mut kept, mut xs, mut ys, mut zs) = (vec![0u32; n], vec![0f32; n], vec![0f32; n], vec![0f32; n]);
-    let mut m = 0;
-    for (i, (&[x, y, z, _], &c)) in points.iter().zip(&class).enumerate() {
-        (kept[m], xs[m], ys[m], zs[m]) = (i as u32, x, y, z);
-        m += (c == kernels::IN_RANGE) as usize;
-    }
-    for v in [&mut xs, &mut ys, &mut zs] {
-        v.truncate(m);
-    }
-    kept.truncate(m);
-    let classes = match labels {
-        Some((raw, path)) => kept
-            .iter()
-            .map(|&i| {
-                let r = raw[i as usize];
-                learning_class(r).ok_or_else(|| Error::Invalid {
-                    path: path.into(),
-                    msg: format!("point {i}: semantic id {r} is not in the SemanticKITTI learning_map"),
-                })
-            })
-            .collect::<Result<Vec<u8>>>()?,
-        None => vec![0; kept.len()],
+    let mut out = Processed {
+        kept: Vec::with_capacity(n),
+        grid: Vec::with_capacity(n),
+        features: Vec::with_capacity(n),
+        labels: Vec::with_capacity(n),
+        vis_max_range: [0.0; VIS_SECTORS],
+        non_finite: 0,
+        moving: 0,
     };
-    let polar = kernels::polar(&xs, &ys, &zs);
+    let mut b = kernels::Block::default();
     // four running maxima, so that neighbouring points (often of one sector) do not wait for
     // each other
     let mut max4 = [[0.0f32; VIS_SECTORS]; 4];
-    for (j, (&s, &rho)) in polar.sector.iter().zip(&polar.rho).enumerate() {
-        if let Some(m) = max4[j % 4].get_mut(s as usize) {
-            *m = m.max(rho);
+    for (first, block) in (0..).step_by(kernels::BLOCK).zip(points.chunks(kernels::BLOCK)) {
+        // which points are kept (finite, not moving when asked, ρ < 50 and |z| < 3)
+        let class = b.classify(block);
+        if let (true, Some((raw, _))) = (opts.drop_moving, labels) {
+            for (c, r) in class.iter_mut().zip(&raw[first..]) {
+                if *c != kernels::NON_FINITE && MOVING.contains(r) {
+                    *c = MOVING_CLASS;
+                }
+            }
+        }
+        out.non_finite += class.iter().filter(|&&c| c == kernels::NON_FINITE).count();
+        out.moving += class.iter().filter(|&&c| c == MOVING_CLASS).count();
+        let m = b.compact(block, first as u32);
+        b.polar(m);
+        out.kept.extend_from_slice(&b.kept[..m]);
+        out.grid.extend_from_slice(&b.grid[..m]);
+        out.features.extend_from_slice(&b.features[..m]);
+        match labels {
+            Some((raw, path)) => {
+                let classes = b.kept[..m].iter().map(|&i| learning_class(raw[i as usize]));
+                let start = out.labels.len();
+                out.labels.extend(classes.map(|c| c.unwrap_or(u8::MAX)));
+                if let Some(j) = out.labels[start..].iter().position(|&c| c == u8::MAX) {
+                    let i = b.kept[j];
+                    return Err(Error::Invalid {
+                        path: path.into(),
+                        msg: format!(
+                            "point {i}: semantic id {} is not in the SemanticKITTI learning_map",
+                            raw[i as usize]
+                        ),
+                    });
+                }
+            }
+            None => out.labels.resize(out.kept.len(), 0),
+        }
+        for (j, (&s, &rho)) in b.sector[..m].iter().zip(&b.rho).enumerate() {
+            if let Some(m) = max4[j % 4].get_mut(s as usize) {
+                if rho > *m {
+                    *m = rho;
+                }
+            }
         }
     }
-    let vis_max_range = std::array::from_fn(|s| max4.iter().map(|m| m[s]).fold(0.0, f32::max));
-    Ok(Processed {
-        kept,
-        grid: polar.grid,
-        features: polar.features,
-        labels: classes,
-        vis_max_range,
-        non_finite,
-        moving,
-    })
+    out.vis_max_range = std::array::from_fn(|s| max4.iter().map(|m| m[s]).fold(0.0, f32::max));
+    Ok(out)
 }
 
 /// A point dropped as a moving object (beside the classes of `kernels::classify`).
@@ -236,24 +254,35 @@ const ATAN_SIXTEENTHS: [f64; 17] = [
     0.6823165548747481,
     0.7188299996216245,
     0.7531512809621944,
-    0.7853981633974483,
+    std::f64::consts::FRAC_PI_4,
 ];
 
 /// Count one point (ρ, φ in float32) into the max range per 2π/360 sector (see [`vis_sector`]).
 pub fn add_to_vis(max_range: &mut [f32; VIS_SECTORS], rho: f32, phi: f32) {
-    if let Some(s) = vis_sector(rho, phi) {
-        max_range[s] = max_range[s].max(rho);
+    if let Some(m) = max_range.get_mut(vis_sector(rho, phi) as usize) {
+        *m = m.max(rho);
     }
 }
 
-/// The visibility sector of a point: only points with 3 <= ρ <= 50 count, in sector
-/// `clip(int((φ + π) / (2π/360)), 0, 359)`, in float32 as the loader.
+/// [`vis_sector`] of a point that does not count.
+pub const NO_SECTOR: u16 = u16::MAX;
+
+/// The visibility sector of a point: only points with 3 <= ρ <= 50 count ([`NO_SECTOR`]
+/// otherwise), in sector `clip(int((φ + π) / (2π/360)), 0, 359)`, in float32 as the loader.
 #[inline(always)]
-pub fn vis_sector(rho: f32, phi: f32) -> Option<usize> {
+pub fn vis_sector(rho: f32, phi: f32) -> u16 {
     let pi = std::f64::consts::PI as f32;
     let step = (2.0 * std::f64::consts::PI / VIS_SECTORS as f64) as f32;
-    (rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32)
-        .then(|| (((phi + pi) / step) as i64).clamp(0, VIS_SECTORS as i64 - 1) as usize)
+    // truncation toward zero, then the clip to >= 0, is the floor of the quotient clipped to
+    // >= 0; the integer is the low 22 bits of 1.5 * 2^23 + floor (unlike `as`, this vectorises)
+    let floor = ((phi + pi) / step).max(0.0).floor();
+    let s = (floor + 12_582_912.0).to_bits() & 0x3f_ffff;
+    let counts = rho >= VIS_MIN_RANGE as f32 && rho <= VIS_MAX_RANGE as f32;
+    if counts {
+        s.min(VIS_SECTORS as u32 - 1) as u16
+    } else {
+        NO_SECTOR
+    }
 }
 
 /// `linspace(3, 50, 480)`: the visibility mask's ring radii, as numpy computes them.

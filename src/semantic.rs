@@ -47,17 +47,21 @@ pub const CLASSES: usize = 20;
 pub const MOVING: std::ops::RangeInclusive<u16> = 252..=259;
 
 /// The training class of a raw semantic id (`label & 0xFFFF`); `None` for an id the map lacks.
+#[inline]
 pub fn learning_class(raw: u16) -> Option<u8> {
-    static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
-    let lut = LUT.get_or_init(|| {
-        let mut t = vec![u8::MAX; 1 << 16];
-        for &(r, c) in &LEARNING_MAP {
-            t[r as usize] = c;
-        }
-        t
-    });
-    Some(lut[raw as usize]).filter(|&c| c != u8::MAX)
+    Some(CLASS_OF[raw as usize]).filter(|&c| c != u8::MAX)
 }
+
+/// [`LEARNING_MAP`] as a table over all raw ids, `u8::MAX` where the map has none.
+static CLASS_OF: [u8; 1 << 16] = {
+    let mut t = [u8::MAX; 1 << 16];
+    let mut i = 0;
+    while i < LEARNING_MAP.len() {
+        t[LEARNING_MAP[i].0 as usize] = LEARNING_MAP[i].1;
+        i += 1;
+    }
+    t
+};
 
 #[cfg(test)]
 mod tests {

@@ -10,6 +10,7 @@ use arrow_schema::{DataType, Field, Schema};
 use opal::database::{build, Job, Tiles};
 use opal::shards::{self, Labels, ShardSet};
 use opal::tiledb::Kind;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -32,34 +33,55 @@ fn main() {
     let root = kitti00::root();
     let tmp = std::env::temp_dir().join(format!("opal-bench-shards-{}", std::process::id()));
     let seq = kitti00::link_scans(&tmp, &FRAMES);
-    // (1) pre-processing alone: read + filter + polar + grid + features + mask
-    let mut pre = Vec::new();
-    for _ in 0..5 {
-        for f in FRAMES {
-            let t = Instant::now();
-            let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
-            let p = opal::lidar::process(&pts, None, Default::default()).unwrap();
-            pre.push(t.elapsed().as_secs_f64());
-            assert!(p.kept.len() > 100_000);
-        }
-    }
+    // (1) pre-processing alone, the work the reference loader's timing covers: read .bin and
+    // .label, filter, polar coordinates, grid indices, features, learning-map labels, mask
+    // (frames 0-2, the ones with labels)
+    let labels = root.join("../shared/data/real/kitti_odometry/seq00/labels");
+    let labelled = &FRAMES[..3];
+    let pre_process = |f: &str| {
+        let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
+        let lab = labels.join(format!("{f}.label"));
+        let raw = opal::lidar::read_labels(&lab, pts.len()).unwrap();
+        let p = opal::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
+        assert!(p.kept.len() > 100_000);
+        p
+    };
     if std::env::var("PRE_ONLY").is_ok() {
-        let (mut tr, mut tp) = (0.0, 0.0);
-        for _ in 0..100 {
-            for f in FRAMES {
-                let t = Instant::now();
-                let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
-                tr += t.elapsed().as_secs_f64();
-                let t = Instant::now();
-                std::hint::black_box(opal::lidar::process(&pts, None, Default::default()).unwrap());
-                tp += t.elapsed().as_secs_f64();
+        for _ in 0..300 {
+            for f in labelled {
+                std::hint::black_box(pre_process(f));
             }
         }
-        println!("read {:.3} ms, process {:.3} ms", tr / 0.7, tp / 0.7);
         return;
     }
+    let mut pre = Vec::new();
+    for _ in 0..40 {
+        for f in labelled {
+            let t = Instant::now();
+            std::hint::black_box(pre_process(f));
+            pre.push(t.elapsed().as_secs_f64());
+        }
+    }
     let (a, b) = stats(pre);
-    println!("pre-processing per scan (read .bin + compute, one thread): min {:.2} ms, median {:.2} ms (reference numpy loader: 24 ms median, incl. labels)", a * 1e3, b * 1e3);
+    println!(
+        "pre-processing per scan (read .bin + .label, filter, polar, grid, features, labels, mask), one thread: min {:.2} ms, median {:.2} ms ({:.0}x the reference numpy loader's 24 ms median)",
+        a * 1e3,
+        b * 1e3,
+        24e-3 / b
+    );
+    let scans = 240;
+    let t = Instant::now();
+    (0..scans).into_par_iter().for_each(|i| {
+        std::hint::black_box(pre_process(labelled[i % 3]));
+    });
+    let per = t.elapsed().as_secs_f64() / scans as f64;
+    println!(
+        "the same on {} threads (rayon, as the shard build): {:.2} ms per scan, {:.0} scans/s ({:.0}x the reference)",
+        rayon::current_num_threads(),
+        per * 1e3,
+        1.0 / per,
+        24e-3 / per
+    );
     // a training database along KITTI 00 for the tile shards and the pairs
     let db = kitti00::train_db(&tmp);
     // (2) the full build: 7 scans (read + compute + sort + write) and 4541 tiles (masks + write)
@@ -86,15 +108,37 @@ fn main() {
         command_line: "bench".into(),
     })
     .unwrap();
+    // 112 frames (the 7 scans, each under 16 frame numbers): the per-scan cost of the scan shards
+    let many = tmp.join("many");
+    let velodyne = many.join("kitti/sequences/00/velodyne");
+    std::fs::create_dir_all(&velodyne).unwrap();
+    let frames = 16 * FRAMES.len();
+    for i in 0..frames {
+        std::os::unix::fs::symlink(
+            seq.join(format!("{}.bin", FRAMES[i % FRAMES.len()])),
+            velodyne.join(format!("{i:06}.bin")),
+        )
+        .unwrap();
+    }
+    let many_src = kitti00::scan_source(&many);
     let mut scan_runs = Vec::new();
     for r in 0..3 {
         let out = tmp.join(format!("scans{r}"));
         let t = Instant::now();
-        shards::build(&job(&out, vec![tiny_db.clone()], vec![src.clone()])).unwrap();
-        scan_runs.push(t.elapsed().as_secs_f64() / FRAMES.len() as f64);
+        shards::build(&job(&out, vec![tiny_db.clone()], vec![many_src.clone()])).unwrap();
+        scan_runs.push(t.elapsed().as_secs_f64() / frames as f64);
+    }
+    if std::env::var("SHARDS_ONLY").is_ok() {
+        return;
     }
     let (a, b) = stats(scan_runs);
-    println!("scan shards (read + compute + sort + write, 2 threads, incl. the sampling table): min {:.1} ms, median {:.1} ms per scan ({:.0} scans/s)", a * 1e3, b * 1e3, 1.0 / a);
+    println!(
+        "scan shards of {frames} frames (read + compute + sort by cell + write, {} threads, incl. the sampling table): min {:.2} ms, median {:.2} ms per scan ({:.0} scans/s)",
+        rayon::current_num_threads(),
+        a * 1e3,
+        b * 1e3,
+        1.0 / a
+    );
     let out = tmp.join("full");
     let t = Instant::now();
     shards::build(&job(&out, vec![db.clone()], vec![src.clone()])).unwrap();

@@ -358,6 +358,12 @@ fn shards(args: ShardsArgs) -> Result<()> {
     Ok(())
 }
 
+/// mimalloc: it keeps the per-scan buffers of the shard build for the next scan instead of
+/// returning them to the kernel (the full KITTI 00 shard benchmark took 3.7 s with the system
+/// allocator and 1.2 s with it, most of the difference page faults).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
