@@ -121,10 +121,12 @@ pub fn process(points: &[[f32; 4]], labels: Option<(&[u16], &Path)>, opts: Optio
         out.non_finite += class.iter().filter(|&&c| c == kernels::NON_FINITE).count();
         out.moving += class.iter().filter(|&&c| c == MOVING_CLASS).count();
         let m = b.compact(block, first as u32);
-        b.polar(m);
+        // the kernels write the results in place (zeros first: cheap, the lines stay in cache)
+        let start = out.kept.len();
         out.kept.extend_from_slice(&b.kept[..m]);
-        out.grid.extend_from_slice(&b.grid[..m]);
-        out.features.extend_from_slice(&b.features[..m]);
+        out.grid.resize(start + m, [0; 3]);
+        out.features.resize(start + m, [0.0; 8]);
+        b.polar(&mut out.grid[start..], &mut out.features[start..]);
         match labels {
             Some((raw, path)) => {
                 let classes = b.kept[..m].iter().map(|&i| learning_class(raw[i as usize]));

@@ -69,18 +69,25 @@ fn main() {
         b * 1e3,
         24e-3 / b
     );
-    let scans = 240;
-    let t = Instant::now();
-    (0..scans).into_par_iter().for_each(|i| {
-        std::hint::black_box(pre_process(labelled[i % 3]));
-    });
-    let per = t.elapsed().as_secs_f64() / scans as f64;
+    // the same with both cores, as the shard build runs it: 12 batches of 60 scans (the machine
+    // is shared and noisy; the best batch shows what it can do)
+    let mut batches = Vec::new();
+    for _ in 0..12 {
+        let t = Instant::now();
+        (0..60).into_par_iter().for_each(|i| {
+            std::hint::black_box(pre_process(labelled[i % 3]));
+        });
+        batches.push(t.elapsed().as_secs_f64() / 60.0);
+    }
+    let (a, b) = stats(batches);
     println!(
-        "the same on {} threads (rayon, as the shard build): {:.2} ms per scan, {:.0} scans/s ({:.0}x the reference)",
+        "the same on {} threads (rayon, as the shard build): min {:.2} ms, median {:.2} ms per scan ({:.0} scans/s; {:.0}x / {:.0}x the reference)",
         rayon::current_num_threads(),
-        per * 1e3,
-        1.0 / per,
-        24e-3 / per
+        a * 1e3,
+        b * 1e3,
+        1.0 / b,
+        24e-3 / a,
+        24e-3 / b
     );
     // a training database along KITTI 00 for the tile shards and the pairs
     let db = kitti00::train_db(&tmp);

@@ -28,10 +28,6 @@ pub(super) struct Block {
     pub rho: Vec<f32>,
     phi: Vec<f32>,
     g: [Vec<i32>; 3],
-    /// `(ρ, φ, z)` grid indices.
-    pub grid: Vec<[i32; 3]>,
-    /// The 8 features, float32.
-    pub features: Vec<[f32; 8]>,
     /// The visibility sector (0..360), [`super::NO_SECTOR`] for a point out of the mask's range.
     pub sector: Vec<u16>,
 }
@@ -47,8 +43,6 @@ impl Default for Block {
             rho: vec![0.0; BLOCK],
             phi: vec![0.0; BLOCK],
             g: [vec![0; BLOCK], vec![0; BLOCK], vec![0; BLOCK]],
-            grid: vec![[0; 3]; BLOCK],
-            features: vec![[0.0; 8]; BLOCK],
             sector: vec![0; BLOCK],
         }
     }
@@ -76,13 +70,16 @@ impl Block {
         m
     }
 
-    /// Polar data of the first `m` kept points.
-    pub fn polar(&mut self, m: usize) {
-        polar_with(kernels(), self, m);
+    /// Polar data of the first `grid.len()` kept points: their `(ρ, φ, z)` grid indices and
+    /// 8 features (float32) into `grid` and `features`, ρ and the sector into the block.
+    pub fn polar(&mut self, grid: &mut [[i32; 3]], features: &mut [[f32; 8]]) {
+        polar_with(kernels(), self, grid, features);
     }
 }
 
-fn polar_with(k: &Kernels, b: &mut Block, m: usize) {
+fn polar_with(k: &Kernels, b: &mut Block, grid: &mut [[i32; 3]], features: &mut [[f32; 8]]) {
+    let m = grid.len();
+    assert_eq!(features.len(), m);
     let (x, y, z) = (&b.x[..m], &b.y[..m], &b.z[..m]);
     let (rho, phi) = (&mut b.rho[..m], &mut b.phi[..m]);
     let [g0, g1, g2] = &mut b.g;
@@ -94,8 +91,8 @@ fn polar_with(k: &Kernels, b: &mut Block, m: usize) {
         (k.indices)(phi, 1, g[1]);
         (k.indices)(z, 2, g[2]);
         let g = [&*g[0], &*g[1], &*g[2]];
-        (k.features)([rho, phi, z, x, y], g, &mut b.features[..m]);
-        (k.interleave)(g, &mut b.grid[..m]);
+        (k.features)([rho, phi, z, x, y], g, features);
+        (k.interleave)(g, grid);
         (k.sectors)(rho, phi, &mut b.sector[..m]);
     }
 }
@@ -286,9 +283,10 @@ mod tests {
                 unsafe { (k.classify)(block, &mut b.class[..block.len()]) };
                 out.0.extend_from_slice(&b.class[..block.len()]);
                 let m = b.compact(block, first);
-                polar_with(k, &mut b, m);
-                out.1.extend_from_slice(&b.grid[..m]);
-                out.2.extend(b.features[..m].as_flattened().iter().map(|v| v.to_bits()));
+                let (mut grid, mut features) = (vec![[0; 3]; m], vec![[0.0; 8]; m]);
+                polar_with(k, &mut b, &mut grid, &mut features);
+                out.1.extend_from_slice(&grid);
+                out.2.extend(features.as_flattened().iter().map(|v| v.to_bits()));
                 out.3.extend(b.rho[..m].iter().map(|v| v.to_bits()));
                 out.4.extend_from_slice(&b.sector[..m]);
             }
