@@ -490,14 +490,15 @@ impl Conv3x3 {
         })
     }
 
-    /// `[B, C_in, H + 2, W + 2]` to `[B, C_out, H, W]`. Without autodiff (inference), Burn's
-    /// direct convolution, which needs no patch matrix.
+    /// `[B, C_in, H + 2, W + 2]` to `[B, C_out, H, W]`. Burn's direct convolution, but for
+    /// training steps on small inputs (a patch matrix of at most [`PATCH_PRODUCT_MAX`] floats),
+    /// where one matrix product over the input's patches is faster.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        if !x.device().is_autodiff() {
+        let [b, c, hp, wp] = x.dims();
+        if !x.device().is_autodiff() || 9 * b * c * hp * wp > PATCH_PRODUCT_MAX {
             let options = burn::tensor::ops::ConvOptions::new([1, 1], [0, 0], [1, 1], 1);
             return burn::tensor::module::conv2d(x, self.weight.val(), Some(self.bias.val()), options);
         }
-        let [b, c, hp, wp] = x.dims();
         let (h, w) = (hp - 2, wp - 2);
         let [cout, ..] = self.weight.dims();
         let patches: Vec<Tensor<5>> =
@@ -507,6 +508,13 @@ impl Conv3x3 {
         out.reshape([b, cout, h, w])
     }
 }
+
+/// The largest patch matrix (floats) for which a training step's 3x3 convolution is one matrix
+/// product over the patches instead of Burn's convolution. Measured with `scripts/bench-train`
+/// (Burn with rayon and simd): the product is 20-30 % faster for the small configuration, Burn's
+/// convolution as fast for the reference's and with half the memory (2.4 instead of 5.4 GiB at
+/// batch 2); without rayon, Burn's weight gradient was several times slower.
+const PATCH_PRODUCT_MAX: usize = 16 << 20;
 
 /// Zero rows above and below (the radius axis, dim 2).
 fn zero_pad_rows(x: Tensor<4>) -> Tensor<4> {
