@@ -46,14 +46,6 @@ fn main() {
         assert!(p.kept.len() > 100_000);
         p
     };
-    if std::env::var("PRE_ONLY").is_ok() {
-        for _ in 0..300 {
-            for f in labelled {
-                std::hint::black_box(pre_process(f));
-            }
-        }
-        return;
-    }
     let mut pre = Vec::new();
     for _ in 0..40 {
         for f in labelled {
@@ -134,9 +126,6 @@ fn main() {
         let t = Instant::now();
         shards::build(&job(&out, vec![tiny_db.clone()], vec![many_src.clone()])).unwrap();
         scan_runs.push(t.elapsed().as_secs_f64() / frames as f64);
-    }
-    if std::env::var("SHARDS_ONLY").is_ok() {
-        return;
     }
     let (a, b) = stats(scan_runs);
     println!(
