@@ -211,10 +211,11 @@ impl Processed {
 /// `atan2` of float32 coordinates, correctly rounded to float32 (computed in float64 to about
 /// 1e-16 rad and rounded once; a result could be off by one ulp only within ~1e-16 of a rounding
 /// midpoint). The reference's φ is numpy's vectorised float32 `arctan2`, whose bits no portable
-/// code reproduces; the correctly rounded value is the nearest one can get (real scan 0: 39 % of
-/// the φ differ from the reference by one ulp, none by more; glibc's `atan2f` differs in 41 %, by
-/// up to two ulps) and it is four times as fast as the libm call, which was a quarter of the
-/// pre-processing time. Zeros follow IEEE `atan2` (atan2(±0, −0) = ±π); finite inputs only.
+/// code reproduces; the correctly rounded value is the nearest one can get (real scan 0: it
+/// differs from the reference's at 39 % of the points, by at most 3 ulps or 2.4e-7 rad; glibc's
+/// `atan2f` at 41 %, by up to 4.8e-7 rad), and vectorised it is 3-4x as fast as the libm call,
+/// which was a quarter of the pre-processing time. Zeros follow IEEE `atan2`
+/// (atan2(±0, −0) = ±π); finite inputs only.
 #[inline(always)]
 pub fn atan2f(y: f32, x: f32) -> f32 {
     use std::f64::consts::{FRAC_PI_2, PI};
