@@ -512,7 +512,7 @@ impl Conv3x3 {
 /// The largest patch matrix (floats) for which a training step's 3x3 convolution is one matrix
 /// product over the patches instead of Burn's convolution. Measured with `scripts/bench-train`
 /// (Burn with rayon and simd): the product is 20-30 % faster for the small configuration, Burn's
-/// convolution as fast for the reference's and with half the memory (2.4 instead of 5.4 GiB at
+/// convolution as fast for the reference's and with half the memory (2.7 instead of 5.4 GiB at
 /// batch 2); without rayon, Burn's weight gradient was several times slower.
 const PATCH_PRODUCT_MAX: usize = 16 << 20;
 
