@@ -81,11 +81,6 @@ pub struct Processed {
     pub moving: usize,
 }
 
-/// `intervals = (max_bound − min_bound) / (grid_size − 1)`.
-pub fn intervals() -> [f64; 3] {
-    std::array::from_fn(interval)
-}
-
 /// Pre-process one scan. `labels` are raw semantic ids (from [`read_labels`]); `label_file`
 /// names them in errors. Without labels every label is 0.
 ///
@@ -175,6 +170,7 @@ fn cell_centre(g: i32, k: usize) -> f64 {
     (g as f32 + 0.5) as f64 * interval(k) + LIDAR_MIN_BOUND[k]
 }
 
+/// `intervals[k] = (max_bound − min_bound) / (grid_size − 1)`.
 #[inline(always)]
 fn interval(k: usize) -> f64 {
     (LIDAR_MAX_BOUND[k] - LIDAR_MIN_BOUND[k]) / (LIDAR_GRID[k] - 1) as f64

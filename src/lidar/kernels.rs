@@ -250,6 +250,7 @@ mod tests {
             v.extend((0..100_000).map(|_| (lo - 1.0 + rng.unit() * (hi - lo + 2.0)) as f32));
             v.extend([lo as f32, hi as f32, -0.0, 0.0]);
             let mut g = vec![0; v.len()];
+            // SAFETY: the baseline variant needs no target features.
             unsafe { (baseline::KERNELS.indices)(&v, k, &mut g) };
             for (&v, &g) in v.iter().zip(&g) {
                 assert_eq!(g, cell_index(v as f64, k), "axis {k}, value {v:e}");
@@ -280,6 +281,7 @@ mod tests {
         let run = |k: &Kernels| {
             let (mut b, mut out) = (Block::default(), (vec![], vec![], vec![], vec![], vec![]));
             for (first, block) in (0..).step_by(BLOCK).zip(pts.chunks(BLOCK)) {
+                // SAFETY: `run` is given only variants the CPU was checked for.
                 unsafe { (k.classify)(block, &mut b.class[..block.len()]) };
                 out.0.extend_from_slice(&b.class[..block.len()]);
                 let m = b.compact(block, first);

@@ -1,7 +1,7 @@
 //! `opal-build shards`: scan and tile shards read back equal to the library's pre-processing,
 //! label handling, resumption and determinism.
 
-use crate::util::{ok, opal_build, sample, scratch, shared};
+use crate::util::{ok, opal_build, opal_build_shards, sample, scratch, shared};
 use arrow_array::{
     Array, FixedSizeListArray, Float32Array, Int32Array, ListArray, UInt16Array, UInt32Array, UInt8Array,
 };
@@ -37,23 +37,7 @@ fn train_db(dir: &Path) -> PathBuf {
 
 fn shards(db: &Path, root: &Path, labels: &str, out: &Path, extra: &[&str]) -> Output {
     let traj = sample("kitti/kitti_00.csv");
-    let mut args = vec![
-        "shards",
-        "--tiles",
-        db.to_str().unwrap(),
-        "--scans",
-        root.to_str().unwrap(),
-        "--sequences",
-        "00",
-        "--trajectory",
-        traj.to_str().unwrap(),
-        "--labels",
-        labels,
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    opal_build(&args)
+    opal_build_shards(&[db], root, &traj, out, &[&["--labels", labels], extra].concat())
 }
 
 fn batches(path: &Path) -> Vec<arrow_array::RecordBatch> {
@@ -197,19 +181,7 @@ fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
     let dir = scratch("shards-python");
     let db = train_db(&dir);
     let out = dir.join("s");
-    ok(opal_build(&[
-        "shards",
-        "--tiles",
-        db.to_str().unwrap(),
-        "--scans",
-        sample("kitti").to_str().unwrap(),
-        "--sequences",
-        "00",
-        "--trajectory",
-        sample("kitti/kitti_00.csv").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]));
+    ok(opal_build_shards(&[&db], &sample("kitti"), &sample("kitti/kitti_00.csv"), &out, &[]));
     let o = std::process::Command::new(crate::util::python())
         .arg(crate::util::root().join("scripts/read_shards.py"))
         .arg(&out)

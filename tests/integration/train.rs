@@ -1,7 +1,7 @@
 //! `opal-train`: the augmentations on real scans, the learning check, determinism and resume,
 //! evaluation, descriptors to Parquet (read back by pyarrow), and bad input.
 
-use crate::util::{json, ok, opal_build, sample, scratch, shared};
+use crate::util::{json, ok, opal_build, opal_build_shards, sample, scratch, shared};
 use burn::prelude::Module;
 use opal::model::OpalConfig;
 use opal::shards::ShardSet;
@@ -24,8 +24,7 @@ fn fixture() -> &'static Fixture {
         let db = dir.join("kitti00_train");
         crate::database::build_train(&db);
         let start = dir.join("kitti_00_start.csv");
-        let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
-        std::fs::write(&start, csv.lines().take(4).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+        first_frames(&start, 3);
         let road_db = dir.join("roads00");
         ok(opal_build(&[
             "tiles",
@@ -41,21 +40,7 @@ fn fixture() -> &'static Fixture {
             road_db.to_str().unwrap(),
         ]));
         let shards = dir.join("shards");
-        ok(opal_build(&[
-            "shards",
-            "--tiles",
-            db.to_str().unwrap(),
-            "--tiles",
-            road_db.to_str().unwrap(),
-            "--scans",
-            sample("kitti").to_str().unwrap(),
-            "--sequences",
-            "00",
-            "--trajectory",
-            sample("kitti/kitti_00.csv").to_str().unwrap(),
-            "--out",
-            shards.to_str().unwrap(),
-        ]));
+        ok(opal_build_shards(&[&db, &road_db], &sample("kitti"), &sample("kitti/kitti_00.csv"), &shards, &[]));
         Fixture { shards, road_db }
     })
 }
@@ -90,6 +75,18 @@ fn fails_with(out: Output, what: &[&str]) {
     for w in what {
         assert!(err.contains(w), "{w:?} not in: {err}");
     }
+}
+
+/// The header and the first `frames` rows of the KITTI 00 trajectory, written to `path`.
+fn first_frames(path: &Path, frames: usize) {
+    let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
+    std::fs::write(path, csv.lines().take(frames + 1).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+}
+
+/// The rows of a CSV file (no quoting) without its header.
+fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
 }
 
 fn s(p: &Path) -> &str {
@@ -197,12 +194,7 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
 #[test]
 fn validation_fills_the_epoch_table_and_picks_the_best_checkpoint() {
     let run = tiny_run();
-    let rows: Vec<Vec<String>> = std::fs::read_to_string(run.join("epochs.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
+    let rows = csv_rows(&run.join("epochs.csv"));
     assert_eq!(rows.len(), 2);
     let val: Vec<f64> = rows.iter().map(|r| r[3].parse().unwrap()).collect();
     assert!(rows.iter().all(|r| r[4].parse::<f64>().is_ok()), "val top-1 in every row");
@@ -256,12 +248,7 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
     assert_eq!(m["queries"], 3);
     assert_eq!(m["k"]["top1pct"].as_u64().unwrap() as usize, (db.len() / 100).max(1));
     // top-1 recalls from the per-query table
-    let rows: Vec<Vec<String>> = std::fs::read_to_string(out.join("queries.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
+    let rows = csv_rows(&out.join("queries.csv"));
     assert_eq!(rows.len(), 3);
     for (x, name) in [(7, "1m"), (8, "5m"), (9, "10m")] {
         let hits = rows.iter().filter(|r| r[x] == "1").count() as f64 / 3.0;
@@ -289,11 +276,9 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
         assert_eq!(m["upper_bound"][name].as_f64().unwrap(), near, "ceiling {name}");
     }
     // the curve starts at the top-1 row, passes the top-5 row and never falls
-    let curve: Vec<Vec<f64>> = std::fs::read_to_string(out.join("recall_curve.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').skip(1).map(|v| v.parse().unwrap()).collect())
+    let curve: Vec<Vec<f64>> = csv_rows(&out.join("recall_curve.csv"))
+        .iter()
+        .map(|r| r[1..].iter().map(|v| v.parse().unwrap()).collect())
         .collect();
     assert_eq!(curve.len(), 25);
     assert_eq!(curve[4][2], m["recall"]["top5"]["10m"].as_f64().unwrap());
@@ -357,8 +342,7 @@ fn embed_with_the_reference_weights_reproduces_the_reference_descriptor() {
     let dir = scratch("train-embed-ref");
     std::fs::create_dir_all(dir.join("two-frames")).unwrap();
     let two = dir.join("two-frames/kitti_00.csv");
-    let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
-    std::fs::write(&two, csv.lines().take(3).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+    first_frames(&two, 2);
     let db = dir.join("two");
     ok(opal_build(&[
         "tiles",
@@ -372,19 +356,7 @@ fn embed_with_the_reference_weights_reproduces_the_reference_descriptor() {
         "train",
     ]));
     let shards = dir.join("shards");
-    ok(opal_build(&[
-        "shards",
-        "--tiles",
-        s(&db),
-        "--scans",
-        s(&sample("kitti")),
-        "--sequences",
-        "00",
-        "--trajectory",
-        s(&two),
-        "--out",
-        s(&shards),
-    ]));
+    ok(opal_build_shards(&[&db], &sample("kitti"), &two, &shards, &[]));
     let file = dir.join("desc.parquet");
     let weights = shared("opal-reference/model_parity");
     ok(opal_train(&[

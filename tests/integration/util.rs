@@ -1,6 +1,7 @@
 //! Shared helpers for the integration tests.
 
 use std::path::{Path, PathBuf};
+use std::process::Output;
 
 /// The project root.
 pub fn root() -> PathBuf {
@@ -84,6 +85,20 @@ pub fn python() -> PathBuf {
 /// Run `opal-build` with `args`.
 pub fn opal_build(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
+}
+
+/// Run `opal-build shards` on tile databases and the KITTI-layout scans under `scans`
+/// (sequence 00) with `trajectory`; `extra` flags go last.
+pub fn opal_build_shards(dbs: &[&Path], scans: &Path, trajectory: &Path, out: &Path, extra: &[&str]) -> Output {
+    let path = |p: &Path| p.to_str().unwrap().to_string();
+    let mut args = vec!["shards".to_string()];
+    for db in dbs {
+        args.extend(["--tiles".into(), path(db)]);
+    }
+    args.extend(["--scans".into(), path(scans), "--sequences".into(), "00".into()]);
+    args.extend(["--trajectory".into(), path(trajectory), "--out".into(), path(out)]);
+    args.extend(extra.iter().map(|e| e.to_string()));
+    opal_build(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
 /// Assert success and return stdout.
