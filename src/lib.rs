@@ -11,6 +11,7 @@
 
 pub mod classes;
 pub mod consts;
+pub mod conv;
 pub mod data;
 pub mod database;
 pub mod error;

@@ -53,15 +53,26 @@ impl MapEmbedding {
         Some(MapEmbedding { areas: table("areas")?, ways: table("ways")?, nodes: table("nodes")? })
     }
 
-    /// `[B, 3, 200, 200]` class indices to `[B, 48, 200, 200]`: channels 0-15 areas, 16-31 ways,
-    /// 32-47 nodes.
-    pub fn forward(&self, raster: Tensor<4, Int>) -> Tensor<4> {
-        let [b, _, h, w] = raster.dims();
-        let channel = |c: usize, e: &Embedding| -> Tensor<4> {
-            let idx = raster.clone().narrow(1, c, 1).reshape([b, h * w]);
-            e.forward(idx).reshape([b, h, w, EMBEDDING_DIM]).permute([0, 3, 1, 2])
-        };
-        Tensor::cat(vec![channel(0, &self.areas), channel(1, &self.ways), channel(2, &self.nodes)], 1)
+    /// The three tables, in raster channel order (areas, ways, nodes).
+    fn tables(&self) -> [&Embedding; 3] {
+        [&self.areas, &self.ways, &self.nodes]
+    }
+
+    /// `[B, 3, 200, 200]` class rasters to their polar embeddings `[B, 48, rings, sectors]`
+    /// (channels 0-15 areas, 16-31 ways, 32-47 nodes): the reference's embedding of every pixel
+    /// followed by the bilinear polar sampling, computed as one product per table. Sampling is
+    /// linear and each tap's value is a table row, so a polar cell's embedding is
+    /// `Σ_k table[k] · a[k, cell]`, `a[k, cell]` the summed weight of the cell's taps on
+    /// class-`k` pixels ([`PolarResampler::class_weights`]). The 48 channels never exist at
+    /// 200 x 200, and the table's gradient is one product instead of a scatter over every tap.
+    pub fn polar(&self, sampler: &PolarResampler, rasters: &[impl AsRef<[u8]>]) -> Tensor<4> {
+        let grid = sampler.grid;
+        let channels = self.tables().into_iter().enumerate().map(|(c, table)| {
+            let a = sampler.class_weights(rasters, c, table.weight.dims()[0]);
+            let t = table.weight.val().transpose().unsqueeze_dim::<3>(0);
+            t.matmul(a).reshape([rasters.len(), EMBEDDING_DIM, grid.rings, grid.sectors])
+        });
+        Tensor::cat(channels.collect(), 1)
     }
 }
 
@@ -104,40 +115,50 @@ impl Grid {
     }
 }
 
-/// The polar resampling of `[B, C, 200, 200]` maps to `[B, C, rings, sectors]` by the
-/// precomputed 4-tap bilinear table (`polar::sample_table`); a gather and a weighted sum,
-/// differentiable.
+/// The polar resampling of 200 x 200 tiles to the grid by the precomputed 4-tap bilinear table
+/// (`polar::sample_table`), each coarse cell at its first fine cell.
 pub struct PolarResampler {
-    /// Flat pixel index of each tap (outside taps point at an appended zero pixel).
-    taps: Tensor<1, Int>,
-    /// `[1, 1, cells, 4]`.
-    weights: Tensor<4>,
+    /// Flat pixel index of each cell's 4 taps (-1: outside the tile).
+    taps: Vec<[i32; 4]>,
+    weights: Vec<[f32; 4]>,
     grid: Grid,
+    device: Device,
 }
 
 impl PolarResampler {
     pub fn new(grid: Grid, device: &Device) -> PolarResampler {
         let t = sample_table();
-        let zero = (TILE_PX * TILE_PX) as i64;
         let [fr, fs] = grid.pool();
         let fine = |c: usize| (c / grid.sectors) * fr * POLAR_SECTORS + (c % grid.sectors) * fs;
-        let taps: Vec<i64> =
-            (0..grid.cells()).flat_map(|c| t.taps[fine(c)]).map(|k| if k < 0 { zero } else { k as i64 }).collect();
-        let weights: Vec<f32> = (0..grid.cells()).flat_map(|c| t.weights[fine(c)]).collect();
-        let cells = grid.cells();
         PolarResampler {
-            taps: Tensor::from_data(TensorData::new(taps, [cells * 4]), device),
-            weights: Tensor::from_data(TensorData::new(weights, [1, 1, cells, 4]), device),
+            taps: (0..grid.cells()).map(|c| t.taps[fine(c)]).collect(),
+            weights: (0..grid.cells()).map(|c| t.weights[fine(c)]).collect(),
             grid,
+            device: device.clone(),
         }
     }
 
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let [b, c, h, w] = x.dims();
-        let flat = Tensor::cat(vec![x.reshape([b, c, h * w]), Tensor::zeros([b, c, 1], &self.taps.device())], 2);
+    /// `[B, classes, cells]`: for each raster, the summed sampling weight of each cell's taps
+    /// that fall on a pixel of each class in raster channel `channel`.
+    ///
+    /// # Panics
+    /// If a pixel's class is not below `classes` (the shards' readers check the rasters).
+    pub fn class_weights(&self, rasters: &[impl AsRef<[u8]>], channel: usize, classes: usize) -> Tensor<3> {
         let cells = self.grid.cells();
-        let picked = flat.select(2, self.taps.clone()).reshape([b, c, cells, 4]);
-        (picked * self.weights.clone()).sum_dim(3).reshape([b, c, self.grid.rings, self.grid.sectors])
+        let mut a = vec![0f32; rasters.len() * classes * cells];
+        for (r, a) in rasters.iter().zip(a.chunks_exact_mut(classes * cells)) {
+            let plane = &r.as_ref()[channel * TILE_PX * TILE_PX..][..TILE_PX * TILE_PX];
+            for (cell, (taps, weights)) in self.taps.iter().zip(&self.weights).enumerate() {
+                for (&k, &w) in taps.iter().zip(weights) {
+                    if k >= 0 {
+                        let class = plane[k as usize] as usize;
+                        assert!(class < classes, "class {class} of raster channel {channel} has no embedding row");
+                        a[class * cells + cell] += w;
+                    }
+                }
+            }
+        }
+        Tensor::from_data(TensorData::new(a, [rasters.len(), classes, cells]), &self.device)
     }
 }
 
@@ -162,14 +183,10 @@ pub fn map_bev_input(
     sampler: &PolarResampler,
     rasters: &[impl AsRef<[u8]>],
     first_rings: Option<&[[u16; POLAR_SECTORS]]>,
-    device: &Device,
 ) -> Tensor<4> {
-    let b = rasters.len();
-    let idx: Vec<i64> = rasters.iter().flat_map(|r| r.as_ref()).map(|&v| v as i64).collect();
-    let raster = Tensor::<4, Int>::from_data(TensorData::new(idx, [b, 3, TILE_PX, TILE_PX]), device);
-    let polar = sampler.forward(embedding.forward(raster));
+    let polar = embedding.polar(sampler, rasters);
     match first_rings {
-        Some(f) => Tensor::cat(vec![polar, map_visibility(f, sampler.grid, device)], 1),
+        Some(f) => Tensor::cat(vec![polar, map_visibility(f, sampler.grid, &sampler.device)], 1),
         None => polar,
     }
 }
@@ -461,12 +478,8 @@ pub const LEAKY_SLOPE: f64 = 0.01;
 /// Channel widths of the BEV encoder: `inc` then `down1`..`down4`.
 pub const ENCODER_WIDTHS: [usize; 5] = [32, 64, 128, 256, 512];
 
-/// A 3 x 3 convolution (stride 1) of an already padded input, as one matrix product of the
-/// weights `[C_out, C_in * 9]` with the input's 3 x 3 patches `[B, C_in * 9, H * W]`.
-///
-/// Burn's `Conv2d` is as fast forward, but on the CPU (`flex`) its weight gradient is a
-/// convolution whose kernel is the whole output plane, several times slower than this product's
-/// backward pass (two more matrix products); see `scripts/bench-train`.
+/// A 3 x 3 convolution (stride 1), zero-padded along the radius and circularly or
+/// zero-padded along the angle: [`crate::conv::conv3x3`].
 #[derive(Module, Debug)]
 pub struct Conv3x3 {
     /// `[C_out, C_in, 3, 3]`, PyTorch's layout.
@@ -490,44 +503,10 @@ impl Conv3x3 {
         })
     }
 
-    /// `[B, C_in, H + 2, W + 2]` to `[B, C_out, H, W]`. Burn's direct convolution, but for
-    /// training steps on small inputs (a patch matrix of at most [`PATCH_PRODUCT_MAX`] floats),
-    /// where one matrix product over the input's patches is faster.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let [b, c, hp, wp] = x.dims();
-        if !x.device().is_autodiff() || 9 * b * c * hp * wp > PATCH_PRODUCT_MAX {
-            let options = burn::tensor::ops::ConvOptions::new([1, 1], [0, 0], [1, 1], 1);
-            return burn::tensor::module::conv2d(x, self.weight.val(), Some(self.bias.val()), options);
-        }
-        let (h, w) = (hp - 2, wp - 2);
-        let [cout, ..] = self.weight.dims();
-        let patches: Vec<Tensor<5>> =
-            (0..9).map(|k| x.clone().narrow(2, k / 3, h).narrow(3, k % 3, w).unsqueeze_dim::<5>(2)).collect();
-        let patches = Tensor::cat(patches, 2).reshape([b, c * 9, h * w]);
-        let out = self.weight.val().reshape([1, cout, c * 9]).matmul(patches) + self.bias.val().reshape([1, cout, 1]);
-        out.reshape([b, cout, h, w])
+    /// `[B, C_in, H, W]` to `[B, C_out, H, W]`.
+    pub fn forward(&self, x: Tensor<4>, circular: bool) -> Tensor<4> {
+        crate::conv::conv3x3(x, self.weight.val(), self.bias.val(), circular)
     }
-}
-
-/// The largest patch matrix (floats) for which a training step's 3x3 convolution is one matrix
-/// product over the patches instead of Burn's convolution. Measured with `scripts/bench-train`
-/// (Burn with rayon and simd): the product is 20-30 % faster for the small configuration, Burn's
-/// convolution as fast for the reference's and with half the memory (2.7 instead of 5.4 GiB at
-/// batch 2); without rayon, Burn's weight gradient was several times slower.
-const PATCH_PRODUCT_MAX: usize = 16 << 20;
-
-/// Zero rows above and below (the radius axis, dim 2).
-fn zero_pad_rows(x: Tensor<4>) -> Tensor<4> {
-    let [b, c, _, w] = x.dims();
-    let z = Tensor::<4>::zeros([b, c, 1, w], &x.device());
-    Tensor::cat(vec![z.clone(), x, z], 2)
-}
-
-/// Zero columns left and right (dim 3).
-fn zero_pad_cols(x: Tensor<4>) -> Tensor<4> {
-    let [b, c, h, _] = x.dims();
-    let z = Tensor::<4>::zeros([b, c, h, 1], &x.device());
-    Tensor::cat(vec![z.clone(), x, z], 3)
 }
 
 /// Conv 3x3 (zero padding along the radius, circular along the angle) -> BatchNorm2d ->
@@ -552,14 +531,8 @@ impl ConvBn {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        leaky_relu(self.bn.forward(self.conv.forward(zero_pad_rows(circular_pad(x)))), LEAKY_SLOPE)
+        leaky_relu(self.bn.forward(self.conv.forward(x, true)), LEAKY_SLOPE)
     }
-}
-
-/// Pad the angle axis (the last) by one column on each side, circularly.
-pub fn circular_pad(x: Tensor<4>) -> Tensor<4> {
-    let w = x.dims()[3];
-    Tensor::cat(vec![x.clone().narrow(3, w - 1, 1), x.clone(), x.narrow(3, 0, 1)], 3)
 }
 
 /// `double_conv_circular`: two circularly padded 3x3 conv + BN + LeakyReLU blocks.
@@ -738,7 +711,7 @@ impl Arf {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let [b, c, r, _] = x.dims();
         let device = x.device();
-        let x = self.norm_input.forward(self.proj.forward(zero_pad_cols(zero_pad_rows(x))));
+        let x = self.norm_input.forward(self.proj.forward(x, false));
         let q = self.queries.val().repeat_dim(0, b);
         let q = self.norm_q.forward(q.clone() + self.self_attn.forward(MhaInput::self_attn(q)).context);
         let pe = Tensor::<3>::from_data(TensorData::new(sine_position_embedding(r, c), [1, r, c]), &device);
@@ -1037,9 +1010,8 @@ impl Opal {
         rasters: &[impl AsRef<[u8]>],
         first_rings: &[[u16; POLAR_SECTORS]],
     ) -> Tensor<2> {
-        let device = sampler.taps.device();
         let vis = self.visibility.then_some(first_rings);
-        let x = map_bev_input(&self.map, sampler, rasters, vis, &device);
+        let x = map_bev_input(&self.map, sampler, rasters, vis);
         self.map_head.forward(self.map_encoder.stages(x).pop().expect("last stage"))
     }
 }

@@ -69,7 +69,7 @@ fn map_bev_input_matches_the_reference_activations() {
     let (_, shape, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
     assert_eq!(shape, vec![3, 200, 200]);
     let first = opal::polar::first_invisible_ring(&tile);
-    let x = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, &device), &[tile], Some(&[first]), &device);
+    let x = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, &device), &[tile], Some(&[first]));
     assert_eq!(x.dims(), [1, 49, 480, 360]);
     let ours: Vec<f32> = x.into_data().try_to_vec::<f32>().unwrap();
     let plane = 480 * 360;
@@ -149,7 +149,7 @@ fn bev_inputs(
     let (_, _, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
     let first = opal::polar::first_invisible_ring(&tile);
     let emb = MapEmbedding::from_reference(w, device).unwrap();
-    let osm = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, device), &[tile], Some(&[first]), device);
+    let osm = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, device), &[tile], Some(&[first]));
     (pc, osm)
 }
 
