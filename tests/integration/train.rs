@@ -141,26 +141,40 @@ fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
 #[test]
 fn learning_check_the_small_configuration_overfits_the_demo_pairs() {
     let run = scratch("train-learning");
-    let cfg = small().with_epochs(70).with_augment(false);
+    // the training set is also the validation set, so `best/` is the first epoch with the
+    // highest train-set top-1 (eval-mode BatchNorm, as a later evaluation sees the model)
+    let cfg = small()
+        .with_epochs(70)
+        .with_augment(false)
+        .with_train_sets(vec!["train-00".into()])
+        .with_val_set(Some("train-00".into()))
+        .with_select_best_by(opal::train::Selection::Top1);
     let t0 = std::time::Instant::now();
     let s = train(&fixture().shards, &cfg, &run, false, false).unwrap();
     let secs = t0.elapsed().as_secs_f64();
     let (first, last) = (s.losses[0], *s.losses.last().unwrap());
+    let top1: Vec<f64> = s.epochs.iter().map(|e| e.val_top1.unwrap()).collect();
+    let reached = top1.iter().position(|&t| t == 1.0).map(|e| e + 1);
+    let at_100 = top1.iter().filter(|&&t| t == 1.0).count();
+    eprintln!(
+        "learning check: loss {first:.4} -> {last:.4} in {} steps, train top-1 100 % first at epoch {reached:?} and in \
+         {at_100} of {} epochs (last {:.3}), {secs:.1} s",
+        s.losses.len(),
+        top1.len(),
+        top1.last().unwrap()
+    );
+    assert_eq!(s.losses.len(), 70);
+    assert!(last <= 0.5 * first, "the loss fell from {first} to {last} only");
+    assert_eq!(s.best.map(|b| (b.0, b.1)), reached.map(|e| (e, -1.0)), "train-set top-1 must reach 100 %");
+    // the best checkpoint, evaluated afresh, retrieves every scan's own tile first
     let shards = ShardSet::open(&fixture().shards).unwrap();
     let set = shards.set("train-00").unwrap().clone();
     let frames = shards.pair_frames(&set);
     assert_eq!(frames, vec![0, 1, 2]);
     let device = burn::prelude::Device::flex();
-    let (_, model) = opal::train::load_model(&opal::train::checkpoint_dir(&run, 70), &device).unwrap();
+    let (_, model) = opal::train::load_model(&run.join("best"), &device).unwrap();
     let (tiles, scans) = pair_descriptors(&model.valid(), &shards, &set, &frames, &device).unwrap();
-    let top1 = own_tile_top1(&tiles, &scans, &device);
-    eprintln!(
-        "learning check: loss {first:.4} -> {last:.4} in {} steps, train top-1 {top1}, {secs:.1} s",
-        s.losses.len()
-    );
-    assert_eq!(s.losses.len(), 70);
-    assert!(last <= 0.5 * first, "the loss fell from {first} to {last} only");
-    assert_eq!(top1, 1.0, "every scan must retrieve its own tile first");
+    assert_eq!(own_tile_top1(&tiles, &scans, &device), 1.0, "every scan must retrieve its own tile first");
 }
 
 #[test]
