@@ -11,7 +11,6 @@
 
 pub mod classes;
 pub mod consts;
-pub mod conv;
 pub mod data;
 pub mod database;
 pub mod error;
@@ -20,6 +19,7 @@ pub mod lidar;
 pub mod loss;
 pub mod mapdata;
 pub mod model;
+pub mod ops;
 pub mod osm;
 pub mod output;
 pub mod plot;

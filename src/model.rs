@@ -15,7 +15,7 @@ use burn::nn::{
     BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig,
 };
 use burn::prelude::*;
-use burn::tensor::activation::{leaky_relu, relu};
+use burn::tensor::activation::relu;
 use burn::tensor::Distribution;
 use burn::tensor::IndexingUpdateOp;
 use std::collections::BTreeMap;
@@ -479,7 +479,7 @@ pub const LEAKY_SLOPE: f64 = 0.01;
 pub const ENCODER_WIDTHS: [usize; 5] = [32, 64, 128, 256, 512];
 
 /// A 3 x 3 convolution (stride 1), zero-padded along the radius and circularly or
-/// zero-padded along the angle: [`crate::conv::conv3x3`].
+/// zero-padded along the angle: [`crate::ops::conv::conv3x3`].
 #[derive(Module, Debug)]
 pub struct Conv3x3 {
     /// `[C_out, C_in, 3, 3]`, PyTorch's layout.
@@ -505,7 +505,7 @@ impl Conv3x3 {
 
     /// `[B, C_in, H, W]` to `[B, C_out, H, W]`.
     pub fn forward(&self, x: Tensor<4>, circular: bool) -> Tensor<4> {
-        crate::conv::conv3x3(x, self.weight.val(), self.bias.val(), circular)
+        crate::ops::conv::conv3x3(x, self.weight.val(), self.bias.val(), circular)
     }
 }
 
@@ -531,7 +531,7 @@ impl ConvBn {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        leaky_relu(self.bn.forward(self.conv.forward(x, true)), LEAKY_SLOPE)
+        crate::ops::batch_norm::batch_norm_leaky(&self.bn, self.conv.forward(x, true), LEAKY_SLOPE)
     }
 }
 
@@ -596,7 +596,7 @@ impl BevEncoder {
 
     /// Every stage's output: `inc`, `down1`, ..., `down4` (the last is the encoder's output).
     pub fn stages(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
-        let mut out = vec![self.inc.forward(self.input_bn.forward(x))];
+        let mut out = vec![self.inc.forward(crate::ops::batch_norm::batch_norm_leaky(&self.input_bn, x, 1.0))];
         for d in &self.downs {
             let prev = out.last().expect("inc").clone();
             out.push(d.forward(self.pool.forward(prev)));

@@ -11,9 +11,9 @@
 //! the output gradient with the patches' transpose, the bias gradient a sum.
 //!
 //! Why not Burn's `conv2d`: padding the input (two concatenations per layer and their
-//! gradients), Burn's own patch gathering, and its input gradient by a transposed convolution
-//! took about half of a reference training step; see `scripts/bench-train`. Every product has a
-//! fixed order that does not depend on the number of threads, so results are deterministic.
+//! gradients), Burn's own patch gathering and its input gradient by a transposed convolution
+//! made the convolutions take twice as long. Every product has a fixed order that does not
+//! depend on the number of threads, so results are deterministic.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -26,6 +26,8 @@ use burn::prelude::*;
 use gemm::Parallelism;
 use rayon::prelude::*;
 use std::cell::RefCell;
+
+use super::{is_flex, tensor, values};
 
 /// Target size (floats) of one block's patch matrix in the forward pass: 2 MiB, so that it
 /// stays in the core's cache while `gemm` packs it.
@@ -278,18 +280,6 @@ fn geometry(x: &FlexTensor, weight: &FlexTensor, circular: bool) -> Geometry {
     Geometry { batch, cin, cout, h, w, circular }
 }
 
-/// A float32 tensor's values in order.
-fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match t.as_slice::<f32>() {
-        Some(s) => s.into(),
-        None => t.to_contiguous().as_slice::<f32>().expect("3x3 convolution: float32 tensors").to_vec().into(),
-    }
-}
-
-fn tensor(v: Vec<f32>, shape: [usize; 4]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(v, shape))
-}
-
 /// The backend operation. Implemented for `flex` and its autodiff wrapper; calling it on
 /// another backend panics, so use [`conv3x3`], which falls back to Burn's convolution.
 #[backend_extension(Flex, Autodiff)]
@@ -332,7 +322,7 @@ impl Backward<Flex, 3> for Conv3x3Grad {
             grads.register::<Flex>(node.id, tensor(weight_grad(&values(&x), &g, &dy), [g.cout, g.cin, 3, 3]));
         }
         if let Some(node) = node_b {
-            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(bias_grad(&dy, &g), [g.cout])));
+            grads.register::<Flex>(node.id, tensor(bias_grad(&dy, &g), [g.cout]));
         }
     }
 }
@@ -365,7 +355,7 @@ impl<C: CheckpointStrategy> Conv3x3Backend for Autodiff<Flex, C> {
 /// `[B, C_out, H, W]`. On `flex` (with or without autodiff) the operation of this module; on
 /// other backends Burn's `conv2d` of the explicitly padded input.
 pub fn conv3x3(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, circular: bool) -> Tensor<4> {
-    if matches!(x.device().inner().as_dispatch(), burn::backend::DispatchDevice::Flex(_)) {
+    if is_flex(&x.device()) {
         let out = <Dispatch as Conv3x3Backend>::padded_conv3x3(
             x.into_dispatch(),
             weight.into_dispatch(),

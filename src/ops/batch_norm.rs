@@ -1,0 +1,362 @@
+//! BatchNorm over `[B, C, H, W]` followed by LeakyReLU (or nothing, slope 1) as one backend
+//! operation with its own backward pass, for the CPU (`flex`) backend.
+//!
+//! Forward: per channel, the batch mean and (biased) variance in float64 in one pass (training),
+//! or the running statistics (inference), then `z = x · scale + shift` and `y = max(z, slope·z)`
+//! in a second. Backward, with `g = dy` where `z > 0` and `slope · dy` elsewhere and
+//! `x̂ = (x − mean) / σ`: `dβ = Σ g`, `dγ = Σ g x̂`, and `dx = γ / σ · (g − dβ / n − x̂ dγ / n)` in
+//! training (the batch statistics depend on x), `γ / σ · g` with fixed statistics. Every sum runs
+//! over one channel in a fixed order, so results do not depend on the number of threads.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Dispatch, Flex};
+use burn::nn::BatchNorm;
+use burn::prelude::*;
+use burn::tensor::activation::leaky_relu;
+use rayon::prelude::*;
+
+use super::{is_flex, tensor, values};
+
+/// The per-channel statistics and the affine map of one normalisation.
+#[derive(Clone, Debug)]
+struct Norm {
+    channels: usize,
+    /// Values per image and channel (H · W).
+    plane: usize,
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    /// `1 / sqrt(var + ε)`.
+    inv_std: Vec<f32>,
+    /// `γ / σ` and `β − mean · γ / σ`: `z = x · scale + shift`.
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+    slope: f32,
+}
+
+impl Norm {
+    fn new(mean: Vec<f32>, var: Vec<f32>, gamma: &[f32], beta: &[f32], plane: usize, eps: f64, slope: f32) -> Norm {
+        let inv_std: Vec<f32> = var.iter().map(|&v| (1.0 / (v as f64 + eps).sqrt()) as f32).collect();
+        let scale: Vec<f32> = gamma.iter().zip(&inv_std).map(|(g, i)| g * i).collect();
+        let shift = beta.iter().zip(&mean).zip(&scale).map(|((b, m), s)| b - m * s).collect();
+        Norm { channels: mean.len(), plane, mean, var, inv_std, scale, shift, slope }
+    }
+
+    /// The activation's derivative factor at `z`.
+    fn slope_at(&self, z: f32) -> f32 {
+        if z > 0.0 {
+            1.0
+        } else {
+            self.slope
+        }
+    }
+
+    /// Every plane `(image, channel)` of `x` with its channel.
+    fn planes<'a>(&self, x: &'a [f32]) -> impl Iterator<Item = (usize, &'a [f32])> + 'a {
+        let c = self.channels;
+        x.chunks_exact(self.plane).enumerate().map(move |(p, v)| (p % c, v))
+    }
+}
+
+/// Per-channel mean and biased variance of `x` `[B, C, plane]`, accumulated in float64.
+fn moments(x: &[f32], channels: usize, plane: usize) -> (Vec<f32>, Vec<f32>) {
+    let images = x.len() / (channels * plane);
+    let n = (images * plane) as f64;
+    let stats: Vec<(f32, f32)> = (0..channels)
+        .into_par_iter()
+        .map(|c| {
+            let (mut s, mut s2) = (0f64, 0f64);
+            for b in 0..images {
+                for &v in &x[(b * channels + c) * plane..][..plane] {
+                    let v = v as f64;
+                    s += v;
+                    s2 += v * v;
+                }
+            }
+            let mean = s / n;
+            (mean as f32, (s2 / n - mean * mean).max(0.0) as f32)
+        })
+        .collect();
+    stats.into_iter().unzip()
+}
+
+/// `y = leaky(x · scale + shift)`.
+fn forward(x: &[f32], norm: &Norm) -> Vec<f32> {
+    let mut y = vec![0f32; x.len()];
+    y.par_chunks_mut(norm.plane).zip(x.par_chunks(norm.plane)).enumerate().for_each(|(p, (y, x))| {
+        let (s, t, slope) = (norm.scale[p % norm.channels], norm.shift[p % norm.channels], norm.slope);
+        for (y, &x) in y.iter_mut().zip(x) {
+            let z = x * s + t;
+            *y = if z > 0.0 { z } else { z * slope };
+        }
+    });
+    y
+}
+
+/// `(dx, dγ, dβ)` from the input `x` and the output gradient `dy`.
+fn backward(x: &[f32], dy: &[f32], norm: &Norm, training: bool) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (c, plane) = (norm.channels, norm.plane);
+    let images = x.len() / (c * plane);
+    // Σ g and Σ g x̂ per channel
+    let sums: Vec<(f64, f64)> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let (s, t, m, inv) = (norm.scale[ch], norm.shift[ch], norm.mean[ch], norm.inv_std[ch]);
+            let (mut sg, mut sgx) = (0f64, 0f64);
+            for b in 0..images {
+                let at = (b * c + ch) * plane;
+                for (&x, &d) in x[at..at + plane].iter().zip(&dy[at..at + plane]) {
+                    let g = d * norm.slope_at(x * s + t);
+                    sg += g as f64;
+                    sgx += (g * ((x - m) * inv)) as f64;
+                }
+            }
+            (sg, sgx)
+        })
+        .collect();
+    let n = (images * plane) as f64;
+    let mean_g: Vec<f32> = sums.iter().map(|s| (s.0 / n) as f32).collect();
+    let mean_gx: Vec<f32> = sums.iter().map(|s| (s.1 / n) as f32).collect();
+    let mut dx = vec![0f32; x.len()];
+    let planes: Vec<(usize, &[f32])> = norm.planes(x).collect();
+    dx.par_chunks_mut(plane).zip(planes).zip(dy.par_chunks(plane)).for_each(|((dx, (ch, x)), dy)| {
+        let (s, t, m, inv) = (norm.scale[ch], norm.shift[ch], norm.mean[ch], norm.inv_std[ch]);
+        for ((dx, &x), &d) in dx.iter_mut().zip(x).zip(dy) {
+            let g = d * norm.slope_at(x * s + t);
+            *dx = if training { s * (g - mean_g[ch] - (x - m) * inv * mean_gx[ch]) } else { s * g };
+        }
+    });
+    let dgamma = sums.iter().map(|s| s.1 as f32).collect();
+    let dbeta = sums.iter().map(|s| s.0 as f32).collect();
+    (dx, dgamma, dbeta)
+}
+
+/// The statistics of one call: the batch's in training, else `stats` (`[2, C]`: mean, var).
+fn norm_of(x: &FlexTensor, gamma: &[f32], beta: &[f32], stats: &[f32], eps: f64, slope: f32, training: bool) -> Norm {
+    let shape = x.layout().shape();
+    let &[_, channels, h, w] = &shape[..] else { panic!("batch norm of a {shape:?} tensor") };
+    assert!(gamma.len() == channels && stats.len() == 2 * channels, "batch norm: {channels} channels");
+    let (mean, var) = if training {
+        moments(&values(x), channels, h * w)
+    } else {
+        (stats[..channels].to_vec(), stats[channels..].to_vec())
+    };
+    Norm::new(mean, var, gamma, beta, h * w, eps, slope)
+}
+
+/// The backend operation. Implemented for `flex` and its autodiff wrapper; use
+/// [`batch_norm_leaky`], which falls back to Burn's layers elsewhere.
+#[backend_extension(Flex, Autodiff)]
+pub trait BatchNormBackend: Backend {
+    /// `x` `[B, C, H, W]`, `gamma`, `beta` `[C]`, `stats` `[2, C]` (mean, variance) used when not
+    /// `training`. Returns the output and the statistics used (`[2, C]`; biased variance).
+    fn batch_norm_leaky(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stats: FloatTensor<Self>,
+        eps: f64,
+        slope: f64,
+        training: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
+}
+
+/// The forward pass on the flex backend, with the normalisation for the backward pass.
+fn flex_forward(
+    x: &FlexTensor,
+    gamma: &FlexTensor,
+    beta: &FlexTensor,
+    stats: &FlexTensor,
+    eps: f64,
+    slope: f64,
+    training: bool,
+) -> (FlexTensor, FlexTensor, Norm) {
+    let norm = norm_of(x, &values(gamma), &values(beta), &values(stats), eps, slope as f32, training);
+    let y = FlexTensor::from_data(TensorData::new(forward(&values(x), &norm), x.layout().shape().clone()));
+    let used = tensor([&norm.mean[..], &norm.var[..]].concat(), [2, norm.channels]);
+    (y, used, norm)
+}
+
+impl BatchNormBackend for Flex {
+    fn batch_norm_leaky(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        stats: FlexTensor,
+        eps: f64,
+        slope: f64,
+        training: bool,
+    ) -> (FlexTensor, FlexTensor) {
+        let (y, used, _) = flex_forward(&x, &gamma, &beta, &stats, eps, slope, training);
+        (y, used)
+    }
+}
+
+/// The backward step: `dx`, `dγ`, `dβ`.
+#[derive(Debug)]
+struct BatchNormGrad;
+
+impl Backward<Flex, 3> for BatchNormGrad {
+    /// The input, the normalisation and whether the statistics were the batch's.
+    type State = (FlexTensor, Norm, bool);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let dy: FlexTensor = grads.consume::<Flex>(&ops.node);
+        let (x, norm, training) = ops.state;
+        let (dx, dgamma, dbeta) = backward(&values(&x), &values(&dy), &norm, training);
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dx, x.layout().shape().clone())));
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<Flex>(node.id, tensor(dgamma, [norm.channels]));
+        }
+        if let Some(node) = node_beta {
+            grads.register::<Flex>(node.id, tensor(dbeta, [norm.channels]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
+    fn batch_norm_leaky(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stats: FloatTensor<Self>,
+        eps: f64,
+        slope: f64,
+        training: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let (y, used, norm) =
+            flex_forward(x.primitive(), gamma.primitive(), beta.primitive(), stats.primitive(), eps, slope, training);
+        let used = <Self as AutodiffBackend>::from_inner(used);
+        match BatchNormGrad.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => (prep.finish((x.into_primitive(), norm, training), y), used),
+            OpsKind::UnTracked(prep) => (prep.finish(y), used),
+        }
+    }
+}
+
+/// `bn` applied to `x` `[B, C, H, W]`, then LeakyReLU with `slope` (1: none). In training mode
+/// (an autodiff device and `bn`'s training flag) it normalises with the batch statistics and
+/// updates `bn`'s running statistics as PyTorch does (momentum, unbiased variance); otherwise
+/// it uses them. One backend operation on `flex`, Burn's layers on other backends.
+pub fn batch_norm_leaky(bn: &BatchNorm, x: Tensor<4>, slope: f64) -> Tensor<4> {
+    let device = x.device();
+    let training = device.is_autodiff() && bn.training.is_enabled();
+    if !is_flex(&device) {
+        let y = bn.forward(x);
+        return if slope == 1.0 { y } else { leaky_relu(y, slope) };
+    }
+    let [b, c, h, w] = x.dims();
+    let running = || {
+        let (m, v) = if training {
+            (bn.running_mean.value_sync(), bn.running_var.value_sync())
+        } else {
+            (bn.running_mean.value(), bn.running_var.value())
+        };
+        Tensor::cat(vec![m, v], 0).reshape([2, c]).to_device(&device)
+    };
+    let (y, used) = <Dispatch as BatchNormBackend>::batch_norm_leaky(
+        x.into_dispatch(),
+        bn.gamma.val().into_dispatch(),
+        bn.beta.val().into_dispatch(),
+        running().into_dispatch(),
+        bn.epsilon,
+        slope,
+        training,
+    );
+    if training {
+        let used = Tensor::<2>::from_dispatch(used).detach();
+        let n = (b * h * w) as f64;
+        let mean = used.clone().narrow(0, 0, 1).reshape([c]);
+        let var = used.narrow(0, 1, 1).reshape([c]).mul_scalar(n / (n - 1.0).max(1.0));
+        let m = bn.momentum;
+        let (rm, rv) = (bn.running_mean.value_sync().to_device(&device), bn.running_var.value_sync().to_device(&device));
+        bn.running_mean.update(rm.mul_scalar(1.0 - m).add(mean.mul_scalar(m)).detach());
+        bn.running_var.update(rv.mul_scalar(1.0 - m).add(var.mul_scalar(m)).detach());
+    }
+    Tensor::from_dispatch(y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn noise(n: usize, seed: u64) -> Vec<f32> {
+        let mut r = crate::rng::Rng::new(seed);
+        (0..n).map(|_| r.unit() as f32 * 4.0 - 1.0).collect()
+    }
+
+    /// `Σ dy · y(x)` in float64 from the definition, for finite differences.
+    fn objective(x: &[f32], gamma: &[f32], beta: &[f32], dy: &[f32], c: usize, plane: usize, slope: f64, stats: Option<(&[f32], &[f32])>) -> f64 {
+        let images = x.len() / (c * plane);
+        let mut total = 0.0;
+        for ch in 0..c {
+            let vals: Vec<f64> =
+                (0..images).flat_map(|b| x[(b * c + ch) * plane..][..plane].iter().map(|&v| v as f64)).collect();
+            let (mean, var) = match stats {
+                Some((m, v)) => (m[ch] as f64, v[ch] as f64),
+                None => {
+                    let m = vals.iter().sum::<f64>() / vals.len() as f64;
+                    (m, vals.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / vals.len() as f64)
+                }
+            };
+            for (i, v) in vals.iter().enumerate() {
+                let z = (v - mean) / (var + 1e-5).sqrt() * gamma[ch] as f64 + beta[ch] as f64;
+                let y = if z > 0.0 { z } else { z * slope };
+                let (b, k) = (i / plane, i % plane);
+                total += y * dy[(b * c + ch) * plane + k] as f64;
+            }
+        }
+        total
+    }
+
+    #[test]
+    fn gradients_agree_with_finite_differences() {
+        let (c, plane, images) = (3, 10, 2);
+        let x = noise(images * c * plane, 1);
+        let dy = noise(x.len(), 2);
+        let (gamma, beta) = (vec![0.7, -1.3, 2.0], vec![0.1, 0.5, -0.2]);
+        let (rm, rv) = (vec![0.2f32, -0.1, 0.3], vec![0.8f32, 1.5, 0.6]);
+        for training in [true, false] {
+            for slope in [0.01, 1.0] {
+                let (mean, var) = if training { moments(&x, c, plane) } else { (rm.clone(), rv.clone()) };
+                let norm = Norm::new(mean, var, &gamma, &beta, plane, 1e-5, slope as f32);
+                let stats = (!training).then_some((&rm[..], &rv[..]));
+                let f = |x: &[f32], g: &[f32], b: &[f32]| objective(x, g, b, &dy, c, plane, slope, stats);
+                // the forward pass is the definition
+                let y = forward(&x, &norm);
+                let ones: Vec<f32> = vec![1.0; x.len()];
+                let want: f64 = objective(&x, &gamma, &beta, &ones, c, plane, slope, stats);
+                assert!((y.iter().map(|&v| v as f64).sum::<f64>() - want).abs() < 1e-4 * want.abs().max(1.0));
+                let (dx, dgamma, dbeta) = backward(&x, &dy, &norm, training);
+                let h = 1e-3f32;
+                let fd = |plus: f64, minus: f64| (plus - minus) / (2.0 * h as f64);
+                for i in 0..x.len() {
+                    let (mut p, mut m) = (x.clone(), x.clone());
+                    p[i] += h;
+                    m[i] -= h;
+                    let want = fd(f(&p, &gamma, &beta), f(&m, &gamma, &beta));
+                    assert!((dx[i] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dx[{i}] {} vs {want}", dx[i]);
+                }
+                for ch in 0..c {
+                    let (mut p, mut m) = (gamma.clone(), gamma.clone());
+                    p[ch] += h;
+                    m[ch] -= h;
+                    let want = fd(f(&x, &p, &beta), f(&x, &m, &beta));
+                    assert!((dgamma[ch] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dgamma[{ch}]");
+                    let (mut p, mut m) = (beta.clone(), beta.clone());
+                    p[ch] += h;
+                    m[ch] -= h;
+                    let want = fd(f(&x, &gamma, &p), f(&x, &gamma, &m));
+                    assert!((dbeta[ch] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dbeta[{ch}]");
+                }
+            }
+        }
+    }
+}
