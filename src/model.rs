@@ -5,6 +5,7 @@
 //! reference's state dict.
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
+use crate::ops::batch_norm::batch_norm_leaky;
 use crate::polar::sample_table;
 use crate::weights::RawTensor;
 use burn::module::{Param, RunningState};
@@ -261,9 +262,9 @@ impl PointNet {
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let x = self.fc1.forward(self.bn0.forward(x));
-        let x = relu(self.bn1.forward(x));
-        let x = relu(self.bn2.forward(self.fc2.forward(x)));
+        let x = self.fc1.forward(batch_norm_leaky(&self.bn0, x, 1.0));
+        let x = batch_norm_leaky(&self.bn1, x, 0.0);
+        let x = batch_norm_leaky(&self.bn2, self.fc2.forward(x), 0.0);
         self.fc3.forward(x)
     }
 }
@@ -390,10 +391,14 @@ pub fn lidar_visibility(max_ranges: &[&[f32]], grid: Grid, device: &Device) -> T
 }
 
 /// Max over the points of each voxel, per channel, with gradients only to the winning point
-/// (the first one on ties, as `scatter_max` gives one argmax). The winners are found on the host
-/// from the detached values and gathered on the device, so the backward pass is a plain
-/// scatter of unique indices (Burn's scatter-max backward is wrong for repeated indices).
+/// (the first one on ties, as `scatter_max` gives one argmax): one backend operation on `flex`
+/// ([`crate::ops::voxel_max`]). Elsewhere the winners are found on the host from the detached
+/// values and gathered on the device, so the backward pass is a plain scatter of unique indices
+/// (Burn's scatter-max backward is wrong for repeated indices).
 pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> Tensor<2> {
+    if let Some(pooled) = crate::ops::voxel_max::voxel_max(values.clone(), voxel_of_point, voxels) {
+        return pooled;
+    }
     let [n, c] = values.dims();
     let host: Vec<f32> = values.clone().detach().into_data().try_into_vec::<f32>().expect("float32 values");
     let mut best = vec![u32::MAX; voxels * c];
@@ -531,7 +536,7 @@ impl ConvBn {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        crate::ops::batch_norm::batch_norm_leaky(&self.bn, self.conv.forward(x, true), LEAKY_SLOPE)
+        batch_norm_leaky(&self.bn, self.conv.forward(x, true), LEAKY_SLOPE)
     }
 }
 
@@ -596,10 +601,10 @@ impl BevEncoder {
 
     /// Every stage's output: `inc`, `down1`, ..., `down4` (the last is the encoder's output).
     pub fn stages(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
-        let mut out = vec![self.inc.forward(crate::ops::batch_norm::batch_norm_leaky(&self.input_bn, x, 1.0))];
+        let mut out = vec![self.inc.forward(batch_norm_leaky(&self.input_bn, x, 1.0))];
         for d in &self.downs {
             let prev = out.last().expect("inc").clone();
-            out.push(d.forward(self.pool.forward(prev)));
+            out.push(d.forward(crate::ops::pool::max_pool2x2(&self.pool, prev)));
         }
         out
     }
@@ -711,7 +716,7 @@ impl Arf {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let [b, c, r, _] = x.dims();
         let device = x.device();
-        let x = self.norm_input.forward(self.proj.forward(x, false));
+        let x = batch_norm_leaky(&self.norm_input, self.proj.forward(x, false), 1.0);
         let q = self.queries.val().repeat_dim(0, b);
         let q = self.norm_q.forward(q.clone() + self.self_attn.forward(MhaInput::self_attn(q)).context);
         let pe = Tensor::<3>::from_data(TensorData::new(sine_position_embedding(r, c), [1, r, c]), &device);

@@ -1,12 +1,14 @@
-//! BatchNorm over `[B, C, H, W]` followed by LeakyReLU (or nothing, slope 1) as one backend
-//! operation with its own backward pass, for the CPU (`flex`) backend.
+//! BatchNorm over `[B, C, H, W]` (or `[N, C]`, the per-point features of the LiDAR branch)
+//! followed by LeakyReLU (slope 0: ReLU; slope 1: nothing) as one backend operation with its own
+//! backward pass, for the CPU (`flex`) backend.
 //!
 //! Forward: per channel, the batch mean and (biased) variance in float64 in one pass (training),
 //! or the running statistics (inference), then `z = x · scale + shift` and `y = max(z, slope·z)`
 //! in a second. Backward, with `g = dy` where `z > 0` and `slope · dy` elsewhere and
 //! `x̂ = (x − mean) / σ`: `dβ = Σ g`, `dγ = Σ g x̂`, and `dx = γ / σ · (g − dβ / n − x̂ dγ / n)` in
 //! training (the batch statistics depend on x), `γ / σ · g` with fixed statistics. Every sum runs
-//! over one channel in a fixed order, so results do not depend on the number of threads.
+//! over one channel in a fixed order (for `[N, C]`: fixed blocks of rows, added in order), so
+//! results do not depend on the number of threads.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -20,13 +22,13 @@ use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 use rayon::prelude::*;
 
-use super::{is_flex, tensor, values};
+use super::{is_flex, sum_pairs, tensor, values};
 
 /// The per-channel statistics and the affine map of one normalisation.
 #[derive(Clone, Debug)]
 struct Norm {
     channels: usize,
-    /// Values per image and channel (H · W).
+    /// Values per image and channel (H · W); 1 for `[N, C]`, whose channels are the last axis.
     plane: usize,
     mean: Vec<f32>,
     var: Vec<f32>,
@@ -62,23 +64,58 @@ impl Norm {
     }
 }
 
+/// Rows of `[N, C]` per parallel task (fixed, so the order of the sums is too).
+const ROWS_PER_TASK: usize = 2048;
+
+/// Per-channel `(Σ f(x, dy), ...)` over the rows of `[N, C]` values `x`, `dy`, in float64:
+/// fixed blocks of rows in parallel, added in order.
+fn row_sums(x: &[f32], dy: &[f32], c: usize, f: impl Fn(usize, f32, f32) -> (f64, f64) + Sync) -> Vec<(f64, f64)> {
+    let block = ROWS_PER_TASK * c;
+    let parts: Vec<Vec<(f64, f64)>> = x
+        .par_chunks(block)
+        .zip(dy.par_chunks(block))
+        .map(|(x, dy)| {
+            let mut acc = vec![(0f64, 0f64); c];
+            for (x, dy) in x.chunks_exact(c).zip(dy.chunks_exact(c)) {
+                for (k, ((&x, &d), a)) in x.iter().zip(dy).zip(acc.iter_mut()).enumerate() {
+                    let (u, v) = f(k, x, d);
+                    a.0 += u;
+                    a.1 += v;
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut total = vec![(0f64, 0f64); c];
+    for p in parts {
+        total.iter_mut().zip(p).for_each(|(t, p)| (t.0, t.1) = (t.0 + p.0, t.1 + p.1));
+    }
+    total
+}
+
 /// Per-channel mean and biased variance of `x` `[B, C, plane]`, accumulated in float64.
 fn moments(x: &[f32], channels: usize, plane: usize) -> (Vec<f32>, Vec<f32>) {
     let images = x.len() / (channels * plane);
     let n = (images * plane) as f64;
+    let of = |s: f64, s2: f64| {
+        let mean = s / n;
+        (mean as f32, (s2 / n - mean * mean).max(0.0) as f32)
+    };
+    if plane == 1 {
+        let sums = row_sums(x, x, channels, |_, v, _| (v as f64, v as f64 * v as f64));
+        return sums.into_iter().map(|(s, s2)| of(s, s2)).unzip();
+    }
     let stats: Vec<(f32, f32)> = (0..channels)
         .into_par_iter()
         .map(|c| {
             let (mut s, mut s2) = (0f64, 0f64);
             for b in 0..images {
-                for &v in &x[(b * channels + c) * plane..][..plane] {
-                    let v = v as f64;
-                    s += v;
-                    s2 += v * v;
-                }
+                let v = &x[(b * channels + c) * plane..][..plane];
+                let (a, a2) = sum_pairs(v, v, |v, _| (v as f64, v as f64 * v as f64));
+                s += a;
+                s2 += a2;
             }
-            let mean = s / n;
-            (mean as f32, (s2 / n - mean * mean).max(0.0) as f32)
+            of(s, s2)
         })
         .collect();
     stats.into_iter().unzip()
@@ -87,8 +124,21 @@ fn moments(x: &[f32], channels: usize, plane: usize) -> (Vec<f32>, Vec<f32>) {
 /// `y = leaky(x · scale + shift)`.
 fn forward(x: &[f32], norm: &Norm) -> Vec<f32> {
     let mut y = vec![0f32; x.len()];
+    let slope = norm.slope;
+    if norm.plane == 1 {
+        let block = ROWS_PER_TASK * norm.channels;
+        y.par_chunks_mut(block).zip(x.par_chunks(block)).for_each(|(y, x)| {
+            for (y, x) in y.chunks_exact_mut(norm.channels).zip(x.chunks_exact(norm.channels)) {
+                for (((y, &x), &s), &t) in y.iter_mut().zip(x).zip(&norm.scale).zip(&norm.shift) {
+                    let z = x * s + t;
+                    *y = if z > 0.0 { z } else { z * slope };
+                }
+            }
+        });
+        return y;
+    }
     y.par_chunks_mut(norm.plane).zip(x.par_chunks(norm.plane)).enumerate().for_each(|(p, (y, x))| {
-        let (s, t, slope) = (norm.scale[p % norm.channels], norm.shift[p % norm.channels], norm.slope);
+        let (s, t) = (norm.scale[p % norm.channels], norm.shift[p % norm.channels]);
         for (y, &x) in y.iter_mut().zip(x) {
             let z = x * s + t;
             *y = if z > 0.0 { z } else { z * slope };
@@ -102,34 +152,61 @@ fn backward(x: &[f32], dy: &[f32], norm: &Norm, training: bool) -> (Vec<f32>, Ve
     let (c, plane) = (norm.channels, norm.plane);
     let images = x.len() / (c * plane);
     // Σ g and Σ g x̂ per channel
-    let sums: Vec<(f64, f64)> = (0..c)
-        .into_par_iter()
+    let g_of = |ch: usize, x: f32, d: f32| {
+        let g = d * norm.slope_at(x * norm.scale[ch] + norm.shift[ch]);
+        (g as f64, (g * ((x - norm.mean[ch]) * norm.inv_std[ch])) as f64)
+    };
+    let sums: Vec<(f64, f64)> = if plane == 1 {
+        row_sums(x, dy, c, g_of)
+    } else {
+        (0..c)
+            .into_par_iter()
+            .map(|ch| {
+                let (mut sg, mut sgx) = (0f64, 0f64);
+                for b in 0..images {
+                    let at = (b * c + ch) * plane;
+                    let (a, ax) = sum_pairs(&x[at..at + plane], &dy[at..at + plane], |x, d| g_of(ch, x, d));
+                    sg += a;
+                    sgx += ax;
+                }
+                (sg, sgx)
+            })
+            .collect()
+    };
+    let n = (images * plane) as f64;
+    // training: dx = s · (g − mean g − x̂ · mean g x̂) = s · g + k1 · x + k0 per channel
+    let (k1, k0): (Vec<f32>, Vec<f32>) = (0..c)
         .map(|ch| {
-            let (s, t, m, inv) = (norm.scale[ch], norm.shift[ch], norm.mean[ch], norm.inv_std[ch]);
-            let (mut sg, mut sgx) = (0f64, 0f64);
-            for b in 0..images {
-                let at = (b * c + ch) * plane;
-                for (&x, &d) in x[at..at + plane].iter().zip(&dy[at..at + plane]) {
-                    let g = d * norm.slope_at(x * s + t);
-                    sg += g as f64;
-                    sgx += (g * ((x - m) * inv)) as f64;
+            if !training {
+                return (0.0, 0.0);
+            }
+            let s = norm.scale[ch];
+            let k1 = -s * norm.inv_std[ch] * (sums[ch].1 / n) as f32;
+            (k1, -s * (sums[ch].0 / n) as f32 - k1 * norm.mean[ch])
+        })
+        .unzip();
+    let dx_of = |ch: usize, x: f32, d: f32| {
+        let s = norm.scale[ch];
+        s * d * norm.slope_at(x * s + norm.shift[ch]) + k1[ch] * x + k0[ch]
+    };
+    let mut dx = vec![0f32; x.len()];
+    if plane == 1 {
+        let block = ROWS_PER_TASK * c;
+        dx.par_chunks_mut(block).zip(x.par_chunks(block)).zip(dy.par_chunks(block)).for_each(|((dx, x), dy)| {
+            for ((dx, x), dy) in dx.chunks_exact_mut(c).zip(x.chunks_exact(c)).zip(dy.chunks_exact(c)) {
+                for (ch, ((dx, &x), &d)) in dx.iter_mut().zip(x).zip(dy).enumerate() {
+                    *dx = dx_of(ch, x, d);
                 }
             }
-            (sg, sgx)
-        })
-        .collect();
-    let n = (images * plane) as f64;
-    let mean_g: Vec<f32> = sums.iter().map(|s| (s.0 / n) as f32).collect();
-    let mean_gx: Vec<f32> = sums.iter().map(|s| (s.1 / n) as f32).collect();
-    let mut dx = vec![0f32; x.len()];
-    let planes: Vec<(usize, &[f32])> = norm.planes(x).collect();
-    dx.par_chunks_mut(plane).zip(planes).zip(dy.par_chunks(plane)).for_each(|((dx, (ch, x)), dy)| {
-        let (s, t, m, inv) = (norm.scale[ch], norm.shift[ch], norm.mean[ch], norm.inv_std[ch]);
-        for ((dx, &x), &d) in dx.iter_mut().zip(x).zip(dy) {
-            let g = d * norm.slope_at(x * s + t);
-            *dx = if training { s * (g - mean_g[ch] - (x - m) * inv * mean_gx[ch]) } else { s * g };
-        }
-    });
+        });
+    } else {
+        let planes: Vec<(usize, &[f32])> = norm.planes(x).collect();
+        dx.par_chunks_mut(plane).zip(planes).zip(dy.par_chunks(plane)).for_each(|((dx, (ch, x)), dy)| {
+            for ((dx, &x), &d) in dx.iter_mut().zip(x).zip(dy) {
+                *dx = dx_of(ch, x, d);
+            }
+        });
+    }
     let dgamma = sums.iter().map(|s| s.1 as f32).collect();
     let dbeta = sums.iter().map(|s| s.0 as f32).collect();
     (dx, dgamma, dbeta)
@@ -138,21 +215,22 @@ fn backward(x: &[f32], dy: &[f32], norm: &Norm, training: bool) -> (Vec<f32>, Ve
 /// The statistics of one call: the batch's in training, else `stats` (`[2, C]`: mean, var).
 fn norm_of(x: &FlexTensor, gamma: &[f32], beta: &[f32], stats: &[f32], eps: f64, slope: f32, training: bool) -> Norm {
     let shape = x.layout().shape();
-    let &[_, channels, h, w] = &shape[..] else { panic!("batch norm of a {shape:?} tensor") };
+    let &[_, channels, ref rest @ ..] = &shape[..] else { panic!("batch norm of a {shape:?} tensor") };
+    let plane = rest.iter().product();
     assert!(gamma.len() == channels && stats.len() == 2 * channels, "batch norm: {channels} channels");
     let (mean, var) = if training {
-        moments(&values(x), channels, h * w)
+        moments(&values(x), channels, plane)
     } else {
         (stats[..channels].to_vec(), stats[channels..].to_vec())
     };
-    Norm::new(mean, var, gamma, beta, h * w, eps, slope)
+    Norm::new(mean, var, gamma, beta, plane, eps, slope)
 }
 
 /// The backend operation. Implemented for `flex` and its autodiff wrapper; use
 /// [`batch_norm_leaky`], which falls back to Burn's layers elsewhere.
 #[backend_extension(Flex, Autodiff)]
 pub trait BatchNormBackend: Backend {
-    /// `x` `[B, C, H, W]`, `gamma`, `beta` `[C]`, `stats` `[2, C]` (mean, variance) used when not
+    /// `x` `[B, C, H, W]` or `[N, C]`, `gamma`, `beta` `[C]`, `stats` `[2, C]` (mean, variance) used when not
     /// `training`. Returns the output and the statistics used (`[2, C]`; biased variance).
     fn batch_norm_leaky(
         x: FloatTensor<Self>,
@@ -241,18 +319,19 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
     }
 }
 
-/// `bn` applied to `x` `[B, C, H, W]`, then LeakyReLU with `slope` (1: none). In training mode
-/// (an autodiff device and `bn`'s training flag) it normalises with the batch statistics and
-/// updates `bn`'s running statistics as PyTorch does (momentum, unbiased variance); otherwise
-/// it uses them. One backend operation on `flex`, Burn's layers on other backends.
-pub fn batch_norm_leaky(bn: &BatchNorm, x: Tensor<4>, slope: f64) -> Tensor<4> {
+/// `bn` applied to `x` `[B, C, H, W]` or `[N, C]`, then LeakyReLU with `slope` (0: ReLU, 1:
+/// none). In training mode (an autodiff device and `bn`'s training flag) it normalises with the
+/// batch statistics and updates `bn`'s running statistics as PyTorch does (momentum, unbiased
+/// variance); otherwise it uses them. One backend operation on `flex`, Burn's layers on other backends.
+pub fn batch_norm_leaky<const D: usize>(bn: &BatchNorm, x: Tensor<D>, slope: f64) -> Tensor<D> {
     let device = x.device();
     let training = device.is_autodiff() && bn.training.is_enabled();
     if !is_flex(&device) {
         let y = bn.forward(x);
         return if slope == 1.0 { y } else { leaky_relu(y, slope) };
     }
-    let [b, c, h, w] = x.dims();
+    let c = x.dims()[1];
+    let n = (x.shape().num_elements() / c) as f64;
     let running = || {
         let (m, v) = if training {
             (bn.running_mean.value_sync(), bn.running_var.value_sync())
@@ -272,11 +351,11 @@ pub fn batch_norm_leaky(bn: &BatchNorm, x: Tensor<4>, slope: f64) -> Tensor<4> {
     );
     if training {
         let used = Tensor::<2>::from_dispatch(used).detach();
-        let n = (b * h * w) as f64;
         let mean = used.clone().narrow(0, 0, 1).reshape([c]);
         let var = used.narrow(0, 1, 1).reshape([c]).mul_scalar(n / (n - 1.0).max(1.0));
         let m = bn.momentum;
-        let (rm, rv) = (bn.running_mean.value_sync().to_device(&device), bn.running_var.value_sync().to_device(&device));
+        let (rm, rv) =
+            (bn.running_mean.value_sync().to_device(&device), bn.running_var.value_sync().to_device(&device));
         bn.running_mean.update(rm.mul_scalar(1.0 - m).add(mean.mul_scalar(m)).detach());
         bn.running_var.update(rv.mul_scalar(1.0 - m).add(var.mul_scalar(m)).detach());
     }
@@ -293,7 +372,16 @@ mod tests {
     }
 
     /// `Σ dy · y(x)` in float64 from the definition, for finite differences.
-    fn objective(x: &[f32], gamma: &[f32], beta: &[f32], dy: &[f32], c: usize, plane: usize, slope: f64, stats: Option<(&[f32], &[f32])>) -> f64 {
+    fn objective(
+        x: &[f32],
+        gamma: &[f32],
+        beta: &[f32],
+        dy: &[f32],
+        c: usize,
+        plane: usize,
+        slope: f64,
+        stats: Option<(&[f32], &[f32])>,
+    ) -> f64 {
         let images = x.len() / (c * plane);
         let mut total = 0.0;
         for ch in 0..c {
@@ -318,43 +406,45 @@ mod tests {
 
     #[test]
     fn gradients_agree_with_finite_differences() {
-        let (c, plane, images) = (3, 10, 2);
-        let x = noise(images * c * plane, 1);
-        let dy = noise(x.len(), 2);
         let (gamma, beta) = (vec![0.7, -1.3, 2.0], vec![0.1, 0.5, -0.2]);
         let (rm, rv) = (vec![0.2f32, -0.1, 0.3], vec![0.8f32, 1.5, 0.6]);
-        for training in [true, false] {
-            for slope in [0.01, 1.0] {
-                let (mean, var) = if training { moments(&x, c, plane) } else { (rm.clone(), rv.clone()) };
-                let norm = Norm::new(mean, var, &gamma, &beta, plane, 1e-5, slope as f32);
-                let stats = (!training).then_some((&rm[..], &rv[..]));
-                let f = |x: &[f32], g: &[f32], b: &[f32]| objective(x, g, b, &dy, c, plane, slope, stats);
-                // the forward pass is the definition
-                let y = forward(&x, &norm);
-                let ones: Vec<f32> = vec![1.0; x.len()];
-                let want: f64 = objective(&x, &gamma, &beta, &ones, c, plane, slope, stats);
-                assert!((y.iter().map(|&v| v as f64).sum::<f64>() - want).abs() < 1e-4 * want.abs().max(1.0));
-                let (dx, dgamma, dbeta) = backward(&x, &dy, &norm, training);
-                let h = 1e-3f32;
-                let fd = |plus: f64, minus: f64| (plus - minus) / (2.0 * h as f64);
-                for i in 0..x.len() {
-                    let (mut p, mut m) = (x.clone(), x.clone());
-                    p[i] += h;
-                    m[i] -= h;
-                    let want = fd(f(&p, &gamma, &beta), f(&m, &gamma, &beta));
-                    assert!((dx[i] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dx[{i}] {} vs {want}", dx[i]);
-                }
-                for ch in 0..c {
-                    let (mut p, mut m) = (gamma.clone(), gamma.clone());
-                    p[ch] += h;
-                    m[ch] -= h;
-                    let want = fd(f(&x, &p, &beta), f(&x, &m, &beta));
-                    assert!((dgamma[ch] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dgamma[{ch}]");
-                    let (mut p, mut m) = (beta.clone(), beta.clone());
-                    p[ch] += h;
-                    m[ch] -= h;
-                    let want = fd(f(&x, &gamma, &p), f(&x, &gamma, &m));
-                    assert!((dbeta[ch] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dbeta[{ch}]");
+        // [2, 3, 10] planes and [12, 3] rows (plane 1: channels last)
+        for (c, plane, images) in [(3, 10, 2), (3, 1, 12)] {
+            let x = noise(images * c * plane, 1);
+            let dy = noise(x.len(), 2);
+            for training in [true, false] {
+                for slope in [0.0, 0.01, 1.0] {
+                    let (mean, var) = if training { moments(&x, c, plane) } else { (rm.clone(), rv.clone()) };
+                    let norm = Norm::new(mean, var, &gamma, &beta, plane, 1e-5, slope as f32);
+                    let stats = (!training).then_some((&rm[..], &rv[..]));
+                    let f = |x: &[f32], g: &[f32], b: &[f32]| objective(x, g, b, &dy, c, plane, slope, stats);
+                    // the forward pass is the definition
+                    let y = forward(&x, &norm);
+                    let ones: Vec<f32> = vec![1.0; x.len()];
+                    let want: f64 = objective(&x, &gamma, &beta, &ones, c, plane, slope, stats);
+                    assert!((y.iter().map(|&v| v as f64).sum::<f64>() - want).abs() < 1e-4 * want.abs().max(1.0));
+                    let (dx, dgamma, dbeta) = backward(&x, &dy, &norm, training);
+                    let h = 1e-3f32;
+                    let fd = |plus: f64, minus: f64| (plus - minus) / (2.0 * h as f64);
+                    for i in 0..x.len() {
+                        let (mut p, mut m) = (x.clone(), x.clone());
+                        p[i] += h;
+                        m[i] -= h;
+                        let want = fd(f(&p, &gamma, &beta), f(&m, &gamma, &beta));
+                        assert!((dx[i] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dx[{i}] {} vs {want}", dx[i]);
+                    }
+                    for ch in 0..c {
+                        let (mut p, mut m) = (gamma.clone(), gamma.clone());
+                        p[ch] += h;
+                        m[ch] -= h;
+                        let want = fd(f(&x, &p, &beta), f(&x, &m, &beta));
+                        assert!((dgamma[ch] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dgamma[{ch}]");
+                        let (mut p, mut m) = (beta.clone(), beta.clone());
+                        p[ch] += h;
+                        m[ch] -= h;
+                        let want = fd(f(&x, &gamma, &p), f(&x, &gamma, &m));
+                        assert!((dbeta[ch] as f64 - want).abs() < 2e-3 * (1.0 + want.abs()), "dbeta[{ch}]");
+                    }
                 }
             }
         }

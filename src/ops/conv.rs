@@ -27,7 +27,7 @@ use gemm::Parallelism;
 use rayon::prelude::*;
 use std::cell::RefCell;
 
-use super::{is_flex, tensor, values};
+use super::{is_flex, sum_pairs, tensor, values};
 
 /// Target size (floats) of one block's patch matrix in the forward pass: 2 MiB, so that it
 /// stays in the core's cache while `gemm` packs it.
@@ -264,9 +264,10 @@ fn weight_grad(x: &[f32], g: &Geometry, dy: &[f32]) -> Vec<f32> {
 fn bias_grad(dy: &[f32], g: &Geometry) -> Vec<f32> {
     let hw = g.plane();
     (0..g.cout)
+        .into_par_iter()
         .map(|o| {
-            let s: f64 = (0..g.batch).map(|b| dy[(b * g.cout + o) * hw..][..hw].iter().map(|&v| v as f64).sum::<f64>()).sum();
-            s as f32
+            let plane = |b: usize| &dy[(b * g.cout + o) * hw..][..hw];
+            (0..g.batch).map(|b| sum_pairs(plane(b), plane(b), |v, _| (v as f64, 0.0)).0).sum::<f64>() as f32
         })
         .collect()
 }
@@ -337,7 +338,8 @@ impl<C: CheckpointStrategy> Conv3x3Backend for Autodiff<Flex, C> {
         match Conv3x3Grad.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
                 let state = (prep.checkpoint(&x), prep.checkpoint(&weight), circular);
-                let out = Flex::padded_conv3x3(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), circular);
+                let out =
+                    Flex::padded_conv3x3(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), circular);
                 prep.finish(state, out)
             }
             OpsKind::UnTracked(prep) => prep.finish(Flex::padded_conv3x3(
@@ -469,8 +471,7 @@ mod tests {
         for floats in [1, BLOCK_FLOATS, WEIGHT_GRAD_BLOCK_FLOATS, usize::MAX / 2] {
             let blocks = g.blocks(floats);
             for b in 0..2 {
-                let rows: Vec<usize> =
-                    blocks.iter().filter(|t| t.0 == b).flat_map(|&(_, y0, y1)| y0..y1).collect();
+                let rows: Vec<usize> = blocks.iter().filter(|t| t.0 == b).flat_map(|&(_, y0, y1)| y0..y1).collect();
                 assert_eq!(rows, (0..30).collect::<Vec<_>>());
             }
         }

@@ -1,15 +1,18 @@
 //! The network's heaviest CPU operations as Burn backend operations of our own, each with its
-//! own backward pass: the encoder's 3 × 3 convolution ([`conv`]) and its BatchNorm + LeakyReLU
-//! ([`batch_norm`]). They run on the `flex` backend (with or without autodiff); on any other
-//! backend the wrappers fall back to Burn's own operations.
+//! own backward pass: the encoder's 3 × 3 convolution ([`conv`]), its BatchNorm + LeakyReLU
+//! ([`batch_norm`]), its 2 × 2 max-pooling ([`pool`]) and the LiDAR branch's max-pooling of
+//! points per voxel ([`voxel_max`]). They run on the `flex` backend (with or without autodiff);
+//! on any other backend the wrappers fall back to Burn's own operations.
 //!
 //! Burn composes these layers from generic tensor operations (padding by concatenation, patch
-//! gathering, per-channel statistics by transposed copies, masks for the activation), each a
-//! pass over a 480 x 360 activation with its own buffer; here each is one or two passes over the
-//! data. See `scripts/bench-train`.
+//! gathering, per-channel statistics by transposed copies, masks for the activation, windows
+//! with indices), each a pass over a 480 x 360 activation with its own buffer; here each layer is
+//! one or two passes over the data. See `scripts/bench-train`.
 
 pub mod batch_norm;
 pub mod conv;
+pub mod pool;
+pub mod voxel_max;
 
 use burn::backend::flex::FlexTensor;
 use burn::backend::DispatchDevice;
@@ -28,6 +31,32 @@ fn values(t: &FlexTensor) -> Cow<'_, [f32]> {
         None => t.to_contiguous().as_slice::<f32>().expect("a float32 tensor").to_vec().into(),
     }
 }
+
+/// `(Σ f(a[i], b[i]).0, Σ f(a[i], b[i]).1)` in float64 over two slices of one length, in
+/// [`LANES`] interleaved partial sums (added in a fixed order at the end): independent
+/// accumulators that the compiler can vectorise, where one running sum would wait on every add.
+#[inline(always)]
+fn sum_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> (f64, f64)) -> (f64, f64) {
+    let (mut u, mut v) = ([0f64; LANES], [0f64; LANES]);
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (a, b) in ca.zip(cb) {
+        for l in 0..LANES {
+            let (x, y) = f(a[l], b[l]);
+            u[l] += x;
+            v[l] += y;
+        }
+    }
+    for (l, (&a, &b)) in ra.iter().zip(rb).enumerate() {
+        let (x, y) = f(a, b);
+        u[l] += x;
+        v[l] += y;
+    }
+    (u.iter().sum(), v.iter().sum())
+}
+
+/// Accumulators of [`sum_pairs`].
+const LANES: usize = 8;
 
 /// A float32 tensor of `shape` from its values.
 fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> FlexTensor {
