@@ -230,8 +230,9 @@ fn norm_of(x: &FlexTensor, gamma: &[f32], beta: &[f32], stats: &[f32], eps: f64,
 /// [`batch_norm_leaky`], which falls back to Burn's layers elsewhere.
 #[backend_extension(Flex, Autodiff)]
 pub trait BatchNormBackend: Backend {
-    /// `x` `[B, C, H, W]` or `[N, C]`, `gamma`, `beta` `[C]`, `stats` `[2, C]` (mean, variance) used when not
-    /// `training`. Returns the output and the statistics used (`[2, C]`; biased variance).
+    /// `x` `[B, C, H, W]` or `[N, C]`, `gamma`, `beta` `[C]`, `stats` `[2, C]` (mean, variance)
+    /// used when not `training`. Returns the output and the statistics used (`[2, C]`; biased
+    /// variance).
     fn batch_norm_leaky(
         x: FloatTensor<Self>,
         gamma: FloatTensor<Self>,
