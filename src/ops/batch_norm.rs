@@ -22,7 +22,8 @@ use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 use rayon::prelude::*;
 
-use super::{is_flex, sum_pairs, tensor, values};
+use super::{is_flex, sum_pairs, tensor, values, written};
+use std::mem::MaybeUninit;
 
 /// The per-channel statistics and the affine map of one normalisation.
 #[derive(Clone, Debug)]
@@ -123,28 +124,29 @@ fn moments(x: &[f32], channels: usize, plane: usize) -> (Vec<f32>, Vec<f32>) {
 
 /// `y = leaky(x · scale + shift)`.
 fn forward(x: &[f32], norm: &Norm) -> Vec<f32> {
-    let mut y = vec![0f32; x.len()];
-    let slope = norm.slope;
-    if norm.plane == 1 {
-        let block = ROWS_PER_TASK * norm.channels;
-        y.par_chunks_mut(block).zip(x.par_chunks(block)).for_each(|(y, x)| {
-            for (y, x) in y.chunks_exact_mut(norm.channels).zip(x.chunks_exact(norm.channels)) {
-                for (((y, &x), &s), &t) in y.iter_mut().zip(x).zip(&norm.scale).zip(&norm.shift) {
-                    let z = x * s + t;
-                    *y = if z > 0.0 { z } else { z * slope };
+    let (c, slope) = (norm.channels, norm.slope);
+    let leaky = |z: f32| if z > 0.0 { z } else { z * slope };
+    let fill = |y: &mut [MaybeUninit<f32>]| {
+        if norm.plane == 1 {
+            let block = ROWS_PER_TASK * c;
+            y.par_chunks_mut(block).zip(x.par_chunks(block)).for_each(|(y, x)| {
+                for (y, x) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+                    for (((y, &x), &s), &t) in y.iter_mut().zip(x).zip(&norm.scale).zip(&norm.shift) {
+                        y.write(leaky(x * s + t));
+                    }
                 }
-            }
-        });
-        return y;
-    }
-    y.par_chunks_mut(norm.plane).zip(x.par_chunks(norm.plane)).enumerate().for_each(|(p, (y, x))| {
-        let (s, t) = (norm.scale[p % norm.channels], norm.shift[p % norm.channels]);
-        for (y, &x) in y.iter_mut().zip(x) {
-            let z = x * s + t;
-            *y = if z > 0.0 { z } else { z * slope };
+            });
+        } else {
+            y.par_chunks_mut(norm.plane).zip(x.par_chunks(norm.plane)).enumerate().for_each(|(p, (y, x))| {
+                let (s, t) = (norm.scale[p % c], norm.shift[p % c]);
+                for (y, &x) in y.iter_mut().zip(x) {
+                    y.write(leaky(x * s + t));
+                }
+            });
         }
-    });
-    y
+    };
+    // SAFETY: both layouts' chunks cover y, and every element of a chunk is written.
+    unsafe { written(x.len(), fill) }
 }
 
 /// `(dx, dγ, dβ)` from the input `x` and the output gradient `dy`.
@@ -189,24 +191,27 @@ fn backward(x: &[f32], dy: &[f32], norm: &Norm, training: bool) -> (Vec<f32>, Ve
         let s = norm.scale[ch];
         s * d * norm.slope_at(x * s + norm.shift[ch]) + k1[ch] * x + k0[ch]
     };
-    let mut dx = vec![0f32; x.len()];
-    if plane == 1 {
-        let block = ROWS_PER_TASK * c;
-        dx.par_chunks_mut(block).zip(x.par_chunks(block)).zip(dy.par_chunks(block)).for_each(|((dx, x), dy)| {
-            for ((dx, x), dy) in dx.chunks_exact_mut(c).zip(x.chunks_exact(c)).zip(dy.chunks_exact(c)) {
-                for (ch, ((dx, &x), &d)) in dx.iter_mut().zip(x).zip(dy).enumerate() {
-                    *dx = dx_of(ch, x, d);
+    let fill = |dx: &mut [MaybeUninit<f32>]| {
+        if plane == 1 {
+            let block = ROWS_PER_TASK * c;
+            dx.par_chunks_mut(block).zip(x.par_chunks(block)).zip(dy.par_chunks(block)).for_each(|((dx, x), dy)| {
+                for ((dx, x), dy) in dx.chunks_exact_mut(c).zip(x.chunks_exact(c)).zip(dy.chunks_exact(c)) {
+                    for (ch, ((dx, &x), &d)) in dx.iter_mut().zip(x).zip(dy).enumerate() {
+                        dx.write(dx_of(ch, x, d));
+                    }
                 }
-            }
-        });
-    } else {
-        let planes: Vec<(usize, &[f32])> = norm.planes(x).collect();
-        dx.par_chunks_mut(plane).zip(planes).zip(dy.par_chunks(plane)).for_each(|((dx, (ch, x)), dy)| {
-            for ((dx, &x), &d) in dx.iter_mut().zip(x).zip(dy) {
-                *dx = dx_of(ch, x, d);
-            }
-        });
-    }
+            });
+        } else {
+            let planes: Vec<(usize, &[f32])> = norm.planes(x).collect();
+            dx.par_chunks_mut(plane).zip(planes).zip(dy.par_chunks(plane)).for_each(|((dx, (ch, x)), dy)| {
+                for ((dx, &x), &d) in dx.iter_mut().zip(x).zip(dy) {
+                    dx.write(dx_of(ch, x, d));
+                }
+            });
+        }
+    };
+    // SAFETY: as in `forward`.
+    let dx = unsafe { written(x.len(), fill) };
     let dgamma = sums.iter().map(|s| s.1 as f32).collect();
     let dbeta = sums.iter().map(|s| s.0 as f32).collect();
     (dx, dgamma, dbeta)

@@ -26,8 +26,9 @@ use burn::prelude::*;
 use gemm::Parallelism;
 use rayon::prelude::*;
 use std::cell::RefCell;
+use std::mem::MaybeUninit;
 
-use super::{is_flex, sum_pairs, tensor, values};
+use super::{is_flex, sum_pairs, tensor, values, written};
 
 /// Target size (floats) of one block's patch matrix in the forward pass: 2 MiB, so that it
 /// stays in the core's cache while `gemm` packs it.
@@ -129,7 +130,7 @@ fn run_tasks(tasks: usize, f: impl Fn(usize, Parallelism) + Sync) {
 /// A pointer that tasks writing disjoint parts of one buffer may share.
 #[derive(Clone, Copy)]
 struct SharedMut(*mut f32);
-// SAFETY: only used by `forward`, whose tasks write disjoint column ranges.
+// SAFETY: only used by `forward`, whose tasks write disjoint rows of the output.
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
 
@@ -145,47 +146,54 @@ fn forward(x: &[f32], g: &Geometry, weight: &[f32], bias: Option<&[f32]>) -> Vec
     let (hw, k) = (g.plane(), 9 * g.cin);
     assert_eq!(x.len(), g.batch * g.cin * hw, "convolution input");
     assert_eq!(weight.len(), g.cout * k, "convolution weight");
-    let mut out = vec![0.0; g.batch * g.cout * hw];
-    if let Some(bias) = bias {
-        for (plane, &v) in out.chunks_exact_mut(hw).zip(bias.iter().cycle()) {
-            plane.fill(v);
-        }
-    }
     let blocks = g.blocks(BLOCK_FLOATS);
-    let dst = SharedMut(out.as_mut_ptr());
-    run_tasks(blocks.len(), |t, par| {
-        let (b, y0, y1) = blocks[t];
-        let n = (y1 - y0) * g.w;
-        with_patches(k * n, |p| {
-            gather_patches(&x[b * g.cin * hw..][..g.cin * hw], g, y0, y1, p);
-            // SAFETY: out[b, :, y0..y1, :] (C_out rows of n values at stride H·W) lies inside
-            // `out`, and no other task writes it; lhs and rhs are read within their lengths.
-            unsafe {
-                gemm::gemm(
-                    g.cout,
-                    n,
-                    k,
-                    dst.at(b * g.cout * hw + y0 * g.w),
-                    1,
-                    hw as isize,
-                    true,
-                    weight.as_ptr(),
-                    1,
-                    k as isize,
-                    p.as_ptr(),
-                    1,
-                    n as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    par,
-                )
+    let fill = |out: &mut [MaybeUninit<f32>]| {
+        let dst = SharedMut(out.as_mut_ptr().cast::<f32>());
+        run_tasks(blocks.len(), |t, par| {
+            let (b, y0, y1) = blocks[t];
+            let (n, at) = ((y1 - y0) * g.w, b * g.cout * hw + y0 * g.w);
+            if let Some(bias) = bias {
+                for (o, &v) in bias.iter().enumerate() {
+                    // SAFETY: out[b, o, y0..y1, :] lies inside `out`, and no other task writes it.
+                    let row =
+                        unsafe { std::slice::from_raw_parts_mut(dst.at(at + o * hw).cast::<MaybeUninit<f32>>(), n) };
+                    row.fill(MaybeUninit::new(v));
+                }
             }
+            with_patches(k * n, |p| {
+                gather_patches(&x[b * g.cin * hw..][..g.cin * hw], g, y0, y1, p);
+                // SAFETY: out[b, :, y0..y1, :] (C_out rows of n values at stride H·W) lies inside
+                // `out`, and no other task writes it; it is read only after the bias is written
+                // there; lhs and rhs are read within their lengths.
+                unsafe {
+                    gemm::gemm(
+                        g.cout,
+                        n,
+                        k,
+                        dst.at(at),
+                        1,
+                        hw as isize,
+                        bias.is_some(),
+                        weight.as_ptr(),
+                        1,
+                        k as isize,
+                        p.as_ptr(),
+                        1,
+                        n as isize,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        par,
+                    )
+                }
+            })
         })
-    });
-    out
+    };
+    // SAFETY: the blocks cover every row of every image, and each block's product writes all
+    // C_out planes of its rows.
+    unsafe { written(g.batch * g.cout * hw, fill) }
 }
 
 /// The gradient of [`forward`] with respect to its input, from the output gradient `dy`: the

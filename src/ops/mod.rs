@@ -18,6 +18,7 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::DispatchDevice;
 use burn::prelude::*;
 use std::borrow::Cow;
+use std::mem::MaybeUninit;
 
 /// Whether `device` (or the device an autodiff device wraps) is the `flex` CPU backend.
 fn is_flex(device: &Device) -> bool {
@@ -57,6 +58,19 @@ fn sum_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> (f64, f64)) -> (f64, 
 
 /// Accumulators of [`sum_pairs`].
 const LANES: usize = 8;
+
+/// A vector of `len` floats written by `fill`, with no pass that zeroes it first (at 480 x 360
+/// a zeroing pass costs about as much as the layer's own arithmetic).
+///
+/// # Safety
+/// `fill` must write every element of the buffer it is given.
+unsafe fn written(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec<f32> {
+    let mut v = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: the caller's `fill` initialised all `len` elements.
+    unsafe { v.set_len(len) };
+    v
+}
 
 /// A float32 tensor of `shape` from its values.
 fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> FlexTensor {
