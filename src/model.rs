@@ -6,6 +6,7 @@
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
 use crate::ops::batch_norm::batch_norm_leaky;
+use crate::ops::linear::linear;
 use crate::polar::sample_table;
 use crate::weights::RawTensor;
 use burn::module::{Param, RunningState};
@@ -262,10 +263,10 @@ impl PointNet {
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let x = self.fc1.forward(batch_norm_leaky(&self.bn0, x, 1.0));
+        let x = linear(&self.fc1, batch_norm_leaky(&self.bn0, x, 1.0));
         let x = batch_norm_leaky(&self.bn1, x, 0.0);
-        let x = batch_norm_leaky(&self.bn2, self.fc2.forward(x), 0.0);
-        self.fc3.forward(x)
+        let x = batch_norm_leaky(&self.bn2, linear(&self.fc2, x), 0.0);
+        linear(&self.fc3, x)
     }
 }
 
@@ -452,7 +453,7 @@ impl LidarInput {
     /// The compressed voxel features `[voxels, 32]`, in `p.voxels` order.
     pub fn voxel_features(&self, p: &Points) -> Tensor<2> {
         let pooled = voxel_max(self.pointnet.forward(self.point_input(p)), &p.voxel_of_point, p.voxels.len());
-        relu(self.compress.forward(pooled))
+        relu(linear(&self.compress, pooled))
     }
 
     /// The dense BEV input `[B, 32 (+1), rings, sectors]`: the voxel features scattered into

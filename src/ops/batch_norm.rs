@@ -378,6 +378,7 @@ mod tests {
     }
 
     /// `Σ dy · y(x)` in float64 from the definition, for finite differences.
+    #[allow(clippy::too_many_arguments)]
     fn objective(
         x: &[f32],
         gamma: &[f32],
