@@ -28,7 +28,7 @@ use rayon::prelude::*;
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
 
-use super::{is_flex, sum_pairs, tensor, values, written};
+use super::{is_flex, matmul, sum_pairs, tensor, values, written, Strided};
 
 /// Target size (floats) of one block's patch matrix in the forward pass: 2 MiB, so that it
 /// stays in the core's cache while `gemm` packs it.
@@ -166,25 +166,12 @@ fn forward(x: &[f32], g: &Geometry, weight: &[f32], bias: Option<&[f32]>) -> Vec
                 // `out`, and no other task writes it; it is read only after the bias is written
                 // there; lhs and rhs are read within their lengths.
                 unsafe {
-                    gemm::gemm(
-                        g.cout,
-                        n,
-                        k,
-                        dst.at(at),
-                        1,
-                        hw as isize,
+                    matmul(
+                        Strided(dst.at(at), 1, hw),
                         bias.is_some(),
-                        weight.as_ptr(),
-                        1,
-                        k as isize,
-                        p.as_ptr(),
-                        1,
-                        n as isize,
-                        1.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
+                        Strided(weight.as_ptr(), 1, k),
+                        Strided(p.as_ptr(), 1, n),
+                        [g.cout, n, k],
                         par,
                     )
                 }
@@ -228,25 +215,12 @@ fn weight_grad(x: &[f32], g: &Geometry, dy: &[f32]) -> Vec<f32> {
                 // SAFETY: acc is [C_out, k]; dy's rows (n values at stride H·W) and the
                 // patches' transpose (n × k, column stride n) are read within their lengths.
                 unsafe {
-                    gemm::gemm(
-                        g.cout,
-                        k,
-                        n,
-                        acc.as_mut_ptr(),
-                        1,
-                        k as isize,
+                    matmul(
+                        Strided(acc.as_mut_ptr(), 1, k),
                         i > part * per_part,
-                        dy.as_ptr(),
-                        1,
-                        hw as isize,
-                        p.as_ptr(),
-                        n as isize,
-                        1,
-                        1.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
+                        Strided(dy.as_ptr(), 1, hw),
+                        Strided(p.as_ptr(), n, 1),
+                        [g.cout, k, n],
                         par,
                     )
                 }

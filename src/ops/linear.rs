@@ -21,7 +21,7 @@ use burn::prelude::*;
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-use super::{is_flex, tensor, values, written};
+use super::{is_flex, matmul, tensor, values, written, Strided};
 
 /// The weight and bias gradients are summed over this many fixed blocks of rows.
 const WEIGHT_GRAD_PARTS: usize = 4;
@@ -46,25 +46,12 @@ fn product(
     // SAFETY: every index (i, j, l) < (m, n, k) reached through these strides lies inside the
     // slice whose length was checked above.
     unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
+        matmul(
+            Strided(dst.as_mut_ptr(), 1, n),
             accumulate,
-            a.as_ptr(),
-            a_cs as isize,
-            a_rs as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
+            Strided(a.as_ptr(), a_cs, a_rs),
+            Strided(b.as_ptr(), b_cs, b_rs),
+            [m, n, k],
             par,
         )
     }

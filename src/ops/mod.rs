@@ -74,6 +74,52 @@ unsafe fn written(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec
     v
 }
 
+/// A float32 matrix in memory: its first element and its column and row strides (in floats).
+#[derive(Clone, Copy)]
+struct Strided<P>(P, usize, usize);
+
+/// `dst = a · b`, or `dst + a · b` when `accumulate`, for `dst` `m × n`, `a` `m × k`, `b`
+/// `k × n`, with `gemm` (its parallelism `par`).
+///
+/// # Safety
+/// Every element `(i, j) < (m, n)` of `dst`, `(i, l) < (m, k)` of `a` and `(l, j) < (k, n)` of
+/// `b` reached through the strides lies in its allocation, and nothing else accesses `dst`'s
+/// elements meanwhile.
+unsafe fn matmul(
+    dst: Strided<*mut f32>,
+    accumulate: bool,
+    a: Strided<*const f32>,
+    b: Strided<*const f32>,
+    [m, n, k]: [usize; 3],
+    par: gemm::Parallelism,
+) {
+    let s = |v: usize| v as isize;
+    // SAFETY: as the caller guarantees.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.0,
+            s(dst.1),
+            s(dst.2),
+            accumulate,
+            a.0,
+            s(a.1),
+            s(a.2),
+            b.0,
+            s(b.1),
+            s(b.2),
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
+
 /// A float32 tensor of `shape` from its values.
 fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(v, shape))
