@@ -22,7 +22,7 @@ use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 use rayon::prelude::*;
 
-use super::{is_flex, sum_pairs, tensor, values, written};
+use super::{add_in_order, is_flex, sum_pairs, tensor, values, written};
 use std::mem::MaybeUninit;
 
 /// The per-channel statistics and the affine map of one normalisation.
@@ -72,26 +72,24 @@ const ROWS_PER_TASK: usize = 2048;
 /// fixed blocks of rows in parallel, added in order.
 fn row_sums(x: &[f32], dy: &[f32], c: usize, f: impl Fn(usize, f32, f32) -> (f64, f64) + Sync) -> Vec<(f64, f64)> {
     let block = ROWS_PER_TASK * c;
-    let parts: Vec<Vec<(f64, f64)>> = x
+    // per block: [Σ f.0 of every channel, then Σ f.1 of every channel]
+    let parts: Vec<Vec<f64>> = x
         .par_chunks(block)
         .zip(dy.par_chunks(block))
         .map(|(x, dy)| {
-            let mut acc = vec![(0f64, 0f64); c];
+            let mut acc = vec![0f64; 2 * c];
             for (x, dy) in x.chunks_exact(c).zip(dy.chunks_exact(c)) {
-                for (k, ((&x, &d), a)) in x.iter().zip(dy).zip(acc.iter_mut()).enumerate() {
+                for (k, (&x, &d)) in x.iter().zip(dy).enumerate() {
                     let (u, v) = f(k, x, d);
-                    a.0 += u;
-                    a.1 += v;
+                    acc[k] += u;
+                    acc[c + k] += v;
                 }
             }
             acc
         })
         .collect();
-    let mut total = vec![(0f64, 0f64); c];
-    for p in parts {
-        total.iter_mut().zip(p).for_each(|(t, p)| (t.0, t.1) = (t.0 + p.0, t.1 + p.1));
-    }
-    total
+    let total = add_in_order(parts);
+    total[..c].iter().zip(&total[c..]).map(|(&u, &v)| (u, v)).collect()
 }
 
 /// Per-channel mean and biased variance of `x` `[B, C, plane]`, accumulated in float64.
@@ -328,7 +326,8 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
 /// `bn` applied to `x` `[B, C, H, W]` or `[N, C]`, then LeakyReLU with `slope` (0: ReLU, 1:
 /// none). In training mode (an autodiff device and `bn`'s training flag) it normalises with the
 /// batch statistics and updates `bn`'s running statistics as PyTorch does (momentum, unbiased
-/// variance); otherwise it uses them. One backend operation on `flex`, Burn's layers on other backends.
+/// variance); otherwise it uses them. One backend operation on `flex`, Burn's layers on other
+/// backends.
 pub fn batch_norm_leaky<const D: usize>(bn: &BatchNorm, x: Tensor<D>, slope: f64) -> Tensor<D> {
     let device = x.device();
     let training = device.is_autodiff() && bn.training.is_enabled();

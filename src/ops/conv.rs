@@ -28,7 +28,7 @@ use rayon::prelude::*;
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
 
-use super::{is_flex, matmul, sum_pairs, tensor, values, written, Strided};
+use super::{add_in_order, is_flex, matmul, sum_pairs, tensor, values, written, Strided};
 
 /// Target size (floats) of one block's patch matrix in the forward pass: 2 MiB, so that it
 /// stays in the core's cache while `gemm` packs it.
@@ -234,12 +234,7 @@ fn weight_grad(x: &[f32], g: &Geometry, dy: &[f32]) -> Vec<f32> {
     } else {
         (0..parts).map(|i| part_sum(i, Parallelism::Rayon(threads))).collect()
     };
-    let mut sums = sums.into_iter();
-    let mut total = sums.next().expect("at least one block");
-    for s in sums {
-        total.iter_mut().zip(s).for_each(|(t, v)| *t += v);
-    }
-    total
+    add_in_order(sums)
 }
 
 /// The gradient of [`forward`] with respect to its bias: `dy` summed over images and cells.

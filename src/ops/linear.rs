@@ -21,7 +21,7 @@ use burn::prelude::*;
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-use super::{is_flex, matmul, tensor, values, written, Strided};
+use super::{add_in_order, is_flex, matmul, tensor, values, written, Strided};
 
 /// The weight and bias gradients are summed over this many fixed blocks of rows.
 const WEIGHT_GRAD_PARTS: usize = 4;
@@ -81,7 +81,7 @@ fn backward(x: &[f32], weight: &[f32], dy: &[f32], [rows, din, dout]: [usize; 3]
     let mut dx = vec![0f32; rows * din];
     product(&mut dx, false, dy, false, weight, true, [rows, din, dout], parallelism());
     let per_part = rows.div_ceil(WEIGHT_GRAD_PARTS).max(1);
-    let parts: Vec<(Vec<f32>, Vec<f64>)> = (0..rows.div_ceil(per_part))
+    let (dws, dbs): (Vec<Vec<f32>>, Vec<Vec<f64>>) = (0..rows.div_ceil(per_part))
         .into_par_iter()
         .map(|p| {
             let (r0, r1) = (p * per_part, ((p + 1) * per_part).min(rows));
@@ -94,13 +94,8 @@ fn backward(x: &[f32], weight: &[f32], dy: &[f32], [rows, din, dout]: [usize; 3]
             }
             (dw, db)
         })
-        .collect();
-    let (mut dw, mut db) = (vec![0f32; din * dout], vec![0f64; dout]);
-    for (w, b) in parts {
-        dw.iter_mut().zip(w).for_each(|(t, v)| *t += v);
-        db.iter_mut().zip(b).for_each(|(t, v)| *t += v);
-    }
-    (dx, dw, db.into_iter().map(|v| v as f32).collect())
+        .unzip();
+    (dx, add_in_order(dws), add_in_order(dbs).into_iter().map(|v| v as f32).collect())
 }
 
 fn dims(x: &FlexTensor, weight: &FlexTensor) -> [usize; 3] {

@@ -61,6 +61,17 @@ fn sum_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> (f64, f64)) -> (f64, 
 /// Accumulators of [`sum_pairs`].
 const LANES: usize = 8;
 
+/// The element-wise sum of partial sums of one length, added in their order, so that the
+/// rounding does not depend on how many threads computed them.
+fn add_in_order<T: Copy + std::ops::AddAssign>(parts: impl IntoIterator<Item = Vec<T>>) -> Vec<T> {
+    let mut parts = parts.into_iter();
+    let mut total = parts.next().expect("at least one partial sum");
+    for p in parts {
+        total.iter_mut().zip(p).for_each(|(t, v)| *t += v);
+    }
+    total
+}
+
 /// A vector of `len` floats written by `fill`, with no pass that zeroes it first (at 480 x 360
 /// a zeroing pass costs about as much as the layer's own arithmetic).
 ///
