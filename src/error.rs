@@ -19,7 +19,7 @@ pub enum Error {
     #[error("{}: {element}: {msg}", path.display())]
     Element { path: PathBuf, element: String, msg: String },
     #[error("{}: {element} touches the region but its node {node} at {cause}", path.display())]
-    OutOfDomain { path: PathBuf, element: String, node: i64, cause: crate::projection::OutOfDomain },
+    OutOfDomain { path: PathBuf, element: String, node: i64, cause: crate::geo::projection::OutOfDomain },
     #[error("{}: {msg}", path.display())]
     RegionOutsideData { path: PathBuf, msg: String },
     #[error("{}:{line}: {msg}", path.display())]

@@ -2,42 +2,27 @@
 //! LiDAR-to-OpenStreetMap place recognition (OPAL, CoRL 2025), and the OPAL network trained and
 //! evaluated on it.
 //!
-//! Modules follow the data flow: [`projection`] -> [`osm`] ingest -> [`classes`] -> [`mapdata`]
-//! -> [`raster`] -> [`tiles`] ([`render`] ties them together) -> [`roads`] and [`positions`] ->
-//! [`tiledb`] ([`database`] builds one) -> [`lidar`] and [`polar`] -> [`shards`] -> [`data`]
-//! (pairs and augmentations) -> [`model`] with [`loss`] and [`weights`] -> [`train`] and
-//! [`eval`]; plus [`preview`] and [`plot`] pictures, [`output`] helpers, [`progress`], [`rng`],
-//! [`utm`] and [`semantic`]. The constants of the reference live in [`consts`].
+//! The modules follow the data flow. [`geo`] projects WGS84 to the reference's local
+//! East-North frame; [`map`] reads OSM extracts and rasterises them into 3-channel class tiles;
+//! [`tiledb`] places tiles at positions (trajectories, poses, road samples) and writes them as a
+//! Parquet tile database; [`scan`] reads LiDAR scans and pre-processes them like the reference's
+//! loader; [`shards`] joins scans and tiles into the training shards and reads them back;
+//! [`net`] is the network in Burn (model, backend ops, batches, loss); [`eval`] computes
+//! descriptors, retrieval and recall; [`train`] trains the network with checkpoints. [`util`]
+//! holds the plumbing every stage shares, [`consts`] the reference's constants and [`error`] the
+//! library's error type.
 
-pub mod classes;
 pub mod consts;
-pub mod data;
-pub mod database;
 pub mod error;
-pub mod eval;
-pub mod lidar;
-pub mod loss;
-pub mod mapdata;
-pub mod model;
-pub mod ops;
-pub mod osm;
-pub mod output;
-pub mod plot;
-pub mod polar;
-pub mod positions;
-pub mod preview;
-pub mod progress;
-pub mod projection;
-pub mod raster;
-pub mod render;
-pub mod rng;
-pub mod roads;
-pub mod semantic;
-pub mod shards;
+
+pub mod geo;
+pub mod map;
 pub mod tiledb;
-pub mod tiles;
+pub mod scan;
+pub mod shards;
+pub mod net;
+pub mod eval;
 pub mod train;
-pub mod utm;
-pub mod weights;
+pub mod util;
 
 pub use error::{Error, Result};

@@ -7,7 +7,7 @@
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt8Builder};
 use arrow_array::{ArrayRef, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
-use opal::database::{build, Job, Tiles};
+use opal::tiledb::build::{build, Job, Tiles};
 use opal::shards::{self, Labels, ShardSet};
 use opal::tiledb::Kind;
 use rayon::prelude::*;
@@ -39,10 +39,10 @@ fn main() {
     let labels = root.join("../shared/data/real/kitti_odometry/seq00/labels");
     let labelled = &FRAMES[..3];
     let pre_process = |f: &str| {
-        let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
+        let pts = opal::scan::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
         let lab = labels.join(format!("{f}.label"));
-        let raw = opal::lidar::read_labels(&lab, pts.len()).unwrap();
-        let p = opal::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
+        let raw = opal::scan::lidar::read_labels(&lab, pts.len()).unwrap();
+        let p = opal::scan::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
         assert!(p.kept.len() > 100_000);
         p
     };
@@ -100,7 +100,7 @@ fn main() {
     build(&Job {
         osm: root.join("samples/osm/ira_kitti_00.osm"),
         kind: Kind::Db,
-        tiles: Tiles::At(opal::positions::read_csv(&tmp.join("one.csv"), "00", false).unwrap()),
+        tiles: Tiles::At(opal::tiledb::positions::read_csv(&tmp.join("one.csv"), "00", false).unwrap()),
         origin: None,
         region: None,
         out: tiny_db.clone(),
@@ -153,11 +153,11 @@ fn main() {
     let tdb = opal::tiledb::TileDb::open(&db).unwrap();
     let tiles = tdb.read_range(0..1000).unwrap();
     let t = Instant::now();
-    let n: usize = tiles.iter().map(|t| opal::polar::first_invisible_ring(&t.raster)[0] as usize).sum();
+    let n: usize = tiles.iter().map(|t| opal::map::polar::first_invisible_ring(&t.raster)[0] as usize).sum();
     let dt = t.elapsed().as_secs_f64();
     println!("building visibility, one thread: {:.0} tiles/s (KITTI 00 roads-only tiles; checksum {n})", 1000.0 / dt);
     let vaduz =
-        opal::output::read_rgb_png(&root.join("../shared/data/opal-reference/fixtures/kitti00_testdb_4000_tile.png"))
+        opal::util::output::read_rgb_png(&root.join("../shared/data/opal-reference/fixtures/kitti00_testdb_4000_tile.png"))
             .unwrap()
             .2;
     let plane = 200 * 200;
@@ -165,7 +165,7 @@ fn main() {
     assert_eq!(chw.len(), 3 * plane);
     let t = Instant::now();
     for _ in 0..200 {
-        std::hint::black_box(opal::polar::first_invisible_ring(&chw));
+        std::hint::black_box(opal::map::polar::first_invisible_ring(&chw));
     }
     println!("building visibility of a tile with buildings (fixture kitti00_testdb_4000, 844 outline pixels): {:.2} ms per tile", t.elapsed().as_secs_f64() / 200.0 * 1e3);
     // (5) read-back of training pairs
@@ -204,8 +204,8 @@ fn main() {
     let mut w = parquet::arrow::ArrowWriter::try_new(std::fs::File::create(&alt).unwrap(), schema.clone(), Some(props))
         .unwrap();
     for f in FRAMES {
-        let pts = opal::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
-        let p = opal::lidar::process(&pts, None, Default::default()).unwrap();
+        let pts = opal::scan::lidar::read_bin(&seq.join(format!("{f}.bin"))).unwrap();
+        let p = opal::scan::lidar::process(&pts, None, Default::default()).unwrap();
         let mut xyz = ListBuilder::new(Float32Builder::new()).with_field(Field::new("item", DataType::Float32, false));
         let mut lab = ListBuilder::new(UInt8Builder::new()).with_field(Field::new("item", DataType::UInt8, false));
         for &k in &p.kept {
@@ -236,7 +236,7 @@ fn main() {
             let xyz = b.column(0).as_any().downcast_ref::<arrow_array::ListArray>().unwrap().value(0);
             let v = xyz.as_any().downcast_ref::<arrow_array::Float32Array>().unwrap().values();
             let pts: Vec<[f32; 4]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2], 0.0]).collect();
-            let p = opal::lidar::process(&pts, None, Default::default()).unwrap();
+            let p = opal::scan::lidar::process(&pts, None, Default::default()).unwrap();
             alt_reads.push(t.elapsed().as_secs_f64());
             std::hint::black_box(p);
         }

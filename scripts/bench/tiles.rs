@@ -3,10 +3,10 @@
 //!
 //! Needs `../shared/data` beside the checkout. Prints one line per measurement.
 
-use opal::progress::Progress;
-use opal::projection::Projection;
-use opal::render::render_data;
-use opal::tiles::{Mosaic, Region};
+use opal::util::progress::Progress;
+use opal::geo::projection::Projection;
+use opal::map::render::render_data;
+use opal::map::mosaic::{Mosaic, Region};
 use rayon::prelude::*;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -42,7 +42,7 @@ fn main() {
         let mut times = Vec::new();
         for _ in 0..runs {
             let t = Instant::now();
-            let osm = opal::osm::read(&shared.join(src)).unwrap();
+            let osm = opal::map::osm::read(&shared.join(src)).unwrap();
             let (m, _) = render_data(&osm, &proj, &region, &Progress::hidden()).unwrap();
             times.push(t.elapsed().as_secs_f64());
             if name == "vaduz" {

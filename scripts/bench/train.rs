@@ -8,8 +8,8 @@
 
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::prelude::*;
-use opal::data::{scan_inputs, Pair};
-use opal::model::{OpalConfig, PolarResampler};
+use opal::net::batch::{scan_inputs, Pair};
+use opal::net::model::{OpalConfig, PolarResampler};
 use opal::shards::{self, Labels, ShardSet};
 use std::time::Instant;
 
@@ -62,7 +62,7 @@ fn step(cfg: &OpalConfig, pairs: &[Pair], batch: usize, steps: usize) -> Vec<f64
     let mut model = cfg.init(&device).unwrap();
     let mut opt = AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(0.01).init();
     let sampler = PolarResampler::new(model.grid(), &device);
-    let loss_cfg = opal::loss::CircleLossConfig::new();
+    let loss_cfg = opal::net::loss::CircleLossConfig::new();
     let batch = &pairs[..batch];
     let scans: Vec<_> = batch.iter().map(|p| p.scan.clone()).collect();
     let rasters: Vec<Vec<u8>> = batch.iter().map(|p| p.raster.clone()).collect();

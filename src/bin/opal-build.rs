@@ -2,14 +2,14 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use opal::database::{build, Job, Tiles};
-use opal::output::{chw_to_hwc, write_rgb_png};
-use opal::positions::{self, seq_from_path, Anchor, Position};
-use opal::progress::Progress;
-use opal::projection::Projection;
-use opal::render::render_file;
+use opal::tiledb::build::{build, Job, Tiles};
+use opal::util::output::{chw_to_hwc, write_rgb_png};
+use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
+use opal::util::progress::Progress;
+use opal::geo::projection::Projection;
+use opal::map::render::render_file;
 use opal::tiledb::Kind;
-use opal::tiles::Region;
+use opal::map::mosaic::Region;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -195,7 +195,7 @@ fn mosaic(args: &TilesArgs, out: &std::path::Path) -> Result<()> {
     write_rgb_png(out, mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
     let mut wrote = vec![format!("{} ({}x{})", out.display(), mosaic.width, mosaic.height)];
     if let Some(path) = &args.preview {
-        let (w, h, rgb) = opal::preview::render(&mosaic);
+        let (w, h, rgb) = opal::map::preview::render(&mosaic);
         write_rgb_png(path, w, h, &rgb)?;
         wrote.push(path.display().to_string());
     }
@@ -336,7 +336,7 @@ fn shards(args: ShardsArgs) -> Result<()> {
         scans,
         layout: args.scans.as_ref().map(|_| layout),
         labels,
-        options: opal::lidar::Options { drop_moving: args.drop_moving },
+        options: opal::scan::lidar::Options { drop_moving: args.drop_moving },
         frames_per_shard: args.frames_per_shard,
         tiles_per_shard: args.tiles_per_shard,
     };

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use opal::eval::{checkpoint_of, embed, evaluate, EvalJob};
-use opal::model::{Aggregator, Opal, OpalConfig};
+use opal::net::model::{Aggregator, Opal, OpalConfig};
 use opal::train::{load_model, train, Schedule, TrainConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -264,7 +264,7 @@ fn run_embed(a: EmbedArgs) -> Result<()> {
     let model = match (&a.model, &a.reference_weights) {
         (Some(m), _) => load_model(&checkpoint_of(m), &device)?.1,
         (None, Some(dir)) => {
-            let w = opal::weights::read_sharded(dir, "weights.safetensors.index.json")?;
+            let w = opal::net::weights::read_sharded(dir, "weights.safetensors.index.json")?;
             Opal::from_reference(&w, &device)
                 .with_context(|| format!("{}: not the reference's state dict", dir.display()))?
         }

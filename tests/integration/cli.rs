@@ -87,7 +87,7 @@ fn preview_is_written() {
         p.to_str().unwrap(),
     ]);
     assert!(out.status.success());
-    let (w, h, _) = opal::output::read_rgb_png(&p).unwrap();
+    let (w, h, _) = opal::util::output::read_rgb_png(&p).unwrap();
     assert!(w > 800 && h >= 800, "preview {w}x{h} has the map and a legend");
 }
 

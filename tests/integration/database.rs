@@ -51,7 +51,7 @@ fn road_database_reads_back_and_matches_the_mosaic() {
     // every tile lies 50 m inside the region, is a db tile, and its raster is the mosaic crop
     let (_, _, mosaic) = crate::util::png_chw(&dir.join("mosaic.png"));
     let region = opal::tiledb::region_of(&db.manifest).unwrap();
-    let m = opal::tiles::Mosaic { region, width: region.width_px(), height: region.height_px(), data: mosaic };
+    let m = opal::map::mosaic::Mosaic { region, width: region.width_px(), height: region.height_px(), data: mosaic };
     for row in [0, 1, db.len() / 2, db.len() - 1] {
         let t = db.get(row).unwrap();
         assert_eq!((t.meta.kind, t.meta.frame, t.meta.seq.as_str()), (Kind::Db, -1, "ira_2011_09_26_drive_0005_sync"));
@@ -214,9 +214,9 @@ fn corridor_keeps_road_samples_near_the_trajectory() {
         "db",
     ]));
     let db = TileDb::open(&dir).unwrap();
-    let track: Vec<opal::positions::Position> = opal::positions::read_csv(&traj, "00", false).unwrap();
+    let track: Vec<opal::tiledb::positions::Position> = opal::tiledb::positions::read_csv(&traj, "00", false).unwrap();
     let o = db.manifest.provenance.projection_origin;
-    let proj = opal::projection::Projection::new(o[0], o[1]);
+    let proj = opal::geo::projection::Projection::new(o[0], o[1]);
     let xy: Vec<[f64; 2]> = track.iter().map(|p| proj.project(p.lat, p.lon).unwrap()).collect();
     assert!(db.len() > 1000, "{} tiles", db.len());
     for m in db.metas().iter().step_by(7) {

@@ -2,7 +2,7 @@
 //! the real KITTI seq 00 frame-0 inputs of the model-parity set.
 
 use crate::util::{read_le, safetensor, shared};
-use opal::lidar::{process, read_bin, read_labels, vis_mask, Options};
+use opal::scan::lidar::{process, read_bin, read_labels, vis_mask, Options};
 
 #[test]
 fn synthetic_scan_matches_the_reference_loader() {
@@ -29,7 +29,7 @@ fn synthetic_scan_matches_the_reference_loader() {
 
 /// Assert that float32 features equal the reference's bit for bit, but for φ (features 1 and 4):
 /// the reference's numpy float32 arctan2 is not correctly rounded (ours is, see
-/// `opal::lidar::atan2f`), so those are held to the 1e-6. Returns the number of points
+/// `opal::scan::lidar::atan2f`), so those are held to the 1e-6. Returns the number of points
 /// whose φ differs and the largest difference in ulps of φ.
 fn same_features(ours: &[[f32; 8]], theirs: &[f32]) -> (usize, i32) {
     assert_eq!(ours.len() * 8, theirs.len(), "feature count");

@@ -3,7 +3,7 @@
 
 use crate::util::{read_le, safetensor, shared};
 use burn::prelude::*;
-use opal::loss::CircleLossConfig;
+use opal::net::loss::CircleLossConfig;
 
 fn tensor(v: Vec<f32>, rows: usize, device: &Device) -> Tensor<2> {
     let cols = v.len() / rows;

@@ -3,7 +3,7 @@
 
 use crate::util::{safetensor, shared};
 use burn::prelude::*;
-use opal::model::{map_bev_input, Grid, MapEmbedding, PolarResampler};
+use opal::net::model::{map_bev_input, Grid, MapEmbedding, PolarResampler};
 
 fn f32s(bytes: &[u8]) -> Vec<f32> {
     bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
@@ -44,31 +44,31 @@ fn compare(ours: &[f32], want: &[f32]) -> (f64, f64, f64) {
 
 /// A real KITTI 00 scan with its labels, pre-processed: the result, its fine polar cells and its
 /// float32 features (as the shards store them).
-fn real_scan(frame: &str) -> (opal::lidar::Processed, Vec<u32>, Vec<[f32; 8]>) {
+fn real_scan(frame: &str) -> (opal::scan::lidar::Processed, Vec<u32>, Vec<[f32; 8]>) {
     let scan = shared(&format!("real/kitti_odometry/seq00/velodyne/{frame}.bin"));
     let label = shared(&format!("real/kitti_odometry/seq00/labels/{frame}.label"));
-    let pts = opal::lidar::read_bin(&scan).unwrap();
-    let raw = opal::lidar::read_labels(&label, pts.len()).unwrap();
-    let p = opal::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
+    let pts = opal::scan::lidar::read_bin(&scan).unwrap();
+    let raw = opal::scan::lidar::read_labels(&label, pts.len()).unwrap();
+    let p = opal::scan::lidar::process(&pts, Some((&raw, &label)), Default::default()).unwrap();
     let cells = p.grid.iter().map(|g| (g[0] * 360 + g[1]) as u32).collect();
     let feats = p.features.clone();
     (p, cells, feats)
 }
 
 /// The visibility channel of a pre-processed scan on the reference grid.
-fn vis(p: &opal::lidar::Processed, device: &Device) -> Tensor<4> {
-    opal::model::lidar_visibility(&[&p.vis_max_range[..]], Grid::REFERENCE, device)
+fn vis(p: &opal::scan::lidar::Processed, device: &Device) -> Tensor<4> {
+    opal::net::model::lidar_visibility(&[&p.vis_max_range[..]], Grid::REFERENCE, device)
 }
 
 #[test]
 fn map_bev_input_matches_the_reference_activations() {
     let dir = shared("opal-reference/model_parity");
-    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex();
     let emb = MapEmbedding::from_reference(&w, &device).unwrap();
     let (_, shape, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
     assert_eq!(shape, vec![3, 200, 200]);
-    let first = opal::polar::first_invisible_ring(&tile);
+    let first = opal::map::polar::first_invisible_ring(&tile);
     let x = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, &device), &[tile], Some(&[first]));
     assert_eq!(x.dims(), [1, 49, 480, 360]);
     let ours: Vec<f32> = x.into_data().try_to_vec::<f32>().unwrap();
@@ -91,9 +91,9 @@ fn map_bev_input_matches_the_reference_activations() {
 
 #[test]
 fn lidar_bev_input_matches_the_reference_activations() {
-    use opal::model::{LidarInput, Points};
+    use opal::net::model::{LidarInput, Points};
     let dir = shared("opal-reference/model_parity");
-    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex();
     let net = LidarInput::from_reference(&w, &device).unwrap();
     let (p, cells, feats) = real_scan("000000");
@@ -122,7 +122,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
         .collect();
     assert_eq!(shape, vec![25057, 2]);
     assert_eq!(points.voxels, occ, "occupied cells");
-    let pooled = opal::model::voxel_max(
+    let pooled = opal::net::model::voxel_max(
         net.pointnet.forward(net.point_input(&points)),
         &points.voxel_of_point,
         points.voxels.len(),
@@ -138,16 +138,16 @@ fn lidar_bev_input_matches_the_reference_activations() {
 
 /// The LiDAR and map BEV inputs of sample (a) (scan 0, tile kitti00_testdb_0000).
 fn bev_inputs(
-    w: &std::collections::BTreeMap<String, opal::weights::RawTensor>,
+    w: &std::collections::BTreeMap<String, opal::net::weights::RawTensor>,
     device: &Device,
 ) -> (Tensor<4>, Tensor<4>) {
-    use opal::model::{LidarInput, Points};
+    use opal::net::model::{LidarInput, Points};
     let (p, cells, feats) = real_scan("000000");
     let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, None, 0, device);
     let pc = LidarInput::from_reference(w, device).unwrap().forward(&points, Some(vis(&p, device)));
     let dir = shared("opal-reference/model_parity");
     let (_, _, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
-    let first = opal::polar::first_invisible_ring(&tile);
+    let first = opal::map::polar::first_invisible_ring(&tile);
     let emb = MapEmbedding::from_reference(w, device).unwrap();
     let osm = map_bev_input(&emb, &PolarResampler::new(Grid::REFERENCE, device), &[tile], Some(&[first]));
     (pc, osm)
@@ -155,9 +155,9 @@ fn bev_inputs(
 
 #[test]
 fn bev_encoders_match_the_reference_stage_by_stage() {
-    use opal::model::BevEncoder;
+    use opal::net::model::BevEncoder;
     let dir = shared("opal-reference/model_parity");
-    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex();
     let (pc, osm) = bev_inputs(&w, &device);
     let acts = dir.join("activations.safetensors");
@@ -201,22 +201,22 @@ fn bev_encoders_match_the_reference_stage_by_stage() {
 fn position_embedding_matches_the_fixture() {
     let want =
         crate::util::read_le(&shared("opal-reference/fixtures/boq_position_embedding_30x512.bin"), f32::from_le_bytes);
-    let ours = opal::model::sine_position_embedding(30, 512);
+    let ours = opal::net::model::sine_position_embedding(30, 512);
     let worst = ours.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 1e-6, "{worst}");
 }
 
 #[test]
 fn descriptors_of_both_branches_match_the_reference() {
-    use opal::model::{Arf, BevEncoder};
+    use opal::net::model::{Arf, BevEncoder};
     let dir = shared("opal-reference/model_parity");
-    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex();
     let (pc, osm) = bev_inputs(&w, &device);
     let acts = dir.join("activations.safetensors");
     for (branch, key, input, tol) in [("pc", "pc_encoder", pc, 1e-5), ("osm", "map_encoder", osm, 3e-5)] {
         let x5 = BevEncoder::from_reference(&w, key, &device).unwrap().stages(input).pop().unwrap();
-        let d = opal::model::l2_normalise(Arf::from_reference(&w, key, &device).unwrap().forward(x5));
+        let d = opal::net::model::l2_normalise(Arf::from_reference(&w, key, &device).unwrap().forward(x5));
         let ours: Vec<f32> = d.into_data().try_to_vec().unwrap();
         let want = f32s(&safetensor(&acts, &format!("{branch}.desc")).2);
         assert_eq!(ours.len(), 2048);
@@ -230,22 +230,22 @@ fn descriptors_of_both_branches_match_the_reference() {
 
 #[test]
 fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
-    use opal::model::{Opal, PolarResampler};
+    use opal::net::model::{Opal, PolarResampler};
     let dir = shared("opal-reference/model_parity");
-    let w = opal::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex().autodiff();
     // the reference ran model.eval(): running statistics in every BatchNorm
     let model = Opal::from_reference(&w, &device).unwrap().with_bn_training(false);
     let inputs = dir.join("inputs.safetensors");
     let tiles: Vec<Vec<u8>> =
         ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
-    let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::polar::first_invisible_ring(t)).collect();
+    let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::map::polar::first_invisible_ring(t)).collect();
     let scans = ["000000", "000001"].map(real_scan);
-    let batch: Vec<opal::model::Scan> =
+    let batch: Vec<opal::net::model::Scan> =
         scans.iter().map(|(p, c, f)| (&c[..], &f[..], &p.labels[..], &p.vis_max_range[..])).collect();
     let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, &device), &tiles, &rings);
     let pc = model.lidar_descriptors(&batch, 0, &device);
-    let loss = opal::loss::CircleLossConfig::new().forward(osm, pc);
+    let loss = opal::net::loss::CircleLossConfig::new().forward(osm, pc);
     let value: f32 = loss.clone().into_scalar();
     let g = crate::util::json(&dir.join("gradcheck.json"));
     let want = g["loss"].as_f64().unwrap();

@@ -2,7 +2,7 @@
 //! 8 fixtures of `opal-reference/fixtures` and the 48 crops of `golden-raster/*/queries`.
 
 use crate::util::{json, png_chw, read_le, shared};
-use opal::polar::{first_invisible_ring, grid, polar_building};
+use opal::map::polar::{first_invisible_ring, grid, polar_building};
 
 /// Visible-cell mask from the first invisible ring per angle, ring-major, 255 = visible.
 fn mask(first: &[u16; 360]) -> Vec<u8> {
@@ -10,7 +10,7 @@ fn mask(first: &[u16; 360]) -> Vec<u8> {
 }
 
 fn gray_png(path: &std::path::Path) -> Vec<u8> {
-    let (_, _, rgb) = opal::output::read_rgb_png(path).unwrap();
+    let (_, _, rgb) = opal::util::output::read_rgb_png(path).unwrap();
     rgb.chunks_exact(3).map(|p| p[0]).collect()
 }
 

@@ -1,7 +1,7 @@
 //! Positions from KITTI poses, OXTS folders and CSVs.
 
 use crate::util::{scratch, shared};
-use opal::positions::{read_csv, read_kitti_poses, read_oxts, Anchor};
+use opal::tiledb::positions::{read_csv, read_kitti_poses, read_oxts, Anchor};
 
 /// KITTI calib.txt of odometry seq 00-02 (the `Tr` line is from the KITTI devkit, as quoted in
 /// `../shared/data/real/README.md`).
@@ -59,7 +59,7 @@ fn oxts_gives_the_velodyne_origin() {
     std::fs::write(&calib, "calib_time: x\nR: 1 0 0 0 1 0 0 0 1\nT: -1 0 0\n").unwrap();
     let p = read_oxts(&dir.join("oxts"), &calib, "raw").unwrap();
     assert_eq!((p.len(), p[1].frame), (2, 1));
-    let proj = opal::projection::Projection::new(49.0, 8.4);
+    let proj = opal::geo::projection::Projection::new(49.0, 8.4);
     let [e, n] = proj.project(p[0].lat, p[0].lon).unwrap();
     assert!(e.abs() < 1e-6 && (n - 1.0).abs() < 1e-6, "{e} {n}");
 }

@@ -1,7 +1,7 @@
 //! The ENU projection against the reference's east/north columns of the KITTI trajectories.
 
 use crate::util::{json, shared};
-use opal::projection::Projection;
+use opal::geo::projection::Projection;
 
 #[test]
 fn projection_matches_kitti_trajectory_csvs() {
@@ -45,7 +45,7 @@ fn projection_matches_kitti_trajectory_csvs() {
 
 #[test]
 fn utm_matches_pyproj_on_the_golden_sampler() {
-    use opal::utm::{forward, inverse, Zone};
+    use opal::geo::utm::{forward, inverse, Zone};
     let text = std::fs::read_to_string(shared("golden-raster/liechtenstein_vaduz/db_road_1m_detail.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();

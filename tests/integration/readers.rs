@@ -2,11 +2,11 @@
 //! different element types never collide; absent node references are dropped and counted.
 
 use crate::util::{sample, scratch, shared};
-use opal::osm::{self, OsmData};
-use opal::progress::Progress;
-use opal::projection::Projection;
-use opal::render::render_data;
-use opal::tiles::Region;
+use opal::map::osm::{self, OsmData};
+use opal::util::progress::Progress;
+use opal::geo::projection::Projection;
+use opal::map::render::render_data;
+use opal::map::mosaic::Region;
 use std::collections::BTreeMap;
 use std::path::Path;
 

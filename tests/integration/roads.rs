@@ -1,15 +1,15 @@
 //! The 1 m road sampler against the reference sampler's output for Vaduz.
 
 use crate::util::shared;
-use opal::mapdata::MapData;
-use opal::projection::Projection;
-use opal::roads::sample_roads;
-use opal::tiles::Region;
-use opal::utm::Zone;
+use opal::map::mapdata::MapData;
+use opal::geo::projection::Projection;
+use opal::map::roads::sample_roads;
+use opal::map::mosaic::Region;
+use opal::geo::utm::Zone;
 
 #[test]
 fn road_samples_inside_the_region_match_the_golden_sampler() {
-    let osm = opal::osm::read(&shared("real/osm/other/liechtenstein-2013-08-03.osm.pbf")).unwrap();
+    let osm = opal::map::osm::read(&shared("real/osm/other/liechtenstein-2013-08-03.osm.pbf")).unwrap();
     let proj = Projection::new(47.1365, 9.5215);
     let region = Region::new(-500.0, -500.0, 500.0, 500.0).unwrap();
     let map = MapData::build(&osm, &proj, region.rect()).unwrap();

@@ -91,10 +91,10 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let frames = b.column_by_name("frame").unwrap().as_any().downcast_ref::<Int32Array>().unwrap();
     assert_eq!(frames.values().to_vec(), vec![0, 1]);
     // frame 0: the cells, features, labels and mask of the library, sorted by cell
-    let pts = opal::lidar::read_bin(&sample("kitti/sequences/00/velodyne/000000.bin")).unwrap();
+    let pts = opal::scan::lidar::read_bin(&sample("kitti/sequences/00/velodyne/000000.bin")).unwrap();
     let lab = sample("kitti/sequences/00/labels/000000.label");
-    let raw = opal::lidar::read_labels(&lab, pts.len()).unwrap();
-    let p = opal::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
+    let raw = opal::scan::lidar::read_labels(&lab, pts.len()).unwrap();
+    let p = opal::scan::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
     let mut order: Vec<usize> = (0..p.kept.len()).collect();
     order.sort_by_key(|&i| p.grid[i][0] * 360 + p.grid[i][1]);
     let list = |name: &str| b.column_by_name(name).unwrap().as_any().downcast_ref::<ListArray>().unwrap().value(0);
@@ -120,7 +120,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let tb = &batches(&out.join(&tiles.name))[0];
     let rings = tb.column_by_name("vis_first_ring").unwrap().as_any().downcast_ref::<FixedSizeListArray>().unwrap();
     for row in [0, 100, 255] {
-        let want = opal::polar::first_invisible_ring(&tiledb.get(row).unwrap().raster);
+        let want = opal::map::polar::first_invisible_ring(&tiledb.get(row).unwrap().raster);
         let got = rings.value(row);
         assert_eq!(got.as_any().downcast_ref::<UInt16Array>().unwrap().values().to_vec(), want.to_vec());
     }
@@ -135,7 +135,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let (raster, rings) = set.train_tile("kitti00_train", "00", 2).unwrap();
     let t2 = tiledb.get(2).unwrap();
     assert_eq!(raster, t2.raster);
-    assert_eq!(rings, opal::polar::first_invisible_ring(&t2.raster));
+    assert_eq!(rings, opal::map::polar::first_invisible_ring(&t2.raster));
     // the files follow the published schemas
     let root_dir = crate::util::root();
     crate::util::check_schema(&out.join(&scans[0].name), &root_dir.join("schemas/scan_shard.json"));
@@ -191,10 +191,10 @@ fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     // the same frame through the library
-    let pts = opal::lidar::read_bin(&sample("kitti/sequences/00/velodyne/000001.bin")).unwrap();
+    let pts = opal::scan::lidar::read_bin(&sample("kitti/sequences/00/velodyne/000001.bin")).unwrap();
     let lab = sample("kitti/sequences/00/labels/000001.label");
-    let raw = opal::lidar::read_labels(&lab, pts.len()).unwrap();
-    let p = opal::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
+    let raw = opal::scan::lidar::read_labels(&lab, pts.len()).unwrap();
+    let p = opal::scan::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
     assert_eq!(s["n_points"].as_u64().unwrap() as usize, p.kept.len());
     let gsum = [0, 1].map(|k| p.grid.iter().map(|g| g[k] as i64).sum::<i64>());
     assert_eq!(s["grid_ind_sum"], serde_json::json!(gsum));
@@ -206,12 +206,12 @@ fn python_rebuilds_the_reference_inputs_of_a_training_pair() {
     let mut hist = [0u64; 20];
     p.labels.iter().for_each(|&l| hist[l as usize] += 1);
     assert_eq!(s["labels_hist"], serde_json::json!(hist));
-    let visible = opal::lidar::vis_mask(&p.vis_max_range).iter().filter(|&&v| v).count();
+    let visible = opal::scan::lidar::vis_mask(&p.vis_max_range).iter().filter(|&&v| v).count();
     assert_eq!(s["pc_vis_visible"].as_u64().unwrap() as usize, visible);
     assert_eq!(s["pc_vis_values"], serde_json::json!([0.0, 0.019999999552965164]));
     let tile = opal::tiledb::TileDb::open(&db).unwrap().get(1).unwrap();
     assert_eq!(tile.meta.frame, 1);
-    let first = opal::polar::first_invisible_ring(&tile.raster);
+    let first = opal::map::polar::first_invisible_ring(&tile.raster);
     let osm_visible: usize = first.iter().map(|&f| f as usize).sum();
     assert_eq!(s["osm_vis_visible"].as_u64().unwrap() as usize, osm_visible);
     assert_eq!(s["osm_map_sum"].as_u64().unwrap(), tile.raster.iter().map(|&v| v as u64).sum::<u64>());

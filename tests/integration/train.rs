@@ -3,7 +3,7 @@
 
 use crate::util::{json, ok, opal_build, opal_build_shards, sample, scratch, shared};
 use burn::prelude::Module;
-use opal::model::OpalConfig;
+use opal::net::model::OpalConfig;
 use opal::shards::ShardSet;
 use opal::train::{own_tile_top1, pair_descriptors, train, TrainConfig};
 use std::path::{Path, PathBuf};
@@ -95,7 +95,7 @@ fn s(p: &Path) -> &str {
 
 #[test]
 fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
-    use opal::data::{rotate_scan, vis_max_range, YAW_SECTORS};
+    use opal::net::batch::{rotate_scan, vis_max_range, YAW_SECTORS};
     let shards = ShardSet::open(&fixture().shards).unwrap();
     let scan = shards.scan("00", 0).unwrap();
     // the stored visibility is the one recomputed from the stored points
@@ -106,7 +106,7 @@ fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
     // the same yaw applied to the raw points, then the reference pre-processing
     let theta = k as f64 * 2.0 * std::f64::consts::PI / YAW_SECTORS as f64;
     let (sin, cos) = theta.sin_cos();
-    let raw = opal::lidar::read_bin(&shared("real/kitti_odometry/seq00/velodyne/000000.bin")).unwrap();
+    let raw = opal::scan::lidar::read_bin(&shared("real/kitti_odometry/seq00/velodyne/000000.bin")).unwrap();
     let turned: Vec<[f32; 4]> = raw
         .iter()
         .map(|p| {
@@ -114,7 +114,7 @@ fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
             [(x * cos - y * sin) as f32, (x * sin + y * cos) as f32, p[2], p[3]]
         })
         .collect();
-    let p = opal::lidar::process(&turned, None, Default::default()).unwrap();
+    let p = opal::scan::lidar::process(&turned, None, Default::default()).unwrap();
     let mut want: Vec<(u32, [f32; 8])> =
         p.grid.iter().zip(&p.features).map(|(g, f)| ((g[0] * 360 + g[1]) as u32, *f)).collect();
     let mut got: Vec<(u32, [f32; 8])> = rotated.cells.iter().copied().zip(rotated.features.iter().copied()).collect();
@@ -219,7 +219,7 @@ fn validation_fills_the_epoch_table_and_picks_the_best_checkpoint() {
 
 #[test]
 fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
-    use opal::model::{Aggregator, PolarResampler};
+    use opal::net::model::{Aggregator, PolarResampler};
     let shards = ShardSet::open(&fixture().shards).unwrap();
     let scan = shards.scan("00", 0).unwrap();
     let (raster, rings) = shards.train_tile("kitti00_train", "00", 0).unwrap();
@@ -228,7 +228,7 @@ fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
         let cfg = OpalConfig::small().with_aggregator(agg).with_visibility(vis).with_rows(2);
         let model = cfg.init(&device).unwrap();
         assert_eq!(model.lidar_encoder.input_bn.gamma.dims(), [32 + vis as usize]);
-        let d = model.lidar_descriptors(&opal::data::scan_inputs(std::slice::from_ref(&scan)), 0, &device);
+        let d = model.lidar_descriptors(&opal::net::batch::scan_inputs(std::slice::from_ref(&scan)), 0, &device);
         let sampler = PolarResampler::new(model.grid(), &device);
         let t = model.map_descriptors(&sampler, std::slice::from_ref(&raster), &[rings]);
         for x in [d, t] {
@@ -272,11 +272,11 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
         assert_eq!(d.filter(|&d| d <= thr).count() as f64 / 3.0, hits);
     }
     // the ceilings, from the database and the trajectory directly
-    let proj = opal::projection::Projection::new(
+    let proj = opal::geo::projection::Projection::new(
         db.manifest.provenance.projection_origin[0],
         db.manifest.provenance.projection_origin[1],
     );
-    let traj = opal::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
+    let traj = opal::tiledb::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
     let tiles: Vec<[f64; 2]> = db.metas().iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
     for (thr, name) in [(1.0, "1m"), (5.0, "5m"), (10.0, "10m")] {
         let near = traj[..3]
@@ -298,10 +298,10 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
     assert_eq!(curve[4][2], m["recall"]["top5"]["10m"].as_f64().unwrap());
     assert_eq!(curve[0][0], m["recall"]["top1"]["1m"].as_f64().unwrap());
     assert!(curve.windows(2).all(|w| (0..3).all(|i| w[1][i] >= w[0][i])));
-    let (w, h, _) = opal::output::read_rgb_png(&out.join("recall_curve.png")).unwrap();
+    let (w, h, _) = opal::util::output::read_rgb_png(&out.join("recall_curve.png")).unwrap();
     assert!(w > 100 && h > 100);
-    let (w, _, _) = opal::output::read_rgb_png(&out.join("trajectory.png")).unwrap();
-    let (pw, _, _) = opal::output::read_rgb_png(&f.road_db.join("preview.png")).unwrap();
+    let (w, _, _) = opal::util::output::read_rgb_png(&out.join("trajectory.png")).unwrap();
+    let (pw, _, _) = opal::util::output::read_rgb_png(&f.road_db.join("preview.png")).unwrap();
     assert_eq!(w, pw, "the trajectory is drawn over the map preview");
     // rotated queries: the same database, other similarities, the seed recorded
     let rot = scratch("train-eval-rot");

@@ -37,7 +37,7 @@ pub fn json(path: &Path) -> serde_json::Value {
 
 /// Decode a PNG into planar `[3, H, W]`.
 pub fn png_chw(path: &Path) -> (usize, usize, Vec<u8>) {
-    let (w, h, hwc) = opal::output::read_rgb_png(path).unwrap();
+    let (w, h, hwc) = opal::util::output::read_rgb_png(path).unwrap();
     let plane = w * h;
     let mut chw = vec![0u8; 3 * plane];
     for (i, px) in hwc.chunks_exact(3).enumerate() {

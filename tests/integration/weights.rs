@@ -1,7 +1,7 @@
 //! Loading the reference weights from the sharded safetensors by state-dict name.
 
 use crate::util::shared;
-use opal::weights::read_sharded;
+use opal::net::weights::read_sharded;
 
 #[test]
 fn reference_weights_load_by_state_dict_name() {

@@ -9,7 +9,7 @@ use crate::consts::{
     LIDAR_GRID, LIDAR_MAX_BOUND, LIDAR_MIN_BOUND, VIS_MAX_RANGE, VIS_MIN_RANGE, VIS_RINGS, VIS_SECTORS,
 };
 use crate::error::{Error, Result};
-use crate::semantic::{learning_class, MOVING};
+use crate::scan::semantic::{learning_class, MOVING};
 use std::path::Path;
 
 mod kernels;
@@ -313,7 +313,7 @@ mod tests {
     /// arbitrary finite bit patterns and the signed zeros and axes.
     #[test]
     fn atan2f_is_correctly_rounded() {
-        let mut rng = crate::rng::Rng::new(7);
+        let mut rng = crate::util::rng::Rng::new(7);
         let mut differ = 0;
         for i in 0..4_000_000 {
             let (x, y) = if i % 2 == 0 {

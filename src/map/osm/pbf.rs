@@ -7,7 +7,7 @@
 //! keeping classified tagged nodes and the coordinates of the nodes the kept ways reference.
 
 use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
-use crate::classes::{node_class, relation_class, WayClasses};
+use crate::map::classes::{node_class, relation_class, WayClasses};
 use crate::error::{Error, Result};
 use osmpbf::{BlobDecode, BlobReader, PrimitiveBlock};
 use rayon::prelude::*;

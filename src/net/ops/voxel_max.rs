@@ -2,7 +2,7 @@
 //! operation with its own backward pass, for the CPU (`flex`) backend: the forward pass keeps,
 //! per voxel and channel, the winning point (the first maximum in point order), the backward
 //! pass sends each output gradient to it. Burn's scatter-max backward is wrong for repeated
-//! indices, and the fallback of [`crate::model::voxel_max`] (winners found on the host, then
+//! indices, and the fallback of [`crate::net::model::voxel_max`] (winners found on the host, then
 //! gathered) copies the point features twice and builds an index per output value.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;

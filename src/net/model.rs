@@ -5,10 +5,10 @@
 //! reference's state dict.
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
-use crate::ops::batch_norm::batch_norm_leaky;
-use crate::ops::linear::linear;
-use crate::polar::sample_table;
-use crate::weights::RawTensor;
+use crate::net::ops::batch_norm::batch_norm_leaky;
+use crate::net::ops::linear::linear;
+use crate::map::polar::sample_table;
+use crate::net::weights::RawTensor;
 use burn::module::{Param, RunningState};
 use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::conv::Conv2dConfig;
@@ -39,9 +39,9 @@ impl MapEmbedding {
     pub fn new(device: &Device) -> MapEmbedding {
         let e = |n: usize| EmbeddingConfig::new(n, EMBEDDING_DIM).init(device);
         MapEmbedding {
-            areas: e(crate::classes::AREAS.len() + 1),
-            ways: e(crate::classes::WAYS.len() + 1),
-            nodes: e(crate::classes::NODES.len() + 1),
+            areas: e(crate::map::classes::AREAS.len() + 1),
+            ways: e(crate::map::classes::WAYS.len() + 1),
+            nodes: e(crate::map::classes::NODES.len() + 1),
         }
     }
 
@@ -305,7 +305,7 @@ impl Points {
     ) -> Points {
         let mut keys: Vec<usize> = Vec::new();
         let mut keep = Vec::new();
-        let mut rng = crate::rng::Rng::new(seed);
+        let mut rng = crate::util::rng::Rng::new(seed);
         for (b, (cells, _, _)) in scans.iter().enumerate() {
             keys.extend(cells.iter().map(|&c| b * grid.cells() + grid.cell_of(c)));
             match per_scan {
@@ -377,7 +377,7 @@ impl Points {
 /// 2π/360 sector (`vis_max_range`): 1/50 where `linspace(3, 50, 480)[ring] <= max range` (float64)
 /// at the cell's first fine ring and sector, else 0 (the reference's `mask / 50`).
 pub fn lidar_visibility(max_ranges: &[&[f32]], grid: Grid, device: &Device) -> Tensor<4> {
-    let rings = crate::lidar::vis_rings();
+    let rings = crate::scan::lidar::vis_rings();
     let [fr, fs] = grid.pool();
     let vis: Vec<f32> = max_ranges
         .iter()
@@ -393,11 +393,11 @@ pub fn lidar_visibility(max_ranges: &[&[f32]], grid: Grid, device: &Device) -> T
 
 /// Max over the points of each voxel, per channel, with gradients only to the winning point
 /// (the first one on ties, as `scatter_max` gives one argmax): one backend operation on `flex`
-/// ([`crate::ops::voxel_max`]). Elsewhere the winners are found on the host from the detached
+/// ([`crate::net::ops::voxel_max`]). Elsewhere the winners are found on the host from the detached
 /// values and gathered on the device, so the backward pass is a plain scatter of unique indices
 /// (Burn's scatter-max backward is wrong for repeated indices).
 pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> Tensor<2> {
-    if let Some(pooled) = crate::ops::voxel_max::voxel_max(values.clone(), voxel_of_point, voxels) {
+    if let Some(pooled) = crate::net::ops::voxel_max::voxel_max(values.clone(), voxel_of_point, voxels) {
         return pooled;
     }
     let [n, c] = values.dims();
@@ -485,7 +485,7 @@ pub const LEAKY_SLOPE: f64 = 0.01;
 pub const ENCODER_WIDTHS: [usize; 5] = [32, 64, 128, 256, 512];
 
 /// A 3 x 3 convolution (stride 1), zero-padded along the radius and circularly or
-/// zero-padded along the angle: [`crate::ops::conv::conv3x3`].
+/// zero-padded along the angle: [`crate::net::ops::conv::conv3x3`].
 #[derive(Module, Debug)]
 pub struct Conv3x3 {
     /// `[C_out, C_in, 3, 3]`, PyTorch's layout.
@@ -511,7 +511,7 @@ impl Conv3x3 {
 
     /// `[B, C_in, H, W]` to `[B, C_out, H, W]`.
     pub fn forward(&self, x: Tensor<4>, circular: bool) -> Tensor<4> {
-        crate::ops::conv::conv3x3(x, self.weight.val(), self.bias.val(), circular)
+        crate::net::ops::conv::conv3x3(x, self.weight.val(), self.bias.val(), circular)
     }
 }
 
@@ -605,7 +605,7 @@ impl BevEncoder {
         let mut out = vec![self.inc.forward(batch_norm_leaky(&self.input_bn, x, 1.0))];
         for d in &self.downs {
             let prev = out.last().expect("inc").clone();
-            out.push(d.forward(crate::ops::pool::max_pool2x2(&self.pool, prev)));
+            out.push(d.forward(crate::net::ops::pool::max_pool2x2(&self.pool, prev)));
         }
         out
     }

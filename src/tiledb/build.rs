@@ -3,17 +3,17 @@
 
 use crate::consts::{MAX_EXTENT_M, REGION_MARGIN_M, TILE_SIZE_M};
 use crate::error::{Error, Result};
-use crate::mapdata::MapData;
-use crate::osm::{self, OsmData};
-use crate::output::{chw_to_hwc, encode_rgb_png};
-use crate::positions::Position;
-use crate::progress::Progress;
-use crate::projection::Projection;
-use crate::render::render_data;
-use crate::roads::sample_roads;
+use crate::map::mapdata::MapData;
+use crate::map::osm::{self, OsmData};
+use crate::util::output::{chw_to_hwc, encode_rgb_png};
+use crate::tiledb::positions::Position;
+use crate::util::progress::Progress;
+use crate::geo::projection::Projection;
+use crate::map::render::render_data;
+use crate::map::roads::sample_roads;
 use crate::tiledb::{self, tile_id, Kind, Provenance, TileMeta, WriteSummary};
-use crate::tiles::{Mosaic, Region};
-use crate::utm::Zone;
+use crate::map::mosaic::{Mosaic, Region};
+use crate::geo::utm::Zone;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -185,7 +185,7 @@ pub fn build(job: &Job) -> Result<Summary> {
 /// `mosaic.png` and `preview.png` of a database, encoded.
 fn pictures(mosaic: &Mosaic) -> std::io::Result<Vec<(String, Vec<u8>)>> {
     let raw = encode_rgb_png(mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
-    let (w, h, rgb) = crate::preview::render(mosaic);
+    let (w, h, rgb) = crate::map::preview::render(mosaic);
     Ok(vec![("mosaic.png".into(), raw), ("preview.png".into(), encode_rgb_png(w, h, &rgb)?)])
 }
 

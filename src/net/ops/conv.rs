@@ -396,7 +396,7 @@ mod tests {
     }
 
     fn noise(n: usize, seed: u64) -> Vec<f32> {
-        let mut r = crate::rng::Rng::new(seed);
+        let mut r = crate::util::rng::Rng::new(seed);
         (0..n).map(|_| r.unit() as f32 * 2.0 - 1.0).collect()
     }
 

@@ -1,6 +1,6 @@
 //! OSM ingestion: `.osm.pbf` and `.osm` XML into [`OsmData`], the drawable subset of a file.
 //!
-//! Both readers classify elements by their tags while they read (see [`crate::classes`]) and
+//! Both readers classify elements by their tags while they read (see [`crate::map::classes`]) and
 //! keep only what can be drawn: classified tagged nodes, drawable ways, drawable multipolygon
 //! relations with their member ways, and the coordinates of the nodes those ways reference. So
 //! memory follows the drawable content of the file, not its size, and both readers give the
@@ -9,7 +9,7 @@
 mod pbf;
 mod xml;
 
-use crate::classes::{node_class, relation_class, Class, Tags, WayClasses};
+use crate::map::classes::{node_class, relation_class, Class, Tags, WayClasses};
 use crate::error::{Error, Result};
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::io::Read;

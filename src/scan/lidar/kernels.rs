@@ -238,7 +238,7 @@ mod tests {
     #[test]
     fn fast_paths_equal_the_formulas() {
         use crate::consts::{LIDAR_GRID, VIS_SECTORS};
-        let mut rng = crate::rng::Rng::new(3);
+        let mut rng = crate::util::rng::Rng::new(3);
         for k in 0..3 {
             let (lo, hi) = (LIDAR_MIN_BOUND[k], LIDAR_MAX_BOUND[k]);
             let mut v: Vec<f32> = (0..=LIDAR_GRID[k])

@@ -9,19 +9,19 @@
 //! whole and its building visibility recomputed, as the reference does.
 
 use crate::consts::{LIDAR_GRID, POLAR_SECTORS, TILE_PX, VIS_SECTORS};
-use crate::rng::Rng;
+use crate::util::rng::Rng;
 use crate::shards::ScanRecord;
 
 /// Sectors of the LiDAR grid that tile the circle (`2π / interval` = 359; sector 359 only holds
 /// φ = π exactly, the same direction as −π).
 pub const YAW_SECTORS: usize = LIDAR_GRID[1] - 1;
 
-/// The max range per 2π/360 sector ([`crate::lidar::add_to_vis`]) of points
+/// The max range per 2π/360 sector ([`crate::scan::lidar::add_to_vis`]) of points
 /// `[ρ − c, φ − c, z − c, ρ, φ, z, x, y]` (0 where empty).
 pub fn vis_max_range(features: &[[f32; 8]]) -> Vec<f32> {
     let mut m = [0f32; VIS_SECTORS];
     for f in features {
-        crate::lidar::add_to_vis(&mut m, f[3], f[4]);
+        crate::scan::lidar::add_to_vis(&mut m, f[3], f[4]);
     }
     m.to_vec()
 }
@@ -130,14 +130,14 @@ impl Pair {
         rotate_scan(&mut self.scan, a.yaw);
         if !a.rot.is_multiple_of(4) || a.flip != Flip::None {
             self.raster = augment_tile(&self.raster, a.rot, a.flip);
-            self.first_ring = crate::polar::first_invisible_ring(&self.raster);
+            self.first_ring = crate::map::polar::first_invisible_ring(&self.raster);
         }
         self
     }
 }
 
 /// The network's view of scans: (cells, features, labels, max ranges) per scan.
-pub fn scan_inputs<'a>(scans: impl IntoIterator<Item = &'a ScanRecord>) -> Vec<crate::model::Scan<'a>> {
+pub fn scan_inputs<'a>(scans: impl IntoIterator<Item = &'a ScanRecord>) -> Vec<crate::net::model::Scan<'a>> {
     scans.into_iter().map(|s| (&s.cells[..], &s.features[..], &s.labels[..], &s.vis_max_range[..])).collect()
 }
 

@@ -3,7 +3,7 @@
 //! folders. Every position is the LiDAR (Velodyne) origin of a frame, as OPAL's trajectories.
 
 use crate::error::{Error, Result};
-use crate::projection::Projection;
+use crate::geo::projection::Projection;
 use std::path::Path;
 
 /// Where a tile is centred.

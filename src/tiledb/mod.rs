@@ -7,12 +7,15 @@
 //! staged under a temporary name and renamed into place, the manifest last; the same input gives
 //! byte-identical files.
 
-use crate::classes::Channel;
+pub mod build;
+pub mod positions;
+
+use crate::map::classes::Channel;
 use crate::consts::{PPM, TILE_BYTES, TILE_PX, TILE_SIZE_M};
 use crate::error::{Error, Result};
-use crate::output::write_atomic;
-use crate::progress::Progress;
-use crate::tiles::{Mosaic, Region};
+use crate::util::output::write_atomic;
+use crate::util::progress::Progress;
+use crate::map::mosaic::{Mosaic, Region};
 use arrow_array::{
     Array, BinaryArray, FixedSizeBinaryArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt64Array,
 };
@@ -382,7 +385,7 @@ pub fn write(
 
 /// Read and check `DIR/manifest.json`.
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
-    crate::output::read_manifest(dir, |m: &Manifest| m.schema_version, SCHEMA_VERSION)
+    crate::util::output::read_manifest(dir, |m: &Manifest| m.schema_version, SCHEMA_VERSION)
 }
 
 /// One file of an open database: where its rows and row groups start.

@@ -6,14 +6,14 @@
 //! Ties in similarity go to the lower database index. Distances are 2-D, in metres, in one local
 //! East-North frame for queries and tiles (float64), inclusive of the threshold.
 
-use crate::data::scan_inputs;
+use crate::net::batch::scan_inputs;
 use crate::error::{Error, Result};
-use crate::model::{Opal, PolarResampler};
-use crate::output::write_atomic;
-use crate::plot::Canvas;
-use crate::progress::Progress;
-use crate::projection::Projection;
-use crate::rng::Rng;
+use crate::net::model::{Opal, PolarResampler};
+use crate::util::output::write_atomic;
+use crate::util::plot::Canvas;
+use crate::util::progress::Progress;
+use crate::geo::projection::Projection;
+use crate::util::rng::Rng;
 use crate::shards::{ScanRecord, ShardSet, TileRecord};
 use burn::prelude::*;
 use rayon::prelude::*;
@@ -306,8 +306,8 @@ fn queries(
         for s in &mut scans {
             lat_lon.push(s.lat_lon);
             if let Some(seed) = rotate {
-                let k = Rng::derive(seed, s.frame as u64).below(crate::data::YAW_SECTORS as u64) as usize;
-                crate::data::rotate_scan(s, k);
+                let k = Rng::derive(seed, s.frame as u64).below(crate::net::batch::YAW_SECTORS as u64) as usize;
+                crate::net::batch::rotate_scan(s, k);
             }
         }
         let d = scan_descriptors(model, &scans, 0, device);
@@ -447,9 +447,9 @@ fn write_outputs(
         Ok(())
     })?;
     let (w, h, rgb) = curve_picture(rc);
-    crate::output::write_rgb_png(&job.out.join("recall_curve.png"), w, h, &rgb)?;
+    crate::util::output::write_rgb_png(&job.out.join("recall_curve.png"), w, h, &rgb)?;
     let (w, h, rgb) = trajectory_picture(&r.queries, db_xy, map)?;
-    crate::output::write_rgb_png(&job.out.join("trajectory.png"), w, h, &rgb)
+    crate::util::output::write_rgb_png(&job.out.join("trajectory.png"), w, h, &rgb)
 }
 
 const COLOURS: [[u8; 3]; 3] = [[214, 39, 40], [31, 119, 180], [44, 160, 44]];
@@ -497,7 +497,7 @@ fn trajectory_picture(
     let (green, red) = ([20, 170, 60], [220, 30, 30]);
     let (mut c, to_px): (Canvas, ToPixel) = match map {
         Some((dir, m)) => {
-            let (w, h, rgb) = crate::output::read_rgb_png(&dir.join("preview.png"))?;
+            let (w, h, rgb) = crate::util::output::read_rgb_png(&dir.join("preview.png"))?;
             let [xmin, _, _, ymax] = m.provenance.region;
             let ppm = m.ppm;
             (Canvas { width: w, height: h, rgb }, Box::new(move |p| ((p[0] - xmin) * ppm, (ymax - p[1]) * ppm)))

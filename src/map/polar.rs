@@ -7,7 +7,7 @@
 //! `r = linspace(0, 100 px, 480)`. The four taps and weights of every cell are precomputed once
 //! ([`SampleTable`]), so a consumer needs no trigonometry.
 
-use crate::classes::Class;
+use crate::map::classes::Class;
 use crate::consts::{POLAR_ORIGIN_PX, POLAR_RINGS, POLAR_SECTORS, TILE_PX};
 use std::sync::OnceLock;
 

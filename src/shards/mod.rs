@@ -11,11 +11,11 @@
 
 use crate::consts::{LIDAR_GRID, POLAR_RINGS, POLAR_SECTORS, TILE_BYTES, VIS_SECTORS};
 use crate::error::{Error, Result};
-use crate::lidar::{self, Options};
-use crate::output::write_atomic;
-use crate::positions::Position;
-use crate::progress::Progress;
-use crate::projection::Projection;
+use crate::scan::lidar::{self, Options};
+use crate::util::output::write_atomic;
+use crate::tiledb::positions::Position;
+use crate::util::progress::Progress;
+use crate::geo::projection::Projection;
 use crate::tiledb::{sha256_file, Kind, TileDb};
 use arrow_array::builder::{
     FixedSizeListBuilder, Float32Builder, ListBuilder, UInt16Builder, UInt32Builder, UInt8Builder,
@@ -302,7 +302,7 @@ fn tile_batch(db: &str, tiles: &[crate::tiledb::Tile]) -> RecordBatch {
         false,
     ));
     let firsts: Vec<[u16; POLAR_SECTORS]> =
-        tiles.par_iter().map(|t| crate::polar::first_invisible_ring(&t.raster)).collect();
+        tiles.par_iter().map(|t| crate::map::polar::first_invisible_ring(&t.raster)).collect();
     for f in &firsts {
         rings.values().append_slice(f);
         rings.append(true);
@@ -318,7 +318,7 @@ fn tile_batch(db: &str, tiles: &[crate::tiledb::Tile]) -> RecordBatch {
 }
 
 fn table_batch() -> RecordBatch {
-    let t = crate::polar::sample_table();
+    let t = crate::map::polar::sample_table();
     let mut taps = FixedSizeListBuilder::new(arrow_array::builder::Int32Builder::new(), 4).with_field(Field::new(
         "item",
         DataType::Int32,
@@ -415,7 +415,7 @@ fn inputs_key(config: &Config, extra: &str, files: &[&Path]) -> String {
 
 /// Read `DIR/manifest.json` of a shard set, checking the schema version.
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
-    crate::output::read_manifest(dir, |m: &Manifest| m.schema_version, SCHEMA_VERSION)
+    crate::util::output::read_manifest(dir, |m: &Manifest| m.schema_version, SCHEMA_VERSION)
 }
 
 /// One unit of work: a shard to produce.

@@ -1,9 +1,9 @@
 //! A colour picture of a class mosaic for people: areas filled, ways drawn over them, nodes as
 //! 3 x 3 dots, and a legend of the classes present with the OSM attribution.
 
-use crate::classes::Channel;
-use crate::plot::Canvas;
-use crate::tiles::Mosaic;
+use crate::map::classes::Channel;
+use crate::util::plot::Canvas;
+use crate::map::mosaic::Mosaic;
 
 const BACKGROUND: [u8; 3] = [245, 245, 240];
 const LEGEND_W: usize = 220;

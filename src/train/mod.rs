@@ -6,13 +6,13 @@
 //! Every random choice derives from the seed and the (epoch, step, sample) it belongs to, so a run
 //! is deterministic on the CPU backend and a resumed run continues as the uninterrupted one would.
 
-use crate::data::{scan_inputs, Augmentation, Pair};
+use crate::net::batch::{scan_inputs, Augmentation, Pair};
 use crate::error::{Error, Result};
 use crate::eval::{self, Descriptors};
-use crate::loss::CircleLossConfig;
-use crate::model::{Opal, OpalConfig, PolarResampler};
-use crate::progress::Progress;
-use crate::rng::Rng;
+use crate::net::loss::CircleLossConfig;
+use crate::net::model::{Opal, OpalConfig, PolarResampler};
+use crate::util::progress::Progress;
+use crate::util::rng::Rng;
 use crate::shards::{Set, ShardSet};
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
@@ -426,7 +426,7 @@ fn truncate_log(path: &Path, max: usize) -> Result<()> {
         .filter(|(i, l)| *i == 0 || l.split(',').next().and_then(|v| v.parse::<usize>().ok()).is_some_and(|v| v <= max))
         .map(|(_, l)| format!("{l}\n"))
         .collect();
-    crate::output::write_atomic(path, |w| w.write_all(kept.as_bytes()))
+    crate::util::output::write_atomic(path, |w| w.write_all(kept.as_bytes()))
 }
 
 fn append(path: &Path, header: &str, line: &str) -> Result<()> {

@@ -1,0 +1,4 @@
+//! Geodesy: the reference's local East-North-Up projection and UTM.
+
+pub mod projection;
+pub mod utm;

@@ -1,0 +1,9 @@
+//! The OPAL network in Burn: the model ([`model`]), its heaviest layers as backend operations
+//! ([`ops`]), the host-side batch building ([`batch`]), the circle loss ([`loss`]) and the
+//! reference's weights ([`weights`]).
+
+pub mod batch;
+pub mod loss;
+pub mod model;
+pub mod ops;
+pub mod weights;
