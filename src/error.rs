@@ -30,6 +30,8 @@ pub enum Error {
     Region(String),
     #[error("{0}")]
     Usage(String),
+    #[error("reference weights: {key}: {msg}")]
+    Reference { key: String, msg: String },
     #[error("training: {0}")]
     Training(String),
     #[error("{}: {msg}", path.display())]

@@ -8,8 +8,10 @@
 
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::prelude::*;
-use opal::net::batch::{scan_inputs, Pair};
-use opal::net::model::{OpalConfig, PolarResampler};
+use opal::net::augment::Pair;
+use opal::net::batch::scan_inputs;
+use opal::net::batch::PolarResampler;
+use opal::net::model::OpalConfig;
 use opal::shards::{self, Labels, ShardSet};
 use std::time::Instant;
 

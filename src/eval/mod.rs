@@ -8,7 +8,8 @@
 
 use crate::net::batch::scan_inputs;
 use crate::error::{Error, Result};
-use crate::net::model::{Opal, PolarResampler};
+use crate::net::batch::PolarResampler;
+use crate::net::model::Opal;
 use crate::util::output::write_atomic;
 use crate::util::plot::Canvas;
 use crate::util::progress::Progress;
@@ -306,8 +307,8 @@ fn queries(
         for s in &mut scans {
             lat_lon.push(s.lat_lon);
             if let Some(seed) = rotate {
-                let k = Rng::derive(seed, s.frame as u64).below(crate::net::batch::YAW_SECTORS as u64) as usize;
-                crate::net::batch::rotate_scan(s, k);
+                let k = Rng::derive(seed, s.frame as u64).below(crate::net::augment::YAW_SECTORS as u64) as usize;
+                crate::net::augment::rotate_scan(s, k);
             }
         }
         let d = scan_descriptors(model, &scans, 0, device);

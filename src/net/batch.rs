@@ -1,190 +1,248 @@
-//! Training and evaluation samples from a shard set, and the reference's augmentations
-//! (spec §9.3), seeded: a random yaw of the scan and a random rot90 / flip of the tile.
-//!
-//! The yaw is applied exactly on the stored data: a rotation by `k` whole sectors of the LiDAR
-//! grid (2π/359, so sectors 0..358 tile the circle) rolls every point's sector index by `k`
-//! modulo 359, adds `k · 2π/359` to φ (wrapped into [−π, π)), rotates x and y by the same angle
-//! and leaves the in-cell offsets, ρ and z as they are; the visibility ranges are recomputed from
-//! the rotated points with the reference's 2π/360 binning. The tile is rotated and flipped as a
-//! whole and its building visibility recomputed, as the reference does.
+//! Host-side tensor building for the network (no gradients): the polar [`Grid`] it sees, the
+//! points of a batch of scans grouped into voxels ([`Points`]), the polar resampling of tiles
+//! ([`PolarResampler`]) and both visibility channels.
 
-use crate::consts::{LIDAR_GRID, POLAR_SECTORS, TILE_PX, VIS_SECTORS};
-use crate::util::rng::Rng;
+use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
+use crate::map::polar::sample_table;
 use crate::shards::ScanRecord;
+use burn::prelude::*;
 
-/// Sectors of the LiDAR grid that tile the circle (`2π / interval` = 359; sector 359 only holds
-/// φ = π exactly, the same direction as −π).
-pub const YAW_SECTORS: usize = LIDAR_GRID[1] - 1;
-
-/// The max range per 2π/360 sector ([`crate::scan::lidar::add_to_vis`]) of points
-/// `[ρ − c, φ − c, z − c, ρ, φ, z, x, y]` (0 where empty).
-pub fn vis_max_range(features: &[[f32; 8]]) -> Vec<f32> {
-    let mut m = [0f32; VIS_SECTORS];
-    for f in features {
-        crate::scan::lidar::add_to_vis(&mut m, f[3], f[4]);
-    }
-    m.to_vec()
-}
-
-/// Rotate a scan counter-clockwise by `k` sectors of the LiDAR grid (`k · 2π/359`).
-pub fn rotate_scan(scan: &mut ScanRecord, k: usize) {
-    let k = k % YAW_SECTORS;
-    if k == 0 {
-        return;
-    }
-    let tau = 2.0 * std::f64::consts::PI;
-    let theta = k as f64 * tau / YAW_SECTORS as f64;
-    let (sin, cos) = theta.sin_cos();
-    let sectors = LIDAR_GRID[1] as u32;
-    for (c, f) in scan.cells.iter_mut().zip(scan.features.iter_mut()) {
-        let (ring, sector) = (*c / sectors, *c % sectors);
-        let shifted = sector as usize % YAW_SECTORS + k;
-        // sector 359 holds φ = π exactly, the direction of −π (sector 0)
-        let base = if sector as usize >= YAW_SECTORS { f[4] as f64 - tau } else { f[4] as f64 };
-        let phi = if shifted >= YAW_SECTORS { base + theta - tau } else { base + theta };
-        *c = ring * sectors + (shifted % YAW_SECTORS) as u32;
-        let (x, y) = (f[6] as f64, f[7] as f64);
-        f[4] = phi as f32;
-        f[6] = (x * cos - y * sin) as f32;
-        f[7] = (x * sin + y * cos) as f32;
-    }
-    scan.vis_max_range = vis_max_range(&scan.features);
-}
-
-/// A flip after the rotation (`kitti_dataloader.py`: columns with p = 0.5, else rows with
-/// p = 0.5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flip {
-    None,
-    /// Reverse the columns.
-    Columns,
-    /// Reverse the rows.
-    Rows,
-}
-
-/// `np.rot90(raster, rot, axes=(-2, -1))` (counter-clockwise as displayed), then the flip, on a
-/// `[3, 200, 200]` raster.
-pub fn augment_tile(raster: &[u8], rot: u8, flip: Flip) -> Vec<u8> {
-    let n = TILE_PX;
-    let mut out = vec![0u8; raster.len()];
-    for (src, dst) in raster.chunks_exact(n * n).zip(out.chunks_exact_mut(n * n)) {
-        for i in 0..n {
-            for j in 0..n {
-                let (i2, j2) = match flip {
-                    Flip::None => (i, j),
-                    Flip::Columns => (i, n - 1 - j),
-                    Flip::Rows => (n - 1 - i, j),
-                };
-                // rot90 k times: out[i][j] = in[j][n-1-i] for k = 1
-                let (r, s) = match rot % 4 {
-                    0 => (i2, j2),
-                    1 => (j2, n - 1 - i2),
-                    2 => (n - 1 - i2, n - 1 - j2),
-                    _ => (n - 1 - j2, i2),
-                };
-                dst[i * n + j] = src[r * n + s];
-            }
-        }
-    }
-    out
-}
-
-/// The augmentation of one training pair.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Augmentation {
-    /// Yaw of the scan in LiDAR sectors (0..359).
-    pub yaw: usize,
-    pub rot: u8,
-    pub flip: Flip,
-}
-
-impl Augmentation {
-    pub const NONE: Augmentation = Augmentation { yaw: 0, rot: 0, flip: Flip::None };
-
-    /// Drawn as the reference draws it: a uniform yaw, a uniform rot90 and the flip rule.
-    pub fn draw(rng: &mut Rng) -> Augmentation {
-        let yaw = rng.below(YAW_SECTORS as u64) as usize;
-        let rot = rng.below(4) as u8;
-        let flip = if rng.unit() > 0.5 {
-            Flip::Columns
-        } else if rng.unit() > 0.5 {
-            Flip::Rows
-        } else {
-            Flip::None
-        };
-        Augmentation { yaw, rot, flip }
-    }
-}
-
-/// A training pair: a scan and its tile with the tile's building visibility.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Pair {
-    pub scan: ScanRecord,
-    pub raster: Vec<u8>,
-    pub first_ring: [u16; POLAR_SECTORS],
-}
-
-impl Pair {
-    /// Apply an augmentation (the tile's visibility is recomputed when the tile changes).
-    pub fn augment(mut self, a: Augmentation) -> Pair {
-        rotate_scan(&mut self.scan, a.yaw);
-        if !a.rot.is_multiple_of(4) || a.flip != Flip::None {
-            self.raster = augment_tile(&self.raster, a.rot, a.flip);
-            self.first_ring = crate::map::polar::first_invisible_ring(&self.raster);
-        }
-        self
-    }
-}
+/// One scan as the network takes it: fine polar cells, 8 features, labels and the max range per
+/// visibility sector.
+pub type Scan<'a> = (&'a [u32], &'a [[f32; 8]], &'a [u8], &'a [f32]);
 
 /// The network's view of scans: (cells, features, labels, max ranges) per scan.
-pub fn scan_inputs<'a>(scans: impl IntoIterator<Item = &'a ScanRecord>) -> Vec<crate::net::model::Scan<'a>> {
+pub fn scan_inputs<'a>(scans: impl IntoIterator<Item = &'a ScanRecord>) -> Vec<Scan<'a>> {
     scans.into_iter().map(|s| (&s.cells[..], &s.features[..], &s.labels[..], &s.vis_max_range[..])).collect()
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+/// The polar grid the network sees: the reference grid (480 rings x 360 sectors, shared by the
+/// LiDAR cells and the map sampler) or a coarser one whose rings and sectors divide it. A coarse
+/// cell pools the LiDAR points of its `f_r x f_s` fine cells, and samples the map and both
+/// visibility masks at its first fine cell `(i f_r, j f_s)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Grid {
+    pub rings: usize,
+    pub sectors: usize,
+}
 
-    fn raster() -> Vec<u8> {
-        (0..3 * TILE_PX * TILE_PX).map(|i| (i * 7 % 251) as u8).collect()
+impl Grid {
+    /// The reference grid.
+    pub const REFERENCE: Grid = Grid { rings: POLAR_RINGS, sectors: POLAR_SECTORS };
+
+    /// A grid of `rings x sectors`, which must divide 480 x 360.
+    pub fn new(rings: usize, sectors: usize) -> Result<Grid, String> {
+        if rings == 0 || sectors == 0 || !POLAR_RINGS.is_multiple_of(rings) || !POLAR_SECTORS.is_multiple_of(sectors) {
+            return Err(format!("a grid of {rings} x {sectors} does not divide the reference 480 x 360 grid"));
+        }
+        Ok(Grid { rings, sectors })
     }
 
-    #[test]
-    fn rot90_is_numpys_and_four_turns_are_the_identity() {
-        let r = raster();
-        let n = TILE_PX;
-        let once = augment_tile(&r, 1, Flip::None);
-        // np.rot90(m, 1): out[i, j] = m[j, n - 1 - i]
-        for (i, j) in [(0, 0), (3, 17), (199, 5), (120, 199)] {
-            assert_eq!(once[n * n + i * n + j], r[n * n + j * n + (n - 1 - i)]);
-        }
-        let mut t = r.clone();
-        for _ in 0..4 {
-            t = augment_tile(&t, 1, Flip::None);
-        }
-        assert_eq!(t, r);
-        assert_eq!(augment_tile(&r, 2, Flip::None), augment_tile(&once, 1, Flip::None));
-        let cols = augment_tile(&r, 0, Flip::Columns);
-        assert_eq!(cols[5 * n + 2], r[5 * n + n - 3]);
-        let rows = augment_tile(&r, 0, Flip::Rows);
-        assert_eq!(rows[5 * n + 2], r[(n - 6) * n + 2]);
+    pub fn cells(&self) -> usize {
+        self.rings * self.sectors
     }
 
-    #[test]
-    fn augmentations_are_drawn_as_the_reference_draws_them() {
-        let mut rng = Rng::new(5);
-        let (mut rot, mut flip, mut yaw_max) = ([0usize; 4], [0usize; 3], 0);
-        let n = 20000;
-        for _ in 0..n {
-            let a = Augmentation::draw(&mut rng);
-            rot[a.rot as usize] += 1;
-            flip[a.flip as usize] += 1;
-            yaw_max = yaw_max.max(a.yaw);
-        }
-        assert!(rot.iter().all(|&c| (c as f64 / n as f64 - 0.25).abs() < 0.02), "{rot:?}");
-        let share = |c: usize| c as f64 / n as f64;
-        // P(none) = 0.25, P(columns) = 0.5, P(rows) = 0.25
-        assert!((share(flip[0]) - 0.25).abs() < 0.02 && (share(flip[1]) - 0.5).abs() < 0.02, "{flip:?}");
-        assert_eq!(yaw_max, YAW_SECTORS - 1);
+    /// Fine cells per coarse cell along (rings, sectors).
+    pub fn pool(&self) -> [usize; 2] {
+        [POLAR_RINGS / self.rings, POLAR_SECTORS / self.sectors]
     }
+
+    /// The coarse cell of a fine cell `ρ * 360 + φ`.
+    pub fn cell_of(&self, fine: u32) -> usize {
+        let [fr, fs] = self.pool();
+        let (r, s) = (fine as usize / POLAR_SECTORS, fine as usize % POLAR_SECTORS);
+        (r / fr) * self.sectors + s / fs
+    }
+}
+
+/// The polar resampling of 200 x 200 tiles to the grid by the precomputed 4-tap bilinear table
+/// (`polar::sample_table`), each coarse cell at its first fine cell.
+pub struct PolarResampler {
+    /// Flat pixel index of each cell's 4 taps (-1: outside the tile).
+    taps: Vec<[i32; 4]>,
+    weights: Vec<[f32; 4]>,
+    grid: Grid,
+    device: Device,
+}
+
+impl PolarResampler {
+    /// The grid it samples.
+    pub fn grid(&self) -> Grid {
+        self.grid
+    }
+
+    /// The device of its tensors.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn new(grid: Grid, device: &Device) -> PolarResampler {
+        let t = sample_table();
+        let [fr, fs] = grid.pool();
+        let fine = |c: usize| (c / grid.sectors) * fr * POLAR_SECTORS + (c % grid.sectors) * fs;
+        PolarResampler {
+            taps: (0..grid.cells()).map(|c| t.taps[fine(c)]).collect(),
+            weights: (0..grid.cells()).map(|c| t.weights[fine(c)]).collect(),
+            grid,
+            device: device.clone(),
+        }
+    }
+
+    /// `[B, classes, cells]`: for each raster, the summed sampling weight of each cell's taps
+    /// that fall on a pixel of each class in raster channel `channel`.
+    ///
+    /// # Panics
+    /// If a pixel's class is not below `classes` (the shards' readers check the rasters).
+    pub fn class_weights(&self, rasters: &[impl AsRef<[u8]>], channel: usize, classes: usize) -> Tensor<3> {
+        let cells = self.grid.cells();
+        let mut a = vec![0f32; rasters.len() * classes * cells];
+        for (r, a) in rasters.iter().zip(a.chunks_exact_mut(classes * cells)) {
+            let plane = &r.as_ref()[channel * TILE_PX * TILE_PX..][..TILE_PX * TILE_PX];
+            for (cell, (taps, weights)) in self.taps.iter().zip(&self.weights).enumerate() {
+                for (&k, &w) in taps.iter().zip(weights) {
+                    if k >= 0 {
+                        let class = plane[k as usize] as usize;
+                        assert!(class < classes, "class {class} of raster channel {channel} has no embedding row");
+                        a[class * cells + cell] += w;
+                    }
+                }
+            }
+        }
+        Tensor::from_data(TensorData::new(a, [rasters.len(), classes, cells]), &self.device)
+    }
+}
+
+/// The building visibility channel `[B, 1, rings, sectors]` of tiles: 1 where the ring is
+/// before the first invisible one of its angle column (`vis_first_ring`), else 0.
+pub fn map_visibility(first_rings: &[[u16; POLAR_SECTORS]], grid: Grid, device: &Device) -> Tensor<4> {
+    let [fr, fs] = grid.pool();
+    let vis: Vec<f32> = first_rings
+        .iter()
+        .flat_map(|f| {
+            (0..grid.rings)
+                .flat_map(move |i| (0..grid.sectors).map(move |j| if i * fr < f[j * fs] as usize { 1.0 } else { 0.0 }))
+        })
+        .collect();
+    Tensor::from_data(TensorData::new(vis, [first_rings.len(), 1, grid.rings, grid.sectors]), device)
+}
+
+/// One scan's points: polar cells (`ρ * 360 + φ`), 8 features and labels.
+pub type ScanPoints<'a> = (&'a [u32], &'a [[f32; 8]], &'a [u8]);
+
+/// The points of a batch of scans, grouped into voxels (host side, no gradients).
+pub struct Points {
+    /// `[N, 8]` geometric features.
+    pub features: Tensor<2>,
+    /// `[N, 1]` training classes.
+    pub labels: Tensor<2, Int>,
+    /// Voxel of each point (index into `voxels`).
+    pub voxel_of_point: Vec<usize>,
+    /// Occupied voxels sorted by (scan, ρ, φ): `b * cells + cell` of the grid.
+    pub voxels: Vec<usize>,
+    pub batch: usize,
+    pub grid: Grid,
+    /// Points dropped by the per-voxel cap.
+    pub capped: usize,
+}
+
+impl Points {
+    /// From per-scan fine polar cells (`ρ * 360 + φ`), 8 features and labels, in any point
+    /// order, grouped into the cells of `grid`. A voxel keeps at most `cap` points, drawn at
+    /// random (seeded by `seed`) when it has more, as the reference's `max_pt_per_encode`.
+    ///
+    /// With `per_scan`, a scan keeps at most that many points, drawn at random first.
+    pub fn new(
+        scans: &[ScanPoints],
+        grid: Grid,
+        cap: usize,
+        per_scan: Option<usize>,
+        seed: u64,
+        device: &Device,
+    ) -> Points {
+        let mut keys: Vec<usize> = Vec::new();
+        let mut keep = Vec::new();
+        let mut rng = crate::util::rng::Rng::new(seed);
+        for (b, (cells, _, _)) in scans.iter().enumerate() {
+            keys.extend(cells.iter().map(|&c| b * grid.cells() + grid.cell_of(c)));
+            match per_scan {
+                Some(m) if m > 0 && cells.len() > m => {
+                    let mut idx: Vec<u32> = (0..cells.len() as u32).collect();
+                    for k in 0..m {
+                        let j = k + rng.below((idx.len() - k) as u64) as usize;
+                        idx.swap(k, j);
+                    }
+                    let mut mask = vec![false; cells.len()];
+                    for &i in &idx[..m] {
+                        mask[i as usize] = true;
+                    }
+                    keep.extend(mask);
+                }
+                _ => keep.extend(std::iter::repeat_n(true, cells.len())),
+            }
+        }
+        let mut order: Vec<u32> = (0..keys.len() as u32).filter(|&i| keep[i as usize]).collect();
+        order.sort_by_key(|&i| keys[i as usize]);
+        // the points kept: all of a voxel's, or `cap` of them at random
+        let mut capped = 0;
+        let mut start = 0;
+        while start < order.len() {
+            let key = keys[order[start] as usize];
+            let end = start + order[start..].iter().take_while(|&&i| keys[i as usize] == key).count();
+            if end - start > cap {
+                let group = &mut order[start..end];
+                for k in 0..cap {
+                    let j = k + rng.below((group.len() - k) as u64) as usize;
+                    group.swap(k, j);
+                }
+                for &i in &group[cap..] {
+                    keep[i as usize] = false;
+                }
+                capped += end - start - cap;
+            }
+            start = end;
+        }
+        let mut voxels: Vec<usize> = keys.iter().zip(&keep).filter(|(_, &k)| k).map(|(&v, _)| v).collect();
+        voxels.sort_unstable();
+        voxels.dedup();
+        let (mut feats, mut labels, mut index) = (Vec::new(), Vec::new(), Vec::new());
+        let mut i = 0;
+        for (_, f, l) in scans {
+            for (p, q) in f.iter().zip(l.iter()) {
+                if keep[i] {
+                    feats.extend_from_slice(p);
+                    labels.push(*q as i64);
+                    index.push(voxels.binary_search(&keys[i]).expect("voxel"));
+                }
+                i += 1;
+            }
+        }
+        let n = labels.len();
+        Points {
+            features: Tensor::from_data(TensorData::new(feats, [n, 8]), device),
+            labels: Tensor::from_data(TensorData::new(labels, [n, 1]), device),
+            voxel_of_point: index,
+            voxels,
+            batch: scans.len(),
+            grid,
+            capped,
+        }
+    }
+}
+
+/// The LiDAR visibility channel `[B, 1, rings, sectors]` of scans from their max range per
+/// 2π/360 sector (`vis_max_range`): 1/50 where `linspace(3, 50, 480)[ring] <= max range` (float64)
+/// at the cell's first fine ring and sector, else 0 (the reference's `mask / 50`).
+pub fn lidar_visibility(max_ranges: &[&[f32]], grid: Grid, device: &Device) -> Tensor<4> {
+    let rings = crate::scan::lidar::vis_rings();
+    let [fr, fs] = grid.pool();
+    let vis: Vec<f32> = max_ranges
+        .iter()
+        .flat_map(|m| {
+            let rings = &rings;
+            (0..grid.rings).flat_map(move |i| {
+                (0..grid.sectors).map(move |j| if rings[i * fr] <= m[j * fs] as f64 { 1.0 / 50.0 } else { 0.0 })
+            })
+        })
+        .collect();
+    Tensor::from_data(TensorData::new(vis, [max_ranges.len(), 1, grid.rings, grid.sectors]), device)
 }

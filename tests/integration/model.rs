@@ -3,7 +3,8 @@
 
 use crate::util::{safetensor, shared};
 use burn::prelude::*;
-use opal::net::model::{map_bev_input, Grid, MapEmbedding, PolarResampler};
+use opal::net::batch::{Grid, PolarResampler};
+use opal::net::model::{map_bev_input, MapEmbedding};
 
 fn f32s(bytes: &[u8]) -> Vec<f32> {
     bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
@@ -57,7 +58,7 @@ fn real_scan(frame: &str) -> (opal::scan::lidar::Processed, Vec<u32>, Vec<[f32; 
 
 /// The visibility channel of a pre-processed scan on the reference grid.
 fn vis(p: &opal::scan::lidar::Processed, device: &Device) -> Tensor<4> {
-    opal::net::model::lidar_visibility(&[&p.vis_max_range[..]], Grid::REFERENCE, device)
+    opal::net::batch::lidar_visibility(&[&p.vis_max_range[..]], Grid::REFERENCE, device)
 }
 
 #[test]
@@ -91,7 +92,8 @@ fn map_bev_input_matches_the_reference_activations() {
 
 #[test]
 fn lidar_bev_input_matches_the_reference_activations() {
-    use opal::net::model::{LidarInput, Points};
+    use opal::net::batch::Points;
+    use opal::net::model::LidarInput;
     let dir = shared("opal-reference/model_parity");
     let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex();
@@ -122,7 +124,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
         .collect();
     assert_eq!(shape, vec![25057, 2]);
     assert_eq!(points.voxels, occ, "occupied cells");
-    let pooled = opal::net::model::voxel_max(
+    let pooled = opal::net::ops::voxel_max::voxel_max(
         net.pointnet.forward(net.point_input(&points)),
         &points.voxel_of_point,
         points.voxels.len(),
@@ -141,7 +143,8 @@ fn bev_inputs(
     w: &std::collections::BTreeMap<String, opal::net::weights::RawTensor>,
     device: &Device,
 ) -> (Tensor<4>, Tensor<4>) {
-    use opal::net::model::{LidarInput, Points};
+    use opal::net::batch::Points;
+    use opal::net::model::LidarInput;
     let (p, cells, feats) = real_scan("000000");
     let points = Points::new(&[(&cells, &feats, &p.labels)], Grid::REFERENCE, 256, None, 0, device);
     let pc = LidarInput::from_reference(w, device).unwrap().forward(&points, Some(vis(&p, device)));
@@ -230,7 +233,8 @@ fn descriptors_of_both_branches_match_the_reference() {
 
 #[test]
 fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
-    use opal::net::model::{Opal, PolarResampler};
+    use opal::net::batch::PolarResampler;
+    use opal::net::model::Opal;
     let dir = shared("opal-reference/model_parity");
     let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
     let device = Device::flex().autodiff();
@@ -241,7 +245,7 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
         ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
     let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::map::polar::first_invisible_ring(t)).collect();
     let scans = ["000000", "000001"].map(real_scan);
-    let batch: Vec<opal::net::model::Scan> =
+    let batch: Vec<opal::net::batch::Scan> =
         scans.iter().map(|(p, c, f)| (&c[..], &f[..], &p.labels[..], &p.vis_max_range[..])).collect();
     let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, &device), &tiles, &rings);
     let pc = model.lidar_descriptors(&batch, 0, &device);

@@ -95,7 +95,7 @@ fn s(p: &Path) -> &str {
 
 #[test]
 fn yaw_by_whole_sectors_matches_rotating_the_raw_points() {
-    use opal::net::batch::{rotate_scan, vis_max_range, YAW_SECTORS};
+    use opal::net::augment::{rotate_scan, vis_max_range, YAW_SECTORS};
     let shards = ShardSet::open(&fixture().shards).unwrap();
     let scan = shards.scan("00", 0).unwrap();
     // the stored visibility is the one recomputed from the stored points
@@ -219,7 +219,8 @@ fn validation_fills_the_epoch_table_and_picks_the_best_checkpoint() {
 
 #[test]
 fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
-    use opal::net::model::{Aggregator, PolarResampler};
+    use opal::net::batch::PolarResampler;
+    use opal::net::model::Aggregator;
     let shards = ShardSet::open(&fixture().shards).unwrap();
     let scan = shards.scan("00", 0).unwrap();
     let (raster, rings) = shards.train_tile("kitti00_train", "00", 0).unwrap();

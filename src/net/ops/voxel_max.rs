@@ -2,7 +2,7 @@
 //! operation with its own backward pass, for the CPU (`flex`) backend: the forward pass keeps,
 //! per voxel and channel, the winning point (the first maximum in point order), the backward
 //! pass sends each output gradient to it. Burn's scatter-max backward is wrong for repeated
-//! indices, and the fallback of [`crate::net::model::voxel_max`] (winners found on the host, then
+//! indices, and the fallback of [`voxel_max`] on other backends (winners found on the host, then
 //! gathered) copies the point features twice and builds an index per output value.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -118,17 +118,33 @@ impl<C: CheckpointStrategy> VoxelMaxBackend for Autodiff<Flex, C> {
     }
 }
 
-/// The per-voxel maximum of `values` as one backend operation, or `None` off the `flex`
-/// backend.
-pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> Option<Tensor<2>> {
-    if !is_flex(&values.device()) {
-        return None;
+/// Max over the points of each voxel, per channel, with gradients only to the winning point
+/// (the first one on ties, as `scatter_max` gives one argmax): one backend operation on `flex`
+/// ([`VoxelMaxBackend`]). Elsewhere the winners are found on the host from the detached
+/// values and gathered on the device, so the backward pass is a plain scatter of unique indices
+/// (Burn's scatter-max backward is wrong for repeated indices).
+pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> Tensor<2> {
+    if is_flex(&values.device()) {
+        return Tensor::from_dispatch(<Dispatch as VoxelMaxBackend>::voxel_max(
+            values.into_dispatch(),
+            voxel_of_point,
+            voxels,
+        ));
     }
-    Some(Tensor::from_dispatch(<Dispatch as VoxelMaxBackend>::voxel_max(
-        values.into_dispatch(),
-        voxel_of_point,
-        voxels,
-    )))
+    let [n, c] = values.dims();
+    let host: Vec<f32> = values.clone().detach().into_data().try_into_vec::<f32>().expect("float32 values");
+    let mut best = vec![u32::MAX; voxels * c];
+    for (p, &v) in voxel_of_point.iter().enumerate() {
+        let (row, slots) = (&host[p * c..(p + 1) * c], &mut best[v * c..(v + 1) * c]);
+        for (k, (&x, slot)) in row.iter().zip(slots.iter_mut()).enumerate() {
+            if *slot == u32::MAX || x > host[*slot as usize] {
+                *slot = (p * c + k) as u32;
+            }
+        }
+    }
+    let idx: Vec<i64> = best.into_iter().map(|i| i as i64).collect();
+    let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [voxels * c]), &values.device());
+    values.reshape([n * c]).select(0, idx).reshape([voxels, c])
 }
 
 #[cfg(test)]

@@ -1,0 +1,132 @@
+//! The network's hyper-parameters ([`OpalConfig`]): the reference configuration by default, the
+//! small CPU configuration, their validation and a randomly initialised network.
+
+use super::encoder::{BevEncoder, ENCODER_WIDTHS};
+use super::head::{Aggregator, Arf, Head};
+use super::lidar_branch::{LidarInput, VOXEL_FEATURES};
+use super::map_branch::{MapEmbedding, EMBEDDING_DIM};
+use super::Opal;
+use crate::net::batch::Grid;
+use burn::nn::LinearConfig;
+use burn::prelude::*;
+
+/// The network's hyper-parameters. The defaults are the reference configuration
+/// (18.4 M used parameters, a 2048-D descriptor); [`OpalConfig::small`] trains on a CPU.
+#[derive(Config, Debug, PartialEq)]
+pub struct OpalConfig {
+    /// Polar rings the network sees (divides 480; coarser grids pool the reference cells).
+    #[config(default = 480)]
+    pub rings: usize,
+    /// Polar sectors the network sees (divides 360).
+    #[config(default = 360)]
+    pub sectors: usize,
+    /// Encoder widths: `inc`, then one max-pool stage per further width.
+    #[config(default = "ENCODER_WIDTHS.to_vec()")]
+    pub widths: Vec<usize>,
+    /// Radial proposals (queries) of the ARF: one per ring band of the encoder output (its
+    /// residual adds them to the rings), so `rings / 2^stages`.
+    #[config(default = 30)]
+    pub proposals: usize,
+    /// Attention heads of the ARF (divides the last width).
+    #[config(default = 8)]
+    pub heads: usize,
+    /// Descriptor rows per channel: the descriptor has `widths.last() * rows` values.
+    #[config(default = 4)]
+    pub rows: usize,
+    #[config(default = "Aggregator::Arf")]
+    pub aggregator: Aggregator,
+    /// Feed the visibility masks as the last input channel of both branches.
+    #[config(default = true)]
+    pub visibility: bool,
+    /// Points kept per voxel (`max_pt_per_encode`), chosen at random beyond it.
+    #[config(default = 256)]
+    pub max_points_per_voxel: usize,
+    /// Points kept per scan, chosen at random (not in the reference, which keeps all; the small
+    /// configuration keeps 16384 so that the point MLP fits a CPU budget). 0 keeps all.
+    pub points_per_scan: Option<usize>,
+}
+
+impl OpalConfig {
+    /// The small configuration for CPU training: a 120 x 90 grid, widths 16-128 over three
+    /// pooling stages, 15 proposals, 4 heads, a 512-D descriptor.
+    pub fn small() -> OpalConfig {
+        OpalConfig::new()
+            .with_rings(120)
+            .with_sectors(90)
+            .with_widths(vec![16, 32, 64, 128])
+            .with_proposals(15)
+            .with_heads(4)
+            .with_points_per_scan(Some(16384))
+    }
+
+    pub fn grid(&self) -> Result<Grid, String> {
+        Grid::new(self.rings, self.sectors)
+    }
+
+    /// The descriptor size.
+    pub fn descriptor(&self) -> usize {
+        self.widths.last().copied().unwrap_or(0) * self.rows
+    }
+
+    /// Check that the values fit together.
+    pub fn validate(&self) -> Result<(), String> {
+        let grid = self.grid()?;
+        let stages = self.widths.len().saturating_sub(1);
+        if self.widths.len() < 2 || self.widths.contains(&0) {
+            return Err("widths needs at least two non-zero values (inc and one pooling stage)".into());
+        }
+        if grid.rings >> stages == 0 || grid.sectors >> stages == 0 {
+            return Err(format!("{stages} pooling stages leave nothing of a {} x {} grid", grid.rings, grid.sectors));
+        }
+        let dim = self.widths[stages];
+        if self.heads == 0 || !dim.is_multiple_of(self.heads) {
+            return Err(format!("heads ({}) must divide the last width ({dim})", self.heads));
+        }
+        let rings_out = grid.rings >> stages;
+        if self.aggregator == Aggregator::Arf && self.proposals != rings_out {
+            return Err(format!(
+                "the ARF needs one radial proposal per ring band of the encoder output: proposals must be {rings_out} \
+                 ({} rings after {stages} poolings), not {}",
+                grid.rings, self.proposals
+            ));
+        }
+        if self.proposals == 0 || self.rows == 0 || self.max_points_per_voxel == 0 {
+            return Err("proposals, rows and max_points_per_voxel must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// A randomly initialised network (seed the device first for a reproducible one).
+    pub fn init(&self, device: &Device) -> Result<Opal, String> {
+        self.validate()?;
+        let vis = self.visibility as usize;
+        let dim = *self.widths.last().expect("widths");
+        let rings_out = self.rings >> (self.widths.len() - 1);
+        let head = || match self.aggregator {
+            Aggregator::Arf => Head {
+                arf: Some(Arf::new(dim, self.proposals, self.heads, self.rows, device)),
+                radial: None,
+                global: None,
+            },
+            Aggregator::Aap => {
+                Head { arf: None, radial: Some(LinearConfig::new(rings_out, self.rows).init(device)), global: None }
+            }
+            Aggregator::Gap => {
+                Head { arf: None, radial: None, global: Some(LinearConfig::new(dim, dim * self.rows).init(device)) }
+            }
+        };
+        Ok(Opal {
+            lidar: LidarInput::new(device),
+            lidar_encoder: BevEncoder::new(VOXEL_FEATURES + vis, &self.widths, device),
+            lidar_head: head(),
+            map: MapEmbedding::new(device),
+            map_encoder: BevEncoder::new(3 * EMBEDDING_DIM + vis, &self.widths, device),
+            map_head: head(),
+            rings: self.rings,
+            sectors: self.sectors,
+            visibility: self.visibility,
+            max_points_per_voxel: self.max_points_per_voxel,
+            points_per_scan: self.points_per_scan,
+        })
+    }
+}
