@@ -15,13 +15,13 @@
 pub mod consts;
 pub mod error;
 
+pub mod eval;
 pub mod geo;
 pub mod map;
-pub mod tiledb;
+pub mod net;
 pub mod scan;
 pub mod shards;
-pub mod net;
-pub mod eval;
+pub mod tiledb;
 pub mod train;
 pub mod util;
 

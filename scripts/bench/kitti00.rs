@@ -1,8 +1,8 @@
 //! Inputs shared by the benchmarks: real KITTI 00 scans from `../shared/data` in a KITTI layout,
 //! and the training tile database along KITTI 00 from the samples.
 
-use opal::tiledb::build::{build, Job, Tiles};
 use opal::shards::{self, Labels, ScanSource};
+use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::Kind;
 use std::path::{Path, PathBuf};
 

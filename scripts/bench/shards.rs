@@ -7,8 +7,8 @@
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt8Builder};
 use arrow_array::{ArrayRef, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
-use opal::tiledb::build::{build, Job, Tiles};
 use opal::shards::{self, Labels, ShardSet};
+use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::Kind;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -156,10 +156,11 @@ fn main() {
     let n: usize = tiles.iter().map(|t| opal::map::polar::first_invisible_ring(&t.raster)[0] as usize).sum();
     let dt = t.elapsed().as_secs_f64();
     println!("building visibility, one thread: {:.0} tiles/s (KITTI 00 roads-only tiles; checksum {n})", 1000.0 / dt);
-    let vaduz =
-        opal::util::output::read_rgb_png(&root.join("../shared/data/opal-reference/fixtures/kitti00_testdb_4000_tile.png"))
-            .unwrap()
-            .2;
+    let vaduz = opal::util::output::read_rgb_png(
+        &root.join("../shared/data/opal-reference/fixtures/kitti00_testdb_4000_tile.png"),
+    )
+    .unwrap()
+    .2;
     let plane = 200 * 200;
     let chw: Vec<u8> = (0..3).flat_map(|c| vaduz.iter().skip(c).step_by(3).copied().collect::<Vec<_>>()).collect();
     assert_eq!(chw.len(), 3 * plane);

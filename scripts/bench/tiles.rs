@@ -3,10 +3,10 @@
 //!
 //! Needs `../shared/data` beside the checkout. Prints one line per measurement.
 
-use opal::util::progress::Progress;
 use opal::geo::projection::Projection;
-use opal::map::render::render_data;
 use opal::map::mosaic::{Mosaic, Region};
+use opal::map::render::render_data;
+use opal::util::progress::Progress;
 use rayon::prelude::*;
 use std::path::PathBuf;
 use std::time::Instant;

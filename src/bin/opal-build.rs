@@ -2,14 +2,14 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use opal::tiledb::build::{build, Job, Tiles};
-use opal::util::output::{chw_to_hwc, write_rgb_png};
-use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
-use opal::util::progress::Progress;
 use opal::geo::projection::Projection;
-use opal::map::render::render_file;
-use opal::tiledb::Kind;
 use opal::map::mosaic::Region;
+use opal::map::render::render_file;
+use opal::tiledb::build::{build, Job, Tiles};
+use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
+use opal::tiledb::Kind;
+use opal::util::output::{chw_to_hwc, write_rgb_png};
+use opal::util::progress::Progress;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;

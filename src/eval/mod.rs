@@ -6,16 +6,16 @@
 //! Ties in similarity go to the lower database index. Distances are 2-D, in metres, in one local
 //! East-North frame for queries and tiles (float64), inclusive of the threshold.
 
-use crate::net::batch::scan_inputs;
 use crate::error::{Error, Result};
+use crate::geo::projection::Projection;
+use crate::net::batch::scan_inputs;
 use crate::net::batch::PolarResampler;
 use crate::net::model::Opal;
+use crate::shards::{ScanRecord, ShardSet, TileRecord};
 use crate::util::output::write_atomic;
 use crate::util::plot::Canvas;
 use crate::util::progress::Progress;
-use crate::geo::projection::Projection;
 use crate::util::rng::Rng;
-use crate::shards::{ScanRecord, ShardSet, TileRecord};
 use burn::prelude::*;
 use rayon::prelude::*;
 use std::io::Write;

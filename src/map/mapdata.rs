@@ -13,10 +13,10 @@
 //!   error (the reference silently puts such nodes at (0, 0)); elements that do not touch the
 //!   region are dropped before that check.
 
-use crate::map::classes::{Class, WayKind};
 use crate::error::{Error, Result};
-use crate::map::osm::{OsmData, Role};
 use crate::geo::projection::{in_domain, Projection};
+use crate::map::classes::{Class, WayKind};
+use crate::map::osm::{OsmData, Role};
 use geo::{coord, Coord, Intersects, Rect};
 use rustc_hash::FxHashMap as HashMap;
 

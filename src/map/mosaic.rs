@@ -2,12 +2,12 @@
 //! independently into 200 x 200 x 3 class rasters, the north-up mosaic they form, and crops
 //! (`TileManager.query`) centred anywhere in it.
 
-use crate::map::classes::{Channel, Class};
 use crate::consts::{CHANNELS, MAX_EXTENT_M, PPM, REGION_MARGIN_M, TILE_BYTES, TILE_PX, TILE_SIZE_M};
 use crate::error::{Error, Result};
+use crate::map::classes::{Channel, Class};
 use crate::map::mapdata::{bounding, MapData};
-use crate::util::progress::Progress;
 use crate::map::raster::{fill_poly, polyline, Plane};
+use crate::util::progress::Progress;
 use geo::{coord, Coord, Intersects, Rect};
 use rayon::prelude::*;
 

@@ -7,8 +7,8 @@
 //! `r = linspace(0, 100 px, 480)`. The four taps and weights of every cell are precomputed once
 //! ([`SampleTable`]), so a consumer needs no trigonometry.
 
-use crate::map::classes::Class;
 use crate::consts::{POLAR_ORIGIN_PX, POLAR_RINGS, POLAR_SECTORS, TILE_PX};
+use crate::map::classes::Class;
 use std::sync::OnceLock;
 
 /// `torch.linspace(start, end, n)` in float32 as PyTorch's CPU kernel computes it: a single

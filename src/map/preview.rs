@@ -2,8 +2,8 @@
 //! 3 x 3 dots, and a legend of the classes present with the OSM attribution.
 
 use crate::map::classes::Channel;
-use crate::util::plot::Canvas;
 use crate::map::mosaic::Mosaic;
+use crate::util::plot::Canvas;
 
 const BACKGROUND: [u8; 3] = [245, 245, 240];
 const LEGEND_W: usize = 220;

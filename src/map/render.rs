@@ -2,11 +2,11 @@
 //! drawable elements in the region's frame, and rasterise every tile.
 
 use crate::error::{Error, Result};
+use crate::geo::projection::Projection;
 use crate::map::mapdata::{MapData, MapStats};
+use crate::map::mosaic::{Mosaic, Region};
 use crate::map::osm::{self, Counts, GeoBox, OsmData};
 use crate::util::progress::Progress;
-use crate::geo::projection::Projection;
-use crate::map::mosaic::{Mosaic, Region};
 use std::path::Path;
 use std::time::{Duration, Instant};
 

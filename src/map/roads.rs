@@ -8,10 +8,10 @@
 //! node of the way is emitted too. Nothing is de-duplicated, so nodes shared by ways repeat.
 //! Node samples carry the exact OSM coordinates; the others come back through the inverse UTM.
 
+use crate::geo::utm::{forward, inverse, Zone};
 use crate::map::classes::Class;
 use crate::map::mapdata::MapData;
 use crate::map::osm::OsmData;
-use crate::geo::utm::{forward, inverse, Zone};
 
 /// One sample of the road database.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -9,8 +9,8 @@
 //! whole and its building visibility recomputed, as the reference does.
 
 use crate::consts::{LIDAR_GRID, POLAR_SECTORS, TILE_PX, VIS_SECTORS};
-use crate::util::rng::Rng;
 use crate::shards::ScanRecord;
+use crate::util::rng::Rng;
 
 /// Sectors of the LiDAR grid that tile the circle (`2π / interval` = 359; sector 359 only holds
 /// φ = π exactly, the same direction as −π).

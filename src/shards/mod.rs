@@ -11,12 +11,12 @@
 
 use crate::consts::{LIDAR_GRID, POLAR_RINGS, POLAR_SECTORS, TILE_BYTES, VIS_SECTORS};
 use crate::error::{Error, Result};
-use crate::scan::lidar::{self, Options};
-use crate::util::output::write_atomic;
-use crate::tiledb::positions::Position;
-use crate::util::progress::Progress;
 use crate::geo::projection::Projection;
+use crate::scan::lidar::{self, Options};
+use crate::tiledb::positions::Position;
 use crate::tiledb::{sha256_file, Kind, TileDb};
+use crate::util::output::write_atomic;
+use crate::util::progress::Progress;
 use arrow_array::builder::{
     FixedSizeListBuilder, Float32Builder, ListBuilder, UInt16Builder, UInt32Builder, UInt8Builder,
 };

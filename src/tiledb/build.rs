@@ -3,17 +3,17 @@
 
 use crate::consts::{MAX_EXTENT_M, REGION_MARGIN_M, TILE_SIZE_M};
 use crate::error::{Error, Result};
-use crate::map::mapdata::MapData;
-use crate::map::osm::{self, OsmData};
-use crate::util::output::{chw_to_hwc, encode_rgb_png};
-use crate::tiledb::positions::Position;
-use crate::util::progress::Progress;
 use crate::geo::projection::Projection;
+use crate::geo::utm::Zone;
+use crate::map::mapdata::MapData;
+use crate::map::mosaic::{Mosaic, Region};
+use crate::map::osm::{self, OsmData};
 use crate::map::render::render_data;
 use crate::map::roads::sample_roads;
+use crate::tiledb::positions::Position;
 use crate::tiledb::{self, tile_id, Kind, Provenance, TileMeta, WriteSummary};
-use crate::map::mosaic::{Mosaic, Region};
-use crate::geo::utm::Zone;
+use crate::util::output::{chw_to_hwc, encode_rgb_png};
+use crate::util::progress::Progress;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 

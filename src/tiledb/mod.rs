@@ -10,12 +10,12 @@
 pub mod build;
 pub mod positions;
 
-use crate::map::classes::Channel;
 use crate::consts::{PPM, TILE_BYTES, TILE_PX, TILE_SIZE_M};
 use crate::error::{Error, Result};
+use crate::map::classes::Channel;
+use crate::map::mosaic::{Mosaic, Region};
 use crate::util::output::write_atomic;
 use crate::util::progress::Progress;
-use crate::map::mosaic::{Mosaic, Region};
 use arrow_array::{
     Array, BinaryArray, FixedSizeBinaryArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt64Array,
 };

@@ -6,16 +6,16 @@
 //! Every random choice derives from the seed and the (epoch, step, sample) it belongs to, so a run
 //! is deterministic on the CPU backend and a resumed run continues as the uninterrupted one would.
 
-use crate::net::augment::{Augmentation, Pair};
-use crate::net::batch::scan_inputs;
 use crate::error::{Error, Result};
 use crate::eval::{self, Descriptors};
-use crate::net::loss::CircleLossConfig;
+use crate::net::augment::{Augmentation, Pair};
+use crate::net::batch::scan_inputs;
 use crate::net::batch::PolarResampler;
+use crate::net::loss::CircleLossConfig;
 use crate::net::model::{Opal, OpalConfig};
+use crate::shards::{Set, ShardSet};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
-use crate::shards::{Set, ShardSet};
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;

@@ -2,10 +2,10 @@
 //! `../shared/data/golden-raster/{kotka,liechtenstein_vaduz}`.
 
 use crate::util::{diff_per_channel, json, png_chw, shared};
-use opal::util::progress::Progress;
 use opal::geo::projection::Projection;
-use opal::map::render::render_file;
 use opal::map::mosaic::{Mosaic, Region};
+use opal::map::render::render_file;
+use opal::util::progress::Progress;
 
 /// Render a golden's input with its origin and bbox.
 fn render_golden(name: &str) -> (serde_json::Value, Mosaic) {

@@ -1,10 +1,37 @@
-//! The network against the reference's activations (`model_parity/`): so far the map branch's
-//! BEV input.
+//! The network against the reference's activations, loss and gradients (`model_parity/`).
+//!
+//! Tolerances: the reference was also run in float64, and its float32 fixtures differ from that
+//! by the amounts in `parity_summary.json` (`model_parity/README.md` §5). A float32 port with
+//! another summation order is held to the README's thresholds, which sit about 10x above those
+//! discrepancies: [`PC_TOL`] and [`OSM_TOL`] for stage outputs, [`PC_DESC_MAX_ABS`] /
+//! [`OSM_DESC_MAX_ABS`] and [`DESC_COSINE`] for descriptors, and for the gradient norms
+//! [`GRAD_MARGIN`] times the reference's own float32-vs-float64 gradient difference.
 
 use crate::util::{safetensor, shared};
 use burn::prelude::*;
 use opal::net::batch::{Grid, PolarResampler};
 use opal::net::model::{map_bev_input, MapEmbedding};
+
+/// Stage outputs of the LiDAR branch (BEV input .. down4, ARF): rel-L2 and max abs / max |ref|.
+/// The reference's own float32 error there is at most 1.5e-6 rel-L2 (`parity_summary.json`).
+const PC_TOL: f64 = 1e-4;
+/// The same for the map branch, about 20x less exact (float32 polar sampling amplified by the
+/// input BatchNorm): its own float32 error is up to 2.5e-5 rel-L2.
+const OSM_TOL: f64 = 3e-4;
+/// The point features are computed exactly as the reference does (float64, cast once).
+const POINT_INPUT_TOL: f64 = 1e-6;
+/// Descriptor max abs difference: the reference's own float32 error is 3.6e-8 (pc) and 7.1e-7
+/// (osm).
+const PC_DESC_MAX_ABS: f64 = 1e-5;
+const OSM_DESC_MAX_ABS: f64 = 3e-5;
+/// `1 - cos` of the angle between our descriptor and the reference's (rel-L2 about 1.4e-4).
+const DESC_COSINE: f64 = 1e-8;
+/// Gradient norms: at most this many times the reference's own float32-vs-float64 gradient
+/// difference of the same parameter (`gradcheck.json`: `grad_rel_l2_diff_f32_vs_f64`, 5e-6 for
+/// the ARF to 6e-3 for the map `inc`; max-pooling near-ties make the early layers' gradients
+/// rough at float32 rounding, README §5). The loss itself is held to 1e-5 relative.
+const GRAD_MARGIN: f64 = 10.0;
+const LOSS_TOL: f64 = 1e-5;
 
 fn f32s(bytes: &[u8]) -> Vec<f32> {
     bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
@@ -83,11 +110,11 @@ fn map_bev_input_matches_the_reference_activations() {
         if *c == 48 {
             assert_eq!(max, 0.0, "the visibility channel is exact");
         } else {
-            assert!(rel <= 3e-4 && max <= 3e-4 * peak, "channel {c}");
+            assert!(rel <= OSM_TOL && max <= OSM_TOL * peak, "channel {c}");
         }
     }
     // per-channel mean and (population) std of all 49 channels
-    check_channel_stats(&ours, plane, &dir.join("activations.safetensors"), "osm.bev_input", 3e-4);
+    check_channel_stats(&ours, plane, &dir.join("activations.safetensors"), "osm.bev_input", OSM_TOL);
 }
 
 #[test]
@@ -109,9 +136,9 @@ fn lidar_bev_input_matches_the_reference_activations() {
         assert!(rel <= tol && max <= tol * peak, "{name}");
     };
     let input: Vec<f32> = net.point_input(&points).narrow(0, 0, 1024).into_data().try_to_vec().unwrap();
-    check("pc.point_input.first1024", input, 1e-6);
+    check("pc.point_input.first1024", input, POINT_INPUT_TOL);
     let mlp = net.pointnet.forward(net.point_input(&points));
-    check("pc.point_mlp_output.first1024", mlp.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), 1e-4);
+    check("pc.point_mlp_output.first1024", mlp.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), PC_TOL);
     // the occupied cells in the reference's (lexicographic) order
     let (_, shape, occ) = safetensor(&acts, "pc.bev_input.occupied_rho_phi");
     let occ: Vec<usize> = occ
@@ -129,13 +156,13 @@ fn lidar_bev_input_matches_the_reference_activations() {
         &points.voxel_of_point,
         points.voxels.len(),
     );
-    check("pc.voxel_pooled.first1024", pooled.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), 1e-4);
-    check("pc.bev_input.occupied_values", net.voxel_features(&points).into_data().try_to_vec().unwrap(), 1e-4);
+    check("pc.voxel_pooled.first1024", pooled.narrow(0, 0, 1024).into_data().try_to_vec().unwrap(), PC_TOL);
+    check("pc.bev_input.occupied_values", net.voxel_features(&points).into_data().try_to_vec().unwrap(), PC_TOL);
     // the dense BEV input's per-channel statistics
     let bev: Vec<f32> = net.forward(&points, Some(vis(&p, &device))).into_data().try_to_vec().unwrap();
     let plane = 480 * 360;
     assert_eq!(bev.len(), 33 * plane);
-    check_channel_stats(&bev, plane, &acts, "pc.bev_input", 1e-4);
+    check_channel_stats(&bev, plane, &acts, "pc.bev_input", PC_TOL);
 }
 
 /// The LiDAR and map BEV inputs of sample (a) (scan 0, tile kitti00_testdb_0000).
@@ -165,7 +192,7 @@ fn bev_encoders_match_the_reference_stage_by_stage() {
     let (pc, osm) = bev_inputs(&w, &device);
     let acts = dir.join("activations.safetensors");
     let extra = dir.join("activations_extra.safetensors");
-    for (branch, key, input, tol) in [("pc", "pc_encoder", pc, 1e-4), ("osm", "map_encoder", osm, 3e-4)] {
+    for (branch, key, input, tol) in [("pc", "pc_encoder", pc, PC_TOL), ("osm", "map_encoder", osm, OSM_TOL)] {
         let enc = BevEncoder::from_reference(&w, key, &device).unwrap();
         let stages = enc.stages(input);
         for (s, name) in ["inc", "down1", "down2", "down3", "down4"].iter().enumerate() {
@@ -217,17 +244,21 @@ fn descriptors_of_both_branches_match_the_reference() {
     let device = Device::flex();
     let (pc, osm) = bev_inputs(&w, &device);
     let acts = dir.join("activations.safetensors");
-    for (branch, key, input, tol) in [("pc", "pc_encoder", pc, 1e-5), ("osm", "map_encoder", osm, 3e-5)] {
+    for (branch, key, input, tol) in
+        [("pc", "pc_encoder", pc, PC_DESC_MAX_ABS), ("osm", "map_encoder", osm, OSM_DESC_MAX_ABS)]
+    {
         let x5 = BevEncoder::from_reference(&w, key, &device).unwrap().stages(input).pop().unwrap();
         let d = opal::net::model::l2_normalise(Arf::from_reference(&w, key, &device).unwrap().forward(x5));
         let ours: Vec<f32> = d.into_data().try_to_vec().unwrap();
         let want = f32s(&safetensor(&acts, &format!("{branch}.desc")).2);
         assert_eq!(ours.len(), 2048);
         let max = ours.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max) as f64;
-        let cos: f64 = ours.iter().zip(&want).map(|(a, b)| *a as f64 * *b as f64).sum();
+        // normalised again in float64: a float32 unit vector's norm is 1 only to about 1e-7
+        let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum::<f64>();
+        let cos = dot(&ours, &want) / (dot(&ours, &ours) * dot(&want, &want)).sqrt();
         eprintln!("{branch} descriptor: max abs {max:.2e}, cosine 1 - {:.2e}", 1.0 - cos);
         assert!(max <= tol, "{branch}: max abs {max}");
-        assert!(cos >= 1.0 - 1e-8, "{branch}: cosine {cos}");
+        assert!(cos >= 1.0 - DESC_COSINE, "{branch}: cosine {cos}");
     }
 }
 
@@ -254,7 +285,7 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
     let g = crate::util::json(&dir.join("gradcheck.json"));
     let want = g["loss"].as_f64().unwrap();
     eprintln!("gradient-check loss {value} (reference {want})");
-    assert!(((value as f64 - want) / want).abs() <= 1e-5, "loss {value}");
+    assert!(((value as f64 - want) / want).abs() <= LOSS_TOL, "loss {value}");
     let grads = loss.backward();
     let norm = |t: Tensor<4>| -> f64 {
         let v: Vec<f32> = t.into_data().try_to_vec().unwrap();
@@ -264,30 +295,23 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
     let n3 = |p: &burn::module::Param<Tensor<3>>| norm(p.val().grad(&grads).expect("gradient").unsqueeze());
     let n4 = |p: &burn::module::Param<Tensor<4>>| norm(p.val().grad(&grads).expect("gradient"));
     let checks = [
-        ("pc_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.lidar_head.arf.as_ref().unwrap().queries), 1e-4),
-        ("map_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.map_head.arf.as_ref().unwrap().queries), 1e-4),
-        ("pc_encoder.BEV_model.boaq.fc.weight", n2(&model.lidar_head.arf.as_ref().unwrap().fc.weight), 1e-4),
-        ("map_encoder.BEV_model.boaq.fc.weight", n2(&model.map_head.arf.as_ref().unwrap().fc.weight), 1e-4),
-        (
-            "pc_encoder.BEV_model.down4.mpconv.1.conv2.0.weight",
-            n4(&model.lidar_encoder.downs[3].conv2.conv.weight),
-            1e-4,
-        ),
-        ("pc_encoder.BEV_model.inc.conv.1.conv1.0.weight", n4(&model.lidar_encoder.inc.conv1.conv.weight), 5e-3),
-        ("pc_encoder.PPmodel.1.weight", n2(&model.lidar.pointnet.fc1.weight), 5e-3),
-        ("pc_encoder.semantic_embedding.weight", n2(&model.lidar.semantic.weight), 5e-3),
-        (
-            "map_encoder.BEV_model.down4.mpconv.1.conv2.0.weight",
-            n4(&model.map_encoder.downs[3].conv2.conv.weight),
-            5e-3,
-        ),
-        ("map_encoder.BEV_model.inc.conv.1.conv1.0.weight", n4(&model.map_encoder.inc.conv1.conv.weight), 3e-2),
-        ("map_encoder.map_encoder.embeddings.areas.weight", n2(&model.map.areas.weight), 3e-2),
+        ("pc_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.lidar_head.arf.as_ref().unwrap().queries)),
+        ("map_encoder.BEV_model.boaq.boqs.0.pqueries", n3(&model.map_head.arf.as_ref().unwrap().queries)),
+        ("pc_encoder.BEV_model.boaq.fc.weight", n2(&model.lidar_head.arf.as_ref().unwrap().fc.weight)),
+        ("map_encoder.BEV_model.boaq.fc.weight", n2(&model.map_head.arf.as_ref().unwrap().fc.weight)),
+        ("pc_encoder.BEV_model.down4.mpconv.1.conv2.0.weight", n4(&model.lidar_encoder.downs[3].conv2.conv.weight)),
+        ("pc_encoder.BEV_model.inc.conv.1.conv1.0.weight", n4(&model.lidar_encoder.inc.conv1.conv.weight)),
+        ("pc_encoder.PPmodel.1.weight", n2(&model.lidar.pointnet.fc1.weight)),
+        ("pc_encoder.semantic_embedding.weight", n2(&model.lidar.semantic.weight)),
+        ("map_encoder.BEV_model.down4.mpconv.1.conv2.0.weight", n4(&model.map_encoder.downs[3].conv2.conv.weight)),
+        ("map_encoder.BEV_model.inc.conv.1.conv1.0.weight", n4(&model.map_encoder.inc.conv1.conv.weight)),
+        ("map_encoder.map_encoder.embeddings.areas.weight", n2(&model.map.areas.weight)),
     ];
-    for (key, ours, tol) in checks {
+    for (key, ours) in checks {
         let want = g["grad_norm"][key].as_f64().unwrap();
+        let tol = GRAD_MARGIN * g["grad_rel_l2_diff_f32_vs_f64"][key].as_f64().unwrap();
         let rel = (ours - want).abs() / want;
-        eprintln!("grad norm {key}: {ours:.6} vs {want:.6} (rel {rel:.1e})");
+        eprintln!("grad norm {key}: {ours:.6} vs {want:.6} (rel {rel:.1e}, tolerance {tol:.1e})");
         assert!(rel <= tol, "{key}: {ours} vs {want}");
     }
 }

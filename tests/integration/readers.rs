@@ -2,11 +2,11 @@
 //! different element types never collide; absent node references are dropped and counted.
 
 use crate::util::{sample, scratch, shared};
-use opal::map::osm::{self, OsmData};
-use opal::util::progress::Progress;
 use opal::geo::projection::Projection;
-use opal::map::render::render_data;
 use opal::map::mosaic::Region;
+use opal::map::osm::{self, OsmData};
+use opal::map::render::render_data;
+use opal::util::progress::Progress;
 use std::collections::BTreeMap;
 use std::path::Path;
 

@@ -1,11 +1,11 @@
 //! The 1 m road sampler against the reference sampler's output for Vaduz.
 
 use crate::util::shared;
-use opal::map::mapdata::MapData;
 use opal::geo::projection::Projection;
-use opal::map::roads::sample_roads;
-use opal::map::mosaic::Region;
 use opal::geo::utm::Zone;
+use opal::map::mapdata::MapData;
+use opal::map::mosaic::Region;
+use opal::map::roads::sample_roads;
 
 #[test]
 fn road_samples_inside_the_region_match_the_golden_sampler() {

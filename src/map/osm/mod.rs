@@ -9,8 +9,8 @@
 mod pbf;
 mod xml;
 
-use crate::map::classes::{node_class, relation_class, Class, Tags, WayClasses};
 use crate::error::{Error, Result};
+use crate::map::classes::{node_class, relation_class, Class, Tags, WayClasses};
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::io::Read;
 use std::path::{Path, PathBuf};

@@ -7,8 +7,8 @@
 //! keeping classified tagged nodes and the coordinates of the nodes the kept ways reference.
 
 use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
-use crate::map::classes::{node_class, relation_class, WayClasses};
 use crate::error::{Error, Result};
+use crate::map::classes::{node_class, relation_class, WayClasses};
 use osmpbf::{BlobDecode, BlobReader, PrimitiveBlock};
 use rayon::prelude::*;
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};

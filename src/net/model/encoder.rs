@@ -36,7 +36,10 @@ impl Conv3x3 {
         let key = format!("{prefix}.weight");
         let weight = reference::tensor::<4>(w, &key, device)?;
         if weight.dims()[2..] != [3, 3] {
-            return Err(Error::Reference { key, msg: format!("has shape {:?}, not [C_out, C_in, 3, 3]", weight.dims()) });
+            return Err(Error::Reference {
+                key,
+                msg: format!("has shape {:?}, not [C_out, C_in, 3, 3]", weight.dims()),
+            });
         }
         Ok(Conv3x3 {
             weight: Param::from_tensor(weight),

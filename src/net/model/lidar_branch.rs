@@ -107,7 +107,11 @@ impl LidarInput {
 
     /// The compressed voxel features `[voxels, 32]`, in `p.voxels` order.
     pub fn voxel_features(&self, p: &Points) -> Tensor<2> {
-        let pooled = crate::net::ops::voxel_max::voxel_max(self.pointnet.forward(self.point_input(p)), &p.voxel_of_point, p.voxels.len());
+        let pooled = crate::net::ops::voxel_max::voxel_max(
+            self.pointnet.forward(self.point_input(p)),
+            &p.voxel_of_point,
+            p.voxels.len(),
+        );
         relu(linear(&self.compress, pooled))
     }
 

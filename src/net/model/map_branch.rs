@@ -25,18 +25,13 @@ impl MapEmbedding {
     /// Randomly initialised (N(0, 1), as the reference's `nn.Embedding`).
     pub fn new(device: &Device) -> MapEmbedding {
         let e = |n: usize| EmbeddingConfig::new(n, EMBEDDING_DIM).init(device);
-        MapEmbedding {
-            areas: e(AREAS.len() + 1),
-            ways: e(WAYS.len() + 1),
-            nodes: e(NODES.len() + 1),
-        }
+        MapEmbedding { areas: e(AREAS.len() + 1), ways: e(WAYS.len() + 1), nodes: e(NODES.len() + 1) }
     }
 
     /// From the reference's state dict (`map_encoder.map_encoder.embeddings.*.weight`).
     pub fn from_reference(w: &StateDict, device: &Device) -> Result<MapEmbedding> {
-        let table = |name: &str| {
-            reference::embedding(w, &format!("map_encoder.map_encoder.embeddings.{name}.weight"), device)
-        };
+        let table =
+            |name: &str| reference::embedding(w, &format!("map_encoder.map_encoder.embeddings.{name}.weight"), device);
         Ok(MapEmbedding { areas: table("areas")?, ways: table("ways")?, nodes: table("nodes")? })
     }
 

@@ -14,16 +14,18 @@ pub mod reference;
 
 pub use config::OpalConfig;
 pub use encoder::{BevEncoder, Conv3x3, ConvBn, DoubleConv, ENCODER_WIDTHS, LEAKY_SLOPE};
-pub use head::{l2_normalise, sine_position_embedding, Aggregator, Arf, Head, ARF_DIM, ARF_HEADS, RADIAL_PROPOSALS, ROW_DIM};
+pub use head::{
+    l2_normalise, sine_position_embedding, Aggregator, Arf, Head, ARF_DIM, ARF_HEADS, RADIAL_PROPOSALS, ROW_DIM,
+};
 pub use lidar_branch::{LidarInput, PointNet, POINT_FEATURES, POINT_OUT, SEMANTIC_ROWS, VOXEL_FEATURES};
 pub use map_branch::{map_bev_input, MapEmbedding, EMBEDDING_DIM};
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS};
 use crate::error::Result;
 use crate::net::batch::{lidar_visibility, Grid, Points, PolarResampler, Scan, ScanPoints};
+use burn::prelude::*;
 use encoder::bn_mode;
 use reference::StateDict;
-use burn::prelude::*;
 
 /// The OPAL network: a LiDAR branch and a map branch (separate weights) that each end in an
 /// L2-normalised descriptor (`Pcmapvpr_boaq`).

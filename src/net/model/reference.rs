@@ -64,7 +64,10 @@ pub(super) fn multi_head_attention(w: &StateDict, prefix: &str, device: &Device)
     let (ip, ip_shape) = values(w, &format!("{prefix}.in_proj_weight"))?;
     let (ib, ib_shape) = values(w, &format!("{prefix}.in_proj_bias"))?;
     if ip_shape != [3 * d, d] || ib_shape != [3 * d] {
-        return Err(bad(prefix, format!("in_proj shapes {ip_shape:?} / {ib_shape:?}, not [{}, {d}] / [{}]", 3 * d, 3 * d)));
+        return Err(bad(
+            prefix,
+            format!("in_proj shapes {ip_shape:?} / {ib_shape:?}, not [{}, {d}] / [{}]", 3 * d, 3 * d),
+        ));
     }
     let part = |k: usize| -> Linear {
         let weight = Tensor::<2>::from_data(TensorData::new(ip[k * d * d..(k + 1) * d * d].to_vec(), [d, d]), device);
