@@ -30,6 +30,9 @@ pub enum Error {
     Region(String),
     #[error("{0}")]
     Usage(String),
+    /// A configuration whose values do not fit together (the message says which).
+    #[error("invalid configuration: {0}")]
+    Config(String),
     #[error("reference weights: {key}: {msg}")]
     Reference { key: String, msg: String },
     #[error("training: {0}")]
@@ -44,5 +47,15 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 impl Error {
     pub(crate) fn io(path: impl Into<PathBuf>, err: std::io::Error) -> Error {
         Error::Io { path: path.into(), err }
+    }
+}
+
+impl Error {
+    /// A [`Error::Config`] found in a file: the same message, naming the file.
+    pub(crate) fn in_file(self, path: &std::path::Path) -> Error {
+        match self {
+            Error::Config(msg) => Error::Invalid { path: path.into(), msg },
+            e => e,
+        }
     }
 }

@@ -15,6 +15,9 @@ use opal::net::model::OpalConfig;
 use opal::shards::{self, Labels, ShardSet};
 use std::time::Instant;
 
+#[path = "../../src/bin/common/alloc.rs"]
+mod alloc;
+
 #[path = "kitti00.rs"]
 mod kitti00;
 
@@ -88,7 +91,7 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 fn main() {
-    opal::train::keep_freed_memory();
+    alloc::keep_freed_memory();
     let mode = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_else(|| "step-small-2".into());
     let pairs = pairs();
     let (cfg, name) =

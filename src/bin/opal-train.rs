@@ -1,13 +1,17 @@
 //! `opal-train`: train and evaluate the OPAL network on shards of `opal-build shards`.
 
 use anyhow::{Context, Result};
-use clap::{Args, Parser, Subcommand, ValueEnum};
-use opal::eval::{checkpoint_of, embed, evaluate, EvalJob};
+use burn::prelude::Device;
+use clap::{Args, Parser, Subcommand};
+use opal::eval::{embed, evaluate, EvalJob};
 use opal::net::model::{Aggregator, Opal, OpalConfig};
-use opal::train::{load_model, train, Schedule, TrainConfig};
+use opal::train::{checkpoint_of, load_model, train, Schedule, TrainConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
+
+#[path = "common/alloc.rs"]
+mod alloc;
 
 #[derive(Parser)]
 #[command(name = "opal-train", version, about = "Train and evaluate the OPAL network on Parquet shards")]
@@ -64,7 +68,7 @@ struct TrainArgs {
     weight_decay: Option<f64>,
     /// Learning-rate schedule (default constant, as the reference effectively trains).
     #[arg(long, value_enum)]
-    schedule: Option<ScheduleArg>,
+    schedule: Option<Schedule>,
     /// Clip gradients to this global L2 norm.
     #[arg(long, value_name = "NORM")]
     grad_clip_norm: Option<f64>,
@@ -85,7 +89,7 @@ struct TrainArgs {
     train_top1: bool,
     /// The descriptor head (ARF in the reference).
     #[arg(long, value_enum)]
-    aggregator: Option<AggregatorArg>,
+    aggregator: Option<Aggregator>,
     /// Points kept per scan, at random (0: all).
     #[arg(long, value_name = "N")]
     points_per_scan: Option<usize>,
@@ -95,20 +99,6 @@ struct TrainArgs {
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum ScheduleArg {
-    Constant,
-    Cosine,
-    Step,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum AggregatorArg {
-    Arf,
-    Aap,
-    Gap,
 }
 
 #[derive(Args)]
@@ -192,34 +182,22 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     if !a.train_sets.is_empty() {
         cfg.train_sets = a.train_sets.clone();
     }
-    if let Some(s) = a.schedule {
-        cfg.schedule = match s {
-            ScheduleArg::Constant => Schedule::Constant,
-            ScheduleArg::Cosine => Schedule::Cosine,
-            ScheduleArg::Step => Schedule::Step,
-        };
-    }
-    if let Some(g) = a.aggregator {
-        cfg.model.aggregator = match g {
-            AggregatorArg::Arf => Aggregator::Arf,
-            AggregatorArg::Aap => Aggregator::Aap,
-            AggregatorArg::Gap => Aggregator::Gap,
-        };
-    }
+    cfg.schedule = a.schedule.unwrap_or(cfg.schedule);
+    cfg.model.aggregator = a.aggregator.unwrap_or(cfg.model.aggregator);
     if let Some(n) = a.points_per_scan {
         cfg.model.points_per_scan = Some(n);
     }
     cfg.augment &= !a.no_augment;
     cfg.model.visibility &= !a.no_visibility;
     cfg.train_top1 |= a.train_top1;
-    cfg.validate().map_err(anyhow::Error::msg)?;
+    cfg.validate()?;
     Ok(cfg)
 }
 
 fn run_train(a: TrainArgs) -> Result<()> {
     let cfg = train_config(&a)?;
     let t0 = Instant::now();
-    let s = train(&a.shards, &cfg, &a.out, a.resume, !a.quiet)?;
+    let s = train(&a.shards, &cfg, &a.out, a.resume, &compute_device(), !a.quiet)?;
     if !a.quiet {
         let (first, last) = (s.losses.first(), s.losses.last());
         eprintln!(
@@ -238,15 +216,12 @@ fn run_train(a: TrainArgs) -> Result<()> {
 }
 
 fn run_eval(a: EvalArgs) -> Result<()> {
-    let job = EvalJob {
-        model: a.model,
-        shards: a.shards,
-        set: a.set,
-        out: a.out,
-        rotate_queries: a.rotate_queries,
-        map: a.map,
-    };
-    let r = evaluate(&job, !a.quiet)?;
+    let device = compute_device();
+    let ckpt = checkpoint_of(&a.model);
+    let (_, model) = load_model(&ckpt, &device)?;
+    let job =
+        EvalJob { model: ckpt, shards: a.shards, set: a.set, out: a.out, rotate_queries: a.rotate_queries, map: a.map };
+    let r = evaluate(&job, &model, &device, !a.quiet)?;
     print!("{}", r.recalls.table());
     if !a.quiet {
         eprintln!(
@@ -260,7 +235,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
 }
 
 fn run_embed(a: EmbedArgs) -> Result<()> {
-    let device = opal::train::compute_device();
+    let device = compute_device();
     let model = match (&a.model, &a.reference_weights) {
         (Some(m), _) => load_model(&checkpoint_of(m), &device)?.1,
         (None, Some(dir)) => {
@@ -271,7 +246,7 @@ fn run_embed(a: EmbedArgs) -> Result<()> {
         (None, None) => unreachable!("clap requires one"),
     };
     let t0 = Instant::now();
-    let (scans, tiles) = embed(&model, &a.shards, &a.set, &a.out, !a.quiet)?;
+    let (scans, tiles) = embed(&model, &a.shards, &a.set, &a.out, &device, !a.quiet)?;
     if !a.quiet {
         eprintln!(
             "wrote {} descriptors ({scans} scans, {tiles} tiles) to {} in {:.1} s",
@@ -283,12 +258,22 @@ fn run_embed(a: EmbedArgs) -> Result<()> {
     Ok(())
 }
 
-/// mimalloc, told to keep freed memory ([`opal::train::keep_freed_memory`]).
+/// The compute device: Burn's `flex` CPU backend; built with the `wgpu` feature, the default
+/// GPU when `OPAL_DEVICE=wgpu` is set.
+fn compute_device() -> Device {
+    #[cfg(feature = "wgpu")]
+    if std::env::var("OPAL_DEVICE").as_deref() == Ok("wgpu") {
+        return Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
+    }
+    Device::flex()
+}
+
+/// mimalloc, told to keep freed memory ([`alloc::keep_freed_memory`]).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
-    opal::train::keep_freed_memory();
+    alloc::keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(a) => run_train(*a),

@@ -3,6 +3,7 @@
 //! ([`PolarResampler`]) and both visibility channels.
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, TILE_PX};
+use crate::error::{Error, Result};
 use crate::map::polar::sample_table;
 use crate::shards::ScanRecord;
 use burn::prelude::*;
@@ -31,9 +32,11 @@ impl Grid {
     pub const REFERENCE: Grid = Grid { rings: POLAR_RINGS, sectors: POLAR_SECTORS };
 
     /// A grid of `rings x sectors`, which must divide 480 x 360.
-    pub fn new(rings: usize, sectors: usize) -> Result<Grid, String> {
+    pub fn new(rings: usize, sectors: usize) -> Result<Grid> {
         if rings == 0 || sectors == 0 || !POLAR_RINGS.is_multiple_of(rings) || !POLAR_SECTORS.is_multiple_of(sectors) {
-            return Err(format!("a grid of {rings} x {sectors} does not divide the reference 480 x 360 grid"));
+            return Err(Error::Config(format!(
+                "a grid of {rings} x {sectors} does not divide the reference 480 x 360 grid"
+            )));
         }
         Ok(Grid { rings, sectors })
     }

@@ -2,10 +2,11 @@
 //! evaluation, descriptors to Parquet (read back by pyarrow), and bad input.
 
 use crate::util::{json, ok, opal_build, opal_build_shards, sample, scratch, shared};
-use burn::prelude::Module;
+use burn::prelude::{Device, Module};
 use opal::net::model::OpalConfig;
 use opal::shards::ShardSet;
-use opal::train::{own_tile_top1, pair_descriptors, train, TrainConfig};
+use opal::train::validation::{own_tile_top1, pair_descriptors};
+use opal::train::{train, TrainConfig};
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;
@@ -51,7 +52,7 @@ fn tiny_run() -> &'static PathBuf {
     R.get_or_init(|| {
         let run = scratch("train-tiny");
         let cfg = small().with_epochs(2).with_train_sets(vec!["train-00".into()]).with_val_set(Some("train-00".into()));
-        train(&fixture().shards, &cfg, &run, false, false).unwrap();
+        train(&fixture().shards, &cfg, &run, false, &Device::flex(), false).unwrap();
         run
     })
 }
@@ -150,7 +151,7 @@ fn learning_check_the_small_configuration_overfits_the_demo_pairs() {
         .with_val_set(Some("train-00".into()))
         .with_select_best_by(opal::train::Selection::Top1);
     let t0 = std::time::Instant::now();
-    let s = train(&fixture().shards, &cfg, &run, false, false).unwrap();
+    let s = train(&fixture().shards, &cfg, &run, false, &Device::flex(), false).unwrap();
     let secs = t0.elapsed().as_secs_f64();
     let (first, last) = (s.losses[0], *s.losses.last().unwrap());
     let top1: Vec<f64> = s.epochs.iter().map(|e| e.val_top1.unwrap()).collect();
@@ -181,11 +182,11 @@ fn learning_check_the_small_configuration_overfits_the_demo_pairs() {
 fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
     let cfg = small().with_epochs(3).with_keep_checkpoints(0);
     let (a, b) = (scratch("train-det-a"), scratch("train-det-b"));
-    let full = train(&fixture().shards, &cfg, &a, false, false).unwrap();
-    let part = train(&fixture().shards, &cfg.clone().with_epochs(1), &b, false, false).unwrap();
+    let full = train(&fixture().shards, &cfg, &a, false, &Device::flex(), false).unwrap();
+    let part = train(&fixture().shards, &cfg.clone().with_epochs(1), &b, false, &Device::flex(), false).unwrap();
     assert_eq!(part.losses[..], full.losses[..1], "two runs with one seed give the same losses");
     // an interrupted run (its last checkpoint gone) resumes from the one before
-    let rest = train(&fixture().shards, &cfg, &b, true, false).unwrap();
+    let rest = train(&fixture().shards, &cfg, &b, true, &Device::flex(), false).unwrap();
     let joined: Vec<f64> = part.losses.iter().chain(&rest.losses).copied().collect();
     assert_eq!(joined, full.losses, "resuming continues the uninterrupted run");
     let csv = |d: &Path| -> Vec<String> {
@@ -199,9 +200,15 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
     assert_eq!(csv(&a).len(), 4);
     assert!(a.join("checkpoints/epoch-0003/optimizer.bpk").exists() && a.join("best/model.bpk").exists());
     // augmentations change the losses, and a different seed too
-    let other =
-        train(&fixture().shards, &cfg.clone().with_epochs(1).with_seed(7), &scratch("train-det-c"), false, false)
-            .unwrap();
+    let other = train(
+        &fixture().shards,
+        &cfg.clone().with_epochs(1).with_seed(7),
+        &scratch("train-det-c"),
+        false,
+        &Device::flex(),
+        false,
+    )
+    .unwrap();
     assert_ne!(other.losses[0], full.losses[0]);
 }
 

@@ -6,6 +6,7 @@ use super::head::{Aggregator, Arf, Head};
 use super::lidar_branch::{LidarInput, VOXEL_FEATURES};
 use super::map_branch::{MapEmbedding, EMBEDDING_DIM};
 use super::Opal;
+use crate::error::{Error, Result};
 use crate::net::batch::Grid;
 use burn::nn::LinearConfig;
 use burn::prelude::*;
@@ -59,7 +60,7 @@ impl OpalConfig {
             .with_points_per_scan(Some(16384))
     }
 
-    pub fn grid(&self) -> Result<Grid, String> {
+    pub fn grid(&self) -> Result<Grid> {
         Grid::new(self.rings, self.sectors)
     }
 
@@ -69,35 +70,38 @@ impl OpalConfig {
     }
 
     /// Check that the values fit together.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<()> {
         let grid = self.grid()?;
         let stages = self.widths.len().saturating_sub(1);
         if self.widths.len() < 2 || self.widths.contains(&0) {
-            return Err("widths needs at least two non-zero values (inc and one pooling stage)".into());
+            return Err(Error::Config("widths needs at least two non-zero values (inc and one pooling stage)".into()));
         }
         if grid.rings >> stages == 0 || grid.sectors >> stages == 0 {
-            return Err(format!("{stages} pooling stages leave nothing of a {} x {} grid", grid.rings, grid.sectors));
+            return Err(Error::Config(format!(
+                "{stages} pooling stages leave nothing of a {} x {} grid",
+                grid.rings, grid.sectors
+            )));
         }
         let dim = self.widths[stages];
         if self.heads == 0 || !dim.is_multiple_of(self.heads) {
-            return Err(format!("heads ({}) must divide the last width ({dim})", self.heads));
+            return Err(Error::Config(format!("heads ({}) must divide the last width ({dim})", self.heads)));
         }
         let rings_out = grid.rings >> stages;
         if self.aggregator == Aggregator::Arf && self.proposals != rings_out {
-            return Err(format!(
+            return Err(Error::Config(format!(
                 "the ARF needs one radial proposal per ring band of the encoder output: proposals must be {rings_out} \
                  ({} rings after {stages} poolings), not {}",
                 grid.rings, self.proposals
-            ));
+            )));
         }
         if self.proposals == 0 || self.rows == 0 || self.max_points_per_voxel == 0 {
-            return Err("proposals, rows and max_points_per_voxel must be positive".into());
+            return Err(Error::Config("proposals, rows and max_points_per_voxel must be positive".into()));
         }
         Ok(())
     }
 
     /// A randomly initialised network (seed the device first for a reproducible one).
-    pub fn init(&self, device: &Device) -> Result<Opal, String> {
+    pub fn init(&self, device: &Device) -> Result<Opal> {
         self.validate()?;
         let vis = self.visibility as usize;
         let dim = *self.widths.last().expect("widths");

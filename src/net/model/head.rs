@@ -109,7 +109,7 @@ pub fn l2_normalise(x: Tensor<2>) -> Tensor<2> {
 }
 
 /// How a branch turns its encoder output `[B, C, R, W]` into a descriptor.
-#[derive(Config, Debug, Copy, PartialEq, Eq)]
+#[derive(Config, Debug, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Aggregator {
     /// Adaptive radial fusion (the reference): learned radial proposals with attention.
     Arf,

@@ -1,0 +1,81 @@
+//! Descriptors of a set's scans and tiles to Parquet, for use outside this tool.
+
+use super::{database, queries, set_members, shard_rows, Members};
+use crate::error::{Error, Result};
+use crate::net::model::Opal;
+use crate::shards::ShardSet;
+use crate::util::output::write_atomic;
+use crate::util::progress::Progress;
+use burn::prelude::*;
+use std::path::Path;
+use std::sync::Arc;
+
+/// Write the descriptors of a set's scans and tiles to a Parquet file: one row per scan and
+/// per tile (`kind`, `seq`, `frame`, `tile_id`, `descriptor` FixedSizeList<Float32, D>).
+/// Returns (scans, tiles) written.
+pub fn embed(
+    model: &Opal,
+    shards_dir: &Path,
+    set: &str,
+    out: &Path,
+    device: &Device,
+    verbose: bool,
+) -> Result<(usize, usize)> {
+    use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
+    use arrow_array::{ArrayRef, Int32Array, RecordBatch, StringArray, UInt64Array};
+    use arrow_schema::{DataType, Field, Schema};
+    let shards = ShardSet::open(shards_dir)?;
+    shards.verify()?;
+    let Members { seq, frames, files, db, seq_filter } = set_members(&shards, set)?;
+    let model = model.valid();
+    let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
+    let p = bar("tiles", shard_rows(&shards, &files));
+    let (tiles, t_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), device, &p)?;
+    p.finish();
+    let p = bar("scans", frames.len());
+    let (_, s_desc) = queries(&model, &shards, &seq, &frames, None, device, &p)?;
+    p.finish();
+    let dim = s_desc.dim;
+    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    let schema = Arc::new(Schema::new(vec![
+        Field::new("kind", DataType::Utf8, false),
+        Field::new("seq", DataType::Utf8, false),
+        Field::new("frame", DataType::Int32, false),
+        Field::new("tile_id", DataType::UInt64, true),
+        Field::new("descriptor", DataType::FixedSizeList(item.clone(), dim as i32), false),
+    ]));
+    let n = frames.len() + tiles.len();
+    let mut list = FixedSizeListBuilder::new(Float32Builder::with_capacity(n * dim), dim as i32).with_field(item);
+    for d in s_desc.values.chunks_exact(dim).chain(t_desc.values.chunks_exact(dim)) {
+        list.values().append_slice(d);
+        list.append(true);
+    }
+    let kinds = StringArray::from_iter_values(
+        std::iter::repeat_n("scan", frames.len()).chain(std::iter::repeat_n("tile", tiles.len())),
+    );
+    let seqs = StringArray::from_iter_values(
+        std::iter::repeat_n(seq.as_str(), frames.len()).chain(tiles.iter().map(|t| t.seq.as_str())),
+    );
+    let frame_col = Int32Array::from_iter_values(frames.iter().copied().chain(tiles.iter().map(|t| t.frame)));
+    let ids =
+        UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
+    let columns: Vec<ArrayRef> =
+        vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list.finish())];
+    let batch = RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::Invalid { path: out.into(), msg: e.to_string() })?;
+    let props = parquet::file::properties::WriterProperties::builder()
+        .set_max_row_group_row_count(Some(1024))
+        .set_dictionary_enabled(false)
+        .set_key_value_metadata(Some(vec![
+            parquet::file::metadata::KeyValue::new("opal:set".into(), set.to_string()),
+            parquet::file::metadata::KeyValue::new("opal:descriptor_dim".into(), dim.to_string()),
+        ]))
+        .build();
+    write_atomic(out, |w| {
+        let mut writer = parquet::arrow::ArrowWriter::try_new(w, schema, Some(props)).map_err(std::io::Error::other)?;
+        writer.write(&batch).map_err(std::io::Error::other)?;
+        writer.close().map_err(std::io::Error::other)?;
+        Ok(())
+    })?;
+    Ok((frames.len(), tiles.len()))
+}

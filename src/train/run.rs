@@ -1,0 +1,333 @@
+//! The training loop: seeded shuffles and augmentations, AdamW steps, per-step and per-epoch logs,
+//! validation, and a checkpoint per epoch (resumable) with the best one kept apart.
+
+use super::checkpoint::{
+    checkpoint_dir, io, latest_checkpoint, read_config, record_err, save_checkpoint, to_json, CheckpointState,
+};
+use super::config::{Selection, TrainConfig};
+use super::validation::{batched_loss, load_pair, own_tile_top1, pair_descriptors};
+use crate::error::{Error, Result};
+use crate::eval::retrieval::Descriptors;
+use crate::net::augment::{Augmentation, Pair};
+use crate::net::batch::{scan_inputs, PolarResampler};
+use crate::shards::{Set, ShardSet};
+use crate::util::progress::Progress;
+use crate::util::rng::Rng;
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::prelude::*;
+use rayon::prelude::*;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What one epoch measured.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpochStats {
+    pub epoch: usize,
+    /// Steps done after this epoch, in all.
+    pub step: usize,
+    pub train_loss: f64,
+    pub val_loss: Option<f64>,
+    pub val_top1: Option<f64>,
+    pub train_top1: Option<f64>,
+    pub seconds: f64,
+}
+
+/// What a training run did.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub epochs: Vec<EpochStats>,
+    /// Loss of every step, in order (of this invocation; a resumed run starts after the checkpoint).
+    pub losses: Vec<f64>,
+    pub best: Option<(usize, f64)>,
+    pub pairs: usize,
+    pub run_dir: PathBuf,
+}
+
+/// The training sets, their pairs (set index, frame) and the validation set with its frames.
+struct Sets {
+    train: Vec<Set>,
+    pairs: Vec<(usize, i32)>,
+    val: Option<(Set, Vec<i32>)>,
+}
+
+/// The pairs (set index, frame) of the training sets and the validation set.
+fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<Sets> {
+    let pairs_set = |name: &str| -> Result<Set> {
+        let s = shards.set(name)?.clone();
+        if s.kind != "pairs" {
+            return Err(Error::Invalid {
+                path: shards.dir.join("manifest.json"),
+                msg: format!("set {name:?} is an {} set, training needs pairs sets", s.kind),
+            });
+        }
+        Ok(s)
+    };
+    let names: Vec<String> = if cfg.train_sets.is_empty() {
+        shards
+            .manifest
+            .sets
+            .iter()
+            .filter(|s| s.kind == "pairs" && Some(&s.name) != cfg.val_set.as_ref())
+            .map(|s| s.name.clone())
+            .collect()
+    } else {
+        cfg.train_sets.clone()
+    };
+    let sets: Vec<Set> = names.iter().map(|n| pairs_set(n)).collect::<Result<_>>()?;
+    let pairs: Vec<(usize, i32)> =
+        sets.iter().enumerate().flat_map(|(i, s)| shards.pair_frames(s).into_iter().map(move |f| (i, f))).collect();
+    if pairs.len() < 2 || (cfg.drop_last && pairs.len() < cfg.batch_size) {
+        return Err(Error::Invalid {
+            path: shards.dir.join("manifest.json"),
+            msg: format!(
+                "the training sets [{}] hold {} pairs; training needs at least 2 and, with drop_last, a whole batch \
+                 of {}",
+                names.join(", "),
+                pairs.len(),
+                cfg.batch_size
+            ),
+        });
+    }
+    let val = match &cfg.val_set {
+        Some(n) => {
+            let s = pairs_set(n)?;
+            let f = shards.pair_frames(&s);
+            if f.is_empty() {
+                return Err(Error::Invalid {
+                    path: shards.dir.join("manifest.json"),
+                    msg: format!("the validation set {n:?} has no pairs"),
+                });
+            }
+            Some((s, f))
+        }
+        None => None,
+    };
+    Ok(Sets { train: sets, pairs, val })
+}
+
+/// Keep the lines of a CSV log whose first field (a number) is at most `max`.
+fn truncate_log(path: &Path, max: usize) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: String = text
+        .lines()
+        .enumerate()
+        .filter(|(i, l)| *i == 0 || l.split(',').next().and_then(|v| v.parse::<usize>().ok()).is_some_and(|v| v <= max))
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    crate::util::output::write_atomic(path, |w| w.write_all(kept.as_bytes()))
+}
+
+fn append(path: &Path, header: &str, line: &str) -> Result<()> {
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io(path))?;
+    if new {
+        writeln!(f, "{header}").map_err(io(path))?;
+    }
+    writeln!(f, "{line}").map_err(io(path))
+}
+
+fn opt_csv(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.6}")).unwrap_or_default()
+}
+
+/// Train on the shard set `shards_dir` into `run_dir` on `device` (the steps run on its autodiff
+/// wrapper); `resume`: continue from the latest checkpoint, which must have the same network
+/// configuration.
+pub fn train(
+    shards_dir: &Path,
+    cfg: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    device: &Device,
+    verbose: bool,
+) -> Result<TrainSummary> {
+    let plain = device;
+    cfg.validate()?;
+    let shards = ShardSet::open(shards_dir)?;
+    shards.verify()?;
+    let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg)?;
+    std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
+    let device = plain.clone().autodiff();
+    device.seed(cfg.seed);
+    let mut model = cfg.model.init(&device)?;
+    let mut opt = AdamWConfig::new()
+        .with_epsilon(1e-8)
+        .with_weight_decay(cfg.weight_decay as f32)
+        .with_grad_clipping(cfg.grad_clip_norm.map(|n| GradientClippingConfig::Norm(n as f32)))
+        .init();
+    let (mut start_epoch, mut step, mut best) = (0usize, 0usize, None::<(usize, f64)>);
+    let (metrics, epochs_csv) = (run_dir.join("metrics.csv"), run_dir.join("epochs.csv"));
+    if resume {
+        let (dir, state) = latest_checkpoint(run_dir).ok_or_else(|| Error::Invalid {
+            path: run_dir.join("checkpoints"),
+            msg: "--resume: no complete checkpoint to resume from".into(),
+        })?;
+        let old = read_config(&dir)?;
+        if old.model != cfg.model {
+            return Err(Error::Invalid {
+                path: dir.join("config.json"),
+                msg: format!(
+                    "the checkpoint is of another network configuration ({:?}), not the requested one ({:?})",
+                    old.model, cfg.model
+                ),
+            });
+        }
+        model = model.try_load_file(dir.join("model.bpk")).map_err(record_err(&dir))?;
+        opt = opt.load(dir.join("optimizer.bpk")).map_err(record_err(&dir))?;
+        start_epoch = state.stats.epoch;
+        step = state.stats.step;
+        best = state.best;
+        truncate_log(&metrics, step)?;
+        truncate_log(&epochs_csv, start_epoch)?;
+        if verbose {
+            eprintln!("resuming after epoch {start_epoch} (step {step}) from {}", dir.display());
+        }
+    } else if latest_checkpoint(run_dir).is_some() {
+        return Err(Error::Invalid {
+            path: run_dir.into(),
+            msg: "the folder already holds a run: continue it with --resume, or train into another folder".into(),
+        });
+    } else {
+        for f in [&metrics, &epochs_csv] {
+            let _ = std::fs::remove_file(f);
+        }
+    }
+    std::fs::write(run_dir.join("config.json"), to_json(cfg)).map_err(io(run_dir))?;
+    let per_epoch =
+        if cfg.drop_last { pairs.len() / cfg.batch_size } else { pairs.len().div_ceil(cfg.batch_size) }.max(1);
+    let total = cfg.max_steps.map_or(per_epoch * cfg.epochs, |m| m.min(per_epoch * cfg.epochs));
+    let sampler = PolarResampler::new(model.grid(), &device);
+    let progress = if verbose { Progress::new("train", (total - step.min(total)) as u64) } else { Progress::hidden() };
+    let (mut summary_epochs, mut losses) = (Vec::new(), Vec::new());
+    let t_run = Instant::now();
+    for epoch in start_epoch + 1..=cfg.epochs {
+        if step >= total {
+            break;
+        }
+        let t0 = Instant::now();
+        let mut order = pairs.clone();
+        Rng::derive(cfg.seed, epoch as u64).shuffle(&mut order);
+        let batches: Vec<&[(usize, i32)]> = order
+            .chunks(cfg.batch_size)
+            .filter(|c| c.len() == cfg.batch_size || (!cfg.drop_last && c.len() >= 2))
+            .collect();
+        let mut epoch_losses = Vec::new();
+        for (b, batch) in batches.iter().enumerate() {
+            if step >= total {
+                break;
+            }
+            let batch_pairs: Vec<Pair> = batch
+                .par_iter()
+                .enumerate()
+                .map(|(i, &(s, f))| {
+                    let p = load_pair(&shards, &sets[s], f)?;
+                    let stream = ((epoch as u64) << 40) ^ ((b as u64) << 16) ^ i as u64;
+                    let a = if cfg.augment {
+                        Augmentation::draw(&mut Rng::derive(cfg.seed, stream))
+                    } else {
+                        Augmentation::NONE
+                    };
+                    Ok(p.augment(a))
+                })
+                .collect::<Result<_>>()?;
+            let lr = cfg.lr_at(epoch - 1, step, total);
+            let rasters: Vec<&[u8]> = batch_pairs.iter().map(|p| &p.raster[..]).collect();
+            let rings: Vec<[u16; 360]> = batch_pairs.iter().map(|p| p.first_ring).collect();
+            let scans = scan_inputs(batch_pairs.iter().map(|p| &p.scan));
+            let osm = model.map_descriptors(&sampler, &rasters, &rings);
+            let pc = model.lidar_descriptors(&scans, Rng::derive(cfg.seed, !(step as u64)).next_u64(), &device);
+            let loss = cfg.loss.forward(osm, pc);
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            step += 1;
+            if !value.is_finite() {
+                return Err(Error::Training(format!(
+                    "step {step} (epoch {epoch}, batch {}): the loss is {value}; stopping (try a lower lr or \
+                     --grad-clip-norm)",
+                    b + 1
+                )));
+            }
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = opt.step(lr, model, grads);
+            epoch_losses.push(value);
+            losses.push(value);
+            append(
+                &metrics,
+                "step,epoch,loss,lr,seconds",
+                &format!("{step},{epoch},{value:.6},{lr:e},{:.3}", t_run.elapsed().as_secs_f64()),
+            )?;
+            progress.inc(1);
+        }
+        // validation and the epoch's checkpoint
+        let valid = model.valid();
+        let (val_loss, val_top1) = match &val {
+            Some((s, frames)) => {
+                let (t, sc) = pair_descriptors(&valid, &shards, s, frames, plain)?;
+                (batched_loss(cfg, &t, &sc, plain), Some(own_tile_top1(&t, &sc, plain)))
+            }
+            None => (None, None),
+        };
+        let train_top1 = if cfg.train_top1 {
+            let (mut t, mut sc) = (Descriptors::new(), Descriptors::new());
+            for (i, s) in sets.iter().enumerate() {
+                let frames: Vec<i32> = pairs.iter().filter(|p| p.0 == i).map(|p| p.1).collect();
+                let (a, b) = pair_descriptors(&valid, &shards, s, &frames, plain)?;
+                t.append(a);
+                sc.append(b);
+            }
+            Some(own_tile_top1(&t, &sc, plain))
+        } else {
+            None
+        };
+        let train_loss = epoch_losses.iter().sum::<f64>() / epoch_losses.len().max(1) as f64;
+        let stats =
+            EpochStats { epoch, step, train_loss, val_loss, val_top1, train_top1, seconds: t0.elapsed().as_secs_f64() };
+        let metric = match (cfg.select_best_by, val_loss, val_top1) {
+            (Selection::Loss, Some(l), _) => Some(l),
+            (Selection::Top1, _, Some(t)) => Some(-t),
+            _ if val.is_none() => Some(train_loss),
+            _ => None,
+        };
+        let improved = metric.is_some_and(|m| best.is_none_or(|(_, b)| m < b));
+        if improved {
+            best = metric.map(|m| (epoch, m));
+        }
+        let state = CheckpointState { stats: stats.clone(), best };
+        save_checkpoint(&checkpoint_dir(run_dir, epoch), cfg, &model, Some(&opt), &state)?;
+        if cfg.keep_checkpoints > 0 && epoch > cfg.keep_checkpoints {
+            let _ = std::fs::remove_dir_all(checkpoint_dir(run_dir, epoch - cfg.keep_checkpoints));
+        }
+        if improved {
+            save_checkpoint(&run_dir.join("best"), cfg, &model, None, &state)?;
+        }
+        append(
+            &epochs_csv,
+            "epoch,step,train_loss,val_loss,val_top1,train_top1,seconds",
+            &format!(
+                "{epoch},{step},{train_loss:.6},{},{},{},{:.3}",
+                opt_csv(val_loss),
+                opt_csv(val_top1),
+                opt_csv(train_top1),
+                stats.seconds
+            ),
+        )?;
+        if verbose {
+            progress.suspend(|| {
+                eprintln!(
+                    "epoch {epoch}/{}: {} steps, train loss {train_loss:.4}{}{}{}, {:.1} s{}",
+                    cfg.epochs,
+                    epoch_losses.len(),
+                    val_loss.map(|v| format!(", val loss {v:.4}")).unwrap_or_default(),
+                    val_top1.map(|v| format!(", val top-1 {:.1} %", v * 100.0)).unwrap_or_default(),
+                    train_top1.map(|v| format!(", train top-1 {:.1} %", v * 100.0)).unwrap_or_default(),
+                    stats.seconds,
+                    if improved { " (best)" } else { "" }
+                )
+            });
+        }
+        summary_epochs.push(stats);
+    }
+    progress.finish();
+    Ok(TrainSummary { epochs: summary_epochs, losses, best, pairs: pairs.len(), run_dir: run_dir.into() })
+}
