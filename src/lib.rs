@@ -12,6 +12,8 @@
 //! holds the plumbing every stage shares, [`consts`] the reference's constants and [`error`] the
 //! library's error type.
 
+#![deny(clippy::undocumented_unsafe_blocks)]
+
 pub mod consts;
 pub mod error;
 

@@ -27,10 +27,7 @@ pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
     }
     let mut points = vec![[0f32; 4]; len / 16];
     // read straight into the points (a copy of the scan less, a tenth of the pre-processing)
-    // SAFETY: `[f32; 4]` is 16 bytes without padding and every bit pattern is a valid f32, so
-    // the points may be viewed and written as their `len` bytes.
-    let bytes = unsafe { std::slice::from_raw_parts_mut(points.as_mut_ptr().cast::<u8>(), len) };
-    file.read_exact(bytes).map_err(|e| Error::io(path, e))?;
+    file.read_exact(bytemuck::cast_slice_mut(&mut points)).map_err(|e| Error::io(path, e))?;
     if cfg!(target_endian = "big") {
         for v in points.as_flattened_mut() {
             *v = f32::from_bits(u32::from_le(v.to_bits()));

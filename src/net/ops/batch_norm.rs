@@ -149,6 +149,7 @@ fn forward(x: &[f32], norm: &Norm) -> Vec<f32> {
 
 /// `(dx, dγ, dβ)` from the input `x` and the output gradient `dy`.
 fn backward(x: &[f32], dy: &[f32], norm: &Norm, training: bool) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    assert_eq!(x.len(), dy.len(), "batch norm: output gradient of another shape");
     let (c, plane) = (norm.channels, norm.plane);
     let images = x.len() / (c * plane);
     // Σ g and Σ g x̂ per channel
@@ -220,7 +221,14 @@ fn norm_of(x: &FlexTensor, gamma: &[f32], beta: &[f32], stats: &[f32], eps: f64,
     let shape = x.layout().shape();
     let &[_, channels, ref rest @ ..] = &shape[..] else { panic!("batch norm of a {shape:?} tensor") };
     let plane = rest.iter().product();
-    assert!(gamma.len() == channels && stats.len() == 2 * channels, "batch norm: {channels} channels");
+    // `forward` and `backward` write an output element per channel of `gamma` and `beta`
+    assert!(
+        gamma.len() == channels && beta.len() == channels && stats.len() == 2 * channels,
+        "batch norm: {} gammas, {} betas and {} statistics for {channels} channels",
+        gamma.len(),
+        beta.len(),
+        stats.len()
+    );
     let (mean, var) = if training {
         moments(&values(x), channels, plane)
     } else {

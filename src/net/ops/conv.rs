@@ -146,6 +146,8 @@ fn forward(x: &[f32], g: &Geometry, weight: &[f32], bias: Option<&[f32]>) -> Vec
     let (hw, k) = (g.plane(), 9 * g.cin);
     assert_eq!(x.len(), g.batch * g.cin * hw, "convolution input");
     assert_eq!(weight.len(), g.cout * k, "convolution weight");
+    // a bias per output channel: with one missing, its rows would be read before being written
+    assert!(bias.is_none_or(|b| b.len() == g.cout), "convolution bias");
     let blocks = g.blocks(BLOCK_FLOATS);
     let fill = |out: &mut [MaybeUninit<f32>]| {
         let dst = SharedMut(out.as_mut_ptr().cast::<f32>());

@@ -65,8 +65,19 @@ fn parallelism() -> Parallelism {
 }
 
 /// `x · weight + bias`: `[N, out]`.
+///
+/// # Panics
+/// If the sizes of `x` (`N × in`), `weight` (`in × out`) or `bias` (`out`) disagree.
 fn forward(x: &[f32], weight: &[f32], bias: &[f32], [rows, din, dout]: [usize; 3]) -> Vec<f32> {
-    // SAFETY: the rows of `dout` values cover the buffer, each written with the bias.
+    assert!(
+        x.len() == rows * din && weight.len() == din * dout && bias.len() == dout,
+        "linear layer: {} inputs, {} weights and {} biases for [{rows}, {din}] x [{din}, {dout}]",
+        x.len(),
+        weight.len(),
+        bias.len()
+    );
+    // SAFETY: the rows of `dout` values cover the buffer, each written with one of the `dout`
+    // biases (checked above), before the product accumulates into it.
     let mut y = unsafe {
         written(rows * dout, |y| {
             y.par_chunks_mut(dout).for_each(|r| r.iter_mut().zip(bias).for_each(|(y, &b)| _ = y.write(b)))

@@ -92,10 +92,15 @@ struct Strided<P>(P, usize, usize);
 /// `dst = a · b`, or `dst + a · b` when `accumulate`, for `dst` `m × n`, `a` `m × k`, `b`
 /// `k × n`, with `gemm` (its parallelism `par`).
 ///
+/// `gemm` computes `dst = alpha · dst + beta · a · b` when its `read_dst` (our `accumulate`) is
+/// set and `dst = beta · a · b` otherwise; it never reads `dst` then, so `dst` may be
+/// uninitialised memory when not accumulating (and must be initialised when accumulating). It
+/// writes each element of `dst` in `(m, n)` exactly once per call and nothing outside it.
+///
 /// # Safety
 /// Every element `(i, j) < (m, n)` of `dst`, `(i, l) < (m, k)` of `a` and `(l, j) < (k, n)` of
-/// `b` reached through the strides lies in its allocation, and nothing else accesses `dst`'s
-/// elements meanwhile.
+/// `b` reached through the strides lies in its allocation, `dst`'s elements are initialised when
+/// `accumulate`, and nothing else accesses `dst`'s elements meanwhile.
 unsafe fn matmul(
     dst: Strided<*mut f32>,
     accumulate: bool,
