@@ -7,7 +7,11 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("{}: {err}", path.display())]
-    Io { path: PathBuf, err: std::io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        err: std::io::Error,
+    },
     #[error("{}: the file is empty", path.display())]
     EmptyFile { path: PathBuf },
     #[error("{}: not an OSM file (neither OSM PBF nor OSM XML): {reason}", path.display())]
@@ -39,6 +43,18 @@ pub enum Error {
     Training(String),
     #[error("{}: {msg}", path.display())]
     Image { path: PathBuf, msg: String },
+    #[error("{}: {err}", path.display())]
+    Parquet {
+        path: PathBuf,
+        #[source]
+        err: parquet::errors::ParquetError,
+    },
+    #[error("{}: {err}", path.display())]
+    Arrow {
+        path: PathBuf,
+        #[source]
+        err: arrow_schema::ArrowError,
+    },
 }
 
 /// `Result` with the library's [`Error`].

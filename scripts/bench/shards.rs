@@ -7,6 +7,7 @@
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt8Builder};
 use arrow_array::{ArrayRef, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
+use opal::shards::ShardKind;
 use opal::shards::{self, Labels, ShardSet};
 use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::Kind;
@@ -140,9 +141,9 @@ fn main() {
     shards::build(&job(&out, vec![db.clone()], vec![src.clone()])).unwrap();
     let full = t.elapsed().as_secs_f64();
     let m = shards::read_manifest(&out).unwrap();
-    let scan_bytes: u64 = m.shards.iter().filter(|s| s.kind == "scan").map(|s| s.bytes).sum();
-    let tile_bytes: u64 = m.shards.iter().filter(|s| s.kind == "tile").map(|s| s.bytes).sum();
-    let table = m.shards.iter().find(|s| s.kind == "table").unwrap().bytes;
+    let scan_bytes: u64 = m.shards.iter().filter(|s| s.kind == ShardKind::Scan).map(|s| s.bytes).sum();
+    let tile_bytes: u64 = m.shards.iter().filter(|s| s.kind == ShardKind::Tile).map(|s| s.bytes).sum();
+    let table = m.shards.iter().find(|s| s.kind == ShardKind::Table).unwrap().bytes;
     println!(
         "full set: 7 scans + 4541 tiles in {full:.2} s; {:.2} MB per scan, {:.0} B per tile, sampling table {:.1} MB",
         scan_bytes as f64 / 7e6,

@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::geo::projection::Projection;
 use crate::net::batch::PolarResampler;
 use crate::net::model::Opal;
-use crate::shards::{ScanRecord, ShardSet, TileRecord};
+use crate::shards::{ScanRecord, SetKind, ShardSet, TileRecord};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
 use burn::prelude::*;
@@ -84,7 +84,7 @@ pub(crate) fn set_members(shards: &ShardSet, name: &str) -> Result<Members> {
     if files.is_empty() {
         return Err(Error::Invalid { path: manifest, msg: format!("set {name:?}: no tiles of {}", set.tiles) });
     }
-    let seq_filter = (set.kind == "pairs").then(|| set.seq.clone());
+    let seq_filter = (set.kind == SetKind::Pairs).then(|| set.seq.clone());
     Ok(Members { seq: set.seq.clone(), frames, files, db: set.tiles.clone(), seq_filter })
 }
 

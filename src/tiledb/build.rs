@@ -172,7 +172,7 @@ pub fn build(job: &Job) -> Result<Summary> {
         projection_origin: [origin.0, origin.1],
         region: [region.xmin, region.ymin, region.xmax, region.ymax],
         osm_file: job.osm.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-        osm_sha256: tiledb::sha256_file(&job.osm)?,
+        osm_sha256: crate::util::hash::sha256_file(&job.osm)?,
         tool: format!("opal-rs {}", env!("CARGO_PKG_VERSION")),
         command_line: job.command_line.clone(),
     };

@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::eval::retrieval::Descriptors;
 use crate::net::augment::{Augmentation, Pair};
 use crate::net::batch::{scan_inputs, PolarResampler};
-use crate::shards::{Set, ShardSet};
+use crate::shards::{Set, SetKind, ShardSet};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
 use burn::optim::grad_clipping::GradientClippingConfig;
@@ -56,7 +56,7 @@ struct Sets {
 fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<Sets> {
     let pairs_set = |name: &str| -> Result<Set> {
         let s = shards.set(name)?.clone();
-        if s.kind != "pairs" {
+        if s.kind != SetKind::Pairs {
             return Err(Error::Invalid {
                 path: shards.dir.join("manifest.json"),
                 msg: format!("set {name:?} is an {} set, training needs pairs sets", s.kind),
@@ -69,7 +69,7 @@ fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<Sets> {
             .manifest
             .sets
             .iter()
-            .filter(|s| s.kind == "pairs" && Some(&s.name) != cfg.val_set.as_ref())
+            .filter(|s| s.kind == SetKind::Pairs && Some(&s.name) != cfg.val_set.as_ref())
             .map(|s| s.name.clone())
             .collect()
     } else {

@@ -1,7 +1,10 @@
-//! Plumbing shared by every stage: atomic output files and PNGs ([`output`]), progress bars
+//! Plumbing shared by every stage: atomic output files and PNGs ([`output`]), sha256 of files
+//! ([`hash`]), Parquet reading helpers ([`parquet`]), progress bars
 //! ([`progress`]), pictures ([`plot`]) and the seeded random numbers ([`rng`]).
 
+pub mod hash;
 pub mod output;
+pub mod parquet;
 pub mod plot;
 pub mod progress;
 pub mod rng;

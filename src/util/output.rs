@@ -8,8 +8,9 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-/// The temporary name used while `path` is written.
-fn temp_name(path: &Path) -> PathBuf {
+/// The temporary name used while `path` (a file or a folder) is written: `.NAME.tmp-PID` beside
+/// it, so a rename puts it in place and a stale one is recognised by its `.tmp-`.
+pub fn temp_name(path: &Path) -> PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }

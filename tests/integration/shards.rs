@@ -5,6 +5,7 @@ use crate::util::{ok, opal_build, opal_build_shards, sample, scratch, shared};
 use arrow_array::{
     Array, FixedSizeListArray, Float32Array, Int32Array, ListArray, UInt16Array, UInt32Array, UInt8Array,
 };
+use opal::shards::ShardKind;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::path::{Path, PathBuf};
 use std::process::Output;
@@ -59,7 +60,10 @@ fn scans_without_labels_are_rejected_unless_labels_none() {
     let m = opal::shards::read_manifest(&dir.join("s")).unwrap();
     assert_eq!(m.config.labels, opal::shards::Labels::None);
     assert!(m.complete);
-    assert!(m.sets.iter().any(|s| s.kind == "pairs" && s.seq == "00" && s.tiles == "kitti00_train"));
+    assert!(m
+        .sets
+        .iter()
+        .any(|s| s.kind == opal::shards::SetKind::Pairs && s.seq == "00" && s.tiles == "kitti00_train"));
 }
 
 #[test]
@@ -85,7 +89,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let out = dir.join("s");
     ok(shards(&db, &root, "labels", &out, &["--frames-per-shard", "2"]));
     let m = opal::shards::read_manifest(&out).unwrap();
-    let scans: Vec<_> = m.shards.iter().filter(|s| s.kind == "scan").collect();
+    let scans: Vec<_> = m.shards.iter().filter(|s| s.kind == ShardKind::Scan).collect();
     assert_eq!(scans.iter().map(|s| s.rows).collect::<Vec<_>>(), vec![2, 1]);
     let b = &batches(&out.join(&scans[0].name))[0];
     let frames = b.column_by_name("frame").unwrap().as_any().downcast_ref::<Int32Array>().unwrap();
@@ -116,7 +120,7 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     assert_eq!(n as usize, p.kept.len());
     // tile shards: the database rows with their first invisible ring
     let tiledb = opal::tiledb::TileDb::open(&db).unwrap();
-    let tiles = m.shards.iter().find(|s| s.kind == "tile").unwrap();
+    let tiles = m.shards.iter().find(|s| s.kind == ShardKind::Tile).unwrap();
     let tb = &batches(&out.join(&tiles.name))[0];
     let rings = tb.column_by_name("vis_first_ring").unwrap().as_any().downcast_ref::<FixedSizeListArray>().unwrap();
     for row in [0, 100, 255] {
@@ -158,7 +162,7 @@ fn rerun_keeps_valid_shards_rebuilds_damaged_ones_and_is_deterministic() {
     assert!(s.contains("wrote 0 shards"), "{s}");
     // a damaged shard and a missing one are rebuilt, the rest kept
     let m = opal::shards::read_manifest(&out).unwrap();
-    let scans: Vec<_> = m.shards.iter().filter(|s| s.kind == "scan").collect();
+    let scans: Vec<_> = m.shards.iter().filter(|s| s.kind == ShardKind::Scan).collect();
     std::fs::write(out.join(&scans[0].name), b"damaged").unwrap();
     std::fs::remove_file(out.join(&scans[1].name)).unwrap();
     let s = ok(shards(&db, &root, "none", &out, &["--frames-per-shard", "2"]));
@@ -288,7 +292,7 @@ fn a_database_alone_gives_tile_shards_only() {
     let s = ok(opal_build(&["shards", "--tiles", db.to_str().unwrap(), "--out", out.to_str().unwrap()]));
     assert!(s.contains("0 frames") && s.contains("4541 tiles"), "{s}");
     let m = opal::shards::read_manifest(&out).unwrap();
-    assert!(m.shards.iter().all(|e| e.kind != "scan"));
-    assert_eq!(m.shards.iter().filter(|e| e.kind == "tile").map(|e| e.rows).sum::<usize>(), 4541);
-    assert!(m.shards.iter().any(|e| e.kind == "table"));
+    assert!(m.shards.iter().all(|e| e.kind != ShardKind::Scan));
+    assert_eq!(m.shards.iter().filter(|e| e.kind == ShardKind::Tile).map(|e| e.rows).sum::<usize>(), 4541);
+    assert!(m.shards.iter().any(|e| e.kind == ShardKind::Table));
 }

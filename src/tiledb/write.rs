@@ -1,0 +1,200 @@
+//! Writing a tile database: the tiles cropped from a mosaic into Parquet parts with GeoParquet
+//! metadata, the pictures beside them and the manifest, staged under temporary names and renamed
+//! into place, the manifest last.
+
+use super::format::{
+    groups_json, read_manifest, schema, tile_columns, FileEntry, Kind, Manifest, Provenance, TileMeta, PART_ROWS,
+    ROW_GROUP, SCHEMA_VERSION,
+};
+use crate::consts::{PPM, TILE_BYTES, TILE_PX, TILE_SIZE_M};
+use crate::error::{Error, Result};
+use crate::map::mosaic::Mosaic;
+use crate::util::hash::sha256_file;
+use crate::util::output::write_atomic;
+use crate::util::progress::Progress;
+use arrow_array::{BinaryArray, RecordBatch};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+use rayon::prelude::*;
+use rustc_hash::FxHashMap;
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A WKB point (little endian), x = lon, y = lat.
+fn wkb_point(lon: f64, lat: f64) -> [u8; 21] {
+    let mut b = [0u8; 21];
+    b[0] = 1;
+    b[1..5].copy_from_slice(&1u32.to_le_bytes());
+    b[5..13].copy_from_slice(&lon.to_le_bytes());
+    b[13..21].copy_from_slice(&lat.to_le_bytes());
+    b
+}
+
+/// Key-value metadata of every file: GeoParquet `geo` and the `opal:*` keys.
+fn file_metadata(tiles: &[TileMeta], prov: &Provenance) -> Vec<KeyValue> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for t in tiles {
+        lo = [lo[0].min(t.lon), lo[1].min(t.lat)];
+        hi = [hi[0].max(t.lon), hi[1].max(t.lat)];
+    }
+    // No "crs" member: GeoParquet's default is OGC:CRS84 (lon/lat on WGS84).
+    let geo = serde_json::json!({
+        "version": "1.1.0",
+        "primary_column": "geometry",
+        "columns": {"geometry": {"encoding": "WKB", "geometry_types": ["Point"], "bbox": [lo[0], lo[1], hi[0], hi[1]]}}
+    });
+    let kv = |k: &str, v: String| KeyValue::new(k.to_string(), v);
+    vec![
+        kv("geo", geo.to_string()),
+        kv("opal:schema_version", SCHEMA_VERSION.to_string()),
+        kv("opal:projection_origin", serde_json::to_string(&prov.projection_origin).unwrap()),
+        kv("opal:region", serde_json::to_string(&prov.region).unwrap()),
+        kv("opal:ppm", PPM.to_string()),
+        kv("opal:tile_size_m", TILE_SIZE_M.to_string()),
+        kv("opal:raster_shape", serde_json::json!([3, TILE_PX, TILE_PX]).to_string()),
+        kv("opal:groups", groups_json().to_string()),
+        kv("opal:osm_file", prov.osm_file.clone()),
+        kv("opal:osm_sha256", prov.osm_sha256.clone()),
+        kv("opal:tool", prov.tool.clone()),
+        kv("opal:command_line", prov.command_line.clone()),
+    ]
+}
+
+fn writer_properties(kv: Vec<KeyValue>) -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).expect("valid level")))
+        .set_max_row_group_row_count(Some(ROW_GROUP))
+        .set_column_dictionary_enabled(ColumnPath::from("raster"), false)
+        .set_column_statistics_enabled(ColumnPath::from("raster"), EnabledStatistics::None)
+        .set_column_dictionary_enabled(ColumnPath::from("geometry"), false)
+        .set_key_value_metadata(Some(kv))
+        .build()
+}
+
+/// Crop the tiles of one row group from the mosaic and make its record batch.
+fn batch(tiles: &[TileMeta], mosaic: &Mosaic) -> RecordBatch {
+    let mut raster = vec![0u8; tiles.len() * TILE_BYTES];
+    raster.par_chunks_mut(TILE_BYTES).zip(tiles).for_each(|(buf, t)| {
+        mosaic.crop_into([t.east, t.north], buf);
+    });
+    let mut columns = tile_columns(tiles.iter(), raster);
+    columns.push(Arc::new(BinaryArray::from_iter_values(tiles.iter().map(|t| wkb_point(t.lon, t.lat)))));
+    RecordBatch::try_new(Arc::new(schema()), columns).expect("columns match the schema")
+}
+
+/// What writing a database did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WriteSummary {
+    pub manifest: Manifest,
+    pub bytes: u64,
+}
+
+/// The file names of a database of `rows` tiles.
+fn part_names(rows: usize) -> Vec<String> {
+    if rows <= PART_ROWS {
+        vec!["tiles.parquet".into()]
+    } else {
+        (0..rows.div_ceil(PART_ROWS)).map(|i| format!("tiles-{i:05}.parquet")).collect()
+    }
+}
+
+/// Write a tile database into `dir` (created if missing): the tiles cropped from `mosaic` at
+/// their east/north, the `extras` (name, contents) beside them, and the manifest. Everything is
+/// staged under temporary names and renamed into place at the end, the manifest last.
+pub fn write(
+    dir: &Path,
+    kind: Kind,
+    tiles: &[TileMeta],
+    mosaic: &Mosaic,
+    prov: &Provenance,
+    extras: &[(String, Vec<u8>)],
+    progress: &Progress,
+) -> Result<WriteSummary> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut ids = FxHashMap::default();
+    for t in tiles {
+        if let Some(other) = ids.insert(t.tile_id, t) {
+            return Err(Error::Usage(format!("tile_id {} is not unique: {:?} and {:?}", t.tile_id, other, t)));
+        }
+    }
+    let names = part_names(tiles.len());
+    let kv = file_metadata(tiles, prov);
+    let staged: Vec<(PathBuf, PathBuf, usize)> = names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let rows = tiles.len().saturating_sub(i * PART_ROWS).min(PART_ROWS);
+            (dir.join(format!(".{name}.tmp-{}", std::process::id())), dir.join(name), rows)
+        })
+        .collect();
+    let result = staged.par_iter().enumerate().try_for_each(|(i, (tmp, _, _))| -> Result<()> {
+        let part = &tiles[i * PART_ROWS..(i * PART_ROWS + PART_ROWS).min(tiles.len())];
+        let file = File::create(tmp).map_err(|e| Error::io(tmp, e))?;
+        let pq = |e: parquet::errors::ParquetError| Error::io(tmp, std::io::Error::other(e));
+        let mut w = ArrowWriter::try_new(file, Arc::new(schema()), Some(writer_properties(kv.clone()))).map_err(pq)?;
+        for chunk in part.chunks(ROW_GROUP) {
+            w.write(&batch(chunk, mosaic)).map_err(pq)?;
+            progress.inc(chunk.len() as u64);
+        }
+        w.close().map_err(pq)?;
+        Ok(())
+    });
+    let extra_tmp: Vec<(PathBuf, PathBuf)> = extras
+        .iter()
+        .map(|(name, _)| (dir.join(format!(".{name}.tmp-{}", std::process::id())), dir.join(name)))
+        .collect();
+    let result = result.and_then(|()| {
+        extras
+            .iter()
+            .zip(&extra_tmp)
+            .try_for_each(|((_, bytes), (tmp, _))| std::fs::write(tmp, bytes).map_err(|e| Error::io(tmp, e)))
+    });
+    if let Err(e) = result {
+        for tmp in staged.iter().map(|s| &s.0).chain(extra_tmp.iter().map(|e| &e.0)) {
+            let _ = std::fs::remove_file(tmp);
+        }
+        return Err(e);
+    }
+    for (tmp, path) in &extra_tmp {
+        std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
+    }
+    // Files of an earlier database in the same folder that this one does not reuse.
+    if let Ok(old) = read_manifest(dir) {
+        for f in old.files.iter().filter(|f| !names.contains(&f.name)) {
+            let _ = std::fs::remove_file(dir.join(&f.name));
+        }
+    }
+    let mut files = Vec::new();
+    let mut bytes = 0;
+    for (tmp, path, rows) in &staged {
+        let size = std::fs::metadata(tmp).map_err(|e| Error::io(tmp, e))?.len();
+        let sha256 = sha256_file(tmp)?;
+        std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
+        bytes += size;
+        files.push(FileEntry {
+            name: path.file_name().unwrap().to_string_lossy().into(),
+            rows: *rows,
+            bytes: size,
+            sha256,
+        });
+    }
+    let manifest = Manifest {
+        schema_version: SCHEMA_VERSION,
+        kind,
+        rows: tiles.len(),
+        files,
+        ppm: PPM,
+        tile_size_m: TILE_SIZE_M,
+        tile_px: TILE_PX,
+        provenance: prov.clone(),
+        extras: extras.iter().map(|e| e.0.clone()).collect(),
+    };
+    let json = serde_json::to_string_pretty(&manifest).expect("serialisable");
+    write_atomic(&dir.join("manifest.json"), |w| w.write_all(json.as_bytes()))?;
+    Ok(WriteSummary { manifest, bytes })
+}

@@ -1,0 +1,50 @@
+//! Parquet and Arrow plumbing shared by the tile databases, the shards and the descriptors:
+//! opening a file, typed columns by name, and errors that keep their source.
+
+use crate::error::{Error, Result};
+use arrow_array::types::ArrowPrimitiveType;
+use arrow_array::{Array, FixedSizeListArray, PrimitiveArray, RecordBatch};
+use arrow_schema::Field;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use std::fs::File;
+use std::path::Path;
+use std::sync::Arc;
+
+/// A Parquet error in `path`, kept as the error's source.
+pub fn error(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> Error + '_ {
+    move |e| Error::Parquet { path: path.into(), err: e }
+}
+
+/// An Arrow error in `path`, kept as the error's source.
+pub fn arrow_error(path: &Path) -> impl Fn(arrow_schema::ArrowError) -> Error + '_ {
+    move |e| Error::Arrow { path: path.into(), err: e }
+}
+
+/// A reader of `path`, its footer parsed.
+pub fn open(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    ParquetRecordBatchReaderBuilder::try_new(f).map_err(error(path))
+}
+
+/// Column `name` of `batch` as an array of type `T`.
+pub fn column<'a, T: Array + 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
+    batch.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<T>()).ok_or_else(|| Error::Invalid {
+        path: path.into(),
+        msg: format!("column {name:?} is missing or of the wrong type"),
+    })
+}
+
+/// The items of a list value of column `name` as an array of type `T`.
+pub fn items<'a, T: Array + 'static>(list: &'a dyn Array, name: &str, path: &Path) -> Result<&'a T> {
+    list.as_any().downcast_ref::<T>().ok_or_else(|| Error::Invalid {
+        path: path.into(),
+        msg: format!("column {name:?}: items of the wrong type ({})", list.data_type()),
+    })
+}
+
+/// Rows of `size` values each (concatenated in `values`) as a fixed-size list column of
+/// non-null `item`s.
+pub fn fixed_size_list<T: ArrowPrimitiveType>(values: Vec<T::Native>, size: usize) -> FixedSizeListArray {
+    let item = Arc::new(Field::new("item", T::DATA_TYPE, false));
+    FixedSizeListArray::new(item, size as i32, Arc::new(PrimitiveArray::<T>::from_iter_values(values)), None)
+}
