@@ -63,6 +63,7 @@ demo: build $(PYTHON)
 	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/kitti00_roads $(OUT)/shards $(OUT)/run
 
 test: $(PYTHON)
+	$(CARGO) clippy --profile $(PROFILE) --locked --all-targets -- -D warnings
 	OPAL_PYTHON=$(abspath $(PYTHON)) $(CARGO) test --profile $(PROFILE) --locked
 
 bench: build

@@ -68,6 +68,7 @@ impl Error {
 
 impl Error {
     /// A [`Error::Config`] found in a file: the same message, naming the file.
+    #[cfg(feature = "train")]
     pub(crate) fn in_file(self, path: &std::path::Path) -> Error {
         match self {
             Error::Config(msg) => Error::Invalid { path: path.into(), msg },

@@ -8,7 +8,8 @@
 //! Parquet tile database; [`scan`] reads LiDAR scans and pre-processes them like the reference's
 //! loader; [`shards`] joins scans and tiles into the training shards and reads them back;
 //! [`net`] is the network in Burn (model, backend ops, batches, loss); [`eval`] computes
-//! descriptors, retrieval and recall; [`train`] trains the network with checkpoints. [`util`]
+//! descriptors, retrieval and recall; [`train`] trains the network with checkpoints (these three
+//! need the default `train` feature, which brings Burn; `opal-build` needs none of them). [`util`]
 //! holds the plumbing every stage shares, [`consts`] the reference's constants and [`error`] the
 //! library's error type.
 
@@ -17,14 +18,36 @@
 pub mod consts;
 pub mod error;
 
-pub mod eval;
+// The data flow, in order.
+
+// WGS84 to the local East-North frame.
 pub mod geo;
+
+// OSM extracts to class rasters.
 pub mod map;
-pub mod net;
-pub mod scan;
-pub mod shards;
+
+// Tile databases.
 pub mod tiledb;
+
+// LiDAR scans.
+pub mod scan;
+
+// Training shards.
+pub mod shards;
+
+// The network.
+#[cfg(feature = "train")]
+pub mod net;
+
+// Descriptors, retrieval, recall.
+#[cfg(feature = "train")]
+pub mod eval;
+
+// Training.
+#[cfg(feature = "train")]
 pub mod train;
+
+// Shared plumbing.
 pub mod util;
 
 pub use error::{Error, Result};

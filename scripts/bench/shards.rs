@@ -94,6 +94,7 @@ fn main() {
         labels: Labels::None,
         options: Default::default(),
         frames_per_shard: shards::FRAMES_PER_SHARD,
+        abort_after: None,
         tiles_per_shard: shards::TILES_PER_SHARD,
     };
     let tiny_db = tmp.join("tiny");

@@ -46,6 +46,7 @@ fn pairs() -> Vec<Pair> {
         labels: Labels::None,
         options: Default::default(),
         frames_per_shard: shards::FRAMES_PER_SHARD,
+        abort_after: None,
         tiles_per_shard: shards::TILES_PER_SHARD,
     })
     .unwrap();

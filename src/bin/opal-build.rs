@@ -1,10 +1,11 @@
 //! `opal-build`: build OPAL map databases from OpenStreetMap extracts.
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use opal::geo::projection::Projection;
 use opal::map::mosaic::Region;
 use opal::map::render::render_file;
+use opal::shards::Layout;
 use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
 use opal::tiledb::Kind;
@@ -47,7 +48,7 @@ struct ShardsArgs {
     scans: Option<PathBuf>,
     /// Folder layout of --scans.
     #[arg(long, value_enum, default_value = "kitti")]
-    layout: LayoutArg,
+    layout: Layout,
     /// Sequences to shard, comma-separated, e.g. 00,07.
     #[arg(long, value_name = "SEQS", value_delimiter = ',')]
     sequences: Vec<String>,
@@ -71,20 +72,6 @@ struct ShardsArgs {
     /// Tiles per tile shard.
     #[arg(long, value_name = "N", default_value_t = opal::shards::TILES_PER_SHARD)]
     tiles_per_shard: usize,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum LayoutArg {
-    Kitti,
-    Kitti360,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum Mode {
-    /// One tile per frame, centred on the frame's position.
-    Train,
-    /// Tiles every 1 m along road-class ways (or at --positions).
-    Db,
 }
 
 #[derive(Args)]
@@ -112,7 +99,7 @@ struct TilesArgs {
     out: Option<PathBuf>,
     /// Kind of database to build (with --out).
     #[arg(long, value_enum, requires = "out")]
-    mode: Option<Mode>,
+    mode: Option<Kind>,
     /// Positions: a trajectory CSV with a header holding frame,lat_deg,lon_deg (OPAL's
     /// kitti_XX.csv), or a plain lat,lon CSV with or without a header.
     #[arg(long, value_name = "CSV", group = "source")]
@@ -247,7 +234,7 @@ fn read_positions(args: &TilesArgs) -> Result<Option<Vec<Position>>> {
 }
 
 /// `--out`: build a tile database.
-fn database(args: &TilesArgs, out: &std::path::Path, mode: Mode) -> Result<()> {
+fn database(args: &TilesArgs, out: &std::path::Path, mode: Kind) -> Result<()> {
     let t0 = Instant::now();
     let origin = args.origin.as_deref().map(origin_of).transpose()?;
     let region = args.bbox.as_deref().map(region_of).transpose()?;
@@ -256,12 +243,12 @@ fn database(args: &TilesArgs, out: &std::path::Path, mode: Mode) -> Result<()> {
     }
     let positions = read_positions(args)?;
     let (kind, tiles) = match (mode, positions) {
-        (Mode::Train, None) => {
+        (Kind::Train, None) => {
             bail!("--mode train needs positions: --trajectory, --kitti-poses, --oxts or --positions")
         }
-        (Mode::Train, Some(p)) => (Kind::Train, Tiles::At(p)),
-        (Mode::Db, Some(p)) => (Kind::Db, Tiles::At(p)),
-        (Mode::Db, None) => {
+        (Kind::Train, Some(p)) => (Kind::Train, Tiles::At(p)),
+        (Kind::Db, Some(p)) => (Kind::Db, Tiles::At(p)),
+        (Kind::Db, None) => {
             let corridor = match &args.around {
                 Some(path) => Some((positions::read_csv(path, &seq_from_path(path), false)?, args.margin)),
                 None => None,
@@ -312,12 +299,9 @@ fn tiles(args: TilesArgs) -> Result<()> {
 }
 
 fn shards(args: ShardsArgs) -> Result<()> {
-    use opal::shards::{find_scans, Job as ShardJob, Labels, Layout};
+    use opal::shards::{find_scans, Job as ShardJob, Labels};
     let t0 = Instant::now();
-    let layout = match args.layout {
-        LayoutArg::Kitti => Layout::Kitti,
-        LayoutArg::Kitti360 => Layout::Kitti360,
-    };
+    let layout = args.layout;
     let labels = if args.labels == "none" { Labels::None } else { Labels::Folder(args.labels.clone()) };
     let mut scans = Vec::new();
     if let Some(root) = &args.scans {
@@ -339,6 +323,8 @@ fn shards(args: ShardsArgs) -> Result<()> {
         options: opal::scan::lidar::Options { drop_moving: args.drop_moving },
         frames_per_shard: args.frames_per_shard,
         tiles_per_shard: args.tiles_per_shard,
+        // the tests' fault-injection point: die after N shards, as a killed run would
+        abort_after: std::env::var("OPAL_ABORT_AFTER_SHARDS").ok().and_then(|v| v.parse().ok()),
     };
     let s = opal::shards::build(&job)?;
     println!(

@@ -1,4 +1,5 @@
-//! Geodesy: the reference's local East-North-Up projection and UTM.
+//! Geodesy: the reference's local East-North-Up projection, UTM, and bounding boxes.
 
+pub mod bbox;
 pub mod projection;
 pub mod utm;

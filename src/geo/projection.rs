@@ -73,14 +73,8 @@ impl Projection {
     /// `Projection.from_points`: the midpoint of the lat/lon bounding box of the points
     /// (`(min + max) / 2` per coordinate). `None` for no points.
     pub fn from_points(points: impl IntoIterator<Item = (f64, f64)>) -> Option<Projection> {
-        let mut it = points.into_iter();
-        let (lat0, lon0) = it.next()?;
-        let (mut lo, mut hi) = ((lat0, lon0), (lat0, lon0));
-        for (lat, lon) in it {
-            lo = (lo.0.min(lat), lo.1.min(lon));
-            hi = (hi.0.max(lat), hi.1.max(lon));
-        }
-        Some(Projection::new((lo.0 + hi.0) / 2.0, (lo.1 + hi.1) / 2.0))
+        let b = super::bbox::bounds_xy(points.into_iter().map(|(lat, lon)| [lon, lat]))?;
+        Some(Projection::new((b.min().y + b.max().y) / 2.0, (b.min().x + b.max().x) / 2.0))
     }
 
     /// The reference point `(lat, lon)` in degrees.

@@ -43,43 +43,50 @@ impl Channel {
     }
 }
 
-/// One class group: its name and the regex its labels must match from the start.
+/// One class group: its name, the regex its labels must match from the start, and its colour in
+/// the preview picture (node classes get a hue of their own, see `map::preview`).
 #[derive(Debug, Clone, Copy)]
 pub struct ClassDef {
     pub name: &'static str,
     pub pattern: &'static str,
+    pub colour: Option<[u8; 3]>,
 }
 
 const fn c(name: &'static str, pattern: &'static str) -> ClassDef {
-    ClassDef { name, pattern }
+    ClassDef { name, pattern, colour: None }
+}
+
+const fn coloured(name: &'static str, pattern: &'static str, colour: [u8; 3]) -> ClassDef {
+    ClassDef { name, pattern, colour: Some(colour) }
 }
 
 /// Channel 0, areas: 7 groups (pixel values 1..=7).
 pub const AREAS: &[ClassDef] = &[
-    c("building", "building($|:.*?)*"),
-    c("parking", "amenity:parking"),
-    c("playground", "leisure:(playground|pitch)"),
-    c("grass", "(landuse:grass|landcover:grass|landuse:meadow|landuse:flowerbed|natural:grassland)"),
-    c("park", "leisure:(park|garden|dog_park)"),
-    c("forest", "(landuse:forest|natural:wood)"),
-    c("water", "(natural:water|waterway:*)"),
+    coloured("building", "building($|:.*?)*", [214, 196, 174]),
+    coloured("parking", "amenity:parking", [200, 200, 222]),
+    coloured("playground", "leisure:(playground|pitch)", [232, 200, 240]),
+    coloured(
+        "grass",
+        "(landuse:grass|landcover:grass|landuse:meadow|landuse:flowerbed|natural:grassland)",
+        [196, 232, 164],
+    ),
+    coloured("park", "leisure:(park|garden|dog_park)", [160, 214, 140]),
+    coloured("forest", "(landuse:forest|natural:wood)", [112, 170, 100]),
+    coloured("water", "(natural:water|waterway:*)", [150, 190, 236]),
 ];
 
 /// Channel 1, ways: 10 groups (pixel values 1..=10).
 pub const WAYS: &[ClassDef] = &[
-    c("fence", "barrier:(fence|yes)"),
-    c("wall", "barrier:(wall|retaining_wall)"),
-    c("hedge", "barrier:hedge"),
-    c("kerb", "barrier:kerb"),
-    c("building_outline", "building($|:.*?)*"),
-    c("cycleway", "highway:cycleway"),
-    c("path", "highway:(pedestrian|footway|steps|path|corridor)"),
-    c(
-        "road",
-        "highway:(motorway|trunk|primary|secondary|tertiary|service|construction|track|unclassified|residential|.*_link)",
-    ),
-    c("busway", "highway:busway"),
-    c("tree_row", "natural:tree_row"),
+    coloured("fence", "barrier:(fence|yes)", [150, 110, 60]),
+    coloured("wall", "barrier:(wall|retaining_wall)", [100, 100, 100]),
+    coloured("hedge", "barrier:hedge", [60, 130, 60]),
+    coloured("kerb", "barrier:kerb", [170, 170, 170]),
+    coloured("building_outline", "building($|:.*?)*", [120, 72, 40]),
+    coloured("cycleway", "highway:cycleway", [40, 120, 220]),
+    coloured("path", "highway:(pedestrian|footway|steps|path|corridor)", [230, 120, 60]),
+    coloured("road", "highway:(motorway|trunk|primary|secondary|tertiary|service|construction|track|unclassified|residential|.*_link)", [30, 30, 30]),
+    coloured("busway", "highway:busway", [200, 40, 200]),
+    coloured("tree_row", "natural:tree_row", [30, 110, 30]),
 ];
 
 /// Channel 2, nodes: 33 groups (pixel values 1..=33).

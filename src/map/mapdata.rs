@@ -160,11 +160,7 @@ impl Placer<'_> {
 
 /// The bounding rectangle of points; `None` for none.
 pub fn bounding(pts: &[Coord]) -> Option<Rect> {
-    let first = *pts.first()?;
-    let (lo, hi) = pts.iter().fold((first, first), |(lo, hi), p| {
-        (coord! { x: lo.x.min(p.x), y: lo.y.min(p.y) }, coord! { x: hi.x.max(p.x), y: hi.y.max(p.y) })
-    });
-    Some(Rect::new(lo, hi))
+    crate::geo::bbox::bounds(pts.iter().copied())
 }
 
 impl MapData {

@@ -45,13 +45,10 @@ impl Region {
     /// The reference's region of a set of positions (spec §4.3): floor/ceil the extent to
     /// 100 m, then grow every side by 100 m. `None` for no points.
     pub fn around(points: &[[f64; 2]]) -> Option<Result<Region>> {
-        let first = points.first()?;
-        let (lo, hi) = points.iter().fold((*first, *first), |(lo, hi), p| {
-            ([lo[0].min(p[0]), lo[1].min(p[1])], [hi[0].max(p[0]), hi[1].max(p[1])])
-        });
+        let b = crate::geo::bbox::bounds_xy(points.iter().copied())?;
         let down = |v: f64| (v / TILE_SIZE_M).floor() * TILE_SIZE_M - REGION_MARGIN_M;
         let up = |v: f64| (v / TILE_SIZE_M).ceil() * TILE_SIZE_M + REGION_MARGIN_M;
-        Some(Region::new(down(lo[0]), down(lo[1]), up(hi[0]), up(hi[1])))
+        Some(Region::new(down(b.min().x), down(b.min().y), up(b.max().x), up(b.max().y)))
     }
 
     /// Tiles along East (`i`).

@@ -9,29 +9,6 @@ const BACKGROUND: [u8; 3] = [245, 245, 240];
 const LEGEND_W: usize = 220;
 const LINE_H: usize = 12;
 
-const AREA_COLOURS: [[u8; 3]; 7] = [
-    [214, 196, 174], // building
-    [200, 200, 222], // parking
-    [232, 200, 240], // playground
-    [196, 232, 164], // grass
-    [160, 214, 140], // park
-    [112, 170, 100], // forest
-    [150, 190, 236], // water
-];
-
-const WAY_COLOURS: [[u8; 3]; 10] = [
-    [150, 110, 60],  // fence
-    [100, 100, 100], // wall
-    [60, 130, 60],   // hedge
-    [170, 170, 170], // kerb
-    [120, 72, 40],   // building_outline
-    [40, 120, 220],  // cycleway
-    [230, 120, 60],  // path
-    [30, 30, 30],    // road
-    [200, 40, 200],  // busway
-    [30, 110, 30],   // tree_row
-];
-
 /// A distinct colour per node class, spread around the hue circle.
 fn node_colour(index: usize) -> [u8; 3] {
     let h = (index as f64 * 137.508) % 360.0 / 60.0;
@@ -47,13 +24,11 @@ fn node_colour(index: usize) -> [u8; 3] {
     [(r * 220.0) as u8, (g * 220.0) as u8, (b * 220.0) as u8]
 }
 
+/// The colour of pixel value `value` (1-based class) of `channel`: the class table's, else the
+/// class's hue.
 fn colour(channel: Channel, value: u8) -> [u8; 3] {
     let i = value as usize - 1;
-    match channel {
-        Channel::Areas => AREA_COLOURS[i],
-        Channel::Ways => WAY_COLOURS[i],
-        Channel::Nodes => node_colour(i),
-    }
+    channel.table()[i].colour.unwrap_or_else(|| node_colour(i))
 }
 
 /// Render the preview as interleaved RGB; returns (width, height, pixels).

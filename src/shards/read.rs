@@ -314,3 +314,25 @@ impl ShardSet {
         Ok((raster, first_rings(items::<UInt16Array>(rings.as_ref(), "vis_first_ring", path)?.values(), path, *k)?))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rasters_with_a_class_beyond_their_group_are_rejected() {
+        let path = Path::new("tiles-db-00000.parquet");
+        let mut raster = vec![0u8; TILE_BYTES];
+        // the last class of every group is fine
+        for (ch, plane) in Channel::ALL.iter().zip(raster.chunks_exact_mut(TILE_PX * TILE_PX)) {
+            plane[17] = ch.table().len() as u8;
+        }
+        check_raster(&raster, path, 5).unwrap();
+        // one past the ways' classes is not
+        raster[TILE_PX * TILE_PX + 3] = Channel::Ways.table().len() as u8 + 1;
+        let e = check_raster(&raster, path, 5).unwrap_err().to_string();
+        assert!(e.contains("tiles-db-00000.parquet") && e.contains("row 5") && e.contains("ways"), "{e}");
+        let e = check_raster(&raster[1..], path, 0).unwrap_err().to_string();
+        assert!(e.contains("119999 bytes"), "{e}");
+    }
+}

@@ -40,6 +40,9 @@ pub struct Job {
     pub options: Options,
     pub frames_per_shard: usize,
     pub tiles_per_shard: usize,
+    /// Abort the process, as a kill would, once this many shards are written and recorded: the
+    /// fault-injection point of the resume tests (`OPAL_ABORT_AFTER_SHARDS` in `opal-build`).
+    pub abort_after: Option<usize>,
 }
 
 /// What building did.
@@ -374,8 +377,16 @@ pub fn build(job: &Job) -> Result<Summary> {
         let entry = ShardEntry { name: name.clone(), kind, rows, bytes, sha256, inputs: key.clone() };
         let mut d = done.lock().unwrap();
         d[i] = Some(entry);
-        summary.lock().unwrap().shards_written += 1;
-        manifest_now(false, &d)
+        let written = {
+            let mut s = summary.lock().unwrap();
+            s.shards_written += 1;
+            s.shards_written
+        };
+        manifest_now(false, &d)?;
+        if job.abort_after.is_some_and(|n| written >= n) {
+            std::process::abort();
+        }
+        Ok(())
     })?;
     progress.finish();
     let d = done.into_inner().unwrap();

@@ -20,12 +20,12 @@ pub const ROW_GROUP: usize = 256;
 pub const PART_ROWS: usize = 4096;
 
 /// The two kinds of tile database.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Kind {
     /// One tile per LiDAR frame, centred on the frame's position.
     Train,
-    /// The test database: tiles every 1 m along roads.
+    /// The test database: tiles every 1 m along road-class ways (or at the given positions).
     Db,
 }
 

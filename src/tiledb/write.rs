@@ -10,7 +10,7 @@ use crate::consts::{PPM, TILE_BYTES, TILE_PX, TILE_SIZE_M};
 use crate::error::{Error, Result};
 use crate::map::mosaic::Mosaic;
 use crate::util::hash::sha256_file;
-use crate::util::output::write_atomic;
+use crate::util::output::{temp_name, write_atomic};
 use crate::util::progress::Progress;
 use arrow_array::{BinaryArray, RecordBatch};
 use parquet::arrow::ArrowWriter;
@@ -37,11 +37,10 @@ fn wkb_point(lon: f64, lat: f64) -> [u8; 21] {
 
 /// Key-value metadata of every file: GeoParquet `geo` and the `opal:*` keys.
 fn file_metadata(tiles: &[TileMeta], prov: &Provenance) -> Vec<KeyValue> {
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for t in tiles {
-        lo = [lo[0].min(t.lon), lo[1].min(t.lat)];
-        hi = [hi[0].max(t.lon), hi[1].max(t.lat)];
-    }
+    let (lo, hi) = match crate::geo::bbox::bounds_xy(tiles.iter().map(|t| [t.lon, t.lat])) {
+        Some(b) => ([b.min().x, b.min().y], [b.max().x, b.max().y]),
+        None => ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+    };
     // No "crs" member: GeoParquet's default is OGC:CRS84 (lon/lat on WGS84).
     let geo = serde_json::json!({
         "version": "1.1.0",
@@ -129,7 +128,7 @@ pub fn write(
         .enumerate()
         .map(|(i, name)| {
             let rows = tiles.len().saturating_sub(i * PART_ROWS).min(PART_ROWS);
-            (dir.join(format!(".{name}.tmp-{}", std::process::id())), dir.join(name), rows)
+            (temp_name(&dir.join(name)), dir.join(name), rows)
         })
         .collect();
     let result = staged.par_iter().enumerate().try_for_each(|(i, (tmp, _, _))| -> Result<()> {
@@ -144,10 +143,8 @@ pub fn write(
         w.close().map_err(pq)?;
         Ok(())
     });
-    let extra_tmp: Vec<(PathBuf, PathBuf)> = extras
-        .iter()
-        .map(|(name, _)| (dir.join(format!(".{name}.tmp-{}", std::process::id())), dir.join(name)))
-        .collect();
+    let extra_tmp: Vec<(PathBuf, PathBuf)> =
+        extras.iter().map(|(name, _)| (temp_name(&dir.join(name)), dir.join(name))).collect();
     let result = result.and_then(|()| {
         extras
             .iter()

@@ -81,7 +81,7 @@ pub(super) fn save_checkpoint(
     let parent = dir.parent().expect("checkpoint parent");
     std::fs::create_dir_all(parent).map_err(io(parent))?;
     let name = dir.file_name().expect("name").to_string_lossy().into_owned();
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    let tmp = crate::util::output::temp_name(dir);
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
     model.clone().save_file(tmp.join("model.bpk")).map_err(record_err(&tmp))?;

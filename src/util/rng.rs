@@ -64,9 +64,25 @@ mod tests {
     }
 
     #[test]
-    fn same_seed_same_stream_and_streams_differ() {
-        let a: Vec<u64> = (0..4).map(|_| Rng::derive(1, 2).next_u64()).collect();
-        assert!(a.windows(2).all(|w| w[0] == w[1]));
+    fn splitmix64_known_answers() {
+        // the published SplitMix64 outputs (Vigna's splitmix64.c) for seeds 0 and 1234567
+        let mut r = Rng::new(0);
+        let want = [0xe220a8397b1dcdaf, 0x6e789e6aa1b965f4, 0x06c45d188009454f, 0xf88bb8a8724c81ec, 0x1b39896a51a8749b];
+        assert_eq!(want.map(|_| r.next_u64()), want);
+        let mut r = Rng::new(1234567);
+        let want =
+            [6457827717110365317, 3203168211198807973, 9817491932198370423, 4593380528125082431, 16408922859458223821];
+        assert_eq!(want.map(|_| r.next_u64()), want);
+    }
+
+    #[test]
+    fn derived_streams_and_draws_are_stable() {
+        // fixed here so that a change of the stream derivation or of a draw (which would change
+        // every shuffle, augmentation and voxel cap of a seeded run) fails this test
+        let mut r = Rng::derive(42, 7);
+        assert_eq!([r.next_u64(), r.next_u64()], [0x1dceb68a1771c478, 0x7a285204fe464db5]);
+        let mut r = Rng::new(3);
+        assert_eq!([r.below(10), r.below(10), r.below(1000)], [3, 1, 729]);
         assert_ne!(Rng::derive(1, 2).next_u64(), Rng::derive(1, 3).next_u64());
         let mut v: Vec<u32> = (0..100).collect();
         Rng::new(3).shuffle(&mut v);

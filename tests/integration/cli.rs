@@ -2,14 +2,13 @@
 //! exit and no output file for every kind of bad input.
 
 use crate::readers::{square, write_xml};
-use crate::util::{opal_build, sample, scratch};
+use crate::util::{opal_build, sample, scratch, Ran};
 use std::path::{Path, PathBuf};
-use std::process::Output;
 
 const KA_PBF: &str = "osm/ira_2011_09_26_drive_0005_sync.osm.pbf";
 const KA_ORIGIN: &str = "49.0113,8.4231";
 
-fn tiles(osm: &Path, origin: &str, bbox: &str, mosaic: &Path) -> Output {
+fn tiles(osm: &Path, origin: &str, bbox: &str, mosaic: &Path) -> Ran {
     opal_build(&[
         "tiles",
         "--osm",
@@ -23,20 +22,20 @@ fn tiles(osm: &Path, origin: &str, bbox: &str, mosaic: &Path) -> Output {
     ])
 }
 
-/// Assert a failed run: exit ≠ 0, exactly one stderr line containing every `needle`, and no
-/// file left in `dir` but the inputs.
-fn assert_fails(out: &Output, dir: &Path, inputs: &[&Path], needles: &[&str]) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, got success; stderr: {stderr}");
+/// Assert a failed run of case `case`: exit ≠ 0, exactly one stderr line containing every
+/// `needle`, and no file left in `dir` but the inputs.
+fn assert_fails(case: &str, out: &Ran, dir: &Path, inputs: &[PathBuf], needles: &[&str]) {
+    let stderr = out.stderr_text();
+    assert!(!out.status.success(), "{case}: expected a failure\n{}", out.context());
     let lines: Vec<&str> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "one error line, got: {stderr}");
-    assert!(lines[0].starts_with("opal-build: error: "), "{stderr}");
+    assert_eq!(lines.len(), 1, "{case}: one error line\n{}", out.context());
+    assert!(lines[0].starts_with("opal-build: error: "), "{case}\n{}", out.context());
     for n in needles {
-        assert!(lines[0].contains(n), "error line lacks {n:?}: {stderr}");
+        assert!(lines[0].contains(n), "{case}: the error line lacks {n:?}\n{}", out.context());
     }
     let left: Vec<PathBuf> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| !inputs.iter().any(|i| i == p)).collect();
-    assert!(left.is_empty(), "files left behind: {left:?}");
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| !inputs.contains(p)).collect();
+    assert!(left.is_empty(), "{case}: files left behind: {left:?}");
 }
 
 #[test]
@@ -95,225 +94,291 @@ fn pbf_bytes() -> Vec<u8> {
     std::fs::read(sample(KA_PBF)).unwrap()
 }
 
-#[test]
-fn truncated_pbf_is_an_error_with_offset() {
-    let dir = scratch("bad-truncated");
-    let f = dir.join("truncated.osm.pbf");
-    let b = pbf_bytes();
-    std::fs::write(&f, &b[..b.len() / 2]).unwrap();
-    let out = tiles(&f, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f], &["truncated.osm.pbf", "byte offset"]);
+/// One bad input: its name, what it writes into its scratch folder (the inputs it returns stay
+/// there), the arguments of the run (`{dir}` is the scratch folder), and what the error line
+/// must say.
+struct Case {
+    name: &'static str,
+    inputs: fn(&Path) -> Vec<PathBuf>,
+    args: &'static [&'static str],
+    needles: &'static [&'static str],
 }
 
-#[test]
-fn corrupt_pbf_is_an_error_with_offset() {
-    let dir = scratch("bad-corrupt");
-    let f = dir.join("corrupt.osm.pbf");
-    let mut b = pbf_bytes();
-    let n = b.len();
-    for v in &mut b[n / 2..n / 2 + 64] {
-        *v ^= 0x5a;
-    }
-    std::fs::write(&f, &b).unwrap();
-    let out = tiles(&f, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f], &["corrupt.osm.pbf", "byte offset"]);
+/// A file `name` in `dir` with `bytes`.
+fn file(dir: &Path, name: &str, bytes: &[u8]) -> Vec<PathBuf> {
+    let f = dir.join(name);
+    std::fs::write(&f, bytes).unwrap();
+    vec![f]
 }
 
-#[test]
-fn empty_file_is_an_error() {
-    let dir = scratch("bad-empty");
-    let f = dir.join("empty.osm.pbf");
-    std::fs::write(&f, b"").unwrap();
-    let out = tiles(&f, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f], &["empty.osm.pbf", "empty"]);
+fn ka_xml() -> String {
+    std::fs::read_to_string(sample("osm/ira_2011_09_26_drive_0005_sync.osm")).unwrap()
 }
 
-#[test]
-fn file_that_is_not_osm_is_an_error() {
-    let dir = scratch("bad-not-osm");
-    let f = dir.join("notes.txt");
-    std::fs::write(&f, b"these are not the nodes you are looking for\n").unwrap();
-    let out = tiles(&f, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f], &["notes.txt", "not an OSM file"]);
-    let g = dir.join("other.xml");
-    std::fs::write(&g, b"<?xml version=\"1.0\"?><gpx><trk/></gpx>").unwrap();
-    let out = tiles(&g, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f, &g], &["other.xml", "<gpx>"]);
-}
+/// `tiles --osm {osm} --origin Karlsruhe --bbox ... --mosaic {dir}/m.png`.
+const KA_MOSAIC: &[&str] = &["tiles", "--origin", KA_ORIGIN, "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"];
 
-#[test]
-fn malformed_xml_is_an_error_with_offset() {
-    let dir = scratch("bad-xml");
-    let text = std::fs::read_to_string(sample("osm/ira_2011_09_26_drive_0005_sync.osm")).unwrap();
-    let f = dir.join("mismatched.osm");
-    std::fs::write(&f, text.replacen("</way>", "</wax>", 1)).unwrap();
-    let out = tiles(&f, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f], &["mismatched.osm", "byte offset"]);
-    let g = dir.join("truncated.osm");
-    let cut = text[..text.len() / 2].rfind('\n').unwrap();
-    std::fs::write(&g, &text[..cut]).unwrap();
-    let out = tiles(&g, KA_ORIGIN, "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f, &g], &["truncated.osm", "byte offset", "unclosed"]);
-    let h = dir.join("badnumber.osm");
-    write_xml(&h, "<node id=\"1\" lat=\"48.0\" lon=\"east\"/>");
-    let out = tiles(&h, "48,8", "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f, &g, &h], &["badnumber.osm", "byte offset", "lon=\"east\""]);
-}
-
-#[test]
-fn bbox_outside_the_data_is_an_error() {
-    let dir = scratch("bad-outside");
-    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "5000,5000,5200,5200", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[], &["ira_2011_09_26_drive_0005_sync.osm.pbf", "outside the data"]);
-}
-
-#[test]
-fn origin_more_than_25_km_from_the_region_is_an_error() {
-    let dir = scratch("bad-far-origin");
-    let out = tiles(&sample(KA_PBF), "49.3,8.4231", "-300,-31900,300,-31300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[], &["25 km"]);
-}
-
-#[test]
-fn bbox_size_not_a_multiple_of_100_m_is_an_error() {
-    let dir = scratch("bad-bbox-size");
-    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,350,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[], &["not a multiple of 100 m"]);
-    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[], &["--bbox"]);
-}
-
-#[test]
-fn element_with_a_node_beyond_25_km_is_an_error_naming_it() {
-    let dir = scratch("bad-far-node");
-    let f = dir.join("far.osm");
-    let body = format!(
-        "{}\n<node id=\"9\" lat=\"48.3\" lon=\"8.0\"/>\n\
-         <way id=\"77\"><nd ref=\"1\"/><nd ref=\"2\"/><nd ref=\"9\"/><tag k=\"highway\" v=\"primary\"/></way>",
-        square(1, 0.0)
-    );
-    write_xml(&f, &body);
-    let out = tiles(&f, "48,8", "-300,-300,300,300", &dir.join("m.png"));
-    assert_fails(&out, &dir, &[&f], &["far.osm", "way 77", "node 9", "25 km"]);
-}
-
-#[test]
-fn unwritable_output_is_an_error_and_leaves_nothing() {
-    let dir = scratch("bad-output");
-    let out = tiles(&sample(KA_PBF), KA_ORIGIN, "-300,-300,300,300", &dir.join("missing/m.png"));
-    assert_fails(&out, &dir, &[], &["missing/m.png"]);
-}
-
-/// `opal-build tiles --out DIR --mode ...` with extra arguments.
-fn database(dir: &Path, args: &[&str]) -> Output {
-    let mut all = vec!["tiles", "--out", dir.to_str().unwrap()];
-    all.extend_from_slice(args);
-    opal_build(&all)
-}
-
-#[test]
-fn bad_csv_row_is_an_error_naming_file_and_line() {
-    let dir = scratch("bad-csv-row");
-    let csv = dir.join("traj_00.csv");
-    std::fs::write(&csv, "frame,lat_deg,lon_deg\n0,48.98,8.39\n1,48.98x,8.39\n").unwrap();
-    let out_dir = dir.join("db");
-    let osm = sample("osm/ira_kitti_00.osm");
-    let out =
-        database(&out_dir, &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()]);
-    assert_fails(&out, &dir, &[&csv], &["traj_00.csv:3", "48.98x"]);
-}
-
-#[test]
-fn trajectory_with_no_rows_is_an_error() {
-    let dir = scratch("bad-csv-empty");
-    let csv = dir.join("traj_00.csv");
-    std::fs::write(&csv, "frame,lat_deg,lon_deg\n").unwrap();
-    let osm = sample("osm/ira_kitti_00.osm");
-    let out = database(
-        &dir.join("db"),
-        &["--osm", osm.to_str().unwrap(), "--mode", "train", "--trajectory", csv.to_str().unwrap()],
-    );
-    assert_fails(&out, &dir, &[&csv], &["traj_00.csv", "no position rows"]);
-}
-
-#[test]
-fn positions_outside_the_region_are_an_error() {
-    let dir = scratch("bad-positions-outside");
-    let osm = sample("osm/ira_kitti_00.osm");
-    let traj = sample("kitti/kitti_00.csv");
-    let out = database(
-        &dir.join("db"),
-        &[
+const CASES: &[Case] = &[
+    Case {
+        name: "truncated PBF",
+        inputs: |d| {
+            let b = pbf_bytes();
+            file(d, "truncated.osm.pbf", &b[..b.len() / 2])
+        },
+        args: KA_MOSAIC,
+        needles: &["truncated.osm.pbf", "byte offset"],
+    },
+    Case {
+        name: "corrupt PBF",
+        inputs: |d| {
+            let mut b = pbf_bytes();
+            let n = b.len();
+            b[n / 2..n / 2 + 64].iter_mut().for_each(|v| *v ^= 0x5a);
+            file(d, "corrupt.osm.pbf", &b)
+        },
+        args: KA_MOSAIC,
+        needles: &["corrupt.osm.pbf", "byte offset"],
+    },
+    Case {
+        name: "empty file",
+        inputs: |d| file(d, "empty.osm.pbf", b""),
+        args: KA_MOSAIC,
+        needles: &["empty.osm.pbf", "empty"],
+    },
+    Case {
+        name: "not OSM",
+        inputs: |d| file(d, "notes.txt", b"these are not the nodes you are looking for\n"),
+        args: KA_MOSAIC,
+        needles: &["notes.txt", "not an OSM file"],
+    },
+    Case {
+        name: "XML that is not OSM",
+        inputs: |d| file(d, "other.xml", b"<?xml version=\"1.0\"?><gpx><trk/></gpx>"),
+        args: KA_MOSAIC,
+        needles: &["other.xml", "<gpx>"],
+    },
+    Case {
+        name: "mismatched XML tag",
+        inputs: |d| file(d, "mismatched.osm", ka_xml().replacen("</way>", "</wax>", 1).as_bytes()),
+        args: KA_MOSAIC,
+        needles: &["mismatched.osm", "byte offset"],
+    },
+    Case {
+        name: "truncated XML",
+        inputs: |d| {
+            let text = ka_xml();
+            let cut = text[..text.len() / 2].rfind('\n').unwrap();
+            file(d, "truncated.osm", &text.as_bytes()[..cut])
+        },
+        args: KA_MOSAIC,
+        needles: &["truncated.osm", "byte offset", "unclosed"],
+    },
+    Case {
+        name: "XML number that is not one",
+        inputs: |d| {
+            write_xml(&d.join("badnumber.osm"), "<node id=\"1\" lat=\"48.0\" lon=\"east\"/>");
+            vec![d.join("badnumber.osm")]
+        },
+        args: &["tiles", "--origin", "48,8", "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"],
+        needles: &["badnumber.osm", "byte offset", "lon=\"east\""],
+    },
+    Case {
+        name: "region outside the data",
+        inputs: |_| vec![],
+        args: &[
+            "tiles",
             "--osm",
-            osm.to_str().unwrap(),
+            "{ka}",
+            "--origin",
+            KA_ORIGIN,
+            "--bbox=5000,5000,5200,5200",
+            "--mosaic",
+            "{dir}/m.png",
+        ],
+        needles: &["ira_2011_09_26_drive_0005_sync.osm.pbf", "outside the data"],
+    },
+    Case {
+        name: "origin 25 km from the region",
+        inputs: |_| vec![],
+        args: &[
+            "tiles",
+            "--osm",
+            "{ka}",
+            "--origin",
+            "49.3,8.4231",
+            "--bbox=-300,-31900,300,-31300",
+            "--mosaic",
+            "{dir}/m.png",
+        ],
+        needles: &["25 km"],
+    },
+    Case {
+        name: "region not a multiple of 100 m",
+        inputs: |_| vec![],
+        args: &["tiles", "--osm", "{ka}", "--origin", KA_ORIGIN, "--bbox=-300,-300,350,300", "--mosaic", "{dir}/m.png"],
+        needles: &["not a multiple of 100 m"],
+    },
+    Case {
+        name: "bbox of three numbers",
+        inputs: |_| vec![],
+        args: &["tiles", "--osm", "{ka}", "--origin", KA_ORIGIN, "--bbox=-300,-300,300", "--mosaic", "{dir}/m.png"],
+        needles: &["--bbox"],
+    },
+    Case {
+        name: "a way's node beyond 25 km",
+        inputs: |d| {
+            let body = format!(
+                "{}\n<node id=\"9\" lat=\"48.3\" lon=\"8.0\"/>\n\
+                 <way id=\"77\"><nd ref=\"1\"/><nd ref=\"2\"/><nd ref=\"9\"/><tag k=\"highway\" v=\"primary\"/></way>",
+                square(1, 0.0)
+            );
+            write_xml(&d.join("far.osm"), &body);
+            vec![d.join("far.osm")]
+        },
+        args: &["tiles", "--origin", "48,8", "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"],
+        needles: &["far.osm", "way 77", "node 9", "25 km"],
+    },
+    Case {
+        name: "unwritable mosaic",
+        inputs: |_| vec![],
+        args: &[
+            "tiles",
+            "--osm",
+            "{ka}",
+            "--origin",
+            KA_ORIGIN,
+            "--bbox=-300,-300,300,300",
+            "--mosaic",
+            "{dir}/missing/m.png",
+        ],
+        needles: &["missing/m.png"],
+    },
+    Case {
+        name: "bad CSV row",
+        inputs: |d| file(d, "traj_00.csv", b"frame,lat_deg,lon_deg\n0,48.98,8.39\n1,48.98x,8.39\n"),
+        args: &[
+            "tiles",
+            "--out",
+            "{dir}/db",
+            "--osm",
+            "{kitti}",
             "--mode",
             "train",
             "--trajectory",
-            traj.to_str().unwrap(),
+            "{dir}/traj_00.csv",
+        ],
+        needles: &["traj_00.csv:3", "48.98x"],
+    },
+    Case {
+        name: "trajectory without rows",
+        inputs: |d| file(d, "traj_00.csv", b"frame,lat_deg,lon_deg\n"),
+        args: &[
+            "tiles",
+            "--out",
+            "{dir}/db",
+            "--osm",
+            "{kitti}",
+            "--mode",
+            "train",
+            "--trajectory",
+            "{dir}/traj_00.csv",
+        ],
+        needles: &["traj_00.csv", "no position rows"],
+    },
+    Case {
+        name: "positions outside the region",
+        inputs: |_| vec![],
+        args: &[
+            "tiles",
+            "--out",
+            "{dir}/db",
+            "--osm",
+            "{kitti}",
+            "--mode",
+            "train",
+            "--trajectory",
+            "{kitti_csv}",
             "--origin",
             "48.98399076,8.39246072",
             "--bbox=-100,-100,100,100",
         ],
-    );
-    assert_fails(&out, &dir, &[], &["frame 0", "outside the region"]);
-}
-
-#[test]
-fn positions_more_than_25_km_away_are_an_error() {
-    let dir = scratch("bad-positions-far");
-    let csv = dir.join("far.csv");
-    std::fs::write(&csv, "lat,lon\n48.98,8.39\n49.30,8.39\n").unwrap();
-    let osm = sample("osm/ira_kitti_00.osm");
-    let out = database(
-        &dir.join("db"),
-        &[
+        needles: &["frame 0", "outside the region"],
+    },
+    Case {
+        name: "positions 25 km away",
+        inputs: |d| file(d, "far.csv", b"lat,lon\n48.98,8.39\n49.30,8.39\n"),
+        args: &[
+            "tiles",
+            "--out",
+            "{dir}/db",
             "--osm",
-            osm.to_str().unwrap(),
+            "{kitti}",
             "--mode",
             "train",
             "--trajectory",
-            csv.to_str().unwrap(),
+            "{dir}/far.csv",
             "--origin",
             "48.98,8.39",
             "--bbox=-300,-300,300,300",
         ],
-    );
-    assert_fails(&out, &dir, &[&csv], &["frame 1", "25 km"]);
-}
-
-#[test]
-fn empty_road_database_is_an_error() {
-    let dir = scratch("bad-empty-db");
-    // a building and no roads
-    let f = dir.join("no_roads.osm");
-    let body = format!(
-        "{}\n<way id=\"5\"><nd ref=\"1\"/><nd ref=\"2\"/><nd ref=\"3\"/><nd ref=\"4\"/><nd ref=\"1\"/><tag k=\"building\" v=\"yes\"/></way>",
-        square(1, 0.0)
-    );
-    write_xml(&f, &body);
-    let out = database(
-        &dir.join("db"),
-        &["--osm", f.to_str().unwrap(), "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"],
-    );
-    assert_fails(&out, &dir, &[&f], &["no_roads.osm", "road database is empty"]);
-}
-
-#[test]
-fn unwritable_database_folder_is_an_error() {
-    let dir = scratch("bad-db-folder");
-    let blocker = dir.join("file");
-    std::fs::write(&blocker, b"not a folder").unwrap();
-    let out = database(
-        &blocker.join("db"),
-        &[
+        needles: &["frame 1", "25 km"],
+    },
+    Case {
+        name: "a road database without roads",
+        inputs: |d| {
+            let body = format!(
+                "{}\n<way id=\"5\"><nd ref=\"1\"/><nd ref=\"2\"/><nd ref=\"3\"/><nd ref=\"4\"/><nd ref=\"1\"/>\
+                 <tag k=\"building\" v=\"yes\"/></way>",
+                square(1, 0.0)
+            );
+            write_xml(&d.join("no_roads.osm"), &body);
+            vec![d.join("no_roads.osm")]
+        },
+        args: &["tiles", "--out", "{dir}/db", "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"],
+        needles: &["no_roads.osm", "road database is empty"],
+    },
+    Case {
+        name: "a database folder under a file",
+        inputs: |d| file(d, "file", b"not a folder"),
+        args: &[
+            "tiles",
+            "--out",
+            "{dir}/file/db",
             "--osm",
-            sample(KA_PBF).to_str().unwrap(),
+            "{ka}",
             "--mode",
             "db",
             "--origin",
-            "49.0113,8.4231",
+            KA_ORIGIN,
             "--bbox=-300,-300,300,300",
         ],
-    );
-    assert_fails(&out, &dir, &[&blocker], &["file/db"]);
+        needles: &["file/db"],
+    },
+];
+
+/// Every bad input: one clear error line naming the file (and record), a non-zero exit, and
+/// nothing left behind. A case whose inputs hold an OSM file (`.osm`, `.pbf`, `.txt`, `.xml`)
+/// and whose arguments name none reads that file.
+#[test]
+fn bad_input_is_one_error_line_and_leaves_nothing() {
+    for case in CASES {
+        let dir = scratch(&format!("bad-{}", case.name.replace(' ', "-")));
+        let inputs = (case.inputs)(&dir);
+        let d = dir.to_str().unwrap().to_string();
+        let subst = |a: &str| {
+            a.replace("{dir}", &d)
+                .replace("{ka}", sample(KA_PBF).to_str().unwrap())
+                .replace("{kitti}", sample("osm/ira_kitti_00.osm").to_str().unwrap())
+                .replace("{kitti_csv}", sample("kitti/kitti_00.csv").to_str().unwrap())
+        };
+        let mut args: Vec<String> = case.args.iter().map(|a| subst(a)).collect();
+        let osm_input = inputs.iter().find(|p| {
+            p.extension().is_some_and(|e| ["osm", "pbf", "txt", "xml"].contains(&e.to_str().unwrap_or_default()))
+        });
+        if let (false, Some(osm)) = (args.iter().any(|a| a == "--osm"), osm_input) {
+            args.extend(["--osm".to_string(), osm.to_str().unwrap().to_string()]);
+        }
+        let out = opal_build(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert_fails(case.name, &out, &dir, &inputs, case.needles);
+    }
 }

@@ -20,8 +20,12 @@ fn circle_loss_matches_the_reference_fixture() {
     let device = Device::flex();
     let osm = tensor(read_le(&dir.join("circle_loss_osm_desc.bin"), f32::from_le_bytes), 6, &device);
     let pc = tensor(read_le(&dir.join("circle_loss_pc_desc.bin"), f32::from_le_bytes), 6, &device);
-    let loss: f32 = CircleLossConfig::new().forward(osm, pc).into_scalar();
-    let want = 6.680368900299072f64;
+    let fixture = crate::util::json(&dir.join("fixtures.json"));
+    let (m, gamma) = (fixture["circle_loss"]["m"].as_f64().unwrap(), fixture["circle_loss"]["gamma"].as_f64().unwrap());
+    let cfg = CircleLossConfig::new();
+    assert_eq!((cfg.m, cfg.gamma), (m, gamma), "the fixture's margin and scale are the defaults");
+    let loss: f32 = cfg.forward(osm, pc).into_scalar();
+    let want = fixture["circle_loss"]["value_float32_inputs"].as_f64().unwrap();
     eprintln!("circle loss {loss} (reference {want})");
     assert!(((loss as f64 - want) / want).abs() < 1e-5, "{loss}");
 }
@@ -39,7 +43,7 @@ fn circle_loss_of_the_gradient_check_batch() {
         assert!((a - b).abs() < 1e-6, "similarity {ours:?} vs {s:?}");
     }
     let loss: f32 = cfg.forward(osm, pc).into_scalar();
-    let want = 8.482913970947266f64;
+    let want = crate::util::json(&shared("opal-reference/model_parity/gradcheck.json"))["loss"].as_f64().unwrap();
     assert!(((loss as f64 - want) / want).abs() < 1e-5, "{loss}");
 }
 

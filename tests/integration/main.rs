@@ -6,7 +6,9 @@ mod cli;
 mod database;
 mod golden;
 mod lidar;
+#[cfg(feature = "train")]
 mod loss;
+#[cfg(feature = "train")]
 mod model;
 mod polar;
 mod positions;
@@ -14,6 +16,8 @@ mod projection;
 mod readers;
 mod roads;
 mod shards;
+#[cfg(feature = "train")]
 mod train;
 mod util;
+#[cfg(feature = "train")]
 mod weights;

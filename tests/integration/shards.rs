@@ -1,14 +1,13 @@
 //! `opal-build shards`: scan and tile shards read back equal to the library's pre-processing,
 //! label handling, resumption and determinism.
 
-use crate::util::{ok, opal_build, opal_build_shards, sample, scratch, shared};
+use crate::util::{ok, opal_build, opal_build_shards, sample, scratch, shared, Ran};
 use arrow_array::{
     Array, FixedSizeListArray, Float32Array, Int32Array, ListArray, UInt16Array, UInt32Array, UInt8Array,
 };
 use opal::shards::ShardKind;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::path::{Path, PathBuf};
-use std::process::Output;
 
 /// A KITTI layout over the 7 real seq 00 scans of `../shared` (labels for frames 0-2 only).
 fn kitti_root(dir: &Path, with_labels: bool) -> PathBuf {
@@ -36,7 +35,7 @@ fn train_db(dir: &Path) -> PathBuf {
     db
 }
 
-fn shards(db: &Path, root: &Path, labels: &str, out: &Path, extra: &[&str]) -> Output {
+fn shards(db: &Path, root: &Path, labels: &str, out: &Path, extra: &[&str]) -> Ran {
     let traj = sample("kitti/kitti_00.csv");
     opal_build_shards(&[db], root, &traj, out, &[&["--labels", labels], extra].concat())
 }
@@ -144,9 +143,23 @@ fn scan_and_tile_shards_read_back_equal_to_the_preprocessing() {
     let root_dir = crate::util::root();
     crate::util::check_schema(&out.join(&scans[0].name), &root_dir.join("schemas/scan_shard.json"));
     crate::util::check_schema(&out.join(&tiles.name), &root_dir.join("schemas/tile_shard.json"));
-    // the sampling table equals the library's
+    // the sampling table equals the library's, value for value
     let t = &batches(&out.join("polar_table.parquet"));
     assert_eq!(t.iter().map(|b| b.num_rows()).sum::<usize>(), 480 * 360);
+    let lib = opal::map::polar::sample_table();
+    let (mut taps, mut weights) = (Vec::new(), Vec::new());
+    for b in t {
+        let list = |name: &str| {
+            b.column_by_name(name).unwrap().as_any().downcast_ref::<FixedSizeListArray>().unwrap().values().clone()
+        };
+        taps.extend_from_slice(list("taps").as_any().downcast_ref::<arrow_array::Int32Array>().unwrap().values());
+        weights.extend_from_slice(list("weights").as_any().downcast_ref::<Float32Array>().unwrap().values());
+    }
+    assert_eq!(taps, lib.taps.concat());
+    assert_eq!(
+        weights.iter().map(|w| w.to_bits()).collect::<Vec<_>>(),
+        lib.weights.concat().iter().map(|w| w.to_bits()).collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -251,31 +264,17 @@ fn a_run_killed_in_the_middle_resumes_to_the_same_files() {
     // a clean run for reference
     let clean = dir.join("clean");
     ok(opal_build(&args(&clean).iter().map(|s| s.as_str()).collect::<Vec<_>>()));
-    // a run killed once a few shards are done
+    // a run that dies (aborts, as a kill would) right after its third shard: the library's
+    // fault-injection point, so the interruption does not depend on timing
     let out = dir.join("s");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
+    let died = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
         .args(args(&out))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
+        .env("OPAL_ABORT_AFTER_SHARDS", "3")
+        .output()
         .unwrap();
-    let start = std::time::Instant::now();
-    let mut killed_with = None;
-    while start.elapsed() < std::time::Duration::from_secs(60) {
-        if let Ok(m) = opal::shards::read_manifest(&out) {
-            if m.shards.len() >= 3 && !m.complete {
-                child.kill().unwrap();
-                killed_with = Some(m.shards.len());
-                break;
-            }
-        }
-        if child.try_wait().unwrap().is_some() {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(2));
-    }
-    let _ = child.wait();
-    let done = killed_with.expect("the run was killed part-way (it finished before 3 shards were seen)");
+    assert!(!died.status.success(), "the run was interrupted");
+    let done = opal::shards::read_manifest(&out).unwrap().shards.len();
+    assert!(done >= 3, "{done} shards were recorded before the interruption");
     let m = opal::shards::read_manifest(&out).unwrap();
     assert!(!m.complete, "the killed run's manifest says incomplete");
     let s = ok(opal_build(&args(&out).iter().map(|s| s.as_str()).collect::<Vec<_>>()));

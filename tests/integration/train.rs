@@ -1,14 +1,14 @@
 //! `opal-train`: the augmentations on real scans, the learning check, determinism and resume,
 //! evaluation, descriptors to Parquet (read back by pyarrow), and bad input.
 
-use crate::util::{json, ok, opal_build, opal_build_shards, sample, scratch, shared};
+use crate::util::{fails_with, json, ok, opal_build, opal_build_shards, opal_train, sample, scratch, shared, Ran};
 use burn::prelude::{Device, Module};
 use opal::net::model::OpalConfig;
 use opal::shards::ShardSet;
 use opal::train::validation::{own_tile_top1, pair_descriptors};
 use opal::train::{train, TrainConfig};
 use std::path::{Path, PathBuf};
-use std::process::Output;
+
 use std::sync::OnceLock;
 
 /// The demo's shard set: the 3 labelled sample scans of KITTI 00, the training tiles along
@@ -63,19 +63,6 @@ fn small() -> TrainConfig {
         .with_model(OpalConfig::small().with_points_per_scan(Some(8192)))
         .with_batch_size(3)
         .with_keep_checkpoints(1)
-}
-
-fn opal_train(args: &[&str]) -> Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_opal-train")).args(args).output().unwrap()
-}
-
-fn fails_with(out: Output, what: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "expected a failure, stderr: {err}");
-    assert!(err.starts_with("opal-train: error: "), "{err}");
-    for w in what {
-        assert!(err.contains(w), "{w:?} not in: {err}");
-    }
 }
 
 /// The header and the first `frames` rows of the KITTI 00 trajectory, written to `path`.
@@ -199,17 +186,18 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
     assert_eq!(csv(&a), csv(&b), "metrics.csv without the timing column");
     assert_eq!(csv(&a).len(), 4);
     assert!(a.join("checkpoints/epoch-0003/optimizer.bpk").exists() && a.join("best/model.bpk").exists());
-    // augmentations change the losses, and a different seed too
-    let other = train(
+    // the augmentations change the losses: the same seed without them does not give the same run
+    let plain = train(
         &fixture().shards,
-        &cfg.clone().with_epochs(1).with_seed(7),
+        &cfg.clone().with_epochs(1).with_augment(false),
         &scratch("train-det-c"),
         false,
         &Device::flex(),
         false,
     )
     .unwrap();
-    assert_ne!(other.losses[0], full.losses[0]);
+    assert!(cfg.augment);
+    assert_ne!(plain.losses, part.losses, "augmentation on and off, same seed");
 }
 
 #[test]
@@ -225,7 +213,7 @@ fn validation_fills_the_epoch_table_and_picks_the_best_checkpoint() {
 }
 
 #[test]
-fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
+fn every_aggregator_gives_its_descriptor_and_only_the_visibility_switch_feeds_the_masks() {
     use opal::net::batch::PolarResampler;
     use opal::net::model::Aggregator;
     let shards = ShardSet::open(&fixture().shards).unwrap();
@@ -239,17 +227,28 @@ fn every_aggregator_and_the_visibility_switch_give_unit_descriptors() {
         let d = model.lidar_descriptors(&opal::net::batch::scan_inputs(std::slice::from_ref(&scan)), 0, &device);
         let sampler = PolarResampler::new(model.grid(), &device);
         let t = model.map_descriptors(&sampler, std::slice::from_ref(&raster), &[rings]);
-        for x in [d, t] {
+        // the same inputs with empty visibility masks: the descriptors change exactly when the
+        // masks are an input
+        let mut blind = scan.clone();
+        blind.vis_max_range.iter_mut().for_each(|r| *r = 0.0);
+        let d0 = model.lidar_descriptors(&opal::net::batch::scan_inputs(std::slice::from_ref(&blind)), 0, &device);
+        let t0 = model.map_descriptors(&sampler, std::slice::from_ref(&raster), &[[0u16; 360]]);
+        for (x, x0, what) in [(d, d0, "scan"), (t, t0, "tile")] {
             assert_eq!(x.dims(), [1, cfg.descriptor()], "{agg:?}");
-            let v: Vec<f32> = x.into_data().try_to_vec().unwrap();
-            let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
-            assert!((norm - 1.0).abs() < 1e-5, "{agg:?}: {norm}");
+            let (v, v0): (Vec<f32>, Vec<f32>) =
+                (x.into_data().try_to_vec().unwrap(), x0.into_data().try_to_vec().unwrap());
+            assert_eq!(
+                v != v0,
+                vis,
+                "{agg:?}, {what}: the visibility mask {} the descriptor",
+                if vis { "must change" } else { "must not change" }
+            );
         }
     }
 }
 
 /// `opal-train eval` of the tiny run on the road database set.
-fn eval_tiny(out: &Path, extra: &[&str]) -> Output {
+fn eval_tiny(out: &Path, extra: &[&str]) -> Ran {
     let f = fixture();
     let mut args = vec!["eval", "--model", s(tiny_run()), "--shards", s(&f.shards), "--set", "eval-00-roads00"];
     args.extend(["--out", s(out)]);
@@ -328,12 +327,11 @@ fn read_with_pyarrow(file: &Path) -> serde_json::Value {
         print(json.dumps({'rows': t.num_rows, 'dim': t.schema.field('descriptor').type.list_size,\n\
           'kinds': t.column('kind').to_pylist(), 'frames': t.column('frame').to_pylist(),\n\
           'norms': np.linalg.norm(d, axis=1).tolist(), 'first': d[0].tolist()}))";
-    let out = std::process::Command::new(py).args(["-c", code, s(file)]).output().unwrap();
-    serde_json::from_str(&ok(out)).unwrap()
+    serde_json::from_str(&ok(crate::util::run(s(&py), &["-c", code, s(file)]))).unwrap()
 }
 
 #[test]
-fn embed_writes_unit_descriptors_that_pyarrow_reads() {
+fn embed_writes_the_descriptors_that_pyarrow_reads() {
     let f = fixture();
     let file = scratch("train-embed").join("desc.parquet");
     ok(opal_train(&[
@@ -355,7 +353,15 @@ fn embed_writes_unit_descriptors_that_pyarrow_reads() {
     assert_eq!(v["kinds"][0], "scan");
     assert_eq!(v["kinds"][3], "tile");
     assert_eq!(v["frames"][2], 2);
-    assert!(v["norms"].as_array().unwrap().iter().all(|n| (n.as_f64().unwrap() - 1.0).abs() < 1e-5));
+    // the first row is the descriptor of scan 0 as the library computes it (batch 0 of the set)
+    let device = Device::flex();
+    let (_, model) = opal::train::load_model(&tiny_run().join("best"), &device).unwrap();
+    let shards = ShardSet::open(&f.shards).unwrap();
+    let scans: Vec<_> = (0..3).map(|k| shards.scan("00", k).unwrap()).collect();
+    let ours = opal::eval::retrieval::scan_descriptors(&model.valid(), &scans, 0, &device);
+    let first: Vec<f64> = v["first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert_eq!(first.len(), ours.dim);
+    assert!(first.iter().zip(ours.row(0)).all(|(a, &b)| (a - b as f64).abs() < 1e-6), "pyarrow's row 0 is scan 0");
 }
 
 #[test]

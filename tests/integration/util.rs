@@ -22,9 +22,30 @@ pub fn sample(rel: &str) -> PathBuf {
     p
 }
 
-/// A fresh empty scratch folder under the target dir.
+/// This test process's scratch root, `target/test-scratch/run-PID`: test binaries running side by
+/// side never share a folder. The roots of earlier runs whose process is gone are removed the
+/// first time.
+fn scratch_root() -> &'static Path {
+    static ROOT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    ROOT.get_or_init(|| {
+        let base = root().join("target/test-scratch");
+        for e in std::fs::read_dir(&base).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let gone = name
+                .strip_prefix("run-")
+                .and_then(|pid| pid.parse::<u32>().ok())
+                .is_some_and(|pid| !Path::new(&format!("/proc/{pid}")).exists());
+            if gone || !name.starts_with("run-") {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+        base.join(format!("run-{}", std::process::id()))
+    })
+}
+
+/// A fresh empty scratch folder of this test process, unique to `name`.
 pub fn scratch(name: &str) -> PathBuf {
-    let dir = root().join("target/test-scratch").join(name);
+    let dir = scratch_root().join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -82,14 +103,88 @@ pub fn python() -> PathBuf {
     p
 }
 
+/// A finished run of one of the project's binaries: its command line, what it printed, and the
+/// folder it wrote (its `--out`), all shown when an assertion on it fails.
+pub struct Ran {
+    pub command: String,
+    pub output: Output,
+    pub out_dir: Option<PathBuf>,
+}
+
+impl std::ops::Deref for Ran {
+    type Target = Output;
+
+    fn deref(&self) -> &Output {
+        &self.output
+    }
+}
+
+impl Ran {
+    /// The command, its exit status, stdout, stderr and the files of its output folder.
+    pub fn context(&self) -> String {
+        let mut listing = String::new();
+        if let Some(dir) = &self.out_dir {
+            let mut stack = vec![dir.clone()];
+            while let Some(d) = stack.pop() {
+                for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                    let p = e.path();
+                    let size = e.metadata().map(|m| m.len()).unwrap_or(0);
+                    listing += &format!("  {} ({size} B)\n", p.display());
+                    if p.is_dir() {
+                        stack.push(p);
+                    }
+                }
+            }
+        }
+        format!(
+            "command: {}\nexit: {}\nstdout:\n{}\nstderr:\n{}\nfiles of {}:\n{listing}",
+            self.command,
+            self.status,
+            String::from_utf8_lossy(&self.stdout),
+            String::from_utf8_lossy(&self.stderr),
+            self.out_dir.as_ref().map_or("-".into(), |d| d.display().to_string()),
+        )
+    }
+
+    /// Its stderr as text.
+    pub fn stderr_text(&self) -> String {
+        String::from_utf8_lossy(&self.stderr).into_owned()
+    }
+}
+
+/// Run the binary `exe` with `args`.
+pub fn run(exe: &str, args: &[&str]) -> Ran {
+    let output = std::process::Command::new(exe).args(args).output().unwrap();
+    let out_dir = args.iter().position(|a| *a == "--out").and_then(|i| args.get(i + 1)).map(PathBuf::from);
+    let name = Path::new(exe).file_name().unwrap().to_string_lossy().into_owned();
+    Ran { command: format!("{name} {}", args.join(" ")), output, out_dir }
+}
+
 /// Run `opal-build` with `args`.
-pub fn opal_build(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_opal-build")).args(args).output().unwrap()
+pub fn opal_build(args: &[&str]) -> Ran {
+    run(env!("CARGO_BIN_EXE_opal-build"), args)
+}
+
+/// Run `opal-train` with `args`.
+#[cfg(feature = "train")]
+pub fn opal_train(args: &[&str]) -> Ran {
+    run(env!("CARGO_BIN_EXE_opal-train"), args)
+}
+
+/// Assert a failed run whose stderr starts with `<binary>: error: ` and holds every needle.
+pub fn fails_with(ran: Ran, needles: &[&str]) {
+    let err = ran.stderr_text();
+    let bin = ran.command.split(' ').next().unwrap_or_default().to_string();
+    assert!(!ran.status.success(), "expected a failure\n{}", ran.context());
+    assert!(err.starts_with(&format!("{bin}: error: ")), "{}", ran.context());
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in the error\n{}", ran.context());
+    }
 }
 
 /// Run `opal-build shards` on tile databases and the KITTI-layout scans under `scans`
 /// (sequence 00) with `trajectory`; `extra` flags go last.
-pub fn opal_build_shards(dbs: &[&Path], scans: &Path, trajectory: &Path, out: &Path, extra: &[&str]) -> Output {
+pub fn opal_build_shards(dbs: &[&Path], scans: &Path, trajectory: &Path, out: &Path, extra: &[&str]) -> Ran {
     let path = |p: &Path| p.to_str().unwrap().to_string();
     let mut args = vec!["shards".to_string()];
     for db in dbs {
@@ -102,9 +197,9 @@ pub fn opal_build_shards(dbs: &[&Path], scans: &Path, trajectory: &Path, out: &P
 }
 
 /// Assert success and return stdout.
-pub fn ok(out: std::process::Output) -> String {
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
+pub fn ok(ran: Ran) -> String {
+    assert!(ran.status.success(), "the run failed\n{}", ran.context());
+    String::from_utf8_lossy(&ran.stdout).into_owned()
 }
 
 /// A readable name of an Arrow type, as `schemas/*.json` write them.

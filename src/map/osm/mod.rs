@@ -27,17 +27,8 @@ pub struct GeoBox {
 impl GeoBox {
     /// The smallest box holding all points; `None` for no points.
     pub fn around(points: impl IntoIterator<Item = (f64, f64)>) -> Option<GeoBox> {
-        points.into_iter().fold(None, |b, (lat, lon)| {
-            Some(match b {
-                None => GeoBox { min_lat: lat, min_lon: lon, max_lat: lat, max_lon: lon },
-                Some(b) => GeoBox {
-                    min_lat: b.min_lat.min(lat),
-                    min_lon: b.min_lon.min(lon),
-                    max_lat: b.max_lat.max(lat),
-                    max_lon: b.max_lon.max(lon),
-                },
-            })
-        })
+        let b = crate::geo::bbox::bounds_xy(points.into_iter().map(|(lat, lon)| [lon, lat]))?;
+        Some(GeoBox { min_lat: b.min().y, min_lon: b.min().x, max_lat: b.max().y, max_lon: b.max().x })
     }
 
     pub fn intersects(&self, o: &GeoBox) -> bool {

@@ -379,6 +379,14 @@ pub fn batch_norm_leaky<const D: usize>(bn: &BatchNorm, x: Tensor<D>, slope: f64
 mod tests {
     use super::*;
 
+    #[test]
+    #[should_panic(expected = "betas")]
+    fn a_beta_of_the_wrong_size_is_refused() {
+        // [N = 4, C = 3] rows, 3 gammas and 2 betas: the output's third channel would stay unwritten
+        let x = tensor(vec![0.5; 12], [4, 3]);
+        norm_of(&x, &[1.0; 3], &[0.0; 2], &[0.0; 6], 1e-5, 1.0, false);
+    }
+
     fn noise(n: usize, seed: u64) -> Vec<f32> {
         let mut r = crate::util::rng::Rng::new(seed);
         (0..n).map(|_| r.unit() as f32 * 4.0 - 1.0).collect()

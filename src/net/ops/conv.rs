@@ -132,6 +132,7 @@ fn run_tasks(tasks: usize, f: impl Fn(usize, Parallelism) + Sync) {
 struct SharedMut(*mut f32);
 // SAFETY: only used by `forward`, whose tasks write disjoint rows of the output.
 unsafe impl Send for SharedMut {}
+// SAFETY: as for `Send`: no two tasks touch the same element through it.
 unsafe impl Sync for SharedMut {}
 
 impl SharedMut {

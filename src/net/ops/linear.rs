@@ -188,6 +188,13 @@ pub fn linear(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    #[should_panic(expected = "biases")]
+    fn a_bias_of_the_wrong_size_is_refused() {
+        // 2 rows, 3 inputs, 4 outputs, and only 3 biases
+        forward(&[0.0; 6], &[0.0; 12], &[0.0; 3], [2, 3, 4]);
+    }
+
     use super::*;
 
     #[test]
