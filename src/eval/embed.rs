@@ -1,11 +1,14 @@
 //! Descriptors of a set's scans and tiles to Parquet, for use outside this tool.
 
 use super::{database, queries, set_members, shard_rows, Members};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::net::model::Opal;
 use crate::shards::ShardSet;
 use crate::util::output::write_atomic;
+use crate::util::parquet::{self, fixed_size_list};
 use crate::util::progress::Progress;
+use ::parquet::basic::Compression;
+use ::parquet::file::metadata::KeyValue;
 use burn::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
@@ -21,7 +24,7 @@ pub fn embed(
     device: &Device,
     verbose: bool,
 ) -> Result<(usize, usize)> {
-    use arrow_array::builder::{FixedSizeListBuilder, Float32Builder};
+    use arrow_array::types::Float32Type;
     use arrow_array::{ArrayRef, Int32Array, RecordBatch, StringArray, UInt64Array};
     use arrow_schema::{DataType, Field, Schema};
     let shards = ShardSet::open(shards_dir)?;
@@ -44,12 +47,7 @@ pub fn embed(
         Field::new("tile_id", DataType::UInt64, true),
         Field::new("descriptor", DataType::FixedSizeList(item.clone(), dim as i32), false),
     ]));
-    let n = frames.len() + tiles.len();
-    let mut list = FixedSizeListBuilder::new(Float32Builder::with_capacity(n * dim), dim as i32).with_field(item);
-    for d in s_desc.values.chunks_exact(dim).chain(t_desc.values.chunks_exact(dim)) {
-        list.values().append_slice(d);
-        list.append(true);
-    }
+    let list = fixed_size_list::<Float32Type>([s_desc.values, t_desc.values].concat(), dim);
     let kinds = StringArray::from_iter_values(
         std::iter::repeat_n("scan", frames.len()).chain(std::iter::repeat_n("tile", tiles.len())),
     );
@@ -60,19 +58,19 @@ pub fn embed(
     let ids =
         UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
     let columns: Vec<ArrayRef> =
-        vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list.finish())];
-    let batch = RecordBatch::try_new(schema.clone(), columns)
-        .map_err(|e| Error::Invalid { path: out.into(), msg: e.to_string() })?;
-    let props = parquet::file::properties::WriterProperties::builder()
+        vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list)];
+    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(parquet::arrow_error(out))?;
+    let metadata = vec![
+        KeyValue::new("opal:set".into(), set.to_string()),
+        KeyValue::new("opal:descriptor_dim".into(), dim.to_string()),
+    ];
+    let props = parquet::properties(Compression::UNCOMPRESSED, Some(metadata))
         .set_max_row_group_row_count(Some(1024))
         .set_dictionary_enabled(false)
-        .set_key_value_metadata(Some(vec![
-            parquet::file::metadata::KeyValue::new("opal:set".into(), set.to_string()),
-            parquet::file::metadata::KeyValue::new("opal:descriptor_dim".into(), dim.to_string()),
-        ]))
         .build();
     write_atomic(out, |w| {
-        let mut writer = parquet::arrow::ArrowWriter::try_new(w, schema, Some(props)).map_err(std::io::Error::other)?;
+        let mut writer =
+            ::parquet::arrow::ArrowWriter::try_new(w, schema, Some(props)).map_err(std::io::Error::other)?;
         writer.write(&batch).map_err(std::io::Error::other)?;
         writer.close().map_err(std::io::Error::other)?;
         Ok(())

@@ -16,7 +16,7 @@ use crate::util::output::{temp_name, write_atomic};
 use crate::util::parquet::{self, fixed_size_list};
 use crate::util::progress::Progress;
 use ::parquet::arrow::ArrowWriter;
-use ::parquet::basic::{Compression, ZstdLevel};
+use ::parquet::basic::Compression;
 use ::parquet::file::properties::{EnabledStatistics, WriterProperties};
 use arrow_array::builder::{Float32Builder, ListBuilder, UInt32Builder, UInt8Builder};
 use arrow_array::types::{Float32Type, Int32Type, UInt16Type};
@@ -63,8 +63,7 @@ pub struct Summary {
 /// of a scan, so they are stored plain.
 fn props() -> WriterProperties {
     let features = ::parquet::schema::types::ColumnPath::new(vec!["features".into(), "list".into(), "item".into()]);
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).unwrap()))
+    parquet::properties(parquet::zstd1(), None)
         .set_column_compression(features, Compression::UNCOMPRESSED)
         .set_dictionary_enabled(false)
         .set_statistics_enabled(EnabledStatistics::None)

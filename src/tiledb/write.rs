@@ -14,7 +14,6 @@ use crate::util::output::{temp_name, write_atomic};
 use crate::util::progress::Progress;
 use arrow_array::{BinaryArray, RecordBatch};
 use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
@@ -65,13 +64,11 @@ fn file_metadata(tiles: &[TileMeta], prov: &Provenance) -> Vec<KeyValue> {
 }
 
 fn writer_properties(kv: Vec<KeyValue>) -> WriterProperties {
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(1).expect("valid level")))
+    crate::util::parquet::properties(crate::util::parquet::zstd1(), Some(kv))
         .set_max_row_group_row_count(Some(ROW_GROUP))
         .set_column_dictionary_enabled(ColumnPath::from("raster"), false)
         .set_column_statistics_enabled(ColumnPath::from("raster"), EnabledStatistics::None)
         .set_column_dictionary_enabled(ColumnPath::from("geometry"), false)
-        .set_key_value_metadata(Some(kv))
         .build()
 }
 

@@ -6,9 +6,25 @@ use arrow_array::types::ArrowPrimitiveType;
 use arrow_array::{Array, FixedSizeListArray, PrimitiveArray, RecordBatch};
 use arrow_schema::Field;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{WriterProperties, WriterPropertiesBuilder};
 use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
+
+/// The writer settings every Parquet file of the project starts from: `compression` for every
+/// column and the file's key-value metadata; each format adds its per-column choices (tile
+/// databases: `tiledb::write`, shards: `shards::write`, descriptors: `eval::embed`).
+pub fn properties(compression: Compression, metadata: Option<Vec<KeyValue>>) -> WriterPropertiesBuilder {
+    WriterProperties::builder().set_compression(compression).set_key_value_metadata(metadata)
+}
+
+/// zstd at level 1: the tile databases' and the shards' compression (fast to write and read;
+/// higher levels saved little on rasters and features).
+pub fn zstd1() -> Compression {
+    Compression::ZSTD(ZstdLevel::try_new(1).expect("1 is a zstd level"))
+}
 
 /// A Parquet error in `path`, kept as the error's source.
 pub fn error(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> Error + '_ {

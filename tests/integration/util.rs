@@ -172,6 +172,7 @@ pub fn opal_train(args: &[&str]) -> Ran {
 }
 
 /// Assert a failed run whose stderr starts with `<binary>: error: ` and holds every needle.
+#[cfg_attr(not(feature = "train"), allow(dead_code))]
 pub fn fails_with(ran: Ran, needles: &[&str]) {
     let err = ran.stderr_text();
     let bin = ran.command.split(' ').next().unwrap_or_default().to_string();
