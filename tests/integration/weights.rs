@@ -34,3 +34,21 @@ fn reference_weights_load_by_state_dict_name() {
     assert_eq!((emb.dtype.as_str(), emb.shape.as_slice()), ("F32", &[8, 16][..]));
     assert!(emb.f32s().unwrap().iter().all(|v| v.is_finite()));
 }
+
+#[test]
+fn a_missing_or_mistyped_reference_tensor_is_an_error_naming_its_key() {
+    use burn::prelude::Device;
+    use opal::net::model::Opal;
+    let w = read_sharded(&shared("opal-reference/model_parity"), "weights.safetensors.index.json").unwrap();
+    let device = Device::flex();
+    let key = "map_encoder.BEV_model.boaq.fc.weight";
+    let mut missing = w.clone();
+    missing.remove(key);
+    let e = Opal::from_reference(&missing, &device).unwrap_err().to_string();
+    assert!(e.contains(key) && e.contains("no such tensor"), "{e}");
+    let mut mistyped = w.clone();
+    mistyped.get_mut(key).unwrap().dtype = "F16".into();
+    let e = Opal::from_reference(&mistyped, &device).unwrap_err().to_string();
+    assert!(e.contains(key) && e.contains("F16"), "{e}");
+    assert!(Opal::from_reference(&w, &device).is_ok());
+}
