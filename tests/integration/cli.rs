@@ -100,7 +100,8 @@ fn pbf_bytes() -> Vec<u8> {
 struct Case {
     name: &'static str,
     inputs: fn(&Path) -> Vec<PathBuf>,
-    args: &'static [&'static str],
+    /// Concatenated: a shared prefix and the case's own arguments.
+    args: &'static [&'static [&'static str]],
     needles: &'static [&'static str],
 }
 
@@ -115,8 +116,12 @@ fn ka_xml() -> String {
     std::fs::read_to_string(sample("osm/ira_2011_09_26_drive_0005_sync.osm")).unwrap()
 }
 
-/// `tiles --osm {osm} --origin Karlsruhe --bbox ... --mosaic {dir}/m.png`.
+/// `tiles --origin Karlsruhe --bbox ... --mosaic {dir}/m.png` (the input file is added).
 const KA_MOSAIC: &[&str] = &["tiles", "--origin", KA_ORIGIN, "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"];
+/// A mosaic of the Karlsruhe sample: `--origin`, `--bbox` and `--mosaic` follow.
+const KA_SAMPLE: &[&str] = &["tiles", "--osm", "{ka}"];
+/// Training tiles of the KITTI 00 extract: `--trajectory` and more follow.
+const KITTI_TRAIN: &[&str] = &["tiles", "--out", "{dir}/db", "--osm", "{kitti}", "--mode", "train", "--trajectory"];
 
 const CASES: &[Case] = &[
     Case {
@@ -125,7 +130,7 @@ const CASES: &[Case] = &[
             let b = pbf_bytes();
             file(d, "truncated.osm.pbf", &b[..b.len() / 2])
         },
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["truncated.osm.pbf", "byte offset"],
     },
     Case {
@@ -136,31 +141,31 @@ const CASES: &[Case] = &[
             b[n / 2..n / 2 + 64].iter_mut().for_each(|v| *v ^= 0x5a);
             file(d, "corrupt.osm.pbf", &b)
         },
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["corrupt.osm.pbf", "byte offset"],
     },
     Case {
         name: "empty file",
         inputs: |d| file(d, "empty.osm.pbf", b""),
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["empty.osm.pbf", "empty"],
     },
     Case {
         name: "not OSM",
         inputs: |d| file(d, "notes.txt", b"these are not the nodes you are looking for\n"),
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["notes.txt", "not an OSM file"],
     },
     Case {
         name: "XML that is not OSM",
         inputs: |d| file(d, "other.xml", b"<?xml version=\"1.0\"?><gpx><trk/></gpx>"),
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["other.xml", "<gpx>"],
     },
     Case {
         name: "mismatched XML tag",
         inputs: |d| file(d, "mismatched.osm", ka_xml().replacen("</way>", "</wax>", 1).as_bytes()),
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["mismatched.osm", "byte offset"],
     },
     Case {
@@ -170,7 +175,7 @@ const CASES: &[Case] = &[
             let cut = text[..text.len() / 2].rfind('\n').unwrap();
             file(d, "truncated.osm", &text.as_bytes()[..cut])
         },
-        args: KA_MOSAIC,
+        args: &[KA_MOSAIC],
         needles: &["truncated.osm", "byte offset", "unclosed"],
     },
     Case {
@@ -179,49 +184,31 @@ const CASES: &[Case] = &[
             write_xml(&d.join("badnumber.osm"), "<node id=\"1\" lat=\"48.0\" lon=\"east\"/>");
             vec![d.join("badnumber.osm")]
         },
-        args: &["tiles", "--origin", "48,8", "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"],
+        args: &[&["tiles", "--origin", "48,8", "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"]],
         needles: &["badnumber.osm", "byte offset", "lon=\"east\""],
     },
     Case {
         name: "region outside the data",
         inputs: |_| vec![],
-        args: &[
-            "tiles",
-            "--osm",
-            "{ka}",
-            "--origin",
-            KA_ORIGIN,
-            "--bbox=5000,5000,5200,5200",
-            "--mosaic",
-            "{dir}/m.png",
-        ],
+        args: &[KA_SAMPLE, &["--origin", KA_ORIGIN, "--bbox=5000,5000,5200,5200", "--mosaic", "{dir}/m.png"]],
         needles: &["ira_2011_09_26_drive_0005_sync.osm.pbf", "outside the data"],
     },
     Case {
         name: "origin 25 km from the region",
         inputs: |_| vec![],
-        args: &[
-            "tiles",
-            "--osm",
-            "{ka}",
-            "--origin",
-            "49.3,8.4231",
-            "--bbox=-300,-31900,300,-31300",
-            "--mosaic",
-            "{dir}/m.png",
-        ],
+        args: &[KA_SAMPLE, &["--origin", "49.3,8.4231", "--bbox=-300,-31900,300,-31300", "--mosaic", "{dir}/m.png"]],
         needles: &["25 km"],
     },
     Case {
         name: "region not a multiple of 100 m",
         inputs: |_| vec![],
-        args: &["tiles", "--osm", "{ka}", "--origin", KA_ORIGIN, "--bbox=-300,-300,350,300", "--mosaic", "{dir}/m.png"],
+        args: &[KA_SAMPLE, &["--origin", KA_ORIGIN, "--bbox=-300,-300,350,300", "--mosaic", "{dir}/m.png"]],
         needles: &["not a multiple of 100 m"],
     },
     Case {
         name: "bbox of three numbers",
         inputs: |_| vec![],
-        args: &["tiles", "--osm", "{ka}", "--origin", KA_ORIGIN, "--bbox=-300,-300,300", "--mosaic", "{dir}/m.png"],
+        args: &[KA_SAMPLE, &["--origin", KA_ORIGIN, "--bbox=-300,-300,300", "--mosaic", "{dir}/m.png"]],
         needles: &["--bbox"],
     },
     Case {
@@ -235,92 +222,37 @@ const CASES: &[Case] = &[
             write_xml(&d.join("far.osm"), &body);
             vec![d.join("far.osm")]
         },
-        args: &["tiles", "--origin", "48,8", "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"],
+        args: &[&["tiles", "--origin", "48,8", "--bbox=-300,-300,300,300", "--mosaic", "{dir}/m.png"]],
         needles: &["far.osm", "way 77", "node 9", "25 km"],
     },
     Case {
         name: "unwritable mosaic",
         inputs: |_| vec![],
-        args: &[
-            "tiles",
-            "--osm",
-            "{ka}",
-            "--origin",
-            KA_ORIGIN,
-            "--bbox=-300,-300,300,300",
-            "--mosaic",
-            "{dir}/missing/m.png",
-        ],
+        args: &[KA_SAMPLE, &["--origin", KA_ORIGIN, "--bbox=-300,-300,300,300", "--mosaic", "{dir}/missing/m.png"]],
         needles: &["missing/m.png"],
     },
     Case {
         name: "bad CSV row",
         inputs: |d| file(d, "traj_00.csv", b"frame,lat_deg,lon_deg\n0,48.98,8.39\n1,48.98x,8.39\n"),
-        args: &[
-            "tiles",
-            "--out",
-            "{dir}/db",
-            "--osm",
-            "{kitti}",
-            "--mode",
-            "train",
-            "--trajectory",
-            "{dir}/traj_00.csv",
-        ],
+        args: &[KITTI_TRAIN, &["{dir}/traj_00.csv"]],
         needles: &["traj_00.csv:3", "48.98x"],
     },
     Case {
         name: "trajectory without rows",
         inputs: |d| file(d, "traj_00.csv", b"frame,lat_deg,lon_deg\n"),
-        args: &[
-            "tiles",
-            "--out",
-            "{dir}/db",
-            "--osm",
-            "{kitti}",
-            "--mode",
-            "train",
-            "--trajectory",
-            "{dir}/traj_00.csv",
-        ],
+        args: &[KITTI_TRAIN, &["{dir}/traj_00.csv"]],
         needles: &["traj_00.csv", "no position rows"],
     },
     Case {
         name: "positions outside the region",
         inputs: |_| vec![],
-        args: &[
-            "tiles",
-            "--out",
-            "{dir}/db",
-            "--osm",
-            "{kitti}",
-            "--mode",
-            "train",
-            "--trajectory",
-            "{kitti_csv}",
-            "--origin",
-            "48.98399076,8.39246072",
-            "--bbox=-100,-100,100,100",
-        ],
+        args: &[KITTI_TRAIN, &["{kitti_csv}", "--origin", "48.98399076,8.39246072", "--bbox=-100,-100,100,100"]],
         needles: &["frame 0", "outside the region"],
     },
     Case {
         name: "positions 25 km away",
         inputs: |d| file(d, "far.csv", b"lat,lon\n48.98,8.39\n49.30,8.39\n"),
-        args: &[
-            "tiles",
-            "--out",
-            "{dir}/db",
-            "--osm",
-            "{kitti}",
-            "--mode",
-            "train",
-            "--trajectory",
-            "{dir}/far.csv",
-            "--origin",
-            "48.98,8.39",
-            "--bbox=-300,-300,300,300",
-        ],
+        args: &[KITTI_TRAIN, &["{dir}/far.csv", "--origin", "48.98,8.39", "--bbox=-300,-300,300,300"]],
         needles: &["frame 1", "25 km"],
     },
     Case {
@@ -334,13 +266,13 @@ const CASES: &[Case] = &[
             write_xml(&d.join("no_roads.osm"), &body);
             vec![d.join("no_roads.osm")]
         },
-        args: &["tiles", "--out", "{dir}/db", "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"],
+        args: &[&["tiles", "--out", "{dir}/db", "--mode", "db", "--origin", "48,8", "--bbox=-100,-100,100,100"]],
         needles: &["no_roads.osm", "road database is empty"],
     },
     Case {
         name: "a database folder under a file",
         inputs: |d| file(d, "file", b"not a folder"),
-        args: &[
+        args: &[&[
             "tiles",
             "--out",
             "{dir}/file/db",
@@ -351,7 +283,7 @@ const CASES: &[Case] = &[
             "--origin",
             KA_ORIGIN,
             "--bbox=-300,-300,300,300",
-        ],
+        ]],
         needles: &["file/db"],
     },
 ];
@@ -371,7 +303,7 @@ fn bad_input_is_one_error_line_and_leaves_nothing() {
                 .replace("{kitti}", sample("osm/ira_kitti_00.osm").to_str().unwrap())
                 .replace("{kitti_csv}", sample("kitti/kitti_00.csv").to_str().unwrap())
         };
-        let mut args: Vec<String> = case.args.iter().map(|a| subst(a)).collect();
+        let mut args: Vec<String> = case.args.concat().iter().map(|a| subst(a)).collect();
         let osm_input = inputs.iter().find(|p| {
             p.extension().is_some_and(|e| ["osm", "pbf", "txt", "xml"].contains(&e.to_str().unwrap_or_default()))
         });
