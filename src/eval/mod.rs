@@ -1,6 +1,6 @@
 //! Evaluation (spec §10): a trained network's descriptors of a set's database tiles and query
 //! scans ([`retrieval`]), the recalls of the retrieval ([`recall`]), the files that report them
-//! ([`report`]) and the descriptors as Parquet ([`embed`]).
+//! ([`report`]) and the descriptors as Parquet ([`mod@embed`]).
 
 pub mod embed;
 pub mod recall;

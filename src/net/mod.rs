@@ -1,7 +1,7 @@
 //! The OPAL network in Burn: the model ([`model`]), its heaviest layers as backend operations
-//! ([`ops`]), the host-side batch building ([`batch`]), the training pairs and their augmentations
-//! ([`augment`]), the circle loss ([`loss`]) and the
-//! reference's weights ([`weights`]).
+//! ([`ops`]), the host-side batch building ([`batch`]), the training pairs and their
+//! augmentations ([`augment`]), the circle loss ([`loss`]) and the reference's weights
+//! ([`weights`]).
 
 pub mod augment;
 pub mod batch;

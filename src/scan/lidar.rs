@@ -81,7 +81,7 @@ pub struct Processed {
 /// Pre-process one scan. `labels` are raw semantic ids (from [`read_labels`]); `label_file`
 /// names them in errors. Without labels every label is 0.
 ///
-/// The points go through in blocks of [`kernels::BLOCK`]: every intermediate (the kept points'
+/// The points go through in blocks of `kernels::BLOCK`: every intermediate (the kept points'
 /// coordinates, ρ, φ, the indices per axis) lives in buffers the size of a block, in the CPU's
 /// cache, and only the results are written to memory (with two threads the pre-processing was
 /// bound by memory traffic).

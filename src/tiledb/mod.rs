@@ -2,8 +2,8 @@
 //! GeoParquet 1.1 metadata for the tile centres, and a `manifest.json` (schema in
 //! `schemas/tiles.json`).
 //!
-//! Layout: `tiles.parquet`, or `tiles-NNNNN.parquet` parts of at most [`PART_ROWS`] rows; row
-//! groups of [`ROW_GROUP`] rows; zstd; no dictionary and no statistics on `raster`. Files are
+//! Layout: `tiles.parquet`, or `tiles-NNNNN.parquet` parts of at most [`format::PART_ROWS`] rows; row
+//! groups of [`format::ROW_GROUP`] rows; zstd; no dictionary and no statistics on `raster`. Files are
 //! staged under a temporary name and renamed into place, the manifest last; the same input gives
 //! byte-identical files.
 

@@ -1,6 +1,6 @@
 //! Plumbing shared by every stage: atomic output files and PNGs ([`output`]), sha256 of files
-//! ([`hash`]), Parquet reading helpers ([`parquet`]), progress bars
-//! ([`progress`]), pictures ([`plot`]) and the seeded random numbers ([`rng`]).
+//! ([`hash`]), Parquet helpers ([`parquet`]), progress bars ([`progress`]), pictures
+//! ([`plot`]) and the seeded random numbers ([`rng`]).
 
 pub mod hash;
 pub mod output;

@@ -117,7 +117,7 @@ impl LidarInput {
 
     /// The dense BEV input `[B, 32 (+1), rings, sectors]`: the voxel features scattered into
     /// the grid (empty cells 0) and, last, the visibility channel of each scan when given
-    /// ([`lidar_visibility`]).
+    /// ([`crate::net::batch::lidar_visibility`]).
     pub fn forward(&self, p: &Points, visibility: Option<Tensor<4>>) -> Tensor<4> {
         let device = p.features.device();
         let v = self.voxel_features(p);

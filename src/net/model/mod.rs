@@ -2,7 +2,7 @@
 //! branch's polar class embeddings ([`map_branch`]), the LiDAR branch to its BEV input
 //! ([`lidar_branch`]), the circular BEV encoder ([`encoder`]), the descriptor heads with the
 //! adaptive radial fusion ([`head`]), the hyper-parameters ([`config`]) and the whole network
-//! ([`Opal`]), each loadable from the reference's state dict ([`reference`]). The host-side
+//! ([`Opal`]), each loadable from the reference's state dict ([`mod@reference`]). The host-side
 //! tensor building (voxel grouping, polar resampling, visibility) is [`crate::net::batch`].
 
 pub mod config;

@@ -3,7 +3,7 @@
 //! `N` is every point of the batch (about 245 000 at batch 2).
 //!
 //! Each of the three products is one `gemm` call over the whole matrices; the weight gradient
-//! `xᵀ · dy` sums over the rows in [`WEIGHT_GRAD_PARTS`] fixed blocks (added in order), so its
+//! `xᵀ · dy` sums over the rows in `WEIGHT_GRAD_PARTS` fixed blocks (added in order), so its
 //! rounding does not depend on the number of threads. Burn's layer allocates (and copies) its
 //! output twice and adds the bias in a pass of its own; for the reference configuration's
 //! training step this op saved about 0.1 s of 4 (`scripts/bench-train`, noisy).
