@@ -32,6 +32,9 @@ pub mod tiledb;
 // LiDAR scans.
 pub mod scan;
 
+// Simulated drives: scans ray-cast from a world built from the map.
+pub mod sim;
+
 // Training shards.
 pub mod shards;
 

@@ -1,0 +1,174 @@
+//! One simulated scan: every laser of the sensor fired at every head angle of a revolution, each
+//! ray cast into the world, the hits with Gaussian range noise as float32 points in the sensor
+//! frame (x forward, y left, z up) with their SemanticKITTI labels.
+
+use super::sensor::Sensor;
+use super::world::World;
+use crate::util::rng::Rng;
+use rayon::prelude::*;
+
+/// The sensor's sampling and noise. The defaults are KITTI's HDL-64E S2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScanConfig {
+    /// Head angle between firings, radians: 0.18 deg, as real KITTI scans (about 1 950 points
+    /// per laser and revolution, `../shared/data/sensors/README.md`).
+    pub azimuth_step: f64,
+    /// Largest range, metres (the HDL-64E's rated 120 m; the real seq 00 scans reach 80 m).
+    pub max_range: f64,
+    /// Standard deviation of the range noise, metres (the HDL-64E's rated accuracy, < 2 cm).
+    pub range_noise: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl Default for ScanConfig {
+    fn default() -> ScanConfig {
+        ScanConfig { azimuth_step: 0.18f64.to_radians(), max_range: 120.0, range_noise: 0.02, seed: 0 }
+    }
+}
+
+/// Where the sensor is: its origin in the world (metres; z above the ground) and the heading of
+/// its x axis (radians, counter-clockwise from the world's x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub position: [f64; 3],
+    pub heading: f64,
+}
+
+/// A simulated scan in KITTI's layout.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SimScan {
+    /// x, y, z (sensor frame) and intensity (not modelled yet: 0).
+    pub points: Vec<[f32; 4]>,
+    /// SemanticKITTI raw label in the low 16 bits, instance in the high 16.
+    pub labels: Vec<u32>,
+}
+
+/// A standard normal number (Box-Muller) from two uniform draws.
+fn normal(rng: &mut Rng) -> f64 {
+    let u = 1.0 - rng.unit();
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * rng.unit()).cos()
+}
+
+/// Simulate one revolution of `sensor` at `pose` in `world`; the same inputs give the same
+/// scan (the noise of firing `k` derives from `cfg.seed` and `k`).
+pub fn simulate(world: &World, sensor: &Sensor, pose: Pose, cfg: &ScanConfig) -> SimScan {
+    let steps = (std::f64::consts::TAU / cfg.azimuth_step).round() as usize;
+    let (s, c) = pose.heading.sin_cos();
+    let per_step: Vec<SimScan> = (0..steps)
+        .into_par_iter()
+        .map(|k| {
+            let theta = k as f64 * cfg.azimuth_step;
+            let mut out = SimScan::default();
+            for (i, laser) in sensor.lasers.iter().enumerate() {
+                let ray = laser.ray(theta, pose.position, pose.heading);
+                let Some(hit) = world.cast(&ray, cfg.max_range) else { continue };
+                let mut t = hit.t;
+                if cfg.range_noise > 0.0 {
+                    let mut rng = Rng::derive(cfg.seed, (k * sensor.lasers.len() + i) as u64);
+                    t += cfg.range_noise * normal(&mut rng);
+                }
+                let p = ray.at(t);
+                let (x, y) = (p[0] - pose.position[0], p[1] - pose.position[1]);
+                out.points.push([
+                    (c * x + s * y) as f32,
+                    (-s * x + c * y) as f32,
+                    (p[2] - pose.position[2]) as f32,
+                    0.0,
+                ]);
+                out.labels.push(hit.label as u32 | (hit.instance as u32) << 16);
+            }
+            out
+        })
+        .collect();
+    let mut scan = SimScan::default();
+    for p in per_step {
+        scan.points.extend(p.points);
+        scan.labels.extend(p.labels);
+    }
+    scan
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::shapes::Shape;
+    use crate::sim::world::Object;
+    use std::path::Path;
+
+    fn kitti() -> Sensor {
+        Sensor::read_csv(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/sensors/kitti_hdl64e_s2.csv"))
+            .unwrap()
+    }
+
+    fn exact() -> ScanConfig {
+        ScanConfig { range_noise: 0.0, ..ScanConfig::default() }
+    }
+
+    #[test]
+    fn flat_ground_gives_each_laser_its_ring() {
+        let world = World::new(vec![], 72, [-200.0, -200.0, 200.0, 200.0], 10.0);
+        let sensor = kitti();
+        let pose = Pose { position: [3.0, -7.0, 1.73], heading: 0.7 };
+        let scan = simulate(&world, &sensor, pose, &exact());
+        let rings: Vec<f64> = sensor.ground_ring_radii(1.73).into_iter().flatten().collect();
+        // 2000 firings of each downward laser whose ring is within range (55 of 58: the three
+        // flattest reach the ground beyond 120 m), all on the ground, each on its laser's ring
+        let in_range = rings.iter().filter(|r| r.hypot(1.9) <= 120.0).count();
+        assert_eq!(in_range, 55);
+        assert_eq!(scan.points.len(), 2000 * in_range);
+        assert!(scan.labels.iter().all(|&l| l == 72));
+        for p in &scan.points {
+            let r = (p[0] as f64).hypot(p[1] as f64);
+            assert!((p[2] as f64 + 1.73).abs() < 1e-4, "{p:?}");
+            assert!(rings.iter().any(|w| (r - w).abs() < 1e-3), "a point at radius {r} on no ring");
+        }
+    }
+
+    #[test]
+    fn a_box_building_gives_points_on_its_walls_at_the_right_distances() {
+        // a 20 m x 20 m block whose near face is 10 m ahead of a sensor heading along +y
+        let block = Shape::Prism {
+            rings: vec![vec![[-10.0, 10.0], [10.0, 10.0], [10.0, 30.0], [-10.0, 30.0]]],
+            z0: 0.0,
+            z1: 40.0,
+        };
+        let world =
+            World::new(vec![Object { shape: block, label: 50, instance: 0 }], 72, [-100.0, -100.0, 100.0, 100.0], 5.0);
+        let pose = Pose { position: [0.0, 0.0, 1.73], heading: std::f64::consts::FRAC_PI_2 };
+        let scan = simulate(&world, &kitti(), pose, &exact());
+        let walls: Vec<&[f32; 4]> =
+            scan.points.iter().zip(&scan.labels).filter(|(_, &l)| l == 50).map(|(p, _)| p).collect();
+        assert!(walls.len() > 1000, "{}", walls.len());
+        // in the sensor frame the near face is the plane x = 10 (forward), within |y| <= 10
+        for p in &walls {
+            assert!((p[0] - 10.0).abs() < 1e-4 && p[1].abs() <= 10.0 + 1e-4, "{p:?}");
+        }
+        // and nothing behind it: no ground point beyond the wall inside its shadow
+        assert!(scan.points.iter().zip(&scan.labels).all(|(p, &l)| l != 72 || !(p[0] > 10.0 && p[1].abs() < 9.0)));
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_scan_and_noise_has_its_spread() {
+        let world = World::new(vec![], 72, [-200.0, -200.0, 200.0, 200.0], 10.0);
+        let pose = Pose { position: [0.0, 0.0, 1.73], heading: 0.0 };
+        let cfg = ScanConfig { seed: 5, ..ScanConfig::default() };
+        let (a, b) = (simulate(&world, &kitti(), pose, &cfg), simulate(&world, &kitti(), pose, &cfg));
+        assert_eq!(a, b);
+        let other = simulate(&world, &kitti(), pose, &ScanConfig { seed: 6, ..cfg });
+        assert_ne!(a.points, other.points);
+        // the range error of every point, against the noise-free scan, has about the set spread
+        let clean = simulate(&world, &kitti(), pose, &exact());
+        let err: Vec<f64> = a
+            .points
+            .iter()
+            .zip(&clean.points)
+            .map(|(p, q)| {
+                let n = |v: &[f32; 4]| ((v[0] as f64).powi(2) + (v[1] as f64).powi(2) + (v[2] as f64).powi(2)).sqrt();
+                n(p) - n(q)
+            })
+            .collect();
+        let sd = (err.iter().map(|e| e * e).sum::<f64>() / err.len() as f64).sqrt();
+        assert!((sd - 0.02).abs() < 0.001, "range noise sd {sd}");
+    }
+}
