@@ -40,8 +40,9 @@ pub struct Job {
     pub options: Options,
     pub frames_per_shard: usize,
     pub tiles_per_shard: usize,
-    /// Abort the process, as a kill would, once this many shards are written and recorded: the
-    /// fault-injection point of the resume tests (`OPAL_ABORT_AFTER_SHARDS` in `opal-build`).
+    /// End the process at once, with no clean-up, as a kill would, once this many shards are
+    /// written and recorded: the fault-injection point of the resume tests
+    /// (`OPAL_ABORT_AFTER_SHARDS` in `opal-build`).
     pub abort_after: Option<usize>,
 }
 
@@ -383,7 +384,8 @@ pub fn build(job: &Job) -> Result<Summary> {
         };
         manifest_now(false, &d)?;
         if job.abort_after.is_some_and(|n| written >= n) {
-            std::process::abort();
+            eprintln!("interrupted after {written} shards (OPAL_ABORT_AFTER_SHARDS)");
+            std::process::exit(3);
         }
         Ok(())
     })?;

@@ -264,7 +264,7 @@ fn a_run_killed_in_the_middle_resumes_to_the_same_files() {
     // a clean run for reference
     let clean = dir.join("clean");
     ok(opal_build(&args(&clean).iter().map(|s| s.as_str()).collect::<Vec<_>>()));
-    // a run that dies (aborts, as a kill would) right after its third shard: the library's
+    // a run that dies (exits at once, as a kill would) right after its third shard: the library's
     // fault-injection point, so the interruption does not depend on timing
     let out = dir.join("s");
     let died = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
