@@ -8,6 +8,7 @@
 use super::scan::{Pose, SimScan};
 use crate::error::Result;
 use crate::geo::projection::Projection;
+use crate::tiledb::positions::Pose as RigidPose;
 use crate::util::output::write_atomic;
 use std::io::Write;
 use std::path::Path;
@@ -42,27 +43,13 @@ pub fn calib_txt() -> String {
 /// is the Velodyne's pose in the local frame (a turn `heading` about the vertical, then
 /// `position`).
 pub fn poses_txt(poses: &[Pose]) -> String {
-    let velo = |p: &Pose| {
-        let (s, c) = p.heading.sin_cos();
-        ([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], p.position)
-    };
-    let mul = |a: &([[f64; 3]; 3], [f64; 3]), b: &([[f64; 3]; 3], [f64; 3])| {
-        let r = [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a.0[i][k] * b.0[k][j]).sum::<f64>()));
-        let t = [0, 1, 2].map(|i| a.1[i] + (0..3).map(|k| a.0[i][k] * b.1[k]).sum::<f64>());
-        (r, t)
-    };
-    let inv = |a: &([[f64; 3]; 3], [f64; 3])| {
-        let r = [0, 1, 2].map(|i| [0, 1, 2].map(|j| a.0[j][i]));
-        let t = [0, 1, 2].map(|i| -(0..3).map(|k| r[i][k] * a.1[k]).sum::<f64>());
-        (r, t)
-    };
-    let tr = ([0, 1, 2].map(|i| [TR[i][0], TR[i][1], TR[i][2]]), [TR[0][3], TR[1][3], TR[2][3]]);
-    let (tr_inv, v0_inv) = (inv(&tr), poses.first().map(|p| inv(&velo(p))));
+    let tr = RigidPose::from_3x4(TR.as_flattened());
+    let velo = |p: &Pose| RigidPose { t: p.position, ..RigidPose::from_rpy(0.0, 0.0, p.heading) };
+    let v0_inv = poses.first().map(|p| velo(p).inverse());
     let mut out = String::new();
     for p in poses {
-        let rel = mul(&v0_inv.expect("a first pose"), &velo(p));
-        let (r, t) = mul(&mul(&tr, &rel), &tr_inv);
-        let m = [0, 1, 2].map(|i| [r[i][0], r[i][1], r[i][2], t[i]]);
+        let cam = tr.then(&v0_inv.expect("a first pose").then(&velo(p))).then(&tr.inverse());
+        let m = [0, 1, 2].map(|i| [cam.r[i][0], cam.r[i][1], cam.r[i][2], cam.t[i]]);
         out += &row_3x4(&m);
         out.push('\n');
     }

@@ -94,12 +94,8 @@ mod tests {
     use super::*;
     use crate::sim::shapes::Shape;
     use crate::sim::world::Object;
-    use std::path::Path;
 
-    fn kitti() -> Sensor {
-        Sensor::read_csv(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/sensors/kitti_hdl64e_s2.csv"))
-            .unwrap()
-    }
+    use crate::sim::sensor::kitti_for_tests as kitti;
 
     fn exact() -> ScanConfig {
         ScanConfig { range_noise: 0.0, ..ScanConfig::default() }

@@ -116,13 +116,19 @@ impl Sensor {
     }
 }
 
+/// KITTI's sensor from `../shared/data`, for the simulator's tests.
+#[cfg(test)]
+pub(crate) fn kitti_for_tests() -> Sensor {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/sensors/kitti_hdl64e_s2.csv");
+    Sensor::read_csv(&path).unwrap()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn kitti() -> Sensor {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/sensors/kitti_hdl64e_s2.csv");
-        Sensor::read_csv(&path).unwrap()
+        kitti_for_tests()
     }
 
     #[test]
