@@ -4,6 +4,8 @@
 //! labelled world walked by a grid ([`world`]), one simulated scan ([`scan`]) and the KITTI
 //! layout it is written in ([`output`]).
 
+pub mod ground;
+pub mod material;
 pub mod output;
 pub mod scan;
 pub mod sensor;

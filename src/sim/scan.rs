@@ -2,6 +2,7 @@
 //! ray cast into the world, the hits with Gaussian range noise as float32 points in the sensor
 //! frame (x forward, y left, z up) with their SemanticKITTI labels.
 
+use super::material::{confused, intensity};
 use super::sensor::Sensor;
 use super::world::World;
 use crate::util::rng::Rng;
@@ -17,13 +18,22 @@ pub struct ScanConfig {
     pub max_range: f64,
     /// Standard deviation of the range noise, metres (the HDL-64E's rated accuracy, < 2 cm).
     pub range_noise: f64,
+    /// Share of points relabelled as a semantic segmenter would confuse them
+    /// ([`super::material::confused`]); 0: the true labels.
+    pub label_noise: f64,
     /// Seed of the noise.
     pub seed: u64,
 }
 
 impl Default for ScanConfig {
     fn default() -> ScanConfig {
-        ScanConfig { azimuth_step: 0.18f64.to_radians(), max_range: 120.0, range_noise: 0.02, seed: 0 }
+        ScanConfig {
+            azimuth_step: 0.18f64.to_radians(),
+            max_range: 120.0,
+            range_noise: 0.02,
+            label_noise: 0.0,
+            seed: 0,
+        }
     }
 }
 
@@ -38,7 +48,7 @@ pub struct Pose {
 /// A simulated scan in KITTI's layout.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SimScan {
-    /// x, y, z (sensor frame) and intensity (not modelled yet: 0).
+    /// x, y, z (sensor frame) and intensity (per material, [`super::material::intensity`]).
     pub points: Vec<[f32; 4]>,
     /// SemanticKITTI raw label in the low 16 bits, instance in the high 16.
     pub labels: Vec<u32>,
@@ -63,20 +73,22 @@ pub fn simulate(world: &World, sensor: &Sensor, pose: Pose, cfg: &ScanConfig) ->
             for (i, laser) in sensor.lasers.iter().enumerate() {
                 let ray = laser.ray(theta, pose.position, pose.heading);
                 let Some(hit) = world.cast(&ray, cfg.max_range) else { continue };
-                let mut t = hit.t;
-                if cfg.range_noise > 0.0 {
-                    let mut rng = Rng::derive(cfg.seed, (k * sensor.lasers.len() + i) as u64);
-                    t += cfg.range_noise * normal(&mut rng);
-                }
+                // every firing draws its own numbers, in a fixed order
+                let mut rng = Rng::derive(cfg.seed, (k * sensor.lasers.len() + i) as u64);
+                let t = hit.t + cfg.range_noise * normal(&mut rng);
+                let (mean, sd) = intensity(hit.label);
+                let value = (mean + sd * normal(&mut rng) as f32).clamp(0.0, 1.0);
+                let label =
+                    if cfg.label_noise > 0.0 && rng.unit() < cfg.label_noise { confused(hit.label) } else { hit.label };
                 let p = ray.at(t);
                 let (x, y) = (p[0] - pose.position[0], p[1] - pose.position[1]);
                 out.points.push([
                     (c * x + s * y) as f32,
                     (-s * x + c * y) as f32,
                     (p[2] - pose.position[2]) as f32,
-                    0.0,
+                    value,
                 ]);
-                out.labels.push(hit.label as u32 | (hit.instance as u32) << 16);
+                out.labels.push(label as u32 | (hit.instance as u32) << 16);
             }
             out
         })
@@ -92,6 +104,7 @@ pub fn simulate(world: &World, sensor: &Sensor, pose: Pose, cfg: &ScanConfig) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::ground::Ground;
     use crate::sim::shapes::Shape;
     use crate::sim::world::Object;
 
@@ -103,7 +116,7 @@ mod tests {
 
     #[test]
     fn flat_ground_gives_each_laser_its_ring() {
-        let world = World::new(vec![], 72, [-200.0, -200.0, 200.0, 200.0], 10.0);
+        let world = World::new(vec![], Ground::uniform(72), [-200.0, -200.0, 200.0, 200.0], 10.0);
         let sensor = kitti();
         let pose = Pose { position: [3.0, -7.0, 1.73], heading: 0.7 };
         let scan = simulate(&world, &sensor, pose, &exact());
@@ -129,8 +142,12 @@ mod tests {
             z0: 0.0,
             z1: 40.0,
         };
-        let world =
-            World::new(vec![Object { shape: block, label: 50, instance: 0 }], 72, [-100.0, -100.0, 100.0, 100.0], 5.0);
+        let world = World::new(
+            vec![Object { shape: block, label: 50, instance: 0 }],
+            Ground::uniform(72),
+            [-100.0, -100.0, 100.0, 100.0],
+            5.0,
+        );
         let pose = Pose { position: [0.0, 0.0, 1.73], heading: std::f64::consts::FRAC_PI_2 };
         let scan = simulate(&world, &kitti(), pose, &exact());
         let walls: Vec<&[f32; 4]> =
@@ -146,7 +163,7 @@ mod tests {
 
     #[test]
     fn the_same_seed_gives_the_same_scan_and_noise_has_its_spread() {
-        let world = World::new(vec![], 72, [-200.0, -200.0, 200.0, 200.0], 10.0);
+        let world = World::new(vec![], Ground::uniform(72), [-200.0, -200.0, 200.0, 200.0], 10.0);
         let pose = Pose { position: [0.0, 0.0, 1.73], heading: 0.0 };
         let cfg = ScanConfig { seed: 5, ..ScanConfig::default() };
         let (a, b) = (simulate(&world, &kitti(), pose, &cfg), simulate(&world, &kitti(), pose, &cfg));
@@ -166,5 +183,20 @@ mod tests {
             .collect();
         let sd = (err.iter().map(|e| e * e).sum::<f64>() / err.len() as f64).sqrt();
         assert!((sd - 0.02).abs() < 0.001, "range noise sd {sd}");
+    }
+
+    #[test]
+    fn intensity_follows_the_material_and_label_noise_relabels_its_share() {
+        let world = World::new(vec![], Ground::uniform(72), [-200.0, -200.0, 200.0, 200.0], 10.0);
+        let pose = Pose { position: [0.0, 0.0, 1.73], heading: 0.0 };
+        let cfg = ScanConfig { label_noise: 0.1, seed: 1, ..ScanConfig::default() };
+        let scan = simulate(&world, &kitti(), pose, &cfg);
+        let n = scan.points.len() as f64;
+        let mean = scan.points.iter().map(|p| p[3] as f64).sum::<f64>() / n;
+        assert!((mean - 0.310).abs() < 0.005, "terrain intensity mean {mean}");
+        assert!(scan.points.iter().all(|p| (0.0..=1.0).contains(&p[3])));
+        let relabelled = scan.labels.iter().filter(|&&l| l == 70).count() as f64 / n;
+        assert!((relabelled - 0.1).abs() < 0.005, "{relabelled}");
+        assert!(scan.labels.iter().all(|&l| l == 70 || l == 72));
     }
 }

@@ -2,6 +2,7 @@
 //! plane that a ray walks cell by cell (2-D DDA), so a ray tests only the objects of the cells it
 //! crosses. Built once, shared by every scan.
 
+use super::ground::Ground;
 use super::shapes::{Ray, Shape};
 
 /// A labelled primitive: a SemanticKITTI raw class and an instance id (0: none).
@@ -24,8 +25,8 @@ pub struct Hit {
 #[derive(Debug, Clone)]
 pub struct World {
     objects: Vec<Object>,
-    /// The label of the ground where no other rule applies.
-    ground: u16,
+    /// The labels of the ground plane.
+    ground: Ground,
     /// `[xmin, ymin]` of the grid and its cell size.
     origin: [f64; 2],
     cell: f64,
@@ -36,9 +37,9 @@ pub struct World {
 }
 
 impl World {
-    /// A world of `objects` over ground labelled `ground`, indexed by cells of `cell` metres
+    /// A world of `objects` over the `ground`, indexed by cells of `cell` metres
     /// over `[xmin, ymin, xmax, ymax]` (objects outside it are never hit).
-    pub fn new(objects: Vec<Object>, ground: u16, extent: [f64; 4], cell: f64) -> World {
+    pub fn new(objects: Vec<Object>, ground: Ground, extent: [f64; 4], cell: f64) -> World {
         assert!(
             cell > 0.0 && extent[2] > extent[0] && extent[3] > extent[1],
             "a world needs an extent and a cell size"
@@ -71,7 +72,10 @@ impl World {
     /// crosses, or the ground.
     pub fn cast(&self, ray: &Ray, max_range: f64) -> Option<Hit> {
         let ground = Shape::Ground.hit(ray, 0.0, max_range);
-        let mut best = ground.map(|t| Hit { t, label: self.ground, instance: 0 });
+        let mut best = ground.map(|t| {
+            let p = ray.at(t);
+            Hit { t, label: self.ground.label_at(p[0], p[1]), instance: 0 }
+        });
         let limit = best.map_or(max_range, |h| h.t);
         let [ox, oy, _] = ray.origin;
         let [dx, dy, _] = ray.dir;
@@ -160,7 +164,7 @@ mod tests {
                 instance: 0,
             });
         }
-        let world = World::new(objects.clone(), 72, [-80.0, -40.0, 80.0, 40.0], 4.0);
+        let world = World::new(objects.clone(), Ground::uniform(72), [-80.0, -40.0, 80.0, 40.0], 4.0);
         let brute = |r: &Ray| -> Option<(f64, u16)> {
             let mut best = Shape::Ground.hit(r, 0.0, 100.0).map(|t| (t, 72));
             for o in &objects {
@@ -191,7 +195,8 @@ mod tests {
 
     #[test]
     fn a_vertical_ray_and_one_from_outside_the_grid() {
-        let world = World::new(vec![block(0.0, 0.0, 4.0, 4.0, 10.0, 50)], 72, [-10.0, -10.0, 10.0, 10.0], 2.0);
+        let world =
+            World::new(vec![block(0.0, 0.0, 4.0, 4.0, 10.0, 50)], Ground::uniform(72), [-10.0, -10.0, 10.0, 10.0], 2.0);
         let down = Ray { origin: [1.0, 1.0, 30.0], dir: [0.0, 0.0, -1.0] };
         assert_eq!(world.cast(&down, 100.0), Some(Hit { t: 20.0, label: 50, instance: 0 }));
         let far = Ray { origin: [-50.0, 2.0, 5.0], dir: [1.0, 0.0, 0.0] };

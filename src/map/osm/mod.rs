@@ -7,10 +7,12 @@
 //! same [`OsmData`] for the same content.
 
 mod pbf;
+pub mod physical;
 mod xml;
 
 use crate::error::{Error, Result};
 use crate::map::classes::{node_class, relation_class, Class, Tags, WayClasses};
+use physical::{prop_kind, Physical, Prop};
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -62,6 +64,8 @@ pub struct Way {
     /// Node references in order, as in the file (absent nodes are dropped later).
     pub refs: Vec<i64>,
     pub classes: WayClasses,
+    /// Heights, widths and lanes, for the simulator's 3-D world.
+    pub physical: Physical,
 }
 
 /// The role of a multipolygon member way.
@@ -79,6 +83,7 @@ pub struct Multipolygon {
     /// Way members with role `outer` or `inner`, in order. Members with other roles are
     /// ignored, as in the reference.
     pub members: Vec<(i64, Role)>,
+    pub physical: Physical,
 }
 
 /// How many elements of each type the file held.
@@ -102,6 +107,8 @@ pub struct OsmData {
     pub ways: Vec<Way>,
     /// Drawable multipolygons, in file order.
     pub relations: Vec<Multipolygon>,
+    /// Street furniture nodes (trees, poles, signs), in file order.
+    pub props: Vec<Prop>,
     /// `[lat, lon]` of every node that a kept way references and the file has.
     pub coords: HashMap<i64, [f64; 2]>,
     /// Elements in the file.
@@ -182,12 +189,15 @@ impl Collector {
             if let Some(class) = node_class(tags) {
                 self.data.nodes.push(PoiNode { id, lat, lon, class });
             }
+            if let Some(kind) = prop_kind(tags) {
+                self.data.props.push(Prop { id, lat, lon, kind, height: physical::height(tags) });
+            }
         }
     }
 
     fn way(&mut self, id: i64, refs: Vec<i64>, tags: &Tags) {
         self.data.counts.ways += 1;
-        self.data.ways.push(Way { id, refs, classes: WayClasses::of(tags) });
+        self.data.ways.push(Way { id, refs, classes: WayClasses::of(tags), physical: Physical::of(tags) });
     }
 
     /// `members` are (member type, ref, role) triples.
@@ -196,7 +206,7 @@ impl Collector {
         if let Some(class) = relation_class(tags) {
             let members =
                 members.filter(|m| m.0 == "way").filter_map(|(_, r, rl)| role(rl).map(|rl| (r, rl))).collect();
-            self.data.relations.push(Multipolygon { id, class, members });
+            self.data.relations.push(Multipolygon { id, class, members, physical: Physical::of(tags) });
         }
     }
 

@@ -6,6 +6,7 @@
 //! themselves) re-reads the way blobs for those member ways. Pass 2 reads only the node blobs,
 //! keeping classified tagged nodes and the coordinates of the nodes the kept ways reference.
 
+use super::physical::{self, prop_kind, Physical, Prop};
 use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
 use crate::error::{Error, Result};
 use crate::map::classes::{node_class, relation_class, WayClasses};
@@ -176,7 +177,7 @@ fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
             tags.extend(way.tags());
             let classes = WayClasses::of(&tags);
             if classes.drawable() {
-                out.ways.push(Way { id: way.id(), refs: way.refs().collect(), classes });
+                out.ways.push(Way { id: way.id(), refs: way.refs().collect(), classes, physical: Physical::of(&tags) });
             }
         }
         for rel in group.relations() {
@@ -189,7 +190,7 @@ fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
                     .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
                     .filter_map(|m| super::role(m.role().unwrap_or("")).map(|r| (m.member_id, r)))
                     .collect();
-                out.relations.push(Multipolygon { id: rel.id(), class, members });
+                out.relations.push(Multipolygon { id: rel.id(), class, members, physical: Physical::of(&tags) });
             }
         }
     }
@@ -200,6 +201,7 @@ fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
 #[derive(Default)]
 struct Nodes {
     pois: Vec<PoiNode>,
+    props: Vec<Prop>,
     coords: Vec<(i64, [f64; 2])>,
     n_nodes: u64,
 }
@@ -235,7 +237,12 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 if missing.contains(&way.id()) {
                     tags.clear();
                     tags.extend(way.tags());
-                    out.push(Way { id: way.id(), refs: way.refs().collect(), classes: WayClasses::of(&tags) });
+                    out.push(Way {
+                        id: way.id(),
+                        refs: way.refs().collect(),
+                        classes: WayClasses::of(&tags),
+                        physical: Physical::of(&tags),
+                    });
                 }
             }
             out
@@ -261,6 +268,9 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 if let Some(class) = node_class(tags) {
                     out.pois.push(PoiNode { id, lat, lon, class });
                 }
+                if let Some(kind) = prop_kind(tags) {
+                    out.props.push(Prop { id, lat, lon, kind, height: physical::height(tags) });
+                }
             }
         };
         for group in block.groups() {
@@ -282,6 +292,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     for (_, b) in source.map(&wanted, &node_pass)? {
         col.data.counts.nodes += b.n_nodes;
         col.data.nodes.extend(b.pois);
+        col.data.props.extend(b.props);
         coords.extend(b.coords);
     }
     col.data.coords = coords;
