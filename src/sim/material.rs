@@ -45,6 +45,27 @@ pub fn intensity(label: u16) -> (f32, f32) {
     INTENSITY.iter().find(|e| e.0 == label).map_or((0.294, 0.15), |e| (e.1, e.2))
 }
 
+/// The colour of a label in pictures: SemanticKITTI's colour map (`semantic-kitti.yaml`, given
+/// there as BGR), with its name.
+pub fn colour(label: u16) -> ([u8; 3], &'static str) {
+    match label {
+        CAR => ([100, 150, 245], "car"),
+        OTHER_VEHICLE => ([0, 0, 255], "other-vehicle"),
+        ROAD => ([255, 0, 255], "road"),
+        PARKING => ([255, 150, 255], "parking"),
+        SIDEWALK => ([75, 0, 75], "sidewalk"),
+        OTHER_GROUND => ([175, 0, 75], "other-ground"),
+        BUILDING => ([255, 200, 0], "building"),
+        FENCE => ([255, 120, 50], "fence"),
+        VEGETATION => ([0, 175, 0], "vegetation"),
+        TRUNK => ([135, 60, 0], "trunk"),
+        TERRAIN => ([150, 240, 80], "terrain"),
+        POLE => ([255, 240, 150], "pole"),
+        TRAFFIC_SIGN => ([255, 0, 0], "traffic-sign"),
+        _ => ([0, 0, 0], "other"),
+    }
+}
+
 /// The label a segmenter most often gives a point of class `label` instead: neighbouring
 /// ground types swap (road/sidewalk/parking, terrain/vegetation), thin vertical things are
 /// taken for each other (pole/trunk/sign), fences and buildings swap, cars and other

@@ -4,9 +4,15 @@
 //! labelled world walked by a grid ([`world`]), one simulated scan ([`scan`]) and the KITTI
 //! layout it is written in ([`output`]).
 
+pub mod build;
+pub mod config;
+pub mod drive;
 pub mod ground;
+pub mod job;
 pub mod material;
 pub mod output;
+pub mod polygon;
+pub mod preview;
 pub mod scan;
 pub mod sensor;
 pub mod shapes;

@@ -54,30 +54,30 @@ pub struct SimScan {
     pub labels: Vec<u32>,
 }
 
-/// A standard normal number (Box-Muller) from two uniform draws.
-fn normal(rng: &mut Rng) -> f64 {
-    let u = 1.0 - rng.unit();
-    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * rng.unit()).cos()
-}
-
 /// Simulate one revolution of `sensor` at `pose` in `world`; the same inputs give the same
 /// scan (the noise of firing `k` derives from `cfg.seed` and `k`).
 pub fn simulate(world: &World, sensor: &Sensor, pose: Pose, cfg: &ScanConfig) -> SimScan {
     let steps = (std::f64::consts::TAU / cfg.azimuth_step).round() as usize;
     let (s, c) = pose.heading.sin_cos();
+    // per laser: the sine and cosine of heading + rotational correction and of the elevation;
+    // a beam's azimuth then needs one sin_cos per head angle (angle addition)
+    let lasers: Vec<((f64, f64), (f64, f64))> =
+        sensor.lasers.iter().map(|l| ((pose.heading + l.rot_correction).sin_cos(), l.elevation.sin_cos())).collect();
     let per_step: Vec<SimScan> = (0..steps)
         .into_par_iter()
         .map(|k| {
-            let theta = k as f64 * cfg.azimuth_step;
-            let mut out = SimScan::default();
-            for (i, laser) in sensor.lasers.iter().enumerate() {
-                let ray = laser.ray(theta, pose.position, pose.heading);
+            let (st, ct) = (k as f64 * cfg.azimuth_step).sin_cos();
+            let mut out =
+                SimScan { points: Vec::with_capacity(lasers.len()), labels: Vec::with_capacity(lasers.len()) };
+            for (i, (laser, &((sl, cl), elevation))) in sensor.lasers.iter().zip(&lasers).enumerate() {
+                let ray = laser.ray_towards((sl * ct + cl * st, cl * ct - sl * st), elevation, pose.position);
                 let Some(hit) = world.cast(&ray, cfg.max_range) else { continue };
                 // every firing draws its own numbers, in a fixed order
                 let mut rng = Rng::derive(cfg.seed, (k * sensor.lasers.len() + i) as u64);
-                let t = hit.t + cfg.range_noise * normal(&mut rng);
+                let (n_range, n_intensity) = rng.normal_pair();
+                let t = hit.t + cfg.range_noise * n_range;
                 let (mean, sd) = intensity(hit.label);
-                let value = (mean + sd * normal(&mut rng) as f32).clamp(0.0, 1.0);
+                let value = (mean + sd * n_intensity as f32).clamp(0.0, 1.0);
                 let label =
                     if cfg.label_noise > 0.0 && rng.unit() < cfg.label_noise { confused(hit.label) } else { hit.label };
                 let p = ray.at(t);

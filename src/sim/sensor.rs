@@ -42,9 +42,13 @@ impl Laser {
     /// `sensor` (x, y, z in the world) whose x axis points at `heading` (radians,
     /// counter-clockwise from the world's x).
     pub fn ray(&self, theta: f64, sensor: [f64; 3], heading: f64) -> Ray {
-        let phi = heading + theta + self.rot_correction;
-        let (s, c) = phi.sin_cos();
-        let (se, ce) = self.elevation.sin_cos();
+        self.ray_towards((heading + theta + self.rot_correction).sin_cos(), self.elevation.sin_cos(), sensor)
+    }
+
+    /// [`Laser::ray`] from the sine and cosine of the beam's azimuth `phi` (heading + head
+    /// angle + rotational correction) and of the laser's elevation.
+    #[inline]
+    pub fn ray_towards(&self, (s, c): (f64, f64), (se, ce): (f64, f64), sensor: [f64; 3]) -> Ray {
         let origin =
             [sensor[0] - self.horiz_offset * s, sensor[1] + self.horiz_offset * c, sensor[2] + self.vert_offset];
         Ray { origin, dir: [ce * c, ce * s, se] }

@@ -4,6 +4,9 @@
 //! vertical (parked cars). Each returns the distance along the ray of its first hit in
 //! `(t_min, t_max]`.
 
+use super::polygon::Polygon;
+use std::sync::Arc;
+
 /// A ray: origin and unit direction, metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
@@ -25,12 +28,17 @@ pub enum Shape {
     Ground,
     /// A polygon (outer ring and holes, even-odd rule) extruded from `z0` to `z1`.
     Prism { rings: Vec<Vec<[f64; 2]>>, z0: f64, z1: f64 },
+    /// One wall of a prism: the vertical rectangle over the segment `a`-`b` from `z0` to `z1`.
+    Wall { a: [f64; 2], b: [f64; 2], z0: f64, z1: f64 },
+    /// One cap of a prism: the polygon in the plane at height `z`, seen from both sides.
+    Cap { polygon: Arc<Polygon>, z: f64 },
     /// A vertical cylinder from `z0` to `z1`, capped.
     Cylinder { centre: [f64; 2], radius: f64, z0: f64, z1: f64 },
     /// An ellipsoid with axis-aligned semi-axes `radii`.
     Ellipsoid { centre: [f64; 3], radii: [f64; 3] },
-    /// A box of half-sizes `half` (along its own x, y, z) turned by `yaw` about the vertical.
-    Box { centre: [f64; 3], half: [f64; 3], yaw: f64 },
+    /// A box of half-sizes `half` (along its own x, y, z) turned about the vertical so that its
+    /// x axis points along the unit vector `axis` (see [`Shape::turned_box`]).
+    Box { centre: [f64; 3], half: [f64; 3], axis: [f64; 2] },
 }
 
 /// The smaller root in `(lo, hi]` of `a t² + b t + c` (`a > 0`), else the larger one there.
@@ -72,6 +80,24 @@ fn cap(ray: &Ray, z: f64, lo: f64, hi: f64, within: impl Fn([f64; 2]) -> bool) -
     (t > lo && t <= hi && within([ray.origin[0] + t * ray.dir[0], ray.origin[1] + t * ray.dir[1]])).then_some(t)
 }
 
+/// The first `t` in `(t_min, t_max]` where the ray meets the vertical rectangle over a-b from
+/// `z0` to `z1`.
+fn wall(ray: &Ray, a: [f64; 2], b: [f64; 2], z0: f64, z1: f64, t_min: f64, t_max: f64) -> Option<f64> {
+    let [ox, oy, oz] = ray.origin;
+    let [dx, dy, dz] = ray.dir;
+    // o + t d = a + u (b - a) in the plane
+    let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+    let den = dx * ey - dy * ex;
+    if den == 0.0 {
+        return None;
+    }
+    let (wx, wy) = (a[0] - ox, a[1] - oy);
+    let t = (wx * ey - wy * ex) / den;
+    let u = (wx * dy - wy * dx) / den;
+    let z = oz + t * dz;
+    (t > t_min && t <= t_max && (0.0..=1.0).contains(&u) && z >= z0 && z <= z1).then_some(t)
+}
+
 fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
     match (a, b) {
         (Some(x), Some(y)) => Some(x.min(y)),
@@ -81,6 +107,12 @@ fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
 }
 
 impl Shape {
+    /// A box turned by `yaw` (radians, counter-clockwise) about the vertical.
+    pub fn turned_box(centre: [f64; 3], half: [f64; 3], yaw: f64) -> Shape {
+        let (s, c) = yaw.sin_cos();
+        Shape::Box { centre, half, axis: [c, s] }
+    }
+
     /// The distance of the first hit in `(t_min, t_max]`, if any.
     pub fn hit(&self, ray: &Ray, t_min: f64, t_max: f64) -> Option<f64> {
         let [ox, oy, oz] = ray.origin;
@@ -89,34 +121,23 @@ impl Shape {
             Shape::Ground => cap(ray, 0.0, t_min, t_max, |_| true).filter(|_| dz < 0.0),
             Shape::Prism { rings, z0, z1 } => {
                 let mut best = None::<f64>;
-                let mut hi = t_max;
                 for ring in rings {
-                    for (k, a) in ring.iter().enumerate() {
+                    for (k, &a) in ring.iter().enumerate() {
                         let b = ring[(k + 1) % ring.len()];
-                        // o + t d = a + u (b - a) in the plane
-                        let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
-                        let den = dx * ey - dy * ex;
-                        if den == 0.0 {
-                            continue;
-                        }
-                        let (wx, wy) = (a[0] - ox, a[1] - oy);
-                        let t = (wx * ey - wy * ex) / den;
-                        let u = (wx * dy - wy * dx) / den;
-                        if t > t_min && t <= hi && (0.0..=1.0).contains(&u) {
-                            let z = oz + t * dz;
-                            if z >= *z0 && z <= *z1 {
-                                best = Some(t);
-                                hi = t;
-                            }
+                        if let Some(t) = wall(ray, a, b, *z0, *z1, t_min, best.unwrap_or(t_max)) {
+                            best = Some(t);
                         }
                     }
                 }
+                let hi = best.unwrap_or(t_max);
                 let caps = min_opt(
                     cap(ray, *z1, t_min, hi, |p| inside(rings, p)),
                     cap(ray, *z0, t_min, hi, |p| inside(rings, p)),
                 );
                 min_opt(best, caps)
             }
+            Shape::Wall { a, b, z0, z1 } => wall(ray, *a, *b, *z0, *z1, t_min, t_max),
+            Shape::Cap { polygon, z } => cap(ray, *z, t_min, t_max, |p| polygon.contains(p)),
             Shape::Cylinder { centre, radius, z0, z1 } => {
                 let (px, py) = (ox - centre[0], oy - centre[1]);
                 let a = dx * dx + dy * dy;
@@ -138,9 +159,9 @@ impl Shape {
                 let c = p[0] * p[0] + p[1] * p[1] + p[2] * p[2] - 1.0;
                 quadratic(a, b, c, t_min, t_max)
             }
-            Shape::Box { centre, half, yaw } => {
+            Shape::Box { centre, half, axis: [c, s] } => {
                 // the ray in the box's frame, then the slab method
-                let (s, c) = yaw.sin_cos();
+                let (c, s) = (*c, *s);
                 let (px, py) = (ox - centre[0], oy - centre[1]);
                 let o = [c * px + s * py, -s * px + c * py, oz - centre[2]];
                 let d = [c * dx + s * dy, -s * dx + c * dy, dz];
@@ -173,15 +194,43 @@ impl Shape {
                 let b = crate::geo::bbox::bounds_xy(rings.iter().flatten().copied());
                 b.map_or([0.0; 4], |b| [b.min().x, b.min().y, b.max().x, b.max().y])
             }
+            Shape::Wall { a, b, .. } => [a[0].min(b[0]), a[1].min(b[1]), a[0].max(b[0]), a[1].max(b[1])],
+            Shape::Cap { polygon, .. } => polygon.bbox(),
             Shape::Cylinder { centre, radius, .. } => around(*centre, [*radius; 2]),
             Shape::Ellipsoid { centre, radii } => around([centre[0], centre[1]], [radii[0], radii[1]]),
-            Shape::Box { centre, half, yaw } => {
-                let (s, c) = yaw.sin_cos();
+            Shape::Box { centre, half, axis: [c, s] } => {
                 let r = [half[0] * c.abs() + half[1] * s.abs(), half[0] * s.abs() + half[1] * c.abs()];
                 around([centre[0], centre[1]], r)
             }
         }
     }
+}
+
+/// A prism as walls and caps, which a grid can index one by one (a ray then tests the walls of
+/// the cells it crosses, not every edge of a forest). Every wall is kept; a cap only where a ray
+/// from a point outside the prism and below `eye_max` can reach it: the bottom when it is above
+/// the ground, the top when it is below `eye_max`.
+pub fn prism_parts(rings: Vec<Vec<[f64; 2]>>, z0: f64, z1: f64, eye_max: f64) -> Vec<Shape> {
+    let mut parts = Vec::new();
+    for ring in &rings {
+        for (k, &a) in ring.iter().enumerate() {
+            let b = ring[(k + 1) % ring.len()];
+            if a != b {
+                parts.push(Shape::Wall { a, b, z0, z1 });
+            }
+        }
+    }
+    let (bottom, top) = (z0 > 0.0, z1 < eye_max);
+    if bottom || top {
+        let polygon = Arc::new(Polygon::new(rings));
+        if bottom {
+            parts.push(Shape::Cap { polygon: polygon.clone(), z: z0 });
+        }
+        if top {
+            parts.push(Shape::Cap { polygon, z: z1 });
+        }
+    }
+    parts
 }
 
 #[cfg(test)]
@@ -238,10 +287,36 @@ mod tests {
         close(crown.hit(&ray([10.0, 0.0, 20.0], [10.0, 0.0, 0.0]), 0.0, 120.0), 12.0);
         close(crown.hit(&ray([0.0, 0.0, 5.0], [1.0, 0.0, 5.0]), 0.0, 120.0), 8.0);
         // a car (4 x 2 x 1.5 m) turned by 90 degrees: its long side across the ray
-        let car = Shape::Box { centre: [8.0, 0.0, 0.75], half: [2.0, 1.0, 0.75], yaw: std::f64::consts::FRAC_PI_2 };
+        let car = Shape::turned_box([8.0, 0.0, 0.75], [2.0, 1.0, 0.75], std::f64::consts::FRAC_PI_2);
         close(car.hit(&ray(o, [1.0, 0.0, 1.0]), 0.0, 120.0), 7.0);
         let ext = car.extent();
         assert!((ext[0] - 7.0).abs() < 1e-12 && (ext[1] + 2.0).abs() < 1e-12);
         assert_eq!(car.hit(&ray(o, [1.0, 0.0, 1.0]), 0.0, 6.5), None, "beyond t_max");
+    }
+
+    #[test]
+    fn a_prism_in_parts_is_hit_where_the_prism_is() {
+        // an L-shaped canopy from 3 m to 20 m and a low wall block from 0 to 1.2 m
+        let l = vec![vec![[10.0, -10.0], [30.0, -10.0], [30.0, 10.0], [20.0, 10.0], [20.0, 0.0], [10.0, 0.0]]];
+        for (z0, z1) in [(3.0, 20.0), (0.0, 1.2), (0.0, 12.0)] {
+            let whole = Shape::Prism { rings: l.clone(), z0, z1 };
+            let parts = prism_parts(l.clone(), z0, z1, 3.0);
+            assert_eq!(parts.len(), 6 + (z0 > 0.0) as usize + (z1 < 3.0) as usize);
+            let mut hits = 0;
+            for a in 0..720 {
+                for el in [-0.4f64, -0.1, 0.0, 0.05, 0.2, 0.6] {
+                    let az = (a as f64 / 2.0).to_radians();
+                    let r = Ray { origin: [0.0, 0.0, 1.9], dir: [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()] };
+                    let want = whole.hit(&r, 1e-6, 120.0);
+                    let got = parts.iter().filter_map(|p| p.hit(&r, 1e-6, 120.0)).min_by(f64::total_cmp);
+                    assert_eq!(got.is_some(), want.is_some(), "{r:?}");
+                    if let (Some(g), Some(w)) = (got, want) {
+                        assert!((g - w).abs() < 1e-9, "{r:?}: {g} vs {w}");
+                        hits += 1;
+                    }
+                }
+            }
+            assert!(hits > 40, "{hits}");
+        }
     }
 }

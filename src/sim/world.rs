@@ -63,6 +63,11 @@ impl World {
         World { objects, ground, origin: [extent[0], extent[1]], cell, nx, ny, cells }
     }
 
+    /// The label of the ground at a point.
+    pub fn ground_label(&self, x: f64, y: f64) -> u16 {
+        self.ground.label_at(x, y)
+    }
+
     /// The objects of the world.
     pub fn objects(&self) -> &[Object] {
         &self.objects

@@ -41,6 +41,19 @@ impl Rng {
         (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
+    /// A standard normal number (Box-Muller, from two uniform draws).
+    pub fn normal(&mut self) -> f64 {
+        self.normal_pair().0
+    }
+
+    /// Two independent standard normal numbers (both outputs of one Box-Muller draw).
+    pub fn normal_pair(&mut self) -> (f64, f64) {
+        let u = 1.0 - self.unit();
+        let r = (-2.0 * u.ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * self.unit()).sin_cos();
+        (r * c, r * s)
+    }
+
     /// Fisher-Yates shuffle.
     pub fn shuffle<T>(&mut self, v: &mut [T]) {
         for i in (1..v.len()).rev() {

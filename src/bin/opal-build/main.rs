@@ -1,5 +1,7 @@
 //! `opal-build`: build OPAL map databases from OpenStreetMap extracts.
 
+mod simulate;
+
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use opal::geo::projection::Projection;
@@ -36,6 +38,13 @@ enum Command {
     /// Without --scans only the tile shards of the databases are written. A rerun keeps the
     /// shards that are complete and unchanged and rebuilds the rest.
     Shards(ShardsArgs),
+    /// Simulate a labelled LiDAR drive through a 3-D world built from an OSM extract: KITTI
+    /// HDL-64E scans with SemanticKITTI labels, in the KITTI odometry layout that `tiles` and
+    /// `shards` read (ROOT/sequences/SS/velodyne, labels, poses.txt, calib.txt, kitti_SS.csv).
+    ///
+    /// The same inputs and seed give the same files; a rerun after an interruption keeps the
+    /// frames already written and completes the rest.
+    Simulate(Box<simulate::SimulateArgs>),
 }
 
 #[derive(Args)]
@@ -355,6 +364,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Tiles(args) => tiles(*args),
         Command::Shards(args) => shards(args),
+        Command::Simulate(args) => simulate::simulate(*args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,221 @@
+//! `opal-build simulate`: its arguments and their translation into a `sim::job::Job`.
+
+use anyhow::{bail, Result};
+use clap::Args;
+use opal::sim::config::WorldConfig;
+use opal::sim::drive::DriveConfig;
+use opal::sim::job::{run, Job, Poses};
+use opal::sim::scan::ScanConfig;
+use opal::tiledb::positions::{self, Anchor};
+use opal::util::progress::Progress;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// KITTI's sensor height above the ground, m.
+const SENSOR_HEIGHT_M: f64 = 1.73;
+
+#[derive(Args)]
+pub struct SimulateArgs {
+    /// OSM extract: .osm.pbf or .osm XML.
+    #[arg(long, value_name = "FILE")]
+    osm: PathBuf,
+    /// Projection origin, degrees.
+    #[arg(long, value_name = "LAT,LON", allow_hyphen_values = true)]
+    origin: String,
+    /// Region in metres East/North of the origin (sides multiples of 100 m), e.g.
+    /// --bbox=-400,-400,400,400. The world is built over it; every pose must lie in it.
+    #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX", allow_hyphen_values = true)]
+    bbox: String,
+    /// Dataset root: the sequence is written to ROOT/sequences/SS/ (KITTI odometry layout).
+    #[arg(long, value_name = "ROOT")]
+    out: PathBuf,
+    /// Sequence name, e.g. 00.
+    #[arg(long, value_name = "SS")]
+    seq: String,
+    /// Poses: a seeded drive of this many metres through the road graph, on the right lane.
+    #[arg(long, value_name = "METRES", group = "source")]
+    drive: Option<f64>,
+    /// Metres between the poses of --drive.
+    #[arg(long, value_name = "M", default_value_t = 1.0, requires = "drive")]
+    step: f64,
+    /// Offset of the car right of the road's centre line, m (default: the middle of the
+    /// right-hand lane, half the road width less half a lane).
+    #[arg(long, value_name = "M", requires = "drive")]
+    lane_offset: Option<f64>,
+    /// The drive stays this far inside the region's edges, m (the road database's inset).
+    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "drive")]
+    inset: f64,
+    /// Poses: a trajectory CSV (frame,lat_deg,lon_deg[,alt,yaw_velo_rad]); headings from its
+    /// yaw, else from the direction of travel.
+    #[arg(long, value_name = "CSV", group = "source")]
+    trajectory: Option<PathBuf>,
+    /// Poses: KITTI odometry poses, with --kitti-calib and --anchor.
+    #[arg(long, value_name = "POSES.txt", group = "source", requires_all = ["kitti_calib", "anchor"])]
+    kitti_poses: Option<PathBuf>,
+    #[arg(long, value_name = "CALIB.txt")]
+    kitti_calib: Option<PathBuf>,
+    /// Geo-anchor of frame 0 (see `opal-build tiles --help`).
+    #[arg(long, value_name = "CSV_OR_POSE", allow_hyphen_values = true)]
+    anchor: Option<String>,
+    /// Poses: a CSV of lat,lon or (header `east,north`) metres; headings from the direction of travel.
+    #[arg(long, value_name = "CSV", group = "source")]
+    positions: Option<PathBuf>,
+    /// Seed of the drive, the world's random parts and the sensor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The LiDAR's calibration (one row per laser).
+    #[arg(long, value_name = "CSV", default_value = "../shared/data/sensors/kitti_hdl64e_s2.csv")]
+    sensor: PathBuf,
+    /// Write a picture of every Nth frame (--preview-every) here: its points over its tile.
+    #[arg(long, value_name = "DIR")]
+    preview: Option<PathBuf>,
+    #[arg(long, value_name = "N", default_value_t = 10, requires = "preview")]
+    preview_every: usize,
+    /// Head angle between firings, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = 0.18)]
+    azimuth_step: f64,
+    /// Largest range, m.
+    #[arg(long, value_name = "M", default_value_t = 120.0)]
+    max_range: f64,
+    /// Standard deviation of the range noise, m.
+    #[arg(long, value_name = "M", default_value_t = 0.02)]
+    range_noise: f64,
+    /// Share of points relabelled as a semantic segmenter confuses them (0..1).
+    #[arg(long, value_name = "SHARE", default_value_t = 0.0)]
+    label_noise: f64,
+    /// No parked cars, unmapped objects or discrepancy: the world is the map.
+    #[arg(long)]
+    no_distractors: bool,
+    /// Parked cars per 100 m of each side of residential, tertiary and secondary roads.
+    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().parked_cars_per_100m)]
+    parked_cars: f64,
+    /// Unmapped trees per 100 m of each side of urban roads.
+    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().unmapped_trees_per_100m)]
+    unmapped_trees: f64,
+    /// Unmapped poles per 100 m of each side of urban roads.
+    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().unmapped_poles_per_100m)]
+    unmapped_poles: f64,
+    /// Share of mapped buildings left out of the world.
+    #[arg(long, value_name = "SHARE", default_value_t = 0.0)]
+    drop_buildings: f64,
+    /// Share of mapped trees left out of the world.
+    #[arg(long, value_name = "SHARE", default_value_t = 0.0)]
+    drop_trees: f64,
+    /// Relative standard deviation of building heights.
+    #[arg(long, value_name = "SD", default_value_t = 0.0)]
+    height_jitter: f64,
+    /// Height of a building without height tags, m.
+    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().building_m)]
+    building_height: f64,
+    /// Height of a storey, m.
+    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().storey_m)]
+    storey: f64,
+    /// Width of a lane, m.
+    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().lane_m)]
+    lane_width: f64,
+}
+
+fn share(v: f64, what: &str) -> Result<f64> {
+    if !(0.0..=1.0).contains(&v) {
+        bail!("{what} {v}: expected a share between 0 and 1");
+    }
+    Ok(v)
+}
+
+fn positive(v: f64, what: &str) -> Result<f64> {
+    if !(v.is_finite() && v > 0.0) {
+        bail!("{what} {v}: expected a positive number of metres");
+    }
+    Ok(v)
+}
+
+pub fn simulate(args: SimulateArgs) -> Result<()> {
+    let t0 = Instant::now();
+    let origin = super::origin_of(&args.origin)?;
+    let region = super::region_of(&args.bbox)?;
+    let poses = if let Some(length) = args.drive {
+        Poses::Drive(DriveConfig {
+            length_m: positive(length, "--drive")?,
+            step_m: positive(args.step, "--step")?,
+            lane_offset_m: args.lane_offset,
+            inset_m: args.inset,
+            sensor_height_m: SENSOR_HEIGHT_M,
+        })
+    } else {
+        let (file, positions, headings) = if let Some(p) = args.trajectory.as_ref().or(args.positions.as_ref()) {
+            (p.clone(), positions::read_csv(p, &args.seq, false)?, positions::read_headings(p)?)
+        } else if let Some(p) = &args.kitti_poses {
+            let anchor = Anchor::parse(args.anchor.as_deref().unwrap_or_default())?;
+            let calib = args.kitti_calib.as_deref().expect("clap requires --kitti-calib");
+            (p.clone(), positions::read_kitti_poses(p, calib, &anchor, &args.seq)?, Vec::new())
+        } else {
+            bail!("give the poses: --drive METRES, --trajectory CSV, --kitti-poses POSES.txt or --positions CSV");
+        };
+        Poses::At { file, positions, headings, sensor_height_m: SENSOR_HEIGHT_M }
+    };
+    let mut world = WorldConfig {
+        parked_cars_per_100m: args.parked_cars,
+        unmapped_trees_per_100m: args.unmapped_trees,
+        unmapped_poles_per_100m: args.unmapped_poles,
+        drop_buildings: share(args.drop_buildings, "--drop-buildings")?,
+        drop_trees: share(args.drop_trees, "--drop-trees")?,
+        height_jitter: args.height_jitter.max(0.0),
+        building_m: positive(args.building_height, "--building-height")?,
+        storey_m: positive(args.storey, "--storey")?,
+        lane_m: positive(args.lane_width, "--lane-width")?,
+        ..WorldConfig::default()
+    };
+    if args.no_distractors {
+        world = world.without_distractors();
+    }
+    let scan = ScanConfig {
+        azimuth_step: positive(args.azimuth_step, "--azimuth-step")?.to_radians(),
+        max_range: positive(args.max_range, "--max-range")?,
+        range_noise: args.range_noise.max(0.0),
+        label_noise: share(args.label_noise, "--label-noise")?,
+        seed: args.seed,
+    };
+    let job = Job {
+        osm: args.osm,
+        origin,
+        region,
+        root: args.out,
+        seq: args.seq,
+        poses,
+        sensor: args.sensor,
+        world,
+        scan,
+        seed: args.seed,
+        preview: args.preview.map(|d| (d, args.preview_every.max(1))),
+    };
+    let s = run(&job, |n| Progress::new("scans", n))?;
+    let w = &s.world;
+    let previews = if s.previews > 0 { format!(", {} previews", s.previews) } else { String::new() };
+    println!(
+        "wrote {} frames ({} kept from an earlier run) to {}: {} points ({:.0} per scan), velodyne/, labels/, \
+         poses.txt, calib.txt, kitti_{}.csv, simulation.json{previews}; world of {} objects ({} buildings, {} trees \
+         + {} unmapped, {} poles + {} unmapped, {} signs, {} parked cars, {} barrier segments, {} canopies) built in \
+         {:.2} s; scans in {:.2} s ({:.1} scans/s); total {:.2} s",
+        s.frames,
+        s.kept,
+        s.dir.display(),
+        s.points,
+        s.points as f64 / s.frames.max(1) as f64,
+        job.seq,
+        w.objects,
+        w.buildings,
+        w.trees,
+        w.unmapped_trees,
+        w.poles,
+        w.unmapped_poles,
+        w.signs,
+        w.parked_cars,
+        w.barrier_segments,
+        w.canopies,
+        s.world_time.as_secs_f64(),
+        s.scan_time.as_secs_f64(),
+        (s.frames - s.kept) as f64 / s.scan_time.as_secs_f64().max(1e-9),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

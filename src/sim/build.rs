@@ -1,0 +1,351 @@
+//! The 3-D world of a region, built from its map: buildings extruded from their polygons,
+//! barriers, canopies, trees, poles and signs standing on a ground whose labels come from the
+//! roads, paths and areas; then what real drives see and maps lack (parked cars, unmapped trees
+//! and poles) and the chosen map-world discrepancy. Every random choice derives from the seed
+//! and the element's id, so the world does not depend on the order of the map.
+
+use super::config::{parking, urban, WorldConfig, CAR_SIZE_M, PARKING_STRIP_M};
+use super::ground::{band, disc, Ground, GroundKind};
+use super::material::label;
+use super::shapes::{prism_parts, Shape};
+use super::world::{Object, World};
+use crate::geo::projection::Projection;
+use crate::map::classes::Class;
+use crate::map::mapdata::MapData;
+use crate::map::osm::physical::{Physical, PropKind, Sidewalk};
+use crate::map::osm::OsmData;
+use crate::util::rng::Rng;
+use rustc_hash::FxHashMap as HashMap;
+use serde::{Deserialize, Serialize};
+
+/// No sensor of the simulator is higher than this, m (KITTI's: 1.73 m plus its lasers' offsets),
+/// so roofs above it are never seen from below and are left out.
+const EYE_MAX_M: f64 = 3.0;
+
+/// What the world holds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WorldStats {
+    pub buildings: usize,
+    pub buildings_left_out: usize,
+    pub barrier_segments: usize,
+    pub canopies: usize,
+    pub trees: usize,
+    pub trees_left_out: usize,
+    pub unmapped_trees: usize,
+    pub poles: usize,
+    pub unmapped_poles: usize,
+    pub signs: usize,
+    pub parked_cars: usize,
+    pub objects: usize,
+}
+
+/// Random streams, one per purpose.
+#[derive(Clone, Copy)]
+enum Stream {
+    Building = 1,
+    Tree,
+    Cars,
+    Unmapped,
+}
+
+fn rng(seed: u64, stream: Stream, id: i64) -> Rng {
+    Rng::derive(seed ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15), id as u64)
+}
+
+fn ring(r: &[geo::Coord]) -> Vec<[f64; 2]> {
+    let mut v: Vec<[f64; 2]> = r.iter().map(|c| [c.x, c.y]).collect();
+    if v.len() > 1 && v.first() == v.last() {
+        v.pop();
+    }
+    v
+}
+
+/// The objects as they are collected.
+struct Builder<'a> {
+    cfg: &'a WorldConfig,
+    seed: u64,
+    objects: Vec<Object>,
+    ground: Ground,
+    /// Footprints of buildings and barriers, where nothing may be placed.
+    occupied: Ground,
+    stats: WorldStats,
+}
+
+impl Builder<'_> {
+    fn push(&mut self, shape: Shape, label: u16, instance: u16) {
+        self.objects.push(Object { shape, label, instance });
+    }
+
+    /// A prism, in the parts a grid indexes well.
+    fn solid(&mut self, rings: Vec<Vec<[f64; 2]>>, z0: f64, z1: f64, label: u16) {
+        for shape in prism_parts(rings, z0, z1, EYE_MAX_M) {
+            self.push(shape, label, 0);
+        }
+    }
+
+    fn tree(&mut self, at: [f64; 2], height: Option<f32>) {
+        let h = height.map(f64::from).filter(|h| *h > 1.0).unwrap_or(self.cfg.tree_m);
+        let r = self.cfg.crown_radius_m.min(h / 2.0);
+        let base = 0.4 * h;
+        self.push(Shape::Cylinder { centre: at, radius: 0.2, z0: 0.0, z1: base + 0.5 }, label::TRUNK, 0);
+        let half = (h - base) / 2.0;
+        self.push(Shape::Ellipsoid { centre: [at[0], at[1], base + half], radii: [r, r, half] }, label::VEGETATION, 0);
+    }
+
+    fn pole(&mut self, at: [f64; 2], height: Option<f32>) {
+        let h = height.map(f64::from).filter(|h| *h > 0.5).unwrap_or(self.cfg.pole_m);
+        self.push(Shape::Cylinder { centre: at, radius: 0.12, z0: 0.0, z1: h }, label::POLE, 0);
+    }
+
+    fn sign(&mut self, at: [f64; 2]) {
+        let top = self.cfg.sign_m;
+        self.push(Shape::Cylinder { centre: at, radius: 0.04, z0: 0.0, z1: top - 0.6 }, label::POLE, 0);
+        self.push(Shape::Cylinder { centre: at, radius: 0.35, z0: top - 0.6, z1: top }, label::TRAFFIC_SIGN, 0);
+    }
+
+    /// A wall-like barrier along a line: one thin box per segment.
+    fn barrier(&mut self, xy: &[[f64; 2]], height: f64, thickness: f64, label: u16) {
+        for w in xy.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+            if len == 0.0 {
+                continue;
+            }
+            let centre = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, height / 2.0];
+            let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+            self.push(Shape::turned_box(centre, [len / 2.0, thickness / 2.0, height / 2.0], yaw), label, 0);
+            if let Some(r) = band(a, b, -thickness / 2.0, thickness / 2.0) {
+                self.occupied.fill(&[r], GroundKind::OtherGround);
+            }
+            self.stats.barrier_segments += 1;
+        }
+    }
+
+    /// Whether a footprint lies off the carriageways and buildings.
+    fn free(&self, corners: &[[f64; 2]]) -> bool {
+        corners.iter().all(|p| self.ground.kind_at(p[0], p[1]) != Some(GroundKind::Road))
+            && corners.iter().all(|p| self.occupied.kind_at(p[0], p[1]).is_none())
+    }
+}
+
+/// Build the world of the map data `map` (read from `osm`, in the frame of `proj`) over
+/// `extent` (`[xmin, ymin, xmax, ymax]`, metres).
+pub fn build_world(
+    osm: &OsmData,
+    map: &MapData,
+    proj: &Projection,
+    extent: [f64; 4],
+    cfg: &WorldConfig,
+    seed: u64,
+) -> (World, WorldStats) {
+    let way_phys: HashMap<i64, Physical> = osm.ways.iter().map(|w| (w.id, w.physical)).collect();
+    let rel_phys: HashMap<i64, Physical> = osm.relations.iter().map(|r| (r.id, r.physical)).collect();
+    let mut b = Builder {
+        cfg,
+        seed,
+        objects: Vec::new(),
+        ground: Ground::new(extent, cfg.ground_cell_m, GroundKind::Terrain),
+        occupied: Ground::new(extent, cfg.ground_cell_m, GroundKind::Terrain),
+        stats: WorldStats::default(),
+    };
+    for area in &map.areas {
+        let phys = if area.relation { rel_phys.get(&area.id) } else { way_phys.get(&area.id) };
+        let phys = phys.copied().unwrap_or_default();
+        let rings: Vec<Vec<[f64; 2]>> = area.rings.iter().map(|r| ring(r)).filter(|r| r.len() >= 3).collect();
+        if rings.is_empty() {
+            continue;
+        }
+        if area.class == Class::BUILDING {
+            let mut r = rng(seed, Stream::Building, area.id * 2 + area.relation as i64);
+            if r.unit() < cfg.drop_buildings {
+                b.stats.buildings_left_out += 1;
+                continue;
+            }
+            let (z0, mut z1) = cfg.building_span(&phys);
+            if cfg.height_jitter > 0.0 {
+                z1 = (z1 * (1.0 + cfg.height_jitter * r.normal())).max(z0 + 2.0);
+            }
+            if z1 <= z0 {
+                continue;
+            }
+            b.occupied.fill(&rings, GroundKind::OtherGround);
+            b.solid(rings, z0, z1, label::BUILDING);
+            b.stats.buildings += 1;
+            continue;
+        }
+        let kind = match area.class.name() {
+            "road" | "busway" => GroundKind::Road,
+            "parking" => GroundKind::Parking,
+            "path" | "cycleway" => GroundKind::Sidewalk,
+            "playground" | "water" => GroundKind::OtherGround,
+            "grass" | "park" | "forest" => GroundKind::Terrain,
+            _ => continue,
+        };
+        b.ground.fill(&rings, kind);
+        if area.class.name() == "forest" {
+            let [z0, z1] = cfg.canopy_m;
+            b.solid(rings, z0, z1, label::VEGETATION);
+            b.stats.canopies += 1;
+        }
+    }
+    // roads: carriageway, parking strip and sidewalks on the ground, first, so that the
+    // placement of cars and street furniture below can see them
+    let mut roads = Vec::new();
+    for line in &map.lines {
+        let xy: Vec<[f64; 2]> = line.xy.iter().map(|c| [c.x, c.y]).collect();
+        let phys = way_phys.get(&line.id).copied().unwrap_or_default();
+        match line.class.name() {
+            "road" | "busway" => {
+                let w = cfg.road_width(&phys);
+                let strip = if parking(phys.road) && cfg.parked_cars_per_100m > 0.0 { PARKING_STRIP_M } else { 0.0 };
+                let walk = if urban(phys.road) { cfg.sidewalk_m } else { 0.0 };
+                let sides: &[f64] = match phys.sidewalk {
+                    Sidewalk::No => &[],
+                    Sidewalk::Left => &[1.0],
+                    Sidewalk::Right => &[-1.0],
+                    Sidewalk::Untagged | Sidewalk::Both => &[1.0, -1.0],
+                };
+                for s in xy.windows(2) {
+                    if let Some(r) = band(s[0], s[1], -w / 2.0, w / 2.0) {
+                        b.ground.fill(&[r], GroundKind::Road);
+                    }
+                    for side in [1.0, -1.0] {
+                        if let Some(r) = band(s[0], s[1], side * w / 2.0, side * (w / 2.0 + strip)) {
+                            b.ground.fill(&[r], GroundKind::Parking);
+                        }
+                    }
+                    for &side in sides {
+                        let (from, to) = (w / 2.0 + strip, w / 2.0 + strip + walk);
+                        if let Some(r) = band(s[0], s[1], side * from, side * to) {
+                            b.ground.fill(&[r], GroundKind::Sidewalk);
+                        }
+                    }
+                }
+                for p in &xy {
+                    b.ground.fill(&[disc(*p, w / 2.0)], GroundKind::Road);
+                }
+                roads.push((line.id, xy, phys, w, strip, walk));
+            }
+            "path" | "cycleway" => {
+                let w = phys.width.map(f64::from).unwrap_or(cfg.path_m);
+                for s in xy.windows(2) {
+                    if let Some(r) = band(s[0], s[1], -w / 2.0, w / 2.0) {
+                        b.ground.fill(&[r], GroundKind::Sidewalk);
+                    }
+                }
+            }
+            "fence" => b.barrier(&xy, phys.height.map_or(cfg.fence_m, f64::from), 0.1, label::FENCE),
+            "wall" => b.barrier(&xy, phys.height.map_or(cfg.wall_m, f64::from), 0.3, label::FENCE),
+            "hedge" => b.barrier(&xy, phys.height.map_or(cfg.hedge_m, f64::from), 0.8, label::VEGETATION),
+            "tree_row" => {
+                for s in xy.windows(2) {
+                    let len = (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1]);
+                    let n = (len / cfg.tree_row_spacing_m).floor() as usize;
+                    for k in 0..=n {
+                        let f = if n == 0 { 0.5 } else { k as f64 / n as f64 };
+                        let at = [s[0][0] + f * (s[1][0] - s[0][0]), s[0][1] + f * (s[1][1] - s[0][1])];
+                        mapped_tree(&mut b, line.id * 4096 + k as i64, at, None);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    for p in &osm.props {
+        let [x, y] = proj.project_unchecked(p.lat, p.lon);
+        if x < extent[0] || y < extent[1] || x > extent[2] || y > extent[3] {
+            continue;
+        }
+        match p.kind {
+            PropKind::Tree => mapped_tree(&mut b, p.id, [x, y], p.height),
+            PropKind::Pole => {
+                b.pole([x, y], p.height);
+                b.stats.poles += 1;
+            }
+            PropKind::Sign => {
+                b.sign([x, y]);
+                b.stats.signs += 1;
+            }
+        }
+    }
+    for (id, xy, phys, w, strip, walk) in &roads {
+        street_side(&mut b, *id, xy, phys, *w, *strip, *walk);
+    }
+    b.stats.objects = b.objects.len();
+    let world = World::new(b.objects, b.ground, extent, cfg.grid_cell_m);
+    (world, b.stats)
+}
+
+fn mapped_tree(b: &mut Builder, id: i64, at: [f64; 2], height: Option<f32>) {
+    if rng(b.seed, Stream::Tree, id).unit() < b.cfg.drop_trees {
+        b.stats.trees_left_out += 1;
+    } else {
+        b.tree(at, height);
+        b.stats.trees += 1;
+    }
+}
+
+/// Parked cars on the road's parking strips, and unmapped trees and poles along its sidewalks.
+fn street_side(b: &mut Builder, id: i64, xy: &[[f64; 2]], phys: &Physical, w: f64, strip: f64, walk: f64) {
+    let cfg = b.cfg;
+    let mut cars = rng(b.seed, Stream::Cars, id);
+    let mut things = rng(b.seed, Stream::Unmapped, id);
+    for s in xy.windows(2) {
+        let (a, c) = (s[0], s[1]);
+        let len = (c[0] - a[0]).hypot(c[1] - a[1]);
+        if len < 1.0 {
+            continue;
+        }
+        let (ux, uy) = ((c[0] - a[0]) / len, (c[1] - a[1]) / len);
+        let at = |along: f64, left: f64| [a[0] + ux * along - uy * left, a[1] + uy * along + ux * left];
+        for side in [1.0, -1.0] {
+            // cars: gaps drawn uniformly around the mean spacing that the density gives
+            if strip > 0.0 {
+                let spacing = 100.0 / cfg.parked_cars_per_100m;
+                let mut along = cars.unit() * spacing;
+                while along + CAR_SIZE_M[0] / 2.0 < len {
+                    let centre = at(along, side * (w / 2.0 + strip / 2.0));
+                    let [l, wd, h] = CAR_SIZE_M;
+                    let corners = [-1.0, 1.0].map(|i| {
+                        [-1.0, 1.0].map(|j| at(along + i * l / 2.0, side * (w / 2.0 + strip / 2.0) + j * wd / 2.0))
+                    });
+                    if along > l / 2.0 && b.free(corners.as_flattened()) && b.stats.parked_cars < u16::MAX as usize {
+                        b.stats.parked_cars += 1;
+                        let yaw = uy.atan2(ux) + 0.05 * (cars.unit() - 0.5);
+                        let half = [l / 2.0, wd / 2.0, h / 2.0];
+                        b.push(
+                            Shape::turned_box([centre[0], centre[1], h / 2.0], half, yaw),
+                            label::CAR,
+                            b.stats.parked_cars as u16,
+                        );
+                    }
+                    along += l + (2.0 * cars.unit()) * (spacing - l).max(0.5);
+                }
+            }
+            if !urban(phys.road) {
+                continue;
+            }
+            for (density, pole) in [(cfg.unmapped_poles_per_100m, true), (cfg.unmapped_trees_per_100m, false)] {
+                if density <= 0.0 {
+                    continue;
+                }
+                let spacing = 100.0 / density;
+                let mut along = things.unit() * spacing;
+                while along < len {
+                    let offset = w / 2.0 + strip + if pole { 0.3 } else { walk + 0.8 };
+                    let p = at(along, side * offset);
+                    if b.free(&[p]) {
+                        if pole {
+                            b.pole(p, None);
+                            b.stats.unmapped_poles += 1;
+                        } else {
+                            b.tree(p, None);
+                            b.stats.unmapped_trees += 1;
+                        }
+                    }
+                    along += 2.0 * things.unit() * spacing;
+                }
+            }
+        }
+    }
+}

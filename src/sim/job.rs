@@ -1,0 +1,263 @@
+//! `opal-build simulate`: a labelled drive written in the KITTI odometry layout, with a record
+//! of everything that made it (`simulation.json`). Frames already written by an earlier run
+//! with the same inputs and parameters are kept, so a rerun after an interruption completes it;
+//! the output of the same inputs and seed is the same to the byte.
+
+use super::build::{build_world, WorldStats};
+use super::config::WorldConfig;
+use super::drive::{drive, poses_at, DriveConfig};
+use super::output::{calib_txt, poses_txt, trajectory_csv, write_scan};
+use super::scan::{simulate, Pose, ScanConfig, SimScan};
+use super::sensor::Sensor;
+use crate::error::{Error, Result};
+use crate::geo::projection::Projection;
+use crate::map::mapdata::MapData;
+use crate::map::mosaic::{Mosaic, Region};
+use crate::map::render::check_coverage;
+use crate::tiledb::positions::Position;
+use crate::util::hash::sha256_file;
+use crate::util::output::{write_atomic, write_rgb_png};
+use crate::util::progress::Progress;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Where the poses come from.
+#[derive(Debug, Clone)]
+pub enum Poses {
+    /// A seeded drive through the road graph.
+    Drive(DriveConfig),
+    /// Given positions (from `file`), with headings by frame where the input has them.
+    At { file: PathBuf, positions: Vec<Position>, headings: Vec<(i32, f64)>, sensor_height_m: f64 },
+}
+
+/// A simulation to run.
+#[derive(Debug, Clone)]
+pub struct Job {
+    pub osm: PathBuf,
+    pub origin: (f64, f64),
+    pub region: Region,
+    /// The dataset root: the sequence goes to `root/sequences/SEQ/`.
+    pub root: PathBuf,
+    pub seq: String,
+    pub poses: Poses,
+    pub sensor: PathBuf,
+    pub world: WorldConfig,
+    pub scan: ScanConfig,
+    pub seed: u64,
+    /// A preview PNG of every `preview_every`-th frame into this folder.
+    pub preview: Option<(PathBuf, usize)>,
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    pub dir: PathBuf,
+    pub frames: usize,
+    /// Frames kept from an earlier run.
+    pub kept: usize,
+    pub points: u64,
+    pub world: WorldStats,
+    pub previews: usize,
+    pub world_time: Duration,
+    pub scan_time: Duration,
+}
+
+/// An input file and its digest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Input {
+    path: String,
+    sha256: String,
+}
+
+/// `simulation.json`. `complete` is false while frames are being written.
+#[derive(Debug, Serialize, Deserialize)]
+struct Record {
+    tool: String,
+    complete: bool,
+    /// What the frames depend on: inputs, parameters and seed (serialised as a JSON value).
+    setup: serde_json::Value,
+    frames: usize,
+    points: u64,
+    /// Points per SemanticKITTI raw label (after label noise).
+    points_per_label: BTreeMap<u16, u64>,
+    world: Option<WorldStats>,
+}
+
+fn invalid(path: &Path, msg: impl Into<String>) -> Error {
+    Error::Invalid { path: path.into(), msg: msg.into() }
+}
+
+/// The poses of the job, in the region's frame; an error names the input and frame of a pose
+/// outside the region, or says why there is no drive.
+fn job_poses(job: &Job, osm: &crate::map::osm::OsmData, map: &MapData, proj: &Projection) -> Result<Vec<Pose>> {
+    let r = &job.region;
+    let extent = [r.xmin, r.ymin, r.xmax, r.ymax];
+    match &job.poses {
+        Poses::Drive(cfg) => drive(osm, map, &job.world, extent, cfg, job.seed).map_err(|_| {
+            invalid(&job.osm, format!("no road to drive on in the region {r} shrunk by its {} m inset", cfg.inset_m))
+        }),
+        Poses::At { file, positions, headings, sensor_height_m } => {
+            let mut xy = Vec::with_capacity(positions.len());
+            for p in positions {
+                let q = p.east_north.unwrap_or_else(|| proj.project_unchecked(p.lat, p.lon));
+                if q[0] < r.xmin || q[0] > r.xmax || q[1] < r.ymin || q[1] > r.ymax {
+                    return Err(invalid(
+                        file,
+                        format!("frame {} at ({:.1}, {:.1}) m lies outside the region {r}", p.frame, q[0], q[1]),
+                    ));
+                }
+                xy.push(q);
+            }
+            let by_frame: BTreeMap<i32, f64> = headings.iter().copied().collect();
+            let given: Option<Vec<f64>> = positions.iter().map(|p| by_frame.get(&p.frame).copied()).collect();
+            Ok(poses_at(&xy, given.as_deref(), *sensor_height_m))
+        }
+    }
+}
+
+/// The part of the record that the frames depend on.
+fn setup(job: &Job, inputs: &[Input]) -> serde_json::Value {
+    let poses = match &job.poses {
+        Poses::Drive(d) => serde_json::json!({
+            "drive_m": d.length_m, "step_m": d.step_m, "lane_offset_m": d.lane_offset_m,
+            "inset_m": d.inset_m, "sensor_height_m": d.sensor_height_m,
+        }),
+        Poses::At { sensor_height_m, .. } => serde_json::json!({ "sensor_height_m": sensor_height_m }),
+    };
+    let s = &job.scan;
+    serde_json::json!({
+        "inputs": inputs,
+        "origin": [job.origin.0, job.origin.1],
+        "region": [job.region.xmin, job.region.ymin, job.region.xmax, job.region.ymax],
+        "sequence": job.seq,
+        "seed": job.seed,
+        "poses": poses,
+        "sensor": {
+            "azimuth_step_deg": s.azimuth_step.to_degrees(), "max_range_m": s.max_range,
+            "range_noise_m": s.range_noise, "label_noise": s.label_noise,
+        },
+        "world": job.world,
+    })
+}
+
+/// A frame of an earlier run, if both its files are whole: its labels.
+fn existing_frame(dir: &Path, frame: usize) -> Option<Vec<u32>> {
+    let bin = std::fs::metadata(dir.join(format!("velodyne/{frame:06}.bin"))).ok()?;
+    let labels = std::fs::read(dir.join(format!("labels/{frame:06}.label"))).ok()?;
+    (bin.len() == 4 * labels.len() as u64)
+        .then(|| labels.chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).collect())
+}
+
+/// Run the simulation.
+pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
+    let t0 = Instant::now();
+    let sensor = Sensor::read_csv(&job.sensor)?;
+    let proj = Projection::new(job.origin.0, job.origin.1);
+    let osm = crate::map::osm::read(&job.osm)?;
+    check_coverage(&osm, &proj, &job.region)?;
+    let map = MapData::build(&osm, &proj, job.region.rect())?;
+    let poses = job_poses(job, &osm, &map, &proj)?;
+    let r = &job.region;
+    let (world, stats) = build_world(&osm, &map, &proj, [r.xmin, r.ymin, r.xmax, r.ymax], &job.world, job.seed);
+    let world_time = t0.elapsed();
+
+    let mut inputs = vec![
+        Input { path: job.osm.display().to_string(), sha256: sha256_file(&job.osm)? },
+        Input { path: job.sensor.display().to_string(), sha256: sha256_file(&job.sensor)? },
+    ];
+    if let Poses::At { file, .. } = &job.poses {
+        inputs.push(Input { path: file.display().to_string(), sha256: sha256_file(file)? });
+    }
+    let setup = setup(job, &inputs);
+    let dir = job.root.join("sequences").join(&job.seq);
+    let record_path = dir.join("simulation.json");
+    // frames of an earlier run count only if it had the same set-up; otherwise start afresh
+    let earlier: Option<Record> =
+        std::fs::read_to_string(&record_path).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let reuse = earlier.is_some_and(|e| e.setup == setup);
+    if !reuse {
+        for sub in ["velodyne", "labels"] {
+            let d = dir.join(sub);
+            if d.exists() {
+                std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+            }
+        }
+    }
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let mut record = Record {
+        tool: format!("opal-build {}", env!("CARGO_PKG_VERSION")),
+        complete: false,
+        setup,
+        frames: poses.len(),
+        points: 0,
+        points_per_label: BTreeMap::new(),
+        world: Some(stats),
+    };
+    write_json(&record_path, &record)?;
+
+    let mosaic = match &job.preview {
+        Some((pdir, _)) => {
+            std::fs::create_dir_all(pdir).map_err(|e| Error::io(pdir, e))?;
+            Some(Mosaic::render(&map, &job.region, &Progress::hidden()))
+        }
+        None => None,
+    };
+    let t_scan = Instant::now();
+    let bar = progress(poses.len() as u64);
+    let (mut kept, mut previews) = (0, 0);
+    for (frame, pose) in poses.iter().enumerate() {
+        let preview = job.preview.as_ref().filter(|(_, every)| frame % every.max(&1) == 0);
+        let old = if reuse { existing_frame(&dir, frame) } else { None };
+        let (labels, scan) = match old {
+            Some(labels) if preview.is_none() => {
+                kept += 1;
+                (labels, None)
+            }
+            _ => {
+                let cfg = ScanConfig { seed: job.seed.wrapping_add(frame as u64), ..job.scan };
+                let scan = simulate(&world, &sensor, *pose, &cfg);
+                write_scan(&dir, frame, &scan)?;
+                (scan.labels.clone(), Some(scan))
+            }
+        };
+        for l in &labels {
+            *record.points_per_label.entry((l & 0xFFFF) as u16).or_default() += 1;
+        }
+        record.points += labels.len() as u64;
+        if let (Some((pdir, _)), Some(m), Some(scan)) = (preview, &mosaic, &scan) {
+            write_preview(pdir, &job.seq, frame, m, pose, scan)?;
+            previews += 1;
+        }
+        bar.inc(1);
+    }
+    bar.finish();
+    let text = |path: PathBuf, s: String| write_atomic(&path, |w| w.write_all(s.as_bytes()));
+    text(dir.join("poses.txt"), poses_txt(&poses))?;
+    text(dir.join("calib.txt"), calib_txt())?;
+    text(dir.join(format!("kitti_{}.csv", job.seq)), trajectory_csv(&poses, &proj))?;
+    record.complete = true;
+    write_json(&record_path, &record)?;
+    Ok(Summary {
+        dir,
+        frames: poses.len(),
+        kept,
+        points: record.points,
+        world: stats,
+        previews,
+        world_time,
+        scan_time: t_scan.elapsed(),
+    })
+}
+
+fn write_json(path: &Path, record: &Record) -> Result<()> {
+    let text = serde_json::to_string_pretty(record).expect("a record serialises");
+    write_atomic(path, |w| w.write_all(text.as_bytes()).and_then(|_| w.write_all(b"\n")))
+}
+
+fn write_preview(dir: &Path, seq: &str, frame: usize, mosaic: &Mosaic, pose: &Pose, scan: &SimScan) -> Result<()> {
+    let (w, h, rgb) = super::preview::render(mosaic, pose, scan);
+    write_rgb_png(&dir.join(format!("{seq}_{frame:06}.png")), w, h, &rgb)
+}
