@@ -46,6 +46,10 @@ demo: build $(PYTHON)
 	$(BIN) shards --tiles $(OUT)/kitti00_train --tiles $(OUT)/kitti00_roads --tiles $(OUT)/karlsruhe_roads_db \
 	  --scans $(SAMPLES)/kitti --sequences 00 --trajectory $(SAMPLES)/kitti/kitti_00.csv \
 	  --out $(OUT)/shards
+	@echo "== a simulated labelled drive through central Karlsruhe (KITTI layout), with previews"
+	$(BIN) simulate --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
+	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --out $(OUT)/sim --seq 00 --drive 100 \
+	  --sensor $(SAMPLES)/sensors/kitti_hdl64e_s2.csv --preview $(OUT)/sim_preview --preview-every 25
 	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
 	rm -rf $(OUT)/run
 	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \
@@ -60,7 +64,7 @@ demo: build $(PYTHON)
 	$(PYTHON) scripts/read_tiles.py $(OUT)/kitti00_train --check
 	$(PYTHON) -c "import pyarrow.parquet as pq; t = pq.read_table('$(OUT)/descriptors.parquet'); \
 	  print(t.num_rows, 'descriptors of', t.schema.field('descriptor').type.list_size, 'floats')"
-	@du -sh $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/kitti00_roads $(OUT)/shards $(OUT)/run
+	@du -sh $(OUT)/sim $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/kitti00_roads $(OUT)/shards $(OUT)/run
 
 test: $(PYTHON)
 	$(CARGO) clippy --profile $(PROFILE) --locked --all-targets -- -D warnings
@@ -69,6 +73,7 @@ test: $(PYTHON)
 bench: build
 	scripts/bench-tiles
 	scripts/bench-shards
+	scripts/bench-simulate
 	scripts/bench-train
 
 clean:

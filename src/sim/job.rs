@@ -49,6 +49,9 @@ pub struct Job {
     pub seed: u64,
     /// A preview PNG of every `preview_every`-th frame into this folder.
     pub preview: Option<(PathBuf, usize)>,
+    /// Exit the process (code 3) after writing this many frames, as a killed run would stop:
+    /// the tests' fault-injection point.
+    pub abort_after: Option<usize>,
 }
 
 /// What a run did.
@@ -232,6 +235,9 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
             previews += 1;
         }
         bar.inc(1);
+        if job.abort_after == Some(frame + 1 - kept) {
+            std::process::exit(3);
+        }
     }
     bar.finish();
     let text = |path: PathBuf, s: String| write_atomic(&path, |w| w.write_all(s.as_bytes()));

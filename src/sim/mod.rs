@@ -5,6 +5,7 @@
 //! layout it is written in ([`output`]).
 
 pub mod build;
+pub mod checks;
 pub mod config;
 pub mod drive;
 pub mod ground;

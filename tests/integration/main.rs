@@ -16,6 +16,7 @@ mod projection;
 mod readers;
 mod roads;
 mod shards;
+mod simulate;
 #[cfg(feature = "train")]
 mod train;
 mod util;

@@ -187,6 +187,8 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         scan,
         seed: args.seed,
         preview: args.preview.map(|d| (d, args.preview_every.max(1))),
+        // the tests' fault-injection point: die after N frames, as a killed run would
+        abort_after: std::env::var("OPAL_ABORT_AFTER_FRAMES").ok().and_then(|v| v.parse().ok()),
     };
     let s = run(&job, |n| Progress::new("scans", n))?;
     let w = &s.world;
