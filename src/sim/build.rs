@@ -349,3 +349,59 @@ fn street_side(b: &mut Builder, id: i64, xy: &[[f64; 2]], phys: &Physical, w: f6
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::mosaic::Region;
+    use std::path::Path;
+
+    fn karlsruhe(cfg: &WorldConfig, seed: u64) -> (World, WorldStats) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf");
+        let osm = crate::map::osm::read(&path).unwrap();
+        let proj = Projection::new(49.0113, 8.4231);
+        let region = Region::new(-400.0, -400.0, 400.0, 400.0).unwrap();
+        let map = MapData::build(&osm, &proj, region.rect()).unwrap();
+        build_world(&osm, &map, &proj, [-400.0, -400.0, 400.0, 400.0], cfg, seed)
+    }
+
+    #[test]
+    fn the_karlsruhe_world_has_its_buildings_and_cars_off_the_carriageways() {
+        let cfg = WorldConfig::default();
+        let (world, stats) = karlsruhe(&cfg, 1);
+        // the sample's 170 buildings, every one standing
+        assert_eq!((stats.buildings, stats.buildings_left_out), (170, 0));
+        assert!(stats.parked_cars > 50 && stats.unmapped_poles > 50 && stats.unmapped_trees > 20, "{stats:?}");
+        let cars: Vec<&Object> = world.objects().iter().filter(|o| o.label == label::CAR).collect();
+        assert_eq!(cars.len(), stats.parked_cars);
+        // one instance id per car, and no car on a carriageway (its centre is on the strip)
+        let mut ids: Vec<u16> = cars.iter().map(|o| o.instance).collect();
+        ids.sort();
+        ids.dedup();
+        assert_eq!(ids.len(), cars.len());
+        for car in &cars {
+            let Shape::Box { centre, .. } = car.shape else { panic!("a car is a box") };
+            assert_ne!(world.ground_label(centre[0], centre[1]), label::ROAD, "{car:?}");
+        }
+        // walls reach the tagged or default height: none is lower than a storey
+        assert!(world.objects().iter().all(|o| match o.shape {
+            Shape::Wall { z1, .. } if o.label == label::BUILDING => z1 >= cfg.storey_m,
+            _ => true,
+        }));
+        // the same seed, the same world; another seed moves the cars
+        let (again, s2) = karlsruhe(&cfg, 1);
+        assert_eq!((again.objects(), s2), (world.objects(), stats));
+        assert_ne!(karlsruhe(&cfg, 2).0.objects(), world.objects());
+    }
+
+    #[test]
+    fn distractors_and_discrepancy_switch_off_and_on() {
+        let (world, stats) = karlsruhe(&WorldConfig::default().without_distractors(), 1);
+        assert_eq!((stats.parked_cars, stats.unmapped_trees, stats.unmapped_poles), (0, 0, 0));
+        assert!(world.objects().iter().all(|o| o.label != label::CAR));
+        let cfg = WorldConfig { drop_buildings: 1.0, drop_trees: 1.0, ..WorldConfig::default() };
+        let (_, stats) = karlsruhe(&cfg, 1);
+        assert_eq!((stats.buildings, stats.buildings_left_out, stats.trees), (0, 170, 0));
+        assert!(stats.trees_left_out > 0);
+    }
+}

@@ -18,6 +18,7 @@ use crate::tiledb::positions::Position;
 use crate::util::hash::sha256_file;
 use crate::util::output::{write_atomic, write_rgb_png};
 use crate::util::progress::Progress;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -49,8 +50,8 @@ pub struct Job {
     pub seed: u64,
     /// A preview PNG of every `preview_every`-th frame into this folder.
     pub preview: Option<(PathBuf, usize)>,
-    /// Exit the process (code 3) after writing this many frames, as a killed run would stop:
-    /// the tests' fault-injection point.
+    /// Exit the process (code 3) once the first this many frames are done, as a killed run
+    /// would stop: the tests' fault-injection point.
     pub abort_after: Option<usize>,
 }
 
@@ -66,6 +67,16 @@ pub struct Summary {
     pub previews: usize,
     pub world_time: Duration,
     pub scan_time: Duration,
+}
+
+/// Frames simulated at the same time.
+const FRAMES_IN_FLIGHT: usize = 4;
+
+/// One frame of the run: its labels, and whether it was kept from an earlier run or previewed.
+struct FrameDone {
+    labels: Vec<u32>,
+    kept: bool,
+    previewed: bool,
 }
 
 /// An input file and its digest.
@@ -211,33 +222,45 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
     let t_scan = Instant::now();
     let bar = progress(poses.len() as u64);
     let (mut kept, mut previews) = (0, 0);
-    for (frame, pose) in poses.iter().enumerate() {
-        let preview = job.preview.as_ref().filter(|(_, every)| frame % every.max(&1) == 0);
-        let old = if reuse { existing_frame(&dir, frame) } else { None };
-        let (labels, scan) = match old {
-            Some(labels) if preview.is_none() => {
-                kept += 1;
-                (labels, None)
-            }
-            _ => {
+    let n = poses.len();
+    let mut start = 0;
+    while start < n {
+        // a few frames at once: a scan is parallel over its firings, but writing it is not
+        let mut end = (start + FRAMES_IN_FLIGHT).min(n);
+        if let Some(a) = job.abort_after.filter(|&a| a > start) {
+            end = end.min(a);
+        }
+        let done: Vec<Result<FrameDone>> = (start..end)
+            .into_par_iter()
+            .map(|frame| {
+                let pose = &poses[frame];
+                let preview = job.preview.as_ref().filter(|(_, every)| frame % (*every).max(1) == 0);
+                if let Some(labels) = existing_frame(&dir, frame).filter(|_| reuse && preview.is_none()) {
+                    return Ok(FrameDone { labels, kept: true, previewed: false });
+                }
                 let cfg = ScanConfig { seed: job.seed.wrapping_add(frame as u64), ..job.scan };
                 let scan = simulate(&world, &sensor, *pose, &cfg);
                 write_scan(&dir, frame, &scan)?;
-                (scan.labels.clone(), Some(scan))
+                if let (Some((pdir, _)), Some(m)) = (preview, &mosaic) {
+                    write_preview(pdir, &job.seq, frame, m, pose, &scan)?;
+                }
+                Ok(FrameDone { labels: scan.labels, kept: false, previewed: preview.is_some() })
+            })
+            .collect();
+        for d in done {
+            let d = d?;
+            for l in &d.labels {
+                *record.points_per_label.entry((l & 0xFFFF) as u16).or_default() += 1;
             }
-        };
-        for l in &labels {
-            *record.points_per_label.entry((l & 0xFFFF) as u16).or_default() += 1;
+            record.points += d.labels.len() as u64;
+            kept += d.kept as usize;
+            previews += d.previewed as usize;
+            bar.inc(1);
         }
-        record.points += labels.len() as u64;
-        if let (Some((pdir, _)), Some(m), Some(scan)) = (preview, &mosaic, &scan) {
-            write_preview(pdir, &job.seq, frame, m, pose, scan)?;
-            previews += 1;
-        }
-        bar.inc(1);
-        if job.abort_after == Some(frame + 1 - kept) {
+        if job.abort_after == Some(end) {
             std::process::exit(3);
         }
+        start = end;
     }
     bar.finish();
     let text = |path: PathBuf, s: String| write_atomic(&path, |w| w.write_all(s.as_bytes()));
