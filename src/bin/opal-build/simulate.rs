@@ -45,8 +45,8 @@ pub struct SimulateArgs {
     /// The drive stays this far inside the region's edges, m (the road database's inset).
     #[arg(long, value_name = "M", default_value_t = 50.0, requires = "drive")]
     inset: f64,
-    /// Poses: a trajectory CSV (frame,lat_deg,lon_deg[,alt,yaw_velo_rad]); headings from its
-    /// yaw, else from the direction of travel.
+    /// Poses: a trajectory CSV (`frame,lat_deg,lon_deg`, optionally `alt_m,yaw_velo_rad`);
+    /// headings from its yaw, else from the direction of travel.
     #[arg(long, value_name = "CSV", group = "source")]
     trajectory: Option<PathBuf>,
     /// Poses: KITTI odometry poses, with --kitti-calib and --anchor.
