@@ -104,21 +104,8 @@ impl Polygon {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::shapes::inside as brute;
     use crate::util::rng::Rng;
-
-    /// The plain even-odd ray test.
-    fn brute(rings: &[Vec<[f64; 2]>], p: [f64; 2]) -> bool {
-        let mut odd = false;
-        for ring in rings {
-            for (k, a) in ring.iter().enumerate() {
-                let b = ring[(k + 1) % ring.len()];
-                if (a[1] > p[1]) != (b[1] > p[1]) && p[0] < a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) {
-                    odd = !odd;
-                }
-            }
-        }
-        odd
-    }
 
     #[test]
     fn the_grid_answers_as_the_even_odd_rule_on_a_ragged_polygon_with_a_hole() {

@@ -57,8 +57,8 @@ fn quadratic(a: f64, b: f64, c: f64, lo: f64, hi: f64) -> Option<f64> {
     [r0, r1].into_iter().find(|&t| t > lo && t <= hi)
 }
 
-/// Whether `p` is inside the rings by the even-odd rule.
-fn inside(rings: &[Vec<[f64; 2]>], p: [f64; 2]) -> bool {
+/// Whether `p` is inside the rings by the even-odd rule (testing every edge).
+pub(super) fn inside(rings: &[Vec<[f64; 2]>], p: [f64; 2]) -> bool {
     let mut odd = false;
     for ring in rings {
         for (k, a) in ring.iter().enumerate() {

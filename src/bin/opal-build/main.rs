@@ -109,6 +109,26 @@ struct TilesArgs {
     /// Kind of database to build (with --out).
     #[arg(long, value_enum, requires = "out")]
     mode: Option<Kind>,
+    #[command(flatten)]
+    positions: PositionArgs,
+    /// Sequence name (default: the trailing digits of the positions file's name, e.g. 00).
+    #[arg(long)]
+    seq: Option<String>,
+    /// Road database: keep only samples at least M metres inside the region (50 keeps every
+    /// tile fully inside).
+    #[arg(long, value_name = "M", default_value_t = 0.0)]
+    db_inset: f64,
+    /// Road database: keep only samples near this trajectory CSV (see --margin).
+    #[arg(long, value_name = "CSV")]
+    around: Option<PathBuf>,
+    /// Corridor half-width in metres for --around.
+    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "around")]
+    margin: f64,
+}
+
+/// Where tiles (or simulated scans) are: one source of positions.
+#[derive(Args)]
+struct PositionArgs {
     /// Positions: a trajectory CSV with a header holding frame,lat_deg,lon_deg (OPAL's
     /// kitti_XX.csv), or a plain lat,lon CSV with or without a header.
     #[arg(long, value_name = "CSV", group = "source")]
@@ -132,22 +152,9 @@ struct TilesArgs {
     /// Positions: a CSV of lat,lon or (header `east,north`) metres in the region's projection.
     #[arg(long, value_name = "CSV", group = "source")]
     positions: Option<PathBuf>,
-    /// Sequence name (default: the trailing digits of the positions file's name, e.g. 00).
-    #[arg(long)]
-    seq: Option<String>,
     /// Drop the first data row of a positions CSV, as the reference's loader does by accident.
     #[arg(long)]
     skip_first_row: bool,
-    /// Road database: keep only samples at least M metres inside the region (50 keeps every
-    /// tile fully inside).
-    #[arg(long, value_name = "M", default_value_t = 0.0)]
-    db_inset: f64,
-    /// Road database: keep only samples near this trajectory CSV (see --margin).
-    #[arg(long, value_name = "CSV")]
-    around: Option<PathBuf>,
-    /// Corridor half-width in metres for --around.
-    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "around")]
-    margin: f64,
 }
 
 fn numbers(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
@@ -224,19 +231,18 @@ fn mosaic(args: &TilesArgs, out: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
-/// The positions named on the command line, if any.
-fn read_positions(args: &TilesArgs) -> Result<Option<Vec<Position>>> {
-    let seq = |p: &std::path::Path| args.seq.clone().unwrap_or_else(|| seq_from_path(p));
-    Ok(Some(if let Some(p) = &args.trajectory {
-        positions::read_csv(p, &seq(p), args.skip_first_row)?
-    } else if let Some(p) = &args.positions {
-        positions::read_csv(p, &seq(p), args.skip_first_row)?
+/// The positions named on the command line, if any, and the file they came from; their sequence
+/// is `seq`, else the trailing digits of the file's name.
+fn read_positions(args: &PositionArgs, seq: Option<&str>) -> Result<Option<(PathBuf, Vec<Position>)>> {
+    let seq = |p: &std::path::Path| seq.map_or_else(|| seq_from_path(p), str::to_string);
+    Ok(Some(if let Some(p) = args.trajectory.as_ref().or(args.positions.as_ref()) {
+        (p.clone(), positions::read_csv(p, &seq(p), args.skip_first_row)?)
     } else if let Some(p) = &args.kitti_poses {
         let anchor = Anchor::parse(args.anchor.as_deref().unwrap_or_default())?;
-        positions::read_kitti_poses(p, args.kitti_calib.as_deref().unwrap(), &anchor, &seq(p))?
+        (p.clone(), positions::read_kitti_poses(p, args.kitti_calib.as_deref().unwrap(), &anchor, &seq(p))?)
     } else if let Some(d) = &args.oxts {
         let name = d.parent().filter(|_| d.ends_with("oxts")).unwrap_or(d);
-        positions::read_oxts(d, args.imu_to_velo.as_deref().unwrap(), &seq(name))?
+        (d.clone(), positions::read_oxts(d, args.imu_to_velo.as_deref().unwrap(), &seq(name))?)
     } else {
         return Ok(None);
     }))
@@ -250,7 +256,7 @@ fn database(args: &TilesArgs, out: &std::path::Path, mode: Kind) -> Result<()> {
     if region.is_some() && origin.is_none() {
         bail!("--bbox needs --origin (the region is in metres from it)");
     }
-    let positions = read_positions(args)?;
+    let positions = read_positions(&args.positions, args.seq.as_deref())?.map(|p| p.1);
     let (kind, tiles) = match (mode, positions) {
         (Kind::Train, None) => {
             bail!("--mode train needs positions: --trajectory, --kitti-poses, --oxts or --positions")

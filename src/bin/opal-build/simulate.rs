@@ -6,7 +6,7 @@ use opal::sim::config::WorldConfig;
 use opal::sim::drive::DriveConfig;
 use opal::sim::job::{run, Job, Poses};
 use opal::sim::scan::ScanConfig;
-use opal::tiledb::positions::{self, Anchor};
+use opal::tiledb::positions;
 use opal::util::progress::Progress;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -45,21 +45,10 @@ pub struct SimulateArgs {
     /// The drive stays this far inside the region's edges, m (the road database's inset).
     #[arg(long, value_name = "M", default_value_t = 50.0, requires = "drive")]
     inset: f64,
-    /// Poses: a trajectory CSV (`frame,lat_deg,lon_deg`, optionally `alt_m,yaw_velo_rad`);
-    /// headings from its yaw, else from the direction of travel.
-    #[arg(long, value_name = "CSV", group = "source")]
-    trajectory: Option<PathBuf>,
-    /// Poses: KITTI odometry poses, with --kitti-calib and --anchor.
-    #[arg(long, value_name = "POSES.txt", group = "source", requires_all = ["kitti_calib", "anchor"])]
-    kitti_poses: Option<PathBuf>,
-    #[arg(long, value_name = "CALIB.txt")]
-    kitti_calib: Option<PathBuf>,
-    /// Geo-anchor of frame 0 (see `opal-build tiles --help`).
-    #[arg(long, value_name = "CSV_OR_POSE", allow_hyphen_values = true)]
-    anchor: Option<String>,
-    /// Poses: a CSV of lat,lon or (header `east,north`) metres; headings from the direction of travel.
-    #[arg(long, value_name = "CSV", group = "source")]
-    positions: Option<PathBuf>,
+    /// The other sources of poses (one of these or --drive); headings from a trajectory's yaw
+    /// where it has one, else from the direction of travel.
+    #[command(flatten)]
+    positions: super::PositionArgs,
     /// Seed of the drive, the world's random parts and the sensor noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -142,15 +131,10 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
             sensor_height_m: SENSOR_HEIGHT_M,
         })
     } else {
-        let (file, positions, headings) = if let Some(p) = args.trajectory.as_ref().or(args.positions.as_ref()) {
-            (p.clone(), positions::read_csv(p, &args.seq, false)?, positions::read_headings(p)?)
-        } else if let Some(p) = &args.kitti_poses {
-            let anchor = Anchor::parse(args.anchor.as_deref().unwrap_or_default())?;
-            let calib = args.kitti_calib.as_deref().expect("clap requires --kitti-calib");
-            (p.clone(), positions::read_kitti_poses(p, calib, &anchor, &args.seq)?, Vec::new())
-        } else {
-            bail!("give the poses: --drive METRES, --trajectory CSV, --kitti-poses POSES.txt or --positions CSV");
+        let Some((file, positions)) = super::read_positions(&args.positions, Some(&args.seq))? else {
+            bail!("give the poses: --drive METRES, --trajectory, --kitti-poses, --oxts or --positions");
         };
+        let headings = if args.positions.trajectory.is_some() { positions::read_headings(&file)? } else { Vec::new() };
         Poses::At { file, positions, headings, sensor_height_m: SENSOR_HEIGHT_M }
     };
     let mut world = WorldConfig {
