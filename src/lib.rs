@@ -6,7 +6,8 @@
 //! East-North frame; [`map`] reads OSM extracts and rasterises them into 3-channel class tiles;
 //! [`tiledb`] places tiles at positions (trajectories, poses, road samples) and writes them as a
 //! Parquet tile database; [`scan`] reads LiDAR scans and pre-processes them like the reference's
-//! loader; [`shards`] joins scans and tiles into the training shards and reads them back;
+//! loader; [`sim`] simulates labelled KITTI-like drives through a 3-D world built from the map,
+//! in the layout [`scan`] reads; [`shards`] joins scans and tiles into the training shards and reads them back;
 //! [`net`] is the network in Burn (model, backend ops, batches, loss); [`eval`] computes
 //! descriptors, retrieval and recall; [`train`] trains the network with checkpoints (these three
 //! need the default `train` feature, which brings Burn; `opal-build` needs none of them). [`util`]

@@ -1,8 +1,11 @@
-//! Simulated LiDAR drives (`opal-build simulate`, issue 12, in progress): KITTI-like scans
-//! ray-cast from a 3-D world built from an OSM extract. So far: the HDL-64E sensor model from
-//! its factory calibration ([`sensor`]), exact ray-primitive intersections ([`shapes`]), a
-//! labelled world walked by a grid ([`world`]), one simulated scan ([`scan`]) and the KITTI
-//! layout it is written in ([`output`]).
+//! Simulated LiDAR drives (`opal-build simulate`): KITTI-like labelled scans ray-cast from a
+//! 3-D world built from an OSM extract. The HDL-64E sensor from its factory calibration
+//! ([`sensor`]) and what surfaces are made of ([`material`]); exact ray-primitive intersections
+//! ([`shapes`], with [`polygon`] for large caps) over a ground whose labels come from the map
+//! ([`ground`]), indexed by a grid ([`world`]); the world built from the map ([`build`], sized
+//! by [`config`]); where the car drives ([`drive`]); one scan ([`scan`]); the KITTI layout
+//! ([`output`]); the whole run with its record and resumption ([`job`]); pictures
+//! ([`preview`]) and the measures that compare scans with real ones and with the map ([`checks`]).
 
 pub mod build;
 pub mod checks;
