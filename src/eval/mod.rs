@@ -2,6 +2,7 @@
 //! scans ([`retrieval`]), the recalls of the retrieval ([`recall`]), the files that report them
 //! ([`report`]) and the descriptors as Parquet ([`mod@embed`]).
 
+pub mod baseline;
 pub mod embed;
 pub mod recall;
 pub mod report;
