@@ -69,6 +69,17 @@ impl Building {
     }
 }
 
+/// Building²'s rotation-invariant key of a descriptor: the share of its bins whose distance falls
+/// in each of `slices` equal slices of `[0, max_range]`, then the share of empty bins.
+pub fn key(d: &[f32], max_range: f32, slices: usize) -> Vec<f32> {
+    let mut k = vec![0.0; slices + 1];
+    for &v in d {
+        let i = if v == EMPTY { slices } else { ((v / max_range * slices as f32) as usize).min(slices - 1) };
+        k[i] += 1.0 / d.len() as f32;
+    }
+    k
+}
+
 /// The share of the sparser descriptor's valid bins that a shift must overlap to count: without
 /// it, a shift that lines up one or two bins by chance would match unrelated places.
 pub const MIN_OVERLAP: f32 = 0.5;
@@ -103,7 +114,7 @@ pub fn shift_distance(a: &[f32], b: &[f32]) -> Option<(f32, usize)> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::map::mapdata::MapData;
     use crate::map::mosaic::{Mosaic, Region};
@@ -111,7 +122,7 @@ mod tests {
     use std::path::Path;
 
     /// Crops of the Karlsruhe sample with buildings in view, and their first invisible rings.
-    fn karlsruhe_tiles() -> Vec<(Vec<u8>, [u16; POLAR_SECTORS])> {
+    pub(crate) fn karlsruhe_tiles() -> Vec<(Vec<u8>, [u16; POLAR_SECTORS])> {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf");
         let osm = crate::map::osm::read(&path).unwrap();
         let proj = crate::geo::projection::Projection::new(49.0113, 8.4231);
@@ -171,5 +182,57 @@ mod tests {
             let best = (0..osm.len()).min_by(|&x, &y| dist(x).total_cmp(&dist(y))).unwrap();
             assert_eq!(best, i, "tile {i} retrieved tile {best} (distances {} and {})", dist(i), dist(best));
         }
+    }
+
+    #[test]
+    fn the_key_ignores_rotation_and_two_stages_still_retrieve_the_tile() {
+        let b = Building::default();
+        let osm: Vec<Vec<f32>> = karlsruhe_tiles().iter().map(|t| b.osm(&t.1)).collect();
+        let keys: Vec<Vec<f32>> = osm.iter().map(|d| key(d, b.max_range, 10)).collect();
+        let mut turned = osm[0].clone();
+        turned.rotate_left(123);
+        assert_eq!(key(&turned, b.max_range, 10), keys[0]);
+        assert!((keys[0].iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        for (i, q) in osm.iter().enumerate() {
+            let ranked = super::super::rank_two_stage(&keys[i], &keys, 5, |j| shift_distance(q, &osm[j]).map(|v| v.0));
+            assert_eq!(ranked[0].0, i, "tile {i}");
+        }
+    }
+
+    #[test]
+    fn the_building_pixels_of_a_tile_as_dense_points_give_its_descriptor() {
+        // every outline pixel of a tile as a 5 x 5 grid of points over its square, seen from the
+        // centre of pixel (100, 100): as dense as a LiDAR's returns from a wall
+        let b = Building::default();
+        let plane = crate::consts::TILE_PX * crate::consts::TILE_PX;
+        let (mut compared, mut worst) = (0, 0.0f32);
+        for (raster, first) in karlsruhe_tiles() {
+            let outline = &raster[plane..2 * plane];
+            let mut points = Vec::new();
+            for (i, _) in outline.iter().enumerate().filter(|(_, &v)| v == 5) {
+                let (row, col) = ((i / 200) as f32, (i % 200) as f32);
+                for k in 0..25 {
+                    let (dr, dc) = ((k / 5) as f32 / 5.0 - 0.4, (k % 5) as f32 / 5.0 - 0.4);
+                    let (x, y) = ((col + dc - 100.0) * 0.5, (100.0 - row - dr) * 0.5);
+                    points.push((x.hypot(y), y.atan2(x), BUILDING_CLASS));
+                }
+            }
+            let lidar = b.lidar(points);
+            let tile = b.osm(&first);
+            let diffs: Vec<f32> = lidar
+                .iter()
+                .zip(&tile)
+                .filter(|(l, t)| **l != EMPTY && **t != EMPTY)
+                .map(|(l, t)| (t - l).abs())
+                .collect();
+            let mut sorted = diffs.clone();
+            sorted.sort_by(f32::total_cmp);
+            let median = sorted[sorted.len() / 2];
+            assert!(median < 0.5, "median difference {median} m over {} bins", diffs.len());
+            worst = worst.max(median);
+            compared += 1;
+        }
+        println!("check: building pixels as points vs the OSM descriptor: per-tile median |difference| at most {worst:.2} m ({compared} tiles)");
+        assert!(compared >= 8);
     }
 }
