@@ -235,7 +235,9 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
             .map(|frame| {
                 let pose = &poses[frame];
                 let preview = job.preview.as_ref().filter(|(_, every)| frame % (*every).max(1) == 0);
-                if let Some(labels) = existing_frame(&dir, frame).filter(|_| reuse && preview.is_none()) {
+                // an earlier run's frame is read back only when it can be kept
+                let old = if reuse && preview.is_none() { existing_frame(&dir, frame) } else { None };
+                if let Some(labels) = old {
                     return Ok(FrameDone { labels, kept: true, previewed: false });
                 }
                 let cfg = ScanConfig { seed: job.seed.wrapping_add(frame as u64), ..job.scan };
