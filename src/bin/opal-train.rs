@@ -3,7 +3,10 @@
 use anyhow::{Context, Result};
 use burn::prelude::Device;
 use clap::{Args, Parser, Subcommand};
-use opal::eval::{embed, evaluate, EvalJob};
+use opal::eval::baseline::building::{Building, Key};
+use opal::eval::baseline::scan_context::ScanContext;
+use opal::eval::baseline::{Baseline, BaselineConfig};
+use opal::eval::{compare, embed, evaluate, EvalJob, Method};
 use opal::net::model::{Aggregator, Opal, OpalConfig};
 use opal::train::{checkpoint_of, load_model, train, Schedule, TrainConfig};
 use std::path::PathBuf;
@@ -27,11 +30,14 @@ enum Command {
     /// The configuration is the reference's unless --config (a TOML file, every key optional)
     /// or the flags below change it; flags override the file.
     Train(Box<TrainArgs>),
-    /// Evaluate a checkpoint on a set: Recall@1/5/10 m of the top-1, top-5 and top-1 % results,
-    /// their upper bounds, the recall@N curve, a per-query table and pictures.
-    Eval(EvalArgs),
-    /// Write the descriptors of a set's scans and tiles to a Parquet file.
-    Embed(EmbedArgs),
+    /// Evaluate a checkpoint or a baseline on a set: Recall@1/5/10 m of the top-1, top-5 and
+    /// top-1 % results, their upper bounds, the recall@N curve, a per-query table and pictures.
+    ///
+    /// --methods evaluates several on the set, each into OUT/METHOD/, and writes one table
+    /// (OUT/comparison.csv) and one picture of their recall curves (OUT/comparison.png).
+    Eval(Box<EvalArgs>),
+    /// Write a method's descriptors of a set's scans and tiles to a Parquet file.
+    Embed(Box<EmbedArgs>),
 }
 
 #[derive(Args)]
@@ -101,11 +107,108 @@ struct TrainArgs {
     quiet: bool,
 }
 
+/// A place-recognition method.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum MethodName {
+    /// The network (needs --model).
+    Opal,
+    /// Building descriptors, every tile ranked by the shift distance.
+    Building1,
+    /// Building descriptors, the key's nearest candidates re-ranked by the shift distance.
+    Building2,
+    /// Scan Context: the ring key's nearest candidates re-ranked by the column-shift distance.
+    ScanContext,
+}
+
+impl MethodName {
+    fn baseline(self) -> Option<Baseline> {
+        match self {
+            MethodName::Opal => None,
+            MethodName::Building1 => Some(Baseline::Building1),
+            MethodName::Building2 => Some(Baseline::Building2),
+            MethodName::ScanContext => Some(Baseline::ScanContext),
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum KeyName {
+    /// Shares of the bins per distance slice, and of the empty bins.
+    Histogram,
+    /// The distances sorted.
+    Sorted,
+}
+
+/// The baselines' parameters (defaults: the README's section on the baselines).
+#[derive(Args)]
+#[command(next_help_heading = "Baselines")]
+struct BaselineArgs {
+    /// Building: angular bins over the full turn.
+    #[arg(long, value_name = "N", default_value_t = 360)]
+    building_bins: usize,
+    /// Building: the reach, m (buildings farther away are empty bins).
+    #[arg(long, value_name = "M", default_value_t = 50.0)]
+    building_range: f32,
+    /// Building²: the rotation-invariant key of the first stage.
+    #[arg(long, value_enum, default_value_t = KeyName::Histogram)]
+    building_key: KeyName,
+    /// Building²: slices of the histogram key.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    key_slices: usize,
+    /// Building² and Scan Context: candidates the key retrieves for re-ranking (default: as
+    /// many as the metrics read, max(25, top-1 % k)).
+    #[arg(long, value_name = "N")]
+    candidates: Option<usize>,
+    /// Scan Context: rings.
+    #[arg(long, value_name = "N", default_value_t = 20)]
+    sc_rings: usize,
+    /// Scan Context: sectors.
+    #[arg(long, value_name = "N", default_value_t = 60)]
+    sc_sectors: usize,
+    /// Scan Context: radius of the outer ring, m (the paper's 80 m reaches past a tile's 50 m).
+    #[arg(long, value_name = "M", default_value_t = 50.0)]
+    sc_range: f32,
+}
+
+impl BaselineArgs {
+    fn config(&self) -> Result<BaselineConfig> {
+        let positive = [
+            ("--building-bins", self.building_bins),
+            ("--key-slices", self.key_slices),
+            ("--candidates", self.candidates.unwrap_or(1)),
+            ("--sc-rings", self.sc_rings),
+            ("--sc-sectors", self.sc_sectors),
+        ];
+        if let Some((name, _)) = positive.iter().find(|p| p.1 == 0) {
+            anyhow::bail!("{name} must be at least 1");
+        }
+        for (name, v) in [("--building-range", self.building_range), ("--sc-range", self.sc_range)] {
+            anyhow::ensure!(v.is_finite() && v > 0.0, "{name} must be a positive distance, not {v}");
+        }
+        Ok(BaselineConfig {
+            building: Building { bins: self.building_bins, max_range: self.building_range },
+            key: match self.building_key {
+                KeyName::Histogram => Key::Histogram { slices: self.key_slices },
+                KeyName::Sorted => Key::Sorted,
+            },
+            candidates: self.candidates,
+            scan_context: ScanContext { rings: self.sc_rings, sectors: self.sc_sectors, max_range: self.sc_range },
+        })
+    }
+}
+
 #[derive(Args)]
 struct EvalArgs {
-    /// A checkpoint folder (run/checkpoints/epoch-NNNN or run/best) or a run folder (its best).
+    /// The method to evaluate.
+    #[arg(long, value_enum, default_value_t = MethodName::Opal, conflicts_with = "methods")]
+    method: MethodName,
+    /// Several methods, comma-separated (for example opal,building1,building2,scan-context).
+    #[arg(long, value_enum, value_delimiter = ',', value_name = "M,M,...")]
+    methods: Vec<MethodName>,
+    /// For opal: a checkpoint folder (run/checkpoints/epoch-NNNN or run/best) or a run folder
+    /// (its best).
     #[arg(long, value_name = "CKPT")]
-    model: PathBuf,
+    model: Option<PathBuf>,
     /// Shard set folder (from `opal-build shards`).
     #[arg(long, value_name = "DIR")]
     shards: PathBuf,
@@ -121,6 +224,8 @@ struct EvalArgs {
     /// Tile database folder whose preview.png is the background of trajectory.png.
     #[arg(long, value_name = "DB_DIR")]
     map: Option<PathBuf>,
+    #[command(flatten)]
+    baselines: BaselineArgs,
     /// Print the recall table only.
     #[arg(long, short)]
     quiet: bool,
@@ -128,15 +233,13 @@ struct EvalArgs {
 
 #[derive(Args)]
 struct EmbedArgs {
-    /// A checkpoint folder or a run folder.
-    #[arg(
-        long,
-        value_name = "CKPT",
-        required_unless_present = "reference_weights",
-        conflicts_with = "reference_weights"
-    )]
+    /// The method whose descriptors to write.
+    #[arg(long, value_enum, default_value_t = MethodName::Opal)]
+    method: MethodName,
+    /// For opal: a checkpoint folder or a run folder.
+    #[arg(long, value_name = "CKPT", conflicts_with = "reference_weights")]
     model: Option<PathBuf>,
-    /// The reference's sharded safetensors (folder with weights.safetensors.index.json).
+    /// For opal: the reference's sharded safetensors (folder with weights.safetensors.index.json).
     #[arg(long, value_name = "DIR")]
     reference_weights: Option<PathBuf>,
     /// Shard set folder (from `opal-build shards`).
@@ -148,6 +251,8 @@ struct EmbedArgs {
     /// Output Parquet file (schemas/descriptors.json), written atomically.
     #[arg(long, value_name = "FILE.parquet")]
     out: PathBuf,
+    #[command(flatten)]
+    baselines: BaselineArgs,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -215,38 +320,88 @@ fn run_train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// The network of `--model` (or `--reference-weights`) with the folder it came from, when the
+/// methods need it.
+fn network(
+    methods: &[MethodName],
+    model: Option<&PathBuf>,
+    reference: Option<&PathBuf>,
+    device: &Device,
+) -> Result<Option<(Opal, PathBuf)>> {
+    if !methods.contains(&MethodName::Opal) {
+        anyhow::ensure!(model.is_none() && reference.is_none(), "--model is for the opal method only");
+        return Ok(None);
+    }
+    Ok(Some(match (model, reference) {
+        (Some(m), _) => {
+            let ckpt = checkpoint_of(m);
+            (load_model(&ckpt, device)?.1, ckpt)
+        }
+        (None, Some(dir)) => {
+            let w = opal::net::weights::read_sharded(dir, "weights.safetensors.index.json")?;
+            let model = Opal::from_reference(&w, device)
+                .with_context(|| format!("{}: not the reference's state dict", dir.display()))?;
+            (model, dir.clone())
+        }
+        (None, None) => anyhow::bail!("the opal method needs --model"),
+    }))
+}
+
+fn method<'a>(
+    name: MethodName,
+    net: &'a Option<(Opal, PathBuf)>,
+    cfg: &'a BaselineConfig,
+    device: &'a Device,
+) -> Method<'a> {
+    match (name.baseline(), net) {
+        (Some(b), _) => Method::Baseline(b, cfg),
+        (None, Some((model, source))) => Method::Opal { model, source, device },
+        (None, None) => unreachable!("network() loads the model the opal method needs"),
+    }
+}
+
 fn run_eval(a: EvalArgs) -> Result<()> {
     let device = compute_device();
-    let ckpt = checkpoint_of(&a.model);
-    let (_, model) = load_model(&ckpt, &device)?;
-    let job =
-        EvalJob { model: ckpt, shards: a.shards, set: a.set, out: a.out, rotate_queries: a.rotate_queries, map: a.map };
-    let r = evaluate(&job, &model, &device, !a.quiet)?;
-    print!("{}", r.recalls.table());
-    if !a.quiet {
+    let names = if a.methods.is_empty() { vec![a.method] } else { a.methods.clone() };
+    let net = network(&names, a.model.as_ref(), None, &device)?;
+    let cfg = a.baselines.config()?;
+    let methods: Vec<Method> = names.iter().map(|&n| method(n, &net, &cfg, &device)).collect();
+    let job = EvalJob { shards: a.shards, set: a.set, out: a.out, rotate_queries: a.rotate_queries, map: a.map };
+    let t0 = Instant::now();
+    let reports = if a.methods.is_empty() {
+        let r = evaluate(&job, &methods[0], !a.quiet)?;
+        print!("{}", r.recalls.table());
+        vec![r]
+    } else {
+        let r = compare::compare(&job, &methods, !a.quiet)?;
+        print!("{}", compare::table(&r));
+        r
+    };
+    for r in reports.iter().filter(|r| r.unmatched > 0) {
         eprintln!(
-            "evaluated in {:.1} s; wrote metrics.json, recall_curve.csv, recall_curve.png, queries.csv, trajectory.png \
-             to {}",
-            r.seconds,
-            job.out.display()
+            "opal-train: warning: {}: {} of {} queries ranked no tile (a baseline matches building against \
+             building: no building points in the scan, or no database tile sees a building); they count as misses",
+            r.method, r.unmatched, r.recalls.queries
         );
+    }
+    if !a.quiet {
+        let files = "metrics.json, recall_curve.csv, recall_curve.png, queries.csv, trajectory.png";
+        let what = if a.methods.is_empty() {
+            format!("{files} to {}", job.out.display())
+        } else {
+            format!("comparison.csv, comparison.png to {0} and {files} to {0}/METHOD", job.out.display())
+        };
+        eprintln!("evaluated in {:.1} s; wrote {what}", t0.elapsed().as_secs_f64());
     }
     Ok(())
 }
 
 fn run_embed(a: EmbedArgs) -> Result<()> {
     let device = compute_device();
-    let model = match (&a.model, &a.reference_weights) {
-        (Some(m), _) => load_model(&checkpoint_of(m), &device)?.1,
-        (None, Some(dir)) => {
-            let w = opal::net::weights::read_sharded(dir, "weights.safetensors.index.json")?;
-            Opal::from_reference(&w, &device)
-                .with_context(|| format!("{}: not the reference's state dict", dir.display()))?
-        }
-        (None, None) => unreachable!("clap requires one"),
-    };
+    let net = network(&[a.method], a.model.as_ref(), a.reference_weights.as_ref(), &device)?;
+    let cfg = a.baselines.config()?;
     let t0 = Instant::now();
-    let (scans, tiles) = embed(&model, &a.shards, &a.set, &a.out, &device, !a.quiet)?;
+    let (scans, tiles) = embed(&method(a.method, &net, &cfg, &device), &a.shards, &a.set, &a.out, !a.quiet)?;
     if !a.quiet {
         eprintln!(
             "wrote {} descriptors ({scans} scans, {tiles} tiles) to {} in {:.1} s",
@@ -277,8 +432,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(a) => run_train(*a),
-        Command::Eval(a) => run_eval(a),
-        Command::Embed(a) => run_embed(a),
+        Command::Eval(a) => run_eval(*a),
+        Command::Embed(a) => run_embed(*a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

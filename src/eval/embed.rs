@@ -1,44 +1,39 @@
 //! Descriptors of a set's scans and tiles to Parquet, for use outside this tool.
 
+use super::method::{Describer, Method};
 use super::{database, queries, set_members, shard_rows, Members};
-use crate::error::Result;
-use crate::net::model::Opal;
+use crate::error::{Error, Result};
 use crate::shards::ShardSet;
 use crate::util::output::write_atomic;
 use crate::util::parquet::{self, fixed_size_list};
 use crate::util::progress::Progress;
 use ::parquet::basic::Compression;
 use ::parquet::file::metadata::KeyValue;
-use burn::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
 
-/// Write the descriptors of a set's scans and tiles to a Parquet file: one row per scan and
-/// per tile (`kind`, `seq`, `frame`, `tile_id`, `descriptor` FixedSizeList<Float32, D>).
-/// Returns (scans, tiles) written.
-pub fn embed(
-    model: &Opal,
-    shards_dir: &Path,
-    set: &str,
-    out: &Path,
-    device: &Device,
-    verbose: bool,
-) -> Result<(usize, usize)> {
+/// Write a method's descriptors of a set's scans and tiles to a Parquet file: one row per scan
+/// and per tile (`kind`, `seq`, `frame`, `tile_id`, `descriptor` FixedSizeList<Float32, D>;
+/// the file's metadata names the method and its parameters). Returns (scans, tiles) written.
+pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose: bool) -> Result<(usize, usize)> {
     use arrow_array::types::Float32Type;
     use arrow_array::{ArrayRef, Int32Array, RecordBatch, StringArray, UInt64Array};
     use arrow_schema::{DataType, Field, Schema};
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
     let Members { seq, frames, files, db, seq_filter } = set_members(&shards, set)?;
-    let model = model.valid();
+    let describer = Describer::new(method);
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
     let p = bar("tiles", shard_rows(&shards, &files));
-    let (tiles, t_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), device, &p)?;
+    let (tiles, t_desc) = database(&describer, &shards, &files, &db, seq_filter.as_deref(), &p)?;
     p.finish();
     let p = bar("scans", frames.len());
-    let (_, s_desc) = queries(&model, &shards, &seq, &frames, None, device, &p)?;
+    let (_, s_desc) = queries(&describer, &shards, &seq, &frames, None, &p)?;
     p.finish();
-    let dim = s_desc.dim;
+    let dim = s_desc.dim.max(t_desc.dim);
+    if dim == 0 {
+        return Err(Error::Invalid { path: shards_dir.into(), msg: format!("set {set:?} has no scans or tiles") });
+    }
     let item = Arc::new(Field::new("item", DataType::Float32, false));
     let schema = Arc::new(Schema::new(vec![
         Field::new("kind", DataType::Utf8, false),
@@ -60,8 +55,11 @@ pub fn embed(
     let columns: Vec<ArrayRef> =
         vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list)];
     let batch = RecordBatch::try_new(schema.clone(), columns).map_err(parquet::arrow_error(out))?;
+    let (_, parameters) = method.provenance();
     let metadata = vec![
         KeyValue::new("opal:set".into(), set.to_string()),
+        KeyValue::new("opal:method".into(), method.name().to_string()),
+        KeyValue::new("opal:parameters".into(), parameters.to_string()),
         KeyValue::new("opal:descriptor_dim".into(), dim.to_string()),
     ];
     let props = parquet::properties(Compression::UNCOMPRESSED, Some(metadata))

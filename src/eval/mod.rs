@@ -1,36 +1,37 @@
-//! Evaluation (spec §10): a trained network's descriptors of a set's database tiles and query
-//! scans ([`retrieval`]), the recalls of the retrieval ([`recall`]), the files that report them
-//! ([`report`]) and the descriptors as Parquet ([`mod@embed`]).
+//! Evaluation (spec §10): the descriptors of a set's database tiles and query scans, from a
+//! trained network ([`retrieval`]) or a hand-crafted baseline ([`baseline`]), either as a
+//! [`Method`]; the recalls of the retrieval ([`recall`]), the files that report them
+//! ([`report`]), several methods side by side ([`mod@compare`]) and the descriptors as Parquet
+//! ([`mod@embed`]).
 
 pub mod baseline;
+pub mod compare;
 pub mod embed;
+pub mod method;
 pub mod recall;
 pub mod report;
 pub mod retrieval;
 
+pub use compare::compare;
 pub use embed::embed;
+pub use method::Method;
 pub use recall::{recalls, Recalls, CURVE_N, THRESHOLDS_M};
 pub use retrieval::{top_k, top_one_percent, Descriptors};
 
 use crate::error::{Error, Result};
 use crate::geo::projection::Projection;
-use crate::net::batch::PolarResampler;
-use crate::net::model::Opal;
 use crate::shards::{ScanRecord, SetKind, ShardSet, TileRecord};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
-use burn::prelude::*;
+use method::Describer;
 use rayon::prelude::*;
 use recall::dist;
-use retrieval::{scan_descriptors, tile_record_descriptors, SCANS_PER_BATCH, TILES_PER_BATCH};
 use std::path::PathBuf;
 use std::time::Instant;
 
 /// What to evaluate.
 #[derive(Debug, Clone)]
 pub struct EvalJob {
-    /// Where the network came from (a checkpoint folder), for `metrics.json`.
-    pub model: PathBuf,
     pub shards: PathBuf,
     pub set: String,
     pub out: PathBuf,
@@ -40,15 +41,24 @@ pub struct EvalJob {
     pub map: Option<PathBuf>,
 }
 
+/// A query's top-1 result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Top1 {
+    /// The database row.
+    pub row: usize,
+    pub xy: [f64; 2],
+    /// From the query, m.
+    pub distance: f64,
+    pub similarity: f32,
+}
+
 /// One query's outcome.
 #[derive(Debug, Clone, PartialEq)]
 pub struct QueryResult {
     pub frame: i32,
     pub xy: [f64; 2],
-    pub top1: usize,
-    pub top1_xy: [f64; 2],
-    pub distance: f64,
-    pub similarity: f32,
+    /// `None` when the method ranked no tile (a baseline's query without buildings).
+    pub top1: Option<Top1>,
     /// The top-1 result is within 1, 5, 10 m.
     pub hit: [bool; 3],
 }
@@ -56,8 +66,11 @@ pub struct QueryResult {
 /// What an evaluation measured (also written as `metrics.json`).
 #[derive(Debug, Clone)]
 pub struct EvalReport {
+    pub method: &'static str,
     pub recalls: Recalls,
     pub queries: Vec<QueryResult>,
+    /// Queries the method ranked no tile for (misses at every k).
+    pub unmatched: usize,
     pub seconds: f64,
 }
 
@@ -97,21 +110,19 @@ pub(crate) fn shard_rows(shards: &ShardSet, files: &[PathBuf]) -> usize {
 
 /// The database tiles of a set and their descriptors, streamed shard by shard.
 pub(crate) fn database(
-    model: &Opal,
+    describer: &Describer,
     shards: &ShardSet,
     files: &[PathBuf],
     db: &str,
     seq: Option<&str>,
-    device: &Device,
     progress: &Progress,
 ) -> Result<(Vec<TileRecord>, Descriptors)> {
-    let sampler = PolarResampler::new(model.grid(), device);
     let (mut metas, mut desc) = (Vec::new(), Descriptors::new());
     for f in files {
         let mut tiles = shards.read_tile_shard(f, db)?;
         tiles.retain(|t| seq.is_none_or(|s| t.seq == s));
-        for chunk in tiles.chunks(TILES_PER_BATCH) {
-            desc.append(tile_record_descriptors(model, &sampler, chunk));
+        for chunk in tiles.chunks(describer.batches().0) {
+            desc.append(describer.tiles(chunk));
             progress.inc(chunk.len() as u64);
         }
         // keep positions only: the rasters are done with
@@ -123,17 +134,16 @@ pub(crate) fn database(
 /// The query scans of a set (rotated if asked), their positions and descriptors, streamed in
 /// batches.
 pub(crate) fn queries(
-    model: &Opal,
+    describer: &Describer,
     shards: &ShardSet,
     seq: &str,
     frames: &[i32],
     rotate: Option<u64>,
-    device: &Device,
     progress: &Progress,
 ) -> Result<(Vec<Option<[f64; 2]>>, Descriptors)> {
     let mut lat_lon = Vec::new();
     let mut desc = Descriptors::new();
-    for chunk in frames.chunks(SCANS_PER_BATCH) {
+    for chunk in frames.chunks(describer.batches().1) {
         let mut scans: Vec<ScanRecord> = chunk.par_iter().map(|&f| shards.scan(seq, f)).collect::<Result<_>>()?;
         for s in &mut scans {
             lat_lon.push(s.lat_lon);
@@ -142,25 +152,24 @@ pub(crate) fn queries(
                 crate::net::augment::rotate_scan(s, k);
             }
         }
-        desc.append(scan_descriptors(model, &scans, 0, device));
+        desc.append(describer.scans(&scans));
         progress.inc(chunk.len() as u64);
     }
     Ok((lat_lon, desc))
 }
 
-/// Evaluate a network on a set, on `device`: descriptors, retrieval, recalls, and the files of
-/// `out` (`metrics.json`, `recall_curve.csv`, `recall_curve.png`, `queries.csv`,
-/// `trajectory.png`).
-pub fn evaluate(job: &EvalJob, model: &Opal, device: &Device, verbose: bool) -> Result<EvalReport> {
+/// Evaluate a method on a set: descriptors, retrieval, recalls, and the files of `out`
+/// (`metrics.json`, `recall_curve.csv`, `recall_curve.png`, `queries.csv`, `trajectory.png`).
+pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalReport> {
     let t0 = Instant::now();
     let shards = ShardSet::open(&job.shards)?;
     shards.verify()?;
     let Members { seq, frames, files, db, seq_filter } = set_members(&shards, &job.set)?;
-    let model = model.valid();
+    let describer = Describer::new(method);
     let map = job.map.as_ref().map(|d| crate::tiledb::read_manifest(d).map(|m| (d.clone(), m))).transpose()?;
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
     let p = bar("database", shard_rows(&shards, &files));
-    let (tiles, db_desc) = database(&model, &shards, &files, &db, seq_filter.as_deref(), device, &p)?;
+    let (tiles, db_desc) = database(&describer, &shards, &files, &db, seq_filter.as_deref(), &p)?;
     p.finish();
     if tiles.is_empty() {
         return Err(Error::Invalid {
@@ -169,7 +178,7 @@ pub fn evaluate(job: &EvalJob, model: &Opal, device: &Device, verbose: bool) -> 
         });
     }
     let p = bar("queries", frames.len());
-    let (query_ll, q_desc) = queries(&model, &shards, &seq, &frames, job.rotate_queries, device, &p)?;
+    let (query_ll, q_desc) = queries(&describer, &shards, &seq, &frames, job.rotate_queries, &p)?;
     p.finish();
     // one local East-North frame for both: the map's projection, else one at the first tile
     let proj = match &map {
@@ -188,27 +197,28 @@ pub fn evaluate(job: &EvalJob, model: &Opal, device: &Device, verbose: bool) -> 
         })
         .collect::<Result<_>>()?;
     let k = CURVE_N.max(top_one_percent(tiles.len()));
-    let top = top_k(&q_desc, &db_desc, k, device);
+    let p = bar("matching", frames.len());
+    let top = describer.rank(&q_desc, &db_desc, k, &p);
+    p.finish();
     let recalls = recalls(&top, &q_xy, &db_xy);
     let results: Vec<QueryResult> = top
         .iter()
         .zip(&frames)
         .zip(&q_xy)
         .map(|((t, &frame), &xy)| {
-            let (j, sim) = t[0];
-            let d = dist(db_xy[j], xy);
-            QueryResult {
-                frame,
-                xy,
-                top1: j,
-                top1_xy: db_xy[j],
-                distance: d,
-                similarity: sim,
-                hit: THRESHOLDS_M.map(|x| d <= x),
-            }
+            let top1 = t.first().map(|&(row, similarity)| Top1 {
+                row,
+                xy: db_xy[row],
+                distance: dist(db_xy[row], xy),
+                similarity,
+            });
+            let hit = THRESHOLDS_M.map(|x| top1.as_ref().is_some_and(|t| t.distance <= x));
+            QueryResult { frame, xy, top1, hit }
         })
         .collect();
-    let report = EvalReport { recalls, queries: results, seconds: t0.elapsed().as_secs_f64() };
-    report::write_outputs(job, &report, &tiles, &db_xy, map.as_ref())?;
+    let unmatched = results.iter().filter(|q| q.top1.is_none()).count();
+    let report =
+        EvalReport { method: method.name(), recalls, queries: results, unmatched, seconds: t0.elapsed().as_secs_f64() };
+    report::write_outputs(job, method, &report, &tiles, &db_xy, map.as_ref())?;
     Ok(report)
 }

@@ -2,7 +2,7 @@
 //! `trajectory.png` (the queries over the map, coloured by their top-1 distance).
 
 use super::recall::{Recalls, CURVE_N, THRESHOLDS_M};
-use super::{EvalJob, EvalReport, QueryResult};
+use super::{EvalJob, EvalReport, Method, QueryResult};
 use crate::error::{Error, Result};
 use crate::shards::TileRecord;
 use crate::util::output::write_atomic;
@@ -14,6 +14,7 @@ const NAMES: [&str; 3] = ["top1", "top5", "top1pct"];
 
 pub(super) fn write_outputs(
     job: &EvalJob,
+    method: &Method,
     r: &EvalReport,
     tiles: &[TileRecord],
     db_xy: &[[f64; 2]],
@@ -26,16 +27,20 @@ pub(super) fn write_outputs(
     for (n, row) in NAMES.iter().zip(&rc.recall) {
         recall.insert(n.to_string(), by_threshold(row));
     }
+    let (model, parameters) = method.provenance();
     let metrics = serde_json::json!({
+        "method": r.method,
         "set": job.set,
         "shards": job.shards,
-        "model": job.model,
+        "model": model,
+        "parameters": parameters,
         "queries": rc.queries,
         "database": rc.database,
         "k": {"top1": rc.k[0], "top5": rc.k[1], "top1pct": rc.k[2]},
         "recall": recall,
         "upper_bound": by_threshold(&rc.upper_bound),
         "recall_at_n": rc.curve.iter().enumerate().map(|(n, c)| serde_json::json!({"n": n + 1, "1m": c[0], "5m": c[1], "10m": c[2]})).collect::<Vec<_>>(),
+        "unmatched_queries": r.unmatched,
         "rotate_queries": job.rotate_queries,
         "database_tiles": tiles.len(),
         "seconds": r.seconds,
@@ -52,42 +57,54 @@ pub(super) fn write_outputs(
     write_atomic(&job.out.join("queries.csv"), |w| {
         writeln!(w, "frame,east,north,top1_tile_id,top1_east,top1_north,distance_m,hit_1m,hit_5m,hit_10m,similarity")?;
         for q in &r.queries {
-            writeln!(
-                w,
-                "{},{:.3},{:.3},{},{:.3},{:.3},{:.3},{},{},{},{:.6}",
-                q.frame,
-                q.xy[0],
-                q.xy[1],
-                tiles[q.top1].tile_id,
-                q.top1_xy[0],
-                q.top1_xy[1],
-                q.distance,
-                q.hit[0] as u8,
-                q.hit[1] as u8,
-                q.hit[2] as u8,
-                q.similarity
-            )?;
+            let top1 = match &q.top1 {
+                Some(t) => format!(
+                    "{},{:.3},{:.3},{:.3},{},{},{},{:.6}",
+                    tiles[t.row].tile_id,
+                    t.xy[0],
+                    t.xy[1],
+                    t.distance,
+                    q.hit[0] as u8,
+                    q.hit[1] as u8,
+                    q.hit[2] as u8,
+                    t.similarity
+                ),
+                None => ",,,,0,0,0,".into(),
+            };
+            writeln!(w, "{},{:.3},{:.3},{top1}", q.frame, q.xy[0], q.xy[1])?;
         }
         Ok(())
     })?;
-    let (w, h, rgb) = curve_picture(rc);
+    let (w, h, rgb) = curve_picture(rc, r.method);
     crate::util::output::write_rgb_png(&job.out.join("recall_curve.png"), w, h, &rgb)?;
     let (w, h, rgb) = trajectory_picture(&r.queries, db_xy, map)?;
     crate::util::output::write_rgb_png(&job.out.join("trajectory.png"), w, h, &rgb)
 }
 
-const COLOURS: [[u8; 3]; 3] = [[214, 39, 40], [31, 119, 180], [44, 160, 44]];
+pub(super) const COLOURS: [[u8; 3]; 6] =
+    [[214, 39, 40], [31, 119, 180], [44, 160, 44], [148, 103, 189], [255, 127, 14], [23, 190, 207]];
 
-/// The recall@N curves (1, 5, 10 m) as a plot.
-fn curve_picture(rc: &Recalls) -> (usize, usize, Vec<u8>) {
-    let (w, h, left, top, pw, ph) = (640, 420, 56.0, 30.0, 540.0, 330.0);
-    let mut c = Canvas::new(w, h, [255, 255, 255]);
+/// One curve of a recall@N plot: recall at N = 1..=CURVE_N.
+pub(super) struct Curve {
+    pub values: Vec<f64>,
+    pub colour: [u8; 3],
+    pub label: String,
+}
+
+/// A recall@N panel (axes, grid, curves, legend) with its top-left corner at (left, top).
+pub(super) fn curve_panel(
+    c: &mut Canvas,
+    (left, top): (f64, f64),
+    (pw, ph): (f64, f64),
+    title: &str,
+    curves: &[Curve],
+) {
     let x = |n: f64| left + (n - 1.0) / (CURVE_N as f64 - 1.0) * pw;
     let y = |v: f64| top + (1.0 - v) * ph;
     for k in 0..=10 {
         let v = k as f64 / 10.0;
         c.line((left, y(v)), (left + pw, y(v)), [230, 230, 230], 1);
-        c.text(8, y(v) as usize - 4, &format!("{v:.1}"));
+        c.text((left - 48.0).max(0.0) as usize + 8, y(v) as usize - 4, &format!("{v:.1}"));
     }
     for n in [1, 5, 10, 15, 20, 25] {
         c.line((x(n as f64), top + ph), (x(n as f64), top + ph + 4.0), [0, 0, 0], 1);
@@ -95,17 +112,32 @@ fn curve_picture(rc: &Recalls) -> (usize, usize, Vec<u8>) {
     }
     c.line((left, top), (left, top + ph), [0, 0, 0], 1);
     c.line((left, top + ph), (left + pw, top + ph), [0, 0, 0], 1);
-    for t in 0..3 {
-        for n in 1..CURVE_N {
-            c.line((x(n as f64), y(rc.curve[n - 1][t])), (x(n as f64 + 1.0), y(rc.curve[n][t])), COLOURS[t], 2);
+    for (i, curve) in curves.iter().enumerate() {
+        for n in 1..curve.values.len() {
+            let (a, b) = ((x(n as f64), y(curve.values[n - 1])), (x(n as f64 + 1.0), y(curve.values[n])));
+            c.line(a, b, curve.colour, 2);
         }
-        let (lx, ly) = (left as usize + 380, top as usize + 210 + 14 * t);
-        c.line((lx as f64, ly as f64 + 4.0), (lx as f64 + 20.0, ly as f64 + 4.0), COLOURS[t], 2);
-        c.text(lx + 26, ly, &format!("{} m", THRESHOLDS_M[t]));
+        let (lx, ly) = ((left + pw) as usize - 150, (top + ph) as usize - 20 - 14 * (curves.len() - i));
+        c.line((lx as f64, ly as f64 + 4.0), (lx as f64 + 20.0, ly as f64 + 4.0), curve.colour, 2);
+        c.text(lx + 26, ly, &curve.label);
     }
-    c.text(left as usize, 10, &format!("recall@N, {} queries, {} tiles", rc.queries, rc.database));
-    c.text((left + pw / 2.0) as usize - 8, h - 16, "N");
-    (w, h, c.rgb)
+    c.text(left as usize, (top - 20.0).max(0.0) as usize, title);
+    c.text((left + pw / 2.0) as usize - 4, (top + ph + 22.0) as usize, "N");
+}
+
+/// The recall@N curves (1, 5, 10 m) as a plot.
+fn curve_picture(rc: &Recalls, method: &str) -> (usize, usize, Vec<u8>) {
+    let mut c = Canvas::new(640, 420, [255, 255, 255]);
+    let curves: Vec<Curve> = (0..3)
+        .map(|t| Curve {
+            values: rc.curve.iter().map(|row| row[t]).collect(),
+            colour: COLOURS[t],
+            label: format!("{} m", THRESHOLDS_M[t]),
+        })
+        .collect();
+    let title = format!("{method}: recall@N, {} queries, {} tiles", rc.queries, rc.database);
+    curve_panel(&mut c, (56.0, 30.0), (540.0, 330.0), &title, &curves);
+    (c.width, c.height, c.rgb)
 }
 
 /// East-North metres to picture pixels.

@@ -1,7 +1,7 @@
 //! The Building descriptor (Cho et al., RA-L 2022) in OPAL's cross-modal form: per angular bin
 //! around the sensor (or the tile centre), the horizontal distance to the nearest building, and a
-//! rotation-invariant match: the smallest, over circular shifts, mean absolute difference over
-//! the bins valid in both.
+//! rotation-invariant match: the smallest, over circular shifts, root mean square difference
+//! over the bins valid in both.
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS, VIS_MAX_RANGE};
 
@@ -69,42 +69,72 @@ impl Building {
     }
 }
 
-/// Building²'s rotation-invariant key of a descriptor: the share of its bins whose distance falls
-/// in each of `slices` equal slices of `[0, max_range]`, then the share of empty bins.
-pub fn key(d: &[f32], max_range: f32, slices: usize) -> Vec<f32> {
-    let mut k = vec![0.0; slices + 1];
-    for &v in d {
-        let i = if v == EMPTY { slices } else { ((v / max_range * slices as f32) as usize).min(slices - 1) };
-        k[i] += 1.0 / d.len() as f32;
-    }
-    k
+/// Building²'s rotation-invariant key of a descriptor, for the first stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Key {
+    /// The share of the bins whose distance falls in each of `slices` equal slices of
+    /// `[0, max_range]`, then the share of empty bins (`slices + 1` values).
+    Histogram { slices: usize },
+    /// The distances sorted, empty bins as `max_range`, divided by `max_range` (`bins` values).
+    Sorted,
 }
 
-/// The share of the sparser descriptor's valid bins that a shift must overlap to count: without
-/// it, a shift that lines up one or two bins by chance would match unrelated places.
+impl Default for Key {
+    fn default() -> Key {
+        Key::Histogram { slices: 10 }
+    }
+}
+
+impl Key {
+    /// The key of descriptor `d` of a Building with reach `max_range`.
+    pub fn of(&self, d: &[f32], max_range: f32) -> Vec<f32> {
+        match *self {
+            Key::Histogram { slices } => {
+                let mut k = vec![0.0; slices + 1];
+                for &v in d {
+                    let i =
+                        if v == EMPTY { slices } else { ((v / max_range * slices as f32) as usize).min(slices - 1) };
+                    k[i] += 1.0 / d.len() as f32;
+                }
+                k
+            }
+            Key::Sorted => {
+                let mut k: Vec<f32> = d.iter().map(|&v| if v == EMPTY { 1.0 } else { v / max_range }).collect();
+                k.sort_by(f32::total_cmp);
+                k
+            }
+        }
+    }
+}
+
+/// The share of the denser descriptor's valid bins that a shift must pair to count: without
+/// it, a tile that sees few buildings would match any scan on the few bins that line up by
+/// chance (on a simulated drive, a share of the sparser descriptor's bins let such tiles take
+/// most of Building¹'s top-1 places).
 pub const MIN_OVERLAP: f32 = 0.5;
 
 /// The rotation-invariant distance of two descriptors and the shift that gives it: the smallest,
-/// over circular shifts k, mean of `|a[i] - b[(i + k) mod n]|` over the bins valid in both, among
-/// the shifts where those bins are at least [`MIN_OVERLAP`] of the sparser descriptor's valid
-/// bins; `None` when no shift qualifies (for instance when either side sees no building).
+/// over circular shifts k, root mean square of `a[i] - b[(i + k) mod n]` over the bins valid in
+/// both, among the shifts where those bins are at least [`MIN_OVERLAP`] of the denser
+/// descriptor's valid bins; `None` when no shift qualifies (for instance when either side sees
+/// no building). Ties go to the smaller shift. This is the definition, computed directly
+/// (O(n²)); [`super::correlate`] computes the same by circular correlation.
 pub fn shift_distance(a: &[f32], b: &[f32]) -> Option<(f32, usize)> {
     assert_eq!(a.len(), b.len(), "descriptors of different sizes");
     let n = a.len();
-    let valid = |d: &[f32]| d.iter().filter(|&&v| v != EMPTY).count();
-    let need = ((MIN_OVERLAP * valid(a).min(valid(b)) as f32).ceil() as usize).max(1);
+    let need = super::correlate::min_overlap(super::correlate::valid(a), super::correlate::valid(b))?;
     let mut best: Option<(f32, usize)> = None;
     for k in 0..n {
-        let (mut sum, mut count) = (0.0f32, 0usize);
+        let (mut sum, mut count) = (0.0f64, 0usize);
         for (i, &x) in a.iter().enumerate() {
             let y = b[(i + k) % n];
             if x != EMPTY && y != EMPTY {
-                sum += (x - y).abs();
+                sum += ((x - y) as f64).powi(2);
                 count += 1;
             }
         }
         if count >= need {
-            let d = sum / count as f32;
+            let d = (sum / count as f64).sqrt() as f32;
             if best.is_none_or(|(bd, _)| d < bd) {
                 best = Some((d, k));
             }
@@ -171,31 +201,44 @@ pub(crate) mod tests {
         assert_eq!(shift_distance(&[EMPTY; 4], &[1.0; 4]), None);
     }
 
+    fn descriptors(rows: &[Vec<f32>]) -> crate::eval::Descriptors {
+        crate::eval::Descriptors { dim: rows[0].len(), values: rows.concat() }
+    }
+
     #[test]
     fn tiles_with_buildings_retrieve_themselves() {
         let b = Building::default();
         let tiles = karlsruhe_tiles();
         assert!(tiles.len() >= 8, "{} tiles with buildings", tiles.len());
-        let osm: Vec<Vec<f32>> = tiles.iter().map(|t| b.osm(&t.1)).collect();
-        for (i, q) in osm.iter().enumerate() {
-            let dist = |j: usize| shift_distance(q, &osm[j]).map_or(f32::INFINITY, |v| v.0);
-            let best = (0..osm.len()).min_by(|&x, &y| dist(x).total_cmp(&dist(y))).unwrap();
-            assert_eq!(best, i, "tile {i} retrieved tile {best} (distances {} and {})", dist(i), dist(best));
+        let osm = descriptors(&tiles.iter().map(|t| b.osm(&t.1)).collect::<Vec<_>>());
+        let cfg = super::super::BaselineConfig::default();
+        let hidden = crate::util::progress::Progress::hidden();
+        let ranked = super::super::rank(super::super::Baseline::Building1, &cfg, &osm, &osm, 3, &hidden);
+        for (i, r) in ranked.iter().enumerate() {
+            assert_eq!(r[0].0, i, "tile {i}: {r:?}");
+            assert!(r[0].1.abs() < 1e-3 && r[1].1 < -0.1, "tile {i}: {r:?}");
         }
     }
 
     #[test]
     fn the_key_ignores_rotation_and_two_stages_still_retrieve_the_tile() {
         let b = Building::default();
-        let osm: Vec<Vec<f32>> = karlsruhe_tiles().iter().map(|t| b.osm(&t.1)).collect();
-        let keys: Vec<Vec<f32>> = osm.iter().map(|d| key(d, b.max_range, 10)).collect();
-        let mut turned = osm[0].clone();
+        let rows: Vec<Vec<f32>> = karlsruhe_tiles().iter().map(|t| b.osm(&t.1)).collect();
+        let keys: Vec<Vec<f32>> = rows.iter().map(|d| Key::default().of(d, b.max_range)).collect();
+        let mut turned = rows[0].clone();
         turned.rotate_left(123);
-        assert_eq!(key(&turned, b.max_range, 10), keys[0]);
+        assert_eq!(Key::default().of(&turned, b.max_range), keys[0]);
+        assert_eq!(Key::Sorted.of(&turned, b.max_range), Key::Sorted.of(&rows[0], b.max_range));
         assert!((keys[0].iter().sum::<f32>() - 1.0).abs() < 1e-5);
-        for (i, q) in osm.iter().enumerate() {
-            let ranked = super::super::rank_two_stage(&keys[i], &keys, 5, |j| shift_distance(q, &osm[j]).map(|v| v.0));
-            assert_eq!(ranked[0].0, i, "tile {i}");
+        let hidden = crate::util::progress::Progress::hidden();
+        for key in [Key::default(), Key::Sorted] {
+            let cfg = super::super::BaselineConfig { key, candidates: Some(5), ..Default::default() };
+            let osm = descriptors(&rows);
+            let ranked = super::super::rank(super::super::Baseline::Building2, &cfg, &osm, &osm, 10, &hidden);
+            for (i, r) in ranked.iter().enumerate() {
+                assert_eq!(r[0].0, i, "{key:?}, tile {i}");
+                assert!(r.len() <= 5, "{key:?}: more than the candidates");
+            }
         }
     }
 
