@@ -2,6 +2,8 @@
 //!
 //! Tests read the project's `samples/` and the read-only reference data in `../shared/data`.
 
+#[cfg(feature = "train")]
+mod baselines;
 mod cli;
 mod database;
 mod golden;

@@ -13,12 +13,12 @@ use std::sync::OnceLock;
 
 /// The demo's shard set: the 3 labelled sample scans of KITTI 00, the training tiles along
 /// KITTI 00 and a road database around the first frames.
-struct Fixture {
-    shards: PathBuf,
-    road_db: PathBuf,
+pub(crate) struct Fixture {
+    pub shards: PathBuf,
+    pub road_db: PathBuf,
 }
 
-fn fixture() -> &'static Fixture {
+pub(crate) fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let dir = scratch("train-fixture");
@@ -47,7 +47,7 @@ fn fixture() -> &'static Fixture {
 }
 
 /// A short small-configuration run (2 epochs) for the evaluation and bad-input tests.
-fn tiny_run() -> &'static PathBuf {
+pub(crate) fn tiny_run() -> &'static PathBuf {
     static R: OnceLock<PathBuf> = OnceLock::new();
     R.get_or_init(|| {
         let run = scratch("train-tiny");
@@ -72,7 +72,7 @@ fn first_frames(path: &Path, frames: usize) {
 }
 
 /// The rows of a CSV file (no quoting) without its header.
-fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+pub(crate) fn csv_rows(path: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap();
     text.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
 }
@@ -319,7 +319,7 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
 }
 
 /// Read a descriptor file with pyarrow: (kind, frame, norm) per row, the list size and row count.
-fn read_with_pyarrow(file: &Path) -> serde_json::Value {
+pub(crate) fn read_with_pyarrow(file: &Path) -> serde_json::Value {
     let py = crate::util::python();
     let code = "import sys, json, numpy as np, pyarrow.parquet as pq\n\
         t = pq.read_table(sys.argv[1])\n\
