@@ -50,6 +50,11 @@ demo: build $(PYTHON)
 	$(BIN) simulate --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
 	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --out $(OUT)/sim --seq 00 --drive 100 \
 	  --sensor $(SAMPLES)/sensors/kitti_hdl64e_s2.csv --preview $(OUT)/sim_preview --preview-every 25
+	@echo "== the baselines (Building¹, Building², Scan Context) on the simulated drive and the Karlsruhe road database"
+	$(BIN) shards --tiles $(OUT)/karlsruhe_roads_db --scans $(OUT)/sim --sequences 00 \
+	  --trajectory $(OUT)/sim/sequences/00/kitti_00.csv --out $(OUT)/sim_shards
+	$(TRAIN) eval --methods building1,building2,scan-context --shards $(OUT)/sim_shards \
+	  --set eval-00-karlsruhe_roads_db --map $(OUT)/karlsruhe_roads_db --out $(OUT)/sim_baselines
 	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
 	rm -rf $(OUT)/run
 	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \
@@ -64,7 +69,7 @@ demo: build $(PYTHON)
 	$(PYTHON) scripts/read_tiles.py $(OUT)/kitti00_train --check
 	$(PYTHON) -c "import pyarrow.parquet as pq; t = pq.read_table('$(OUT)/descriptors.parquet'); \
 	  print(t.num_rows, 'descriptors of', t.schema.field('descriptor').type.list_size, 'floats')"
-	@du -sh $(OUT)/sim $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/kitti00_roads $(OUT)/shards $(OUT)/run
+	@du -sh $(OUT)/sim $(OUT)/sim_shards $(OUT)/karlsruhe_roads_db $(OUT)/kitti00_train $(OUT)/kitti00_roads $(OUT)/shards $(OUT)/run
 
 test: $(PYTHON)
 	$(CARGO) clippy --profile $(PROFILE) --locked --all-targets -- -D warnings
@@ -75,6 +80,7 @@ bench: build
 	scripts/bench-shards
 	scripts/bench-simulate
 	scripts/bench-train
+	scripts/bench-baselines
 
 clean:
 	rm -rf $(OUT) target/test-scratch $(VENV)
