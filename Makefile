@@ -50,11 +50,15 @@ demo: build $(PYTHON)
 	$(BIN) simulate --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
 	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --out $(OUT)/sim --seq 00 --drive 100 \
 	  --sensor $(SAMPLES)/sensors/kitti_hdl64e_s2.csv --preview $(OUT)/sim_preview --preview-every 25
-	@echo "== the baselines (Building¹, Building², Scan Context) on the simulated drive and the Karlsruhe road database"
-	$(BIN) shards --tiles $(OUT)/karlsruhe_roads_db --scans $(OUT)/sim --sequences 00 \
+	@echo "== localise the simulated drive: the shipped model (trained on simulated Liechtenstein, never on"
+	@echo "   Karlsruhe) and the baselines, against the road database within 100 m of the drive"
+	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
+	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --db-inset 50 --mode db \
+	  --around $(OUT)/sim/sequences/00/kitti_00.csv --margin 100 --out $(OUT)/karlsruhe_drive_db
+	$(BIN) shards --tiles $(OUT)/karlsruhe_drive_db --scans $(OUT)/sim --sequences 00 \
 	  --trajectory $(OUT)/sim/sequences/00/kitti_00.csv --out $(OUT)/sim_shards
-	$(TRAIN) eval --methods building1,building2,scan-context --shards $(OUT)/sim_shards \
-	  --set eval-00-karlsruhe_roads_db --map $(OUT)/karlsruhe_roads_db --out $(OUT)/sim_baselines
+	$(TRAIN) eval --methods opal,building1,building2,scan-context --model $(SAMPLES)/models/opal-small-sim-liechtenstein \
+	  --shards $(OUT)/sim_shards --set eval-00-karlsruhe_drive_db --map $(OUT)/karlsruhe_drive_db --out $(OUT)/sim_eval
 	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
 	rm -rf $(OUT)/run
 	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \

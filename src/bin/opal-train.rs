@@ -38,6 +38,24 @@ enum Command {
     Eval(Box<EvalArgs>),
     /// Write a method's descriptors of a set's scans and tiles to a Parquet file.
     Embed(Box<EmbedArgs>),
+    /// Draw the curves of finished runs or evaluations in one picture.
+    ///
+    /// Training runs (folders with epochs.csv) give the loss and validation curves; evaluations
+    /// (folders with metrics.json, of one set) give the recall@N curves at 1, 5 and 10 m.
+    Plot(PlotArgs),
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// Run or evaluation folders, all of one kind, each labelled with its folder's name or LABEL.
+    #[arg(required = true, value_name = "[LABEL=]DIR")]
+    dirs: Vec<String>,
+    /// Output picture (PNG).
+    #[arg(long, value_name = "FILE.png")]
+    out: PathBuf,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(Args)]
@@ -413,6 +431,35 @@ fn run_embed(a: EmbedArgs) -> Result<()> {
     Ok(())
 }
 
+fn run_plot(a: PlotArgs) -> Result<()> {
+    let labelled: Vec<(String, PathBuf)> = a
+        .dirs
+        .iter()
+        .map(|d| match d.split_once('=') {
+            Some((label, dir)) if !label.contains('/') => (label.to_string(), PathBuf::from(dir)),
+            _ => {
+                let dir = PathBuf::from(d);
+                let name = dir.file_name().map_or(d.clone(), |n| n.to_string_lossy().into_owned());
+                (name, dir)
+            }
+        })
+        .collect();
+    let runs = labelled.iter().filter(|(_, d)| d.join("epochs.csv").exists()).count();
+    if runs == labelled.len() {
+        let curves =
+            labelled.iter().map(|(l, d)| opal::train::curves::read(d, l)).collect::<opal::error::Result<Vec<_>>>()?;
+        opal::train::curves::write_picture(&curves, &a.out)?;
+    } else if runs == 0 {
+        opal::eval::compare::plot_evaluations(&labelled, &a.out)?;
+    } else {
+        anyhow::bail!("give training runs (with epochs.csv) or evaluations (with metrics.json), not both");
+    }
+    if !a.quiet {
+        eprintln!("wrote {} ({} {})", a.out.display(), labelled.len(), if runs > 0 { "runs" } else { "evaluations" });
+    }
+    Ok(())
+}
+
 /// The compute device: Burn's `flex` CPU backend; built with the `wgpu` feature, the default
 /// GPU when `OPAL_DEVICE=wgpu` is set.
 fn compute_device() -> Device {
@@ -434,6 +481,7 @@ fn main() -> ExitCode {
         Command::Train(a) => run_train(*a),
         Command::Eval(a) => run_eval(*a),
         Command::Embed(a) => run_embed(*a),
+        Command::Plot(a) => run_plot(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

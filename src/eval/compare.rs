@@ -1,14 +1,22 @@
 //! Several methods on one set: each one's evaluation in a folder of its own, then one table
 //! (`comparison.csv`, and as text for the terminal) and one picture with a recall@N curve per
-//! method at each threshold (`comparison.png`), as the paper's figure of recall curves.
+//! method at each threshold (`comparison.png`), as the paper's figure of recall curves;
+//! [`plot_evaluations`] draws the same picture from finished evaluation folders.
 
 use super::recall::{CURVE_N, THRESHOLDS_M};
-use super::report::{curve_panel, Curve, COLOURS};
+use super::report::{curve_panel, Curve};
 use super::{evaluate, EvalJob, EvalReport, Method};
 use crate::error::{Error, Result};
 use crate::util::output::write_atomic;
-use crate::util::plot::Canvas;
+use crate::util::plot::{Canvas, PALETTE};
 use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// One method's recall@N curve (1, 5, 10 m at N = 1..) with its label.
+struct Labelled {
+    label: String,
+    curve: Vec<[f64; 3]>,
+}
 
 /// Evaluate each method on `job`'s set into `job.out/METHOD/`, then write `comparison.csv`
 /// and `comparison.png` to `job.out`. Returns the reports in the order of `methods`.
@@ -18,8 +26,8 @@ pub fn compare(job: &EvalJob, methods: &[Method], verbose: bool) -> Result<Vec<E
             return Err(Error::Config(format!("method {} is listed twice", m.name())));
         }
     }
-    if methods.len() > COLOURS.len() {
-        return Err(Error::Config(format!("at most {} methods at once", COLOURS.len())));
+    if methods.len() > PALETTE.len() {
+        return Err(Error::Config(format!("at most {} methods at once", PALETTE.len())));
     }
     let mut reports = Vec::new();
     for m in methods {
@@ -46,9 +54,50 @@ pub fn compare(job: &EvalJob, methods: &[Method], verbose: bool) -> Result<Vec<E
         }
         Ok(())
     })?;
-    let (w, h, rgb) = picture(&reports);
+    let curves: Vec<Labelled> =
+        reports.iter().map(|r| Labelled { label: r.method.into(), curve: r.recalls.curve.clone() }).collect();
+    let header = reports.first().map(|r| (r.recalls.queries, r.recalls.database));
+    let (w, h, rgb) = picture(&curves, header);
     crate::util::output::write_rgb_png(&job.out.join("comparison.png"), w, h, &rgb)?;
     Ok(reports)
+}
+
+/// The recall@N picture of `compare` for finished evaluations: each folder's `metrics.json`
+/// (written by `evaluate`), labelled with the name given beside it, into the PNG `out`. The
+/// evaluations must be of the same queries and database.
+pub fn plot_evaluations(evals: &[(String, PathBuf)], out: &Path) -> Result<()> {
+    if evals.is_empty() || evals.len() > PALETTE.len() {
+        return Err(Error::Config(format!("1 to {} evaluations to plot, not {}", PALETTE.len(), evals.len())));
+    }
+    let mut curves = Vec::new();
+    let mut header = None;
+    for (label, dir) in evals {
+        let path = dir.join("metrics.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let bad = |msg: String| Error::Invalid { path: path.clone(), msg };
+        let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+        let count = |k: &str| m[k].as_u64().ok_or_else(|| bad(format!("no count `{k}`")));
+        let this = (count("queries")? as usize, count("database")? as usize);
+        if header.is_some_and(|h| h != this) {
+            return Err(bad(format!(
+                "{} queries and {} tiles, unlike the first evaluation's {:?}",
+                this.0, this.1, header
+            )));
+        }
+        header = Some(this);
+        let rows = m["recall_at_n"].as_array().ok_or_else(|| bad("no `recall_at_n` list".into()))?;
+        let curve = rows
+            .iter()
+            .enumerate()
+            .map(|(i, row)| {
+                let v = |t: &str| row[t].as_f64().ok_or_else(|| bad(format!("recall_at_n[{i}]: no `{t}`")));
+                Ok([v("1m")?, v("5m")?, v("10m")?])
+            })
+            .collect::<Result<Vec<_>>>()?;
+        curves.push(Labelled { label: label.clone(), curve });
+    }
+    let (w, h, rgb) = picture(&curves, header);
+    crate::util::output::write_rgb_png(out, w, h, &rgb)
 }
 
 /// The methods' recalls side by side, as text.
@@ -76,25 +125,25 @@ pub fn table(reports: &[EvalReport]) -> String {
     s
 }
 
-/// Three panels (1, 5, 10 m), a curve per method in each.
-fn picture(reports: &[EvalReport]) -> (usize, usize, Vec<u8>) {
+/// Three panels (1, 5, 10 m), a curve per method in each; `header`: (queries, database tiles).
+fn picture(methods: &[Labelled], header: Option<(usize, usize)>) -> (usize, usize, Vec<u8>) {
     let (pw, ph, gap) = (330.0, 300.0, 70.0);
     let mut c = Canvas::new((3.0 * (pw + gap) + 20.0) as usize, 400, [255, 255, 255]);
     for (t, &threshold) in THRESHOLDS_M.iter().enumerate() {
-        let curves: Vec<Curve> = reports
+        let curves: Vec<Curve> = methods
             .iter()
-            .zip(COLOURS)
-            .map(|(r, colour)| Curve {
-                values: r.recalls.curve.iter().take(CURVE_N).map(|row| row[t]).collect(),
+            .zip(PALETTE)
+            .map(|(m, colour)| Curve {
+                values: m.curve.iter().take(CURVE_N).map(|row| row[t]).collect(),
                 colour,
-                label: r.method.to_string(),
+                label: m.label.clone(),
             })
             .collect();
         let left = gap - 14.0 + t as f64 * (pw + gap);
         curve_panel(&mut c, (left, 50.0), (pw, ph), &format!("recall@N within {threshold} m"), &curves);
     }
-    if let Some(r) = reports.first() {
-        c.text(10, 8, &format!("{} queries, {} database tiles", r.recalls.queries, r.recalls.database));
+    if let Some((queries, database)) = header {
+        c.text(10, 8, &format!("{queries} queries, {database} database tiles"));
     }
     (c.width, c.height, c.rgb)
 }

@@ -6,7 +6,7 @@ use super::{EvalJob, EvalReport, Method, QueryResult};
 use crate::error::{Error, Result};
 use crate::shards::TileRecord;
 use crate::util::output::write_atomic;
-use crate::util::plot::Canvas;
+use crate::util::plot::{Canvas, PALETTE};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -81,9 +81,6 @@ pub(super) fn write_outputs(
     crate::util::output::write_rgb_png(&job.out.join("trajectory.png"), w, h, &rgb)
 }
 
-pub(super) const COLOURS: [[u8; 3]; 6] =
-    [[214, 39, 40], [31, 119, 180], [44, 160, 44], [148, 103, 189], [255, 127, 14], [23, 190, 207]];
-
 /// One curve of a recall@N plot: recall at N = 1..=CURVE_N.
 pub(super) struct Curve {
     pub values: Vec<f64>,
@@ -131,7 +128,7 @@ fn curve_picture(rc: &Recalls, method: &str) -> (usize, usize, Vec<u8>) {
     let curves: Vec<Curve> = (0..3)
         .map(|t| Curve {
             values: rc.curve.iter().map(|row| row[t]).collect(),
-            colour: COLOURS[t],
+            colour: PALETTE[t],
             label: format!("{} m", THRESHOLDS_M[t]),
         })
         .collect();

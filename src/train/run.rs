@@ -312,6 +312,7 @@ pub fn train(
                 stats.seconds
             ),
         )?;
+        super::curves::write_picture(&[super::curves::read(run_dir, "")?], &run_dir.join("training.png"))?;
         if verbose {
             progress.suspend(|| {
                 eprintln!(

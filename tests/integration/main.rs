@@ -18,6 +18,8 @@ mod projection;
 mod readers;
 mod roads;
 mod shards;
+#[cfg(feature = "train")]
+mod shipped;
 mod simulate;
 #[cfg(feature = "train")]
 mod train;

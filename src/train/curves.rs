@@ -1,0 +1,184 @@
+//! Training curves: the loss of every step (`metrics.csv`) and the validation of every epoch
+//! (`epochs.csv`) of one or more runs, read back and drawn as one picture (`training.png`).
+
+use crate::error::{Error, Result};
+use crate::util::plot::{nice_ceiling, Axes, Canvas, PALETTE};
+use std::path::Path;
+
+/// Steps over which the drawn training loss is averaged (the per-step loss is noisy).
+const SMOOTHING_STEPS: usize = 10;
+
+/// What a run's logs hold, for the picture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Curves {
+    pub label: String,
+    /// (step, loss) of every step.
+    pub steps: Vec<(f64, f64)>,
+    /// (step after the epoch, validation loss, validation top-1) of every epoch.
+    pub epochs: Vec<(f64, Option<f64>, Option<f64>)>,
+}
+
+/// A CSV log's rows as the values of the named columns (an empty cell is `None`).
+fn read_columns(path: &Path, names: &[&str]) -> Result<Vec<Vec<Option<f64>>>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let columns = names
+        .iter()
+        .map(|n| {
+            header.iter().position(|h| h == n).ok_or_else(|| Error::Input {
+                path: path.into(),
+                line: 1,
+                msg: format!("no column `{n}` in the header"),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.is_empty())
+        .map(|(i, l)| {
+            let cells: Vec<&str> = l.split(',').collect();
+            columns
+                .iter()
+                .zip(names)
+                .map(|(&c, n)| match cells.get(c).copied().unwrap_or_default() {
+                    "" => Ok(None),
+                    v => v.parse().map(Some).map_err(|_| Error::Input {
+                        path: path.into(),
+                        line: i + 2,
+                        msg: format!("`{n}` is not a number: {v:?}"),
+                    }),
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The curves of the run in `run_dir`, labelled `label`.
+pub fn read(run_dir: &Path, label: &str) -> Result<Curves> {
+    let need = |path: &Path, row: &[Option<f64>], line: usize| {
+        row.iter().copied().collect::<Option<Vec<f64>>>().ok_or_else(|| Error::Input {
+            path: path.into(),
+            line,
+            msg: "an empty step or loss".into(),
+        })
+    };
+    let metrics = run_dir.join("metrics.csv");
+    let mut steps = Vec::new();
+    for (i, row) in read_columns(&metrics, &["step", "loss"])?.iter().enumerate() {
+        let v = need(&metrics, row, i + 2)?;
+        steps.push((v[0], v[1]));
+    }
+    let path = run_dir.join("epochs.csv");
+    let mut epochs = Vec::new();
+    for (i, row) in read_columns(&path, &["step", "val_loss", "val_top1"])?.iter().enumerate() {
+        let step = need(&path, &row[..1], i + 2)?[0];
+        epochs.push((step, row[1], row[2]));
+    }
+    Ok(Curves { label: label.into(), steps, epochs })
+}
+
+/// Running mean over the last `SMOOTHING_STEPS` values.
+fn smoothed(steps: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    (0..steps.len())
+        .map(|i| {
+            let w = &steps[i.saturating_sub(SMOOTHING_STEPS - 1)..=i];
+            (steps[i].0, w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64)
+        })
+        .collect()
+}
+
+/// Two panels: the loss per step (training, smoothed: lines; validation after each epoch: dots)
+/// and the validation top-1 after each epoch, a colour per run. Returns (width, height, RGB).
+pub fn picture(runs: &[Curves]) -> (usize, usize, Vec<u8>) {
+    let (pw, ph) = (420.0, 300.0);
+    let mut c = Canvas::new(1040, 420, [255, 255, 255]);
+    let max_step = runs.iter().flat_map(|r| r.steps.iter().map(|p| p.0)).fold(1.0, f64::max);
+    let loss = runs
+        .iter()
+        .flat_map(|r| smoothed(&r.steps).into_iter().map(|p| p.1).chain(r.epochs.iter().filter_map(|e| e.1)))
+        .fold(0.0, f64::max);
+    let top1 = runs.iter().flat_map(|r| r.epochs.iter().filter_map(|e| e.2)).fold(0.0, f64::max);
+    let left =
+        Axes { origin: (70.0, 50.0), size: (pw, ph), x: (0.0, nice_ceiling(max_step)), y: (0.0, nice_ceiling(loss)) };
+    let right = Axes { origin: (590.0, 50.0), size: (pw, ph), x: left.x, y: (0.0, nice_ceiling(top1.max(1e-3))) };
+    left.draw(&mut c, 5, "loss (lines: training, mean of 10 steps; dots: validation)", "step");
+    right.draw(&mut c, 5, "validation top-1 (own tile among the validation tiles)", "step");
+    for (i, (run, colour)) in runs.iter().zip(PALETTE.iter().cycle()).enumerate() {
+        let s = smoothed(&run.steps);
+        for w in s.windows(2) {
+            c.line(left.px(w[0].0, w[0].1), left.px(w[1].0, w[1].1), *colour, 2);
+        }
+        for (panel, value) in [(&left, 1), (&right, 2)] {
+            let points: Vec<(f64, f64)> = run
+                .epochs
+                .iter()
+                .filter_map(|e| if value == 1 { e.1 } else { e.2 }.map(|v| panel.px(e.0, v)))
+                .collect();
+            for w in points.windows(2) {
+                c.line(w[0], w[1], *colour, 1);
+            }
+            for &p in &points {
+                c.dot(p, 4.0, *colour);
+            }
+        }
+        let (lx, ly) = (600.0, 60.0 + 14.0 * i as f64);
+        c.line((lx, ly + 4.0), (lx + 20.0, ly + 4.0), *colour, 2);
+        c.text(lx as usize + 26, ly as usize, &run.label);
+    }
+    (c.width, c.height, c.rgb)
+}
+
+/// [`picture`] of the runs, written to the PNG `out`.
+pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
+    let (w, h, rgb) = picture(runs);
+    crate::util::output::write_rgb_png(out, w, h, &rgb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("opal-curves-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn reads_the_logs_the_training_writes() {
+        let d = scratch("read");
+        std::fs::write(d.join("metrics.csv"), "step,epoch,loss,lr,seconds\n1,1,5.5,1e-3,1.0\n2,1,4.5,1e-3,2.0\n")
+            .unwrap();
+        std::fs::write(
+            d.join("epochs.csv"),
+            "epoch,step,train_loss,val_loss,val_top1,train_top1,seconds\n1,2,5.0,7.25,0.125,,2.0\n",
+        )
+        .unwrap();
+        let c = read(&d, "run").unwrap();
+        assert_eq!(c.steps, vec![(1.0, 5.5), (2.0, 4.5)]);
+        assert_eq!(c.epochs, vec![(2.0, Some(7.25), Some(0.125))]);
+        let (w, h, rgb) = picture(&[c]);
+        assert_eq!(rgb.len(), 3 * w * h);
+        assert!(rgb.chunks(3).any(|p| p == PALETTE[0]), "the run's colour is drawn");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_bad_cell_names_the_file_and_line() {
+        let d = scratch("bad");
+        std::fs::write(d.join("metrics.csv"), "step,epoch,loss\n1,1,5.5\n2,1,oops\n").unwrap();
+        let e = read(&d, "run").unwrap_err().to_string();
+        assert!(e.contains("metrics.csv:3") && e.contains("oops"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn smoothing_averages_the_last_steps() {
+        let steps: Vec<(f64, f64)> = (0..20).map(|i| (i as f64, i as f64)).collect();
+        let s = smoothed(&steps);
+        assert_eq!(s[0], (0.0, 0.0));
+        assert_eq!(s[1], (1.0, 0.5));
+        assert_eq!(s[19], (19.0, 14.5));
+    }
+}
