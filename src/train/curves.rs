@@ -109,12 +109,9 @@ pub fn picture(runs: &[Curves]) -> (usize, usize, Vec<u8>) {
         for w in s.windows(2) {
             c.line(left.px(w[0].0, w[0].1), left.px(w[1].0, w[1].1), *colour, 2);
         }
-        for (panel, value) in [(&left, 1), (&right, 2)] {
-            let points: Vec<(f64, f64)> = run
-                .epochs
-                .iter()
-                .filter_map(|e| if value == 1 { e.1 } else { e.2 }.map(|v| panel.px(e.0, v)))
-                .collect();
+        let val_loss = run.epochs.iter().filter_map(|e| e.1.map(|v| left.px(e.0, v))).collect::<Vec<_>>();
+        let val_top1 = run.epochs.iter().filter_map(|e| e.2.map(|v| right.px(e.0, v))).collect::<Vec<_>>();
+        for points in [val_loss, val_top1] {
             for w in points.windows(2) {
                 c.line(w[0], w[1], *colour, 1);
             }
