@@ -4,7 +4,7 @@
 //! [`plot_evaluations`] draws the same picture from finished evaluation folders.
 
 use super::recall::{CURVE_N, THRESHOLDS_M};
-use super::report::{curve_panel, Curve};
+use super::report::{curve_panel, legend_entry, Curve};
 use super::{evaluate, EvalJob, EvalReport, Method};
 use crate::error::{Error, Result};
 use crate::util::output::write_atomic;
@@ -125,12 +125,15 @@ pub fn table(reports: &[EvalReport]) -> String {
     s
 }
 
-/// Three panels (1, 5, 10 m), a curve per method in each; `header`: (queries, database tiles).
+/// Three panels (1, 5, 10 m), a curve per method in each, and one legend below them;
+/// `header`: (queries, database tiles).
 fn picture(methods: &[Labelled], header: Option<(usize, usize)>) -> (usize, usize, Vec<u8>) {
+    const PER_ROW: usize = 4;
     let (pw, ph, gap) = (330.0, 300.0, 70.0);
-    let mut c = Canvas::new((3.0 * (pw + gap) + 20.0) as usize, 400, [255, 255, 255]);
-    for (t, &threshold) in THRESHOLDS_M.iter().enumerate() {
-        let curves: Vec<Curve> = methods
+    let rows = methods.len().div_ceil(PER_ROW);
+    let mut c = Canvas::new((3.0 * (pw + gap) + 20.0) as usize, 400 + 16 * rows, [255, 255, 255]);
+    let curves_at = |t: usize| -> Vec<Curve> {
+        methods
             .iter()
             .zip(PALETTE)
             .map(|(m, colour)| Curve {
@@ -138,9 +141,14 @@ fn picture(methods: &[Labelled], header: Option<(usize, usize)>) -> (usize, usiz
                 colour,
                 label: m.label.clone(),
             })
-            .collect();
+            .collect()
+    };
+    for (t, &threshold) in THRESHOLDS_M.iter().enumerate() {
         let left = gap - 14.0 + t as f64 * (pw + gap);
-        curve_panel(&mut c, (left, 50.0), (pw, ph), &format!("recall@N within {threshold} m"), &curves);
+        curve_panel(&mut c, (left, 50.0), (pw, ph), &format!("recall@N within {threshold} m"), &curves_at(t), false);
+    }
+    for (i, curve) in curves_at(0).iter().enumerate() {
+        legend_entry(&mut c, (56 + 300 * (i % PER_ROW), 392 + 16 * (i / PER_ROW)), curve);
     }
     if let Some((queries, database)) = header {
         c.text(10, 8, &format!("{queries} queries, {database} database tiles"));

@@ -88,13 +88,21 @@ pub(super) struct Curve {
     pub label: String,
 }
 
-/// A recall@N panel (axes, grid, curves, legend) with its top-left corner at (left, top).
+/// A curve's legend entry (a stroke of its colour, then its label), top-left at (x, y).
+pub(super) fn legend_entry(c: &mut Canvas, (x, y): (usize, usize), curve: &Curve) {
+    c.line((x as f64, y as f64 + 4.0), (x as f64 + 20.0, y as f64 + 4.0), curve.colour, 2);
+    c.text(x + 26, y, &curve.label);
+}
+
+/// A recall@N panel (axes, grid, curves; with `legend`, a legend in its lower right) with its
+/// top-left corner at (left, top).
 pub(super) fn curve_panel(
     c: &mut Canvas,
     (left, top): (f64, f64),
     (pw, ph): (f64, f64),
     title: &str,
     curves: &[Curve],
+    legend: bool,
 ) {
     let x = |n: f64| left + (n - 1.0) / (CURVE_N as f64 - 1.0) * pw;
     let y = |v: f64| top + (1.0 - v) * ph;
@@ -109,14 +117,17 @@ pub(super) fn curve_panel(
     }
     c.line((left, top), (left, top + ph), [0, 0, 0], 1);
     c.line((left, top + ph), (left + pw, top + ph), [0, 0, 0], 1);
-    for (i, curve) in curves.iter().enumerate() {
+    for curve in curves {
         for n in 1..curve.values.len() {
             let (a, b) = ((x(n as f64), y(curve.values[n - 1])), (x(n as f64 + 1.0), y(curve.values[n])));
             c.line(a, b, curve.colour, 2);
         }
-        let (lx, ly) = ((left + pw) as usize - 150, (top + ph) as usize - 20 - 14 * (curves.len() - i));
-        c.line((lx as f64, ly as f64 + 4.0), (lx as f64 + 20.0, ly as f64 + 4.0), curve.colour, 2);
-        c.text(lx + 26, ly, &curve.label);
+    }
+    if legend {
+        for (i, curve) in curves.iter().enumerate() {
+            let top = (top + ph) as usize - 20 - 14 * (curves.len() - i);
+            legend_entry(c, ((left + pw) as usize - 150, top), curve);
+        }
     }
     c.text(left as usize, (top - 20.0).max(0.0) as usize, title);
     c.text((left + pw / 2.0) as usize - 4, (top + ph + 22.0) as usize, "N");
@@ -133,7 +144,7 @@ fn curve_picture(rc: &Recalls, method: &str) -> (usize, usize, Vec<u8>) {
         })
         .collect();
     let title = format!("{method}: recall@N, {} queries, {} tiles", rc.queries, rc.database);
-    curve_panel(&mut c, (56.0, 30.0), (540.0, 330.0), &title, &curves);
+    curve_panel(&mut c, (56.0, 30.0), (540.0, 330.0), &title, &curves, true);
     (c.width, c.height, c.rgb)
 }
 
