@@ -78,10 +78,10 @@ pub fn plot_evaluations(evals: &[(String, PathBuf)], out: &Path) -> Result<()> {
         let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
         let count = |k: &str| m[k].as_u64().ok_or_else(|| bad(format!("no count `{k}`")));
         let this = (count("queries")? as usize, count("database")? as usize);
-        if header.is_some_and(|h| h != this) {
+        if let Some((q, d)) = header.filter(|&h| h != this) {
             return Err(bad(format!(
-                "{} queries and {} tiles, unlike the first evaluation's {:?}",
-                this.0, this.1, header
+                "{} queries and {} tiles, unlike the first evaluation's {q} and {d}",
+                this.0, this.1
             )));
         }
         header = Some(this);

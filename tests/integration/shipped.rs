@@ -104,8 +104,14 @@ fn plot_draws_runs_or_evaluations_and_refuses_a_mix() {
     let stderr = opal_train(&["plot", s(&dir.join("building2")), s(&dir.join("scan-context")), "--out", s(&png)]);
     assert!(stderr.stderr_text().contains("2 evaluations"), "{}", stderr.context());
     assert!(opal::util::output::read_rgb_png(&png).unwrap().0 > 1000);
-    // a run beside an evaluation, or a folder with neither, is refused and writes nothing
+    // evaluations of different sets, a run beside an evaluation, or a folder with neither, are
+    // refused and write nothing
+    let other = dir.join("pairs");
+    let args = ["eval", "--method", "building2", "--shards", s(&f.shards), "--set", "train-00", "-q", "--out"];
+    ok(opal_train(&[&args[..], &[s(&other)]].concat()));
     let mixed = dir.join("mixed.png");
+    let sets = opal_train(&["plot", s(&dir.join("building2")), s(&other), "--out", s(&mixed)]);
+    fails_with(sets, &["pairs/metrics.json", "unlike the first evaluation's 3 and"]);
     fails_with(opal_train(&["plot", s(tiny_run()), s(&dir.join("building2")), "--out", s(&mixed)]), &["not both"]);
     fails_with(opal_train(&["plot", s(&dir), "--out", s(&mixed)]), &["metrics.json"]);
     assert!(!mixed.exists());
