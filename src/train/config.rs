@@ -74,6 +74,9 @@ pub struct TrainConfig {
     /// Epoch checkpoints kept (the oldest are removed; `best/` is kept apart). 0 keeps all.
     #[config(default = 3)]
     pub keep_checkpoints: usize,
+    /// Initial weights instead of a random initialisation: a reference state dict in any
+    /// format `--reference-weights` reads (the network must have the reference's architecture).
+    pub init_from: Option<std::path::PathBuf>,
     #[config(default = 42)]
     pub seed: u64,
 }
@@ -128,6 +131,12 @@ impl TrainConfig {
         }
         if self.epochs == 0 || self.step_size == 0 {
             return Err(Error::Config("epochs and step_size must be positive".into()));
+        }
+        if let Some(p) = self.init_from.as_ref().filter(|_| !self.model.is_reference()) {
+            return Err(Error::Config(format!(
+                "init_from {} holds the reference's weights: the network must have the reference's architecture",
+                p.display()
+            )));
         }
         Ok(())
     }

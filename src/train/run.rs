@@ -151,7 +151,17 @@ pub fn train(
     std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
     let device = plain.clone().autodiff();
     device.seed(cfg.seed);
-    let mut model = cfg.model.init(&device)?;
+    let mut model = match &cfg.init_from {
+        Some(path) if !resume => {
+            let net = crate::net::exchange::import_reference(path, &device)?.model;
+            crate::net::model::Opal {
+                points_per_scan: cfg.model.points_per_scan,
+                max_points_per_voxel: cfg.model.max_points_per_voxel,
+                ..net
+            }
+        }
+        _ => cfg.model.init(&device)?,
+    };
     let mut opt = AdamWConfig::new()
         .with_epsilon(1e-8)
         .with_weight_decay(cfg.weight_decay as f32)

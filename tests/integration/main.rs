@@ -4,6 +4,8 @@
 
 #[cfg(feature = "train")]
 mod baselines;
+#[cfg(feature = "train")]
+mod checkpoints;
 mod cli;
 mod database;
 mod golden;

@@ -91,7 +91,7 @@ fn vis(p: &opal::scan::lidar::Processed, device: &Device) -> Tensor<4> {
 #[test]
 fn map_bev_input_matches_the_reference_activations() {
     let dir = shared("opal-reference/model_parity");
-    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir).unwrap();
     let device = Device::flex();
     let emb = MapEmbedding::from_reference(&w, &device).unwrap();
     let (_, shape, tile) = safetensor(&dir.join("inputs.safetensors"), "tile_kitti00_testdb_0000");
@@ -122,7 +122,7 @@ fn lidar_bev_input_matches_the_reference_activations() {
     use opal::net::batch::Points;
     use opal::net::model::LidarInput;
     let dir = shared("opal-reference/model_parity");
-    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir).unwrap();
     let device = Device::flex();
     let net = LidarInput::from_reference(&w, &device).unwrap();
     let (p, cells, feats) = real_scan("000000");
@@ -187,7 +187,7 @@ fn bev_inputs(
 fn bev_encoders_match_the_reference_stage_by_stage() {
     use opal::net::model::BevEncoder;
     let dir = shared("opal-reference/model_parity");
-    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir).unwrap();
     let device = Device::flex();
     let (pc, osm) = bev_inputs(&w, &device);
     let acts = dir.join("activations.safetensors");
@@ -240,7 +240,7 @@ fn position_embedding_matches_the_fixture() {
 fn descriptors_of_both_branches_match_the_reference() {
     use opal::net::model::{Arf, BevEncoder};
     let dir = shared("opal-reference/model_parity");
-    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir).unwrap();
     let device = Device::flex();
     let (pc, osm) = bev_inputs(&w, &device);
     let acts = dir.join("activations.safetensors");
@@ -267,7 +267,7 @@ fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
     use opal::net::batch::PolarResampler;
     use opal::net::model::Opal;
     let dir = shared("opal-reference/model_parity");
-    let w = opal::net::weights::read_sharded(&dir, "weights.safetensors.index.json").unwrap();
+    let w = opal::net::weights::read_sharded(&dir).unwrap();
     let device = Device::flex().autodiff();
     // the reference ran model.eval(): running statistics in every BatchNorm
     let model = Opal::from_reference(&w, &device).unwrap().with_bn_training(false);

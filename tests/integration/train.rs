@@ -321,12 +321,13 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
 /// Read a descriptor file with pyarrow: (kind, frame, norm) per row, the list size and row count.
 pub(crate) fn read_with_pyarrow(file: &Path) -> serde_json::Value {
     let py = crate::util::python();
-    let code = "import sys, json, numpy as np, pyarrow.parquet as pq\n\
+    let code = "import sys, json, hashlib, numpy as np, pyarrow.parquet as pq\n\
         t = pq.read_table(sys.argv[1])\n\
         d = np.stack(t.column('descriptor').to_numpy(zero_copy_only=False))\n\
         print(json.dumps({'rows': t.num_rows, 'dim': t.schema.field('descriptor').type.list_size,\n\
           'kinds': t.column('kind').to_pylist(), 'frames': t.column('frame').to_pylist(),\n\
-          'norms': np.linalg.norm(d, axis=1).tolist(), 'first': d[0].tolist()}))";
+          'norms': np.linalg.norm(d, axis=1).tolist(), 'first': d[0].tolist(),\n\
+          'sha256': hashlib.sha256(d.astype('<f4').tobytes()).hexdigest()}))";
     serde_json::from_str(&ok(crate::util::run(s(&py), &["-c", code, s(file)]))).unwrap()
 }
 
@@ -410,6 +411,23 @@ fn embed_with_the_reference_weights_reproduces_the_reference_descriptor() {
     let worst = got.iter().zip(&want).map(|(a, b)| (a - *b as f64).abs()).fold(0.0, f64::max);
     eprintln!("reference-weights embed of scan 0: max abs diff {worst:.2e} to the reference descriptor");
     assert!(worst < 1e-5, "{worst}");
+    // the same weights in the torch.save checkpoint: the same descriptors to the bit
+    let from_torch = dir.join("desc-torch.parquet");
+    let checkpoint = shared("opal-reference/checkpoint/opal_reference_seed0.pth.tar");
+    let said = opal_train(&[
+        "embed",
+        "--reference-weights",
+        s(&checkpoint),
+        "--shards",
+        s(&shards),
+        "--set",
+        "train-00",
+        "--out",
+        s(&from_torch),
+    ]);
+    let said = crate::util::ok_stderr(said);
+    assert!(said.contains("read 221 tensors") && said.contains("skipped 20"), "{said}");
+    assert_eq!(read_with_pyarrow(&from_torch)["sha256"], v["sha256"], "descriptors from the checkpoint and the shards");
 }
 
 #[test]

@@ -203,6 +203,13 @@ pub fn ok(ran: Ran) -> String {
     String::from_utf8_lossy(&ran.stdout).into_owned()
 }
 
+/// Assert success and return stderr (the summary lines).
+#[cfg_attr(not(feature = "train"), allow(dead_code))]
+pub fn ok_stderr(ran: Ran) -> String {
+    assert!(ran.status.success(), "the run failed\n{}", ran.context());
+    ran.stderr_text()
+}
+
 /// A readable name of an Arrow type, as `schemas/*.json` write them.
 pub fn type_name(t: &arrow_schema::DataType) -> String {
     use arrow_schema::DataType as T;

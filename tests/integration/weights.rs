@@ -5,7 +5,7 @@ use opal::net::weights::read_sharded;
 
 #[test]
 fn reference_weights_load_by_state_dict_name() {
-    let w = read_sharded(&shared("opal-reference/model_parity"), "weights.safetensors.index.json").unwrap();
+    let w = read_sharded(&shared("opal-reference/model_parity")).unwrap();
     assert_eq!(w.len(), 221);
     // every used key of the reference's state dict is there with its shape; no dead key is
     let tsv = std::fs::read_to_string(shared("opal-reference/model/state_dict_keys.tsv")).unwrap();
@@ -39,13 +39,13 @@ fn reference_weights_load_by_state_dict_name() {
 fn a_missing_or_mistyped_reference_tensor_is_an_error_naming_its_key() {
     use burn::prelude::Device;
     use opal::net::model::Opal;
-    let w = read_sharded(&shared("opal-reference/model_parity"), "weights.safetensors.index.json").unwrap();
+    let w = read_sharded(&shared("opal-reference/model_parity")).unwrap();
     let device = Device::flex();
     let key = "map_encoder.BEV_model.boaq.fc.weight";
     let mut missing = w.clone();
     missing.remove(key);
     let e = Opal::from_reference(&missing, &device).unwrap_err().to_string();
-    assert!(e.contains(key) && e.contains("no such tensor"), "{e}");
+    assert!(e.contains(key) && e.contains("missing"), "{e}");
     let mut mistyped = w.clone();
     mistyped.get_mut(key).unwrap().dtype = "F16".into();
     let e = Opal::from_reference(&mistyped, &device).unwrap_err().to_string();

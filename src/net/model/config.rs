@@ -60,6 +60,16 @@ impl OpalConfig {
             .with_points_per_scan(Some(16384))
     }
 
+    /// The reference's architecture: its weights have the reference's state-dict names and
+    /// shapes ([`Opal::to_reference`]); the point sampling may differ.
+    pub fn is_reference(&self) -> bool {
+        let r = OpalConfig::new();
+        (self.rings, self.sectors, &self.widths, self.proposals, self.heads, self.rows)
+            == (r.rings, r.sectors, &r.widths, r.proposals, r.heads, r.rows)
+            && self.aggregator == r.aggregator
+            && self.visibility == r.visibility
+    }
+
     pub fn grid(&self) -> Result<Grid> {
         Grid::new(self.rings, self.sectors)
     }

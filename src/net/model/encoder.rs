@@ -2,9 +2,12 @@
 //! padded along the radius and circular along the angle, with BatchNorm + LeakyReLU, and
 //! 2x2 max-pooling between the stages.
 
-use super::reference::{self, StateDict};
-use crate::error::{Error, Result};
+use super::lidar_branch::VOXEL_FEATURES;
+use super::map_branch::EMBEDDING_DIM;
+use super::reference::Binder;
+use crate::error::Result;
 use crate::net::ops::batch_norm::batch_norm_leaky;
+use crate::net::weights::StateDict;
 use burn::module::Param;
 use burn::nn::conv::Conv2dConfig;
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
@@ -32,19 +35,9 @@ impl Conv3x3 {
         Conv3x3 { weight: c.weight, bias: c.bias.expect("a bias") }
     }
 
-    pub(super) fn from_reference(w: &StateDict, prefix: &str, device: &Device) -> Result<Conv3x3> {
-        let key = format!("{prefix}.weight");
-        let weight = reference::tensor::<4>(w, &key, device)?;
-        if weight.dims()[2..] != [3, 3] {
-            return Err(Error::Reference {
-                key,
-                msg: format!("has shape {:?}, not [C_out, C_in, 3, 3]", weight.dims()),
-            });
-        }
-        Ok(Conv3x3 {
-            weight: Param::from_tensor(weight),
-            bias: Param::from_tensor(reference::tensor::<1>(w, &format!("{prefix}.bias"), device)?),
-        })
+    pub(super) fn bind(&mut self, b: &mut Binder, prefix: &str) -> Result<()> {
+        b.param(&mut self.weight, &format!("{prefix}.weight"))?;
+        b.param(&mut self.bias, &format!("{prefix}.bias"))
     }
 
     /// `[B, C_in, H, W]` to `[B, C_out, H, W]`.
@@ -67,11 +60,9 @@ impl ConvBn {
     }
 
     /// `{prefix}.0` (conv) and `{prefix}.1` (batch norm) of a state dict.
-    pub(super) fn from_reference(w: &StateDict, prefix: &str, device: &Device) -> Result<ConvBn> {
-        Ok(ConvBn {
-            conv: Conv3x3::from_reference(w, &format!("{prefix}.0"), device)?,
-            bn: reference::batch_norm(w, &format!("{prefix}.1"), device)?,
-        })
+    fn bind(&mut self, b: &mut Binder, prefix: &str) -> Result<()> {
+        self.conv.bind(b, &format!("{prefix}.0"))?;
+        b.batch_norm(&mut self.bn, &format!("{prefix}.1"))
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
@@ -91,11 +82,9 @@ impl DoubleConv {
         DoubleConv { conv1: ConvBn::new(cin, cout, device), conv2: ConvBn::new(cout, cout, device) }
     }
 
-    pub(super) fn from_reference(w: &StateDict, prefix: &str, device: &Device) -> Result<DoubleConv> {
-        Ok(DoubleConv {
-            conv1: ConvBn::from_reference(w, &format!("{prefix}.conv1"), device)?,
-            conv2: ConvBn::from_reference(w, &format!("{prefix}.conv2"), device)?,
-        })
+    fn bind(&mut self, b: &mut Binder, prefix: &str) -> Result<()> {
+        self.conv1.bind(b, &format!("{prefix}.conv1"))?;
+        self.conv2.bind(b, &format!("{prefix}.conv2"))
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
@@ -125,17 +114,23 @@ impl BevEncoder {
         }
     }
 
-    /// `{branch}.BEV_model.*` of the reference (`branch` = `pc_encoder` or `map_encoder`).
+    /// `{branch}.BEV_model.*` of the reference (`branch` = `pc_encoder` or `map_encoder`), its
+    /// input the branch's features and the visibility channel.
     pub fn from_reference(w: &StateDict, branch: &str, device: &Device) -> Result<BevEncoder> {
+        let features = if branch == "pc_encoder" { VOXEL_FEATURES } else { 3 * EMBEDDING_DIM };
+        let encoder = BevEncoder::new(features + 1, &ENCODER_WIDTHS, device);
+        Binder::import(w).imported(encoder, |m, b| m.bind(b, branch))
+    }
+
+    /// `{branch}.BEV_model.{inc, down1..}` of the reference.
+    pub(super) fn bind(&mut self, b: &mut Binder, branch: &str) -> Result<()> {
         let p = format!("{branch}.BEV_model");
-        Ok(BevEncoder {
-            input_bn: reference::batch_norm(w, &format!("{p}.inc.conv.0"), device)?,
-            inc: DoubleConv::from_reference(w, &format!("{p}.inc.conv.1"), device)?,
-            downs: (1..=4)
-                .map(|i| DoubleConv::from_reference(w, &format!("{p}.down{i}.mpconv.1"), device))
-                .collect::<Result<_>>()?,
-            pool: MaxPool2dConfig::new([2, 2]).init(),
-        })
+        b.batch_norm(&mut self.input_bn, &format!("{p}.inc.conv.0"))?;
+        self.inc.bind(b, &format!("{p}.inc.conv.1"))?;
+        for (i, d) in self.downs.iter_mut().enumerate() {
+            d.bind(b, &format!("{p}.down{}.mpconv.1", i + 1))?;
+        }
+        Ok(())
     }
 
     /// Every stage's output: `inc`, `down1`, ..., `down4` (the last is the encoder's output).

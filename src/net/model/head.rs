@@ -2,9 +2,10 @@
 //! average pooling of the ablations, each ending in an L2-normalised descriptor.
 
 use super::encoder::Conv3x3;
-use super::reference::{self, StateDict};
+use super::reference::Binder;
 use crate::error::Result;
 use crate::net::ops::batch_norm::batch_norm_leaky;
+use crate::net::weights::StateDict;
 use burn::module::Param;
 use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -71,17 +72,21 @@ impl Arf {
 
     /// `{branch}.BEV_model.boaq.*` of the reference.
     pub fn from_reference(w: &StateDict, branch: &str, device: &Device) -> Result<Arf> {
+        let arf = Arf::new(ARF_DIM, RADIAL_PROPOSALS, ARF_HEADS, ROW_DIM, device);
+        Binder::import(w).imported(arf, |m, b| m.bind(b, branch))
+    }
+
+    /// `{branch}.BEV_model.boaq.*` of the reference.
+    pub(super) fn bind(&mut self, b: &mut Binder, branch: &str) -> Result<()> {
         let p = format!("{branch}.BEV_model.boaq");
-        let mut arf = Arf::new(ARF_DIM, RADIAL_PROPOSALS, ARF_HEADS, ROW_DIM, device);
-        arf.proj = Conv3x3::from_reference(w, &format!("{p}.proj_c"), device)?;
-        arf.norm_input = reference::batch_norm(w, &format!("{p}.norm_input"), device)?;
-        arf.queries = Param::from_tensor(reference::tensor::<3>(w, &format!("{p}.boqs.0.pqueries"), device)?);
-        arf.self_attn = reference::multi_head_attention(w, &format!("{p}.boqs.0.self_attn_pq"), device)?;
-        arf.norm_q = reference::layer_norm(w, &format!("{p}.boqs.0.norm_pq"), device)?;
-        arf.cross_attn = reference::multi_head_attention(w, &format!("{p}.boqs.0.p_cross_attn"), device)?;
-        arf.norm_out = reference::layer_norm(w, &format!("{p}.boqs.0.p_norm_out"), device)?;
-        arf.fc = reference::linear(w, &format!("{p}.fc"), device)?;
-        Ok(arf)
+        self.proj.bind(b, &format!("{p}.proj_c"))?;
+        b.batch_norm(&mut self.norm_input, &format!("{p}.norm_input"))?;
+        b.param(&mut self.queries, &format!("{p}.boqs.0.pqueries"))?;
+        b.multi_head_attention(&mut self.self_attn, &format!("{p}.boqs.0.self_attn_pq"))?;
+        b.layer_norm(&mut self.norm_q, &format!("{p}.boqs.0.norm_pq"))?;
+        b.multi_head_attention(&mut self.cross_attn, &format!("{p}.boqs.0.p_cross_attn"))?;
+        b.layer_norm(&mut self.norm_out, &format!("{p}.boqs.0.p_norm_out"))?;
+        b.linear(&mut self.fc, &format!("{p}.fc"))
     }
 
     /// `[B, C, R, W]` encoder output to the L2-normalised `[B, C * rows]` descriptor

@@ -4,11 +4,12 @@
 
 use super::encoder::bn_mode;
 use super::map_branch::EMBEDDING_DIM;
-use super::reference::{self, StateDict};
+use super::reference::Binder;
 use crate::error::Result;
 use crate::net::batch::Points;
 use crate::net::ops::batch_norm::batch_norm_leaky;
 use crate::net::ops::linear::linear;
+use crate::net::weights::StateDict;
 use burn::nn::{BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
@@ -47,16 +48,15 @@ impl PointNet {
     }
 
     /// `pc_encoder.PPmodel.{0,1,2,4,5,7}` of the reference's state dict.
-    pub fn from_reference(w: &StateDict, device: &Device) -> Result<PointNet> {
+    /// `pc_encoder.PPmodel.{0..7}` of the reference (ReLUs at 3 and 6).
+    pub(super) fn bind(&mut self, b: &mut Binder) -> Result<()> {
         let k = |i: u32| format!("pc_encoder.PPmodel.{i}");
-        Ok(PointNet {
-            bn0: reference::batch_norm(w, &k(0), device)?,
-            fc1: reference::linear(w, &k(1), device)?,
-            bn1: reference::batch_norm(w, &k(2), device)?,
-            fc2: reference::linear(w, &k(4), device)?,
-            bn2: reference::batch_norm(w, &k(5), device)?,
-            fc3: reference::linear(w, &k(7), device)?,
-        })
+        b.batch_norm(&mut self.bn0, &k(0))?;
+        b.linear(&mut self.fc1, &k(1))?;
+        b.batch_norm(&mut self.bn1, &k(2))?;
+        b.linear(&mut self.fc2, &k(4))?;
+        b.batch_norm(&mut self.bn2, &k(5))?;
+        b.linear(&mut self.fc3, &k(7))
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -91,11 +91,14 @@ impl LidarInput {
     }
 
     pub fn from_reference(w: &StateDict, device: &Device) -> Result<LidarInput> {
-        Ok(LidarInput {
-            semantic: reference::embedding(w, "pc_encoder.semantic_embedding.weight", device)?,
-            pointnet: PointNet::from_reference(w, device)?,
-            compress: reference::linear(w, "pc_encoder.fea_compression.0", device)?,
-        })
+        Binder::import(w).imported(LidarInput::new(device), |m, b| m.bind(b))
+    }
+
+    /// `pc_encoder.{semantic_embedding, PPmodel, fea_compression.0}` of the reference.
+    pub(super) fn bind(&mut self, b: &mut Binder) -> Result<()> {
+        b.embedding(&mut self.semantic, "pc_encoder.semantic_embedding.weight")?;
+        self.pointnet.bind(b)?;
+        b.linear(&mut self.compress, "pc_encoder.fea_compression.0")
     }
 
     /// The PointNet input `[N, 24]`: features and the semantic embedding of the labels.

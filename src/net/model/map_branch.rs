@@ -1,11 +1,12 @@
 //! The map branch's input (spec §7): the class embeddings of a tile's three raster channels,
 //! resampled to the polar grid, and the building visibility channel.
 
-use super::reference::{self, StateDict};
+use super::reference::Binder;
 use crate::consts::POLAR_SECTORS;
 use crate::error::Result;
 use crate::map::classes::{AREAS, NODES, WAYS};
 use crate::net::batch::{map_visibility, PolarResampler};
+use crate::net::weights::StateDict;
 use burn::nn::{Embedding, EmbeddingConfig};
 use burn::prelude::*;
 
@@ -30,9 +31,14 @@ impl MapEmbedding {
 
     /// From the reference's state dict (`map_encoder.map_encoder.embeddings.*.weight`).
     pub fn from_reference(w: &StateDict, device: &Device) -> Result<MapEmbedding> {
-        let table =
-            |name: &str| reference::embedding(w, &format!("map_encoder.map_encoder.embeddings.{name}.weight"), device);
-        Ok(MapEmbedding { areas: table("areas")?, ways: table("ways")?, nodes: table("nodes")? })
+        Binder::import(w).imported(MapEmbedding::new(device), |m, b| m.bind(b))
+    }
+
+    pub(super) fn bind(&mut self, b: &mut Binder) -> Result<()> {
+        let key = |name: &str| format!("map_encoder.map_encoder.embeddings.{name}.weight");
+        b.embedding(&mut self.areas, &key("areas"))?;
+        b.embedding(&mut self.ways, &key("ways"))?;
+        b.embedding(&mut self.nodes, &key("nodes"))
     }
 
     /// The three tables, in raster channel order (areas, ways, nodes).

@@ -21,11 +21,13 @@ pub use lidar_branch::{LidarInput, PointNet, POINT_FEATURES, POINT_OUT, SEMANTIC
 pub use map_branch::{map_bev_input, MapEmbedding, EMBEDDING_DIM};
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::net::batch::{lidar_visibility, Grid, Points, PolarResampler, Scan, ScanPoints};
+use crate::net::weights::StateDict;
 use burn::prelude::*;
 use encoder::bn_mode;
-use reference::StateDict;
+use reference::Binder;
+use std::collections::BTreeSet;
 
 /// The OPAL network: a LiDAR branch and a map branch (separate weights) that each end in an
 /// L2-normalised descriptor (`Pcmapvpr_boaq`).
@@ -45,25 +47,56 @@ pub struct Opal {
 }
 
 impl Opal {
-    /// The reference's weights (`model_parity/weights-*.safetensors`), by state-dict name, in
-    /// the reference configuration.
+    /// The reference configuration with the weights of a reference state dict, by state-dict
+    /// name ([`Opal::import_reference`] without the keys it used).
     pub fn from_reference(w: &StateDict, device: &Device) -> Result<Opal> {
-        let head = |branch: &str| -> Result<Head> {
-            Ok(Head { arf: Some(Arf::from_reference(w, branch, device)?), radial: None, global: None })
-        };
-        Ok(Opal {
-            lidar: LidarInput::from_reference(w, device)?,
-            lidar_encoder: BevEncoder::from_reference(w, "pc_encoder", device)?,
-            lidar_head: head("pc_encoder")?,
-            map: MapEmbedding::from_reference(w, device)?,
-            map_encoder: BevEncoder::from_reference(w, "map_encoder", device)?,
-            map_head: head("map_encoder")?,
-            rings: POLAR_RINGS,
-            sectors: POLAR_SECTORS,
-            visibility: true,
-            max_points_per_voxel: 256,
-            points_per_scan: None,
-        })
+        Ok(Opal::import_reference(w, device)?.0)
+    }
+
+    /// The reference configuration with the weights of a reference state dict, and the keys it
+    /// read (the others are not the network's: the reference's dead modules, for one).
+    pub fn import_reference(w: &StateDict, device: &Device) -> Result<(Opal, BTreeSet<String>)> {
+        let mut b = Binder::import(w);
+        let mut net = OpalConfig::new().init(device)?;
+        net.bind(&mut b)?;
+        Ok((net, b.used()))
+    }
+
+    /// The weights under the reference's state-dict names and layouts (the reference
+    /// configuration only: [`OpalConfig::is_reference`]).
+    pub fn to_reference(&self) -> Result<StateDict> {
+        let mut b = Binder::export();
+        self.clone().bind(&mut b)?;
+        Ok(b.into_state_dict())
+    }
+
+    /// Every tensor of the network under the reference's name, in either direction.
+    fn bind(&mut self, b: &mut Binder) -> Result<()> {
+        if (self.rings, self.sectors) != (POLAR_RINGS, POLAR_SECTORS) || !self.visibility {
+            return Err(Error::Config(format!(
+                "a {} x {} grid{}: not the reference configuration",
+                self.rings,
+                self.sectors,
+                if self.visibility { "" } else { " without visibility" }
+            )));
+        }
+        self.lidar.bind(b)?;
+        self.map.bind(b)?;
+        for (encoder, head, branch) in [
+            (&mut self.lidar_encoder, &mut self.lidar_head, "pc_encoder"),
+            (&mut self.map_encoder, &mut self.map_head, "map_encoder"),
+        ] {
+            if encoder.downs.len() != ENCODER_WIDTHS.len() - 1 {
+                return Err(Error::Config(format!(
+                    "{} encoder stages, the reference has {}",
+                    encoder.downs.len() + 1,
+                    ENCODER_WIDTHS.len()
+                )));
+            }
+            encoder.bind(b, branch)?;
+            head.arf.as_mut().ok_or_else(|| Error::Config("not the reference's ARF head".into()))?.bind(b, branch)?;
+        }
+        Ok(())
     }
 
     pub fn grid(&self) -> Grid {

@@ -1,0 +1,254 @@
+//! The methods' arguments and the commands that run them: `eval` and `embed`.
+
+use anyhow::Result;
+use burn::prelude::Device;
+use clap::Args;
+use opal::eval::baseline::building::{Building, Key};
+use opal::eval::baseline::scan_context::ScanContext;
+use opal::eval::baseline::{Baseline, BaselineConfig};
+use opal::eval::{compare, embed, evaluate, EvalJob, Method};
+use opal::net::model::Opal;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// A place-recognition method.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum MethodName {
+    /// The network (needs --model).
+    Opal,
+    /// Building descriptors, every tile ranked by the shift distance.
+    Building1,
+    /// Building descriptors, the key's nearest candidates re-ranked by the shift distance.
+    Building2,
+    /// Scan Context: the ring key's nearest candidates re-ranked by the column-shift distance.
+    ScanContext,
+}
+
+impl MethodName {
+    fn baseline(self) -> Option<Baseline> {
+        match self {
+            MethodName::Opal => None,
+            MethodName::Building1 => Some(Baseline::Building1),
+            MethodName::Building2 => Some(Baseline::Building2),
+            MethodName::ScanContext => Some(Baseline::ScanContext),
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum KeyName {
+    /// Shares of the bins per distance slice, and of the empty bins.
+    Histogram,
+    /// The distances sorted.
+    Sorted,
+}
+
+/// The baselines' parameters (defaults: the README's section on the baselines).
+#[derive(Args)]
+#[command(next_help_heading = "Baselines")]
+struct BaselineArgs {
+    /// Building: angular bins over the full turn.
+    #[arg(long, value_name = "N", default_value_t = 360)]
+    building_bins: usize,
+    /// Building: the reach, m (buildings farther away are empty bins).
+    #[arg(long, value_name = "M", default_value_t = 50.0)]
+    building_range: f32,
+    /// Building²: the rotation-invariant key of the first stage.
+    #[arg(long, value_enum, default_value_t = KeyName::Histogram)]
+    building_key: KeyName,
+    /// Building²: slices of the histogram key.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    key_slices: usize,
+    /// Building² and Scan Context: candidates the key retrieves for re-ranking (default: as
+    /// many as the metrics read, max(25, top-1 % k)).
+    #[arg(long, value_name = "N")]
+    candidates: Option<usize>,
+    /// Scan Context: rings.
+    #[arg(long, value_name = "N", default_value_t = 20)]
+    sc_rings: usize,
+    /// Scan Context: sectors.
+    #[arg(long, value_name = "N", default_value_t = 60)]
+    sc_sectors: usize,
+    /// Scan Context: radius of the outer ring, m (the paper's 80 m reaches past a tile's 50 m).
+    #[arg(long, value_name = "M", default_value_t = 50.0)]
+    sc_range: f32,
+}
+
+impl BaselineArgs {
+    fn config(&self) -> Result<BaselineConfig> {
+        let positive = [
+            ("--building-bins", self.building_bins),
+            ("--key-slices", self.key_slices),
+            ("--candidates", self.candidates.unwrap_or(1)),
+            ("--sc-rings", self.sc_rings),
+            ("--sc-sectors", self.sc_sectors),
+        ];
+        if let Some((name, _)) = positive.iter().find(|p| p.1 == 0) {
+            anyhow::bail!("{name} must be at least 1");
+        }
+        for (name, v) in [("--building-range", self.building_range), ("--sc-range", self.sc_range)] {
+            anyhow::ensure!(v.is_finite() && v > 0.0, "{name} must be a positive distance, not {v}");
+        }
+        Ok(BaselineConfig {
+            building: Building { bins: self.building_bins, max_range: self.building_range },
+            key: match self.building_key {
+                KeyName::Histogram => Key::Histogram { slices: self.key_slices },
+                KeyName::Sorted => Key::Sorted,
+            },
+            candidates: self.candidates,
+            scan_context: ScanContext { rings: self.sc_rings, sectors: self.sc_sectors, max_range: self.sc_range },
+        })
+    }
+}
+
+#[derive(Args)]
+pub(crate) struct EvalArgs {
+    /// The method to evaluate.
+    #[arg(long, value_enum, default_value_t = MethodName::Opal, conflicts_with = "methods")]
+    method: MethodName,
+    /// Several methods, comma-separated (for example opal,building1,building2,scan-context).
+    #[arg(long, value_enum, value_delimiter = ',', value_name = "M,M,...")]
+    methods: Vec<MethodName>,
+    #[command(flatten)]
+    network: NetworkArgs,
+    /// Shard set folder (from `opal-build shards`).
+    #[arg(long, value_name = "DIR")]
+    shards: PathBuf,
+    /// The set to evaluate (an `eval` set: scans + road database; or a `pairs` set).
+    #[arg(long, value_name = "NAME")]
+    set: String,
+    /// Output folder: metrics.json, recall_curve.csv/png, queries.csv, trajectory.png.
+    #[arg(long, value_name = "EVAL_DIR")]
+    out: PathBuf,
+    /// Rotate every query scan by a random yaw drawn from this seed (OPAL-Rot).
+    #[arg(long, value_name = "SEED")]
+    rotate_queries: Option<u64>,
+    /// Tile database folder whose preview.png is the background of trajectory.png.
+    #[arg(long, value_name = "DB_DIR")]
+    map: Option<PathBuf>,
+    #[command(flatten)]
+    baselines: BaselineArgs,
+    /// Print the recall table only.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+pub(crate) struct EmbedArgs {
+    /// The method whose descriptors to write.
+    #[arg(long, value_enum, default_value_t = MethodName::Opal)]
+    method: MethodName,
+    #[command(flatten)]
+    network: NetworkArgs,
+    /// Shard set folder (from `opal-build shards`).
+    #[arg(long, value_name = "DIR")]
+    shards: PathBuf,
+    /// The set whose scans and tiles to describe.
+    #[arg(long, value_name = "NAME")]
+    set: String,
+    /// Output Parquet file (schemas/descriptors.json), written atomically.
+    #[arg(long, value_name = "FILE.parquet")]
+    out: PathBuf,
+    #[command(flatten)]
+    baselines: BaselineArgs,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Where the opal method's network comes from.
+#[derive(Args)]
+pub(crate) struct NetworkArgs {
+    /// For opal: a checkpoint folder (run/checkpoints/epoch-NNNN or run/best), a run folder (its
+    /// best), or a file of `opal-train export` under this project's names (NAME.config.json beside it).
+    #[arg(long, value_name = "CKPT", conflicts_with = "reference_weights")]
+    pub(crate) model: Option<PathBuf>,
+    /// For opal: the reference's weights in its configuration: a PyTorch checkpoint (.pth,
+    /// .pth.tar, .pt), a .safetensors file, or a folder of safetensors shards with their
+    /// *.safetensors.index.json.
+    #[arg(long, value_name = "PATH")]
+    pub(crate) reference_weights: Option<PathBuf>,
+}
+
+/// The network of `--model` (or `--reference-weights`) with the path it came from, when the
+/// methods need it.
+fn network(methods: &[MethodName], a: &NetworkArgs, device: &Device, verbose: bool) -> Result<Option<(Opal, PathBuf)>> {
+    if !methods.contains(&MethodName::Opal) {
+        anyhow::ensure!(
+            a.model.is_none() && a.reference_weights.is_none(),
+            "--model and --reference-weights are for the opal method only"
+        );
+        return Ok(None);
+    }
+    Ok(Some(match (&a.model, &a.reference_weights) {
+        (Some(m), _) => crate::exchange::load(m, device)?,
+        (None, Some(path)) => (crate::exchange::reference(path, device, verbose)?, path.clone()),
+        (None, None) => anyhow::bail!("the opal method needs --model or --reference-weights"),
+    }))
+}
+
+fn method<'a>(
+    name: MethodName,
+    net: &'a Option<(Opal, PathBuf)>,
+    cfg: &'a BaselineConfig,
+    device: &'a Device,
+) -> Method<'a> {
+    match (name.baseline(), net) {
+        (Some(b), _) => Method::Baseline(b, cfg),
+        (None, Some((model, source))) => Method::Opal { model, source, device },
+        (None, None) => unreachable!("network() loads the model the opal method needs"),
+    }
+}
+
+pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
+    let device = crate::compute_device();
+    let names = if a.methods.is_empty() { vec![a.method] } else { a.methods.clone() };
+    let net = network(&names, &a.network, &device, !a.quiet)?;
+    let cfg = a.baselines.config()?;
+    let methods: Vec<Method> = names.iter().map(|&n| method(n, &net, &cfg, &device)).collect();
+    let job = EvalJob { shards: a.shards, set: a.set, out: a.out, rotate_queries: a.rotate_queries, map: a.map };
+    let t0 = Instant::now();
+    let reports = if a.methods.is_empty() {
+        let r = evaluate(&job, &methods[0], !a.quiet)?;
+        print!("{}", r.recalls.table());
+        vec![r]
+    } else {
+        let r = compare::compare(&job, &methods, !a.quiet)?;
+        print!("{}", compare::table(&r));
+        r
+    };
+    for r in reports.iter().filter(|r| r.unmatched > 0) {
+        eprintln!(
+            "opal-train: warning: {}: {} of {} queries ranked no tile (a baseline matches building against \
+             building: no building points in the scan, or no database tile sees a building); they count as misses",
+            r.method, r.unmatched, r.recalls.queries
+        );
+    }
+    if !a.quiet {
+        let files = "metrics.json, recall_curve.csv, recall_curve.png, queries.csv, trajectory.png";
+        let what = if a.methods.is_empty() {
+            format!("{files} to {}", job.out.display())
+        } else {
+            format!("comparison.csv, comparison.png to {0} and {files} to {0}/METHOD", job.out.display())
+        };
+        eprintln!("evaluated in {:.1} s; wrote {what}", t0.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+pub(crate) fn run_embed(a: EmbedArgs) -> Result<()> {
+    let device = crate::compute_device();
+    let net = network(&[a.method], &a.network, &device, !a.quiet)?;
+    let cfg = a.baselines.config()?;
+    let t0 = Instant::now();
+    let (scans, tiles) = embed(&method(a.method, &net, &cfg, &device), &a.shards, &a.set, &a.out, !a.quiet)?;
+    if !a.quiet {
+        eprintln!(
+            "wrote {} descriptors ({scans} scans, {tiles} tiles) to {} in {:.1} s",
+            scans + tiles,
+            a.out.display(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
