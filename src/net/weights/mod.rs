@@ -171,5 +171,7 @@ pub fn write_safetensors(path: &Path, tensors: &StateDict, metadata: BTreeMap<St
         })
         .collect::<Result<Vec<_>>>()?;
     let meta = (!metadata.is_empty()).then(|| metadata.into_iter().collect());
-    safetensors::tensor::serialize_to_file(views, meta, path).map_err(|e| invalid(path, format!("writing: {e}")))
+    // serialised in memory: `serialize_to_file` creates its file readable by the owner only
+    let bytes = safetensors::tensor::serialize(views, meta).map_err(|e| invalid(path, format!("writing: {e}")))?;
+    std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
 }
