@@ -3,13 +3,13 @@
 
 use std::path::PathBuf;
 
-/// Errors of the library.
+/// Errors of the library. A wrapped error is part of the message, not a `source()`: the
+/// binaries print the chain (`{:#}`), which would repeat it.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("{}: {err}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
         err: std::io::Error,
     },
     #[error("{}: the file is empty", path.display())]
@@ -46,13 +46,11 @@ pub enum Error {
     #[error("{}: {err}", path.display())]
     Parquet {
         path: PathBuf,
-        #[source]
         err: parquet::errors::ParquetError,
     },
     #[error("{}: {err}", path.display())]
     Arrow {
         path: PathBuf,
-        #[source]
         err: arrow_schema::ArrowError,
     },
 }

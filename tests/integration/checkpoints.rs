@@ -205,6 +205,7 @@ fn export_and_info_on_the_command_line() {
         &["tiny.pth", "another architecture"],
     );
     fails_with(opal_train(&["info", s(&dir)]), &["neither a checkpoint"]);
+    fails_with(opal_train(&["info", s(&dir.join("absent.pth"))]), &["absent.pth", "No such file"]);
 }
 
 #[test]

@@ -181,6 +181,9 @@ pub fn fails_with(ran: Ran, needles: &[&str]) {
     for n in needles {
         assert!(err.contains(n), "{n:?} not in the error\n{}", ran.context());
     }
+    // a cause printed both in its error's message and as its source reads twice
+    let parts: Vec<&str> = err.trim_end().split(": ").collect();
+    assert!(parts.windows(2).all(|w| w[0] != w[1]), "a repeated clause in the error\n{}", ran.context());
 }
 
 /// Run `opal-build shards` on tile databases and the KITTI-layout scans under `scans`
