@@ -8,10 +8,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("{}: {err}", path.display())]
-    Io {
-        path: PathBuf,
-        err: std::io::Error,
-    },
+    Io { path: PathBuf, err: std::io::Error },
     #[error("{}: the file is empty", path.display())]
     EmptyFile { path: PathBuf },
     #[error("{}: not an OSM file (neither OSM PBF nor OSM XML): {reason}", path.display())]
@@ -44,15 +41,9 @@ pub enum Error {
     #[error("{}: {msg}", path.display())]
     Image { path: PathBuf, msg: String },
     #[error("{}: {err}", path.display())]
-    Parquet {
-        path: PathBuf,
-        err: parquet::errors::ParquetError,
-    },
+    Parquet { path: PathBuf, err: parquet::errors::ParquetError },
     #[error("{}: {err}", path.display())]
-    Arrow {
-        path: PathBuf,
-        err: arrow_schema::ArrowError,
-    },
+    Arrow { path: PathBuf, err: arrow_schema::ArrowError },
 }
 
 /// `Result` with the library's [`Error`].

@@ -8,6 +8,8 @@ mod baselines;
 mod checkpoints;
 mod cli;
 mod database;
+#[cfg(feature = "train")]
+mod generic_ops;
 mod golden;
 mod lidar;
 #[cfg(feature = "train")]

@@ -238,6 +238,10 @@ fn position_embedding_matches_the_fixture() {
 
 #[test]
 fn descriptors_of_both_branches_match_the_reference() {
+    descriptors_match_the_reference();
+}
+
+pub(crate) fn descriptors_match_the_reference() {
     use opal::net::model::{Arf, BevEncoder};
     let dir = shared("opal-reference/model_parity");
     let w = opal::net::weights::read_sharded(&dir).unwrap();
@@ -264,6 +268,10 @@ fn descriptors_of_both_branches_match_the_reference() {
 
 #[test]
 fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
+    gradient_check();
+}
+
+pub(crate) fn gradient_check() {
     use opal::net::batch::PolarResampler;
     use opal::net::model::Opal;
     let dir = shared("opal-reference/model_parity");

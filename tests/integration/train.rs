@@ -58,7 +58,7 @@ pub(crate) fn tiny_run() -> &'static PathBuf {
 }
 
 /// The small configuration on the 3 demo pairs (one batch of 3).
-fn small() -> TrainConfig {
+pub(crate) fn small() -> TrainConfig {
     TrainConfig::new()
         .with_model(OpalConfig::small().with_points_per_scan(Some(8192)))
         .with_batch_size(3)

@@ -154,10 +154,16 @@ impl Ran {
 
 /// Run the binary `exe` with `args`.
 pub fn run(exe: &str, args: &[&str]) -> Ran {
-    let output = std::process::Command::new(exe).args(args).output().unwrap();
+    run_with_env(exe, &[], args)
+}
+
+/// Run `exe` with `args` and the environment variables `env` added.
+pub fn run_with_env(exe: &str, env: &[(&str, &str)], args: &[&str]) -> Ran {
+    let output = std::process::Command::new(exe).envs(env.iter().copied()).args(args).output().unwrap();
     let out_dir = args.iter().position(|a| *a == "--out").and_then(|i| args.get(i + 1)).map(PathBuf::from);
     let name = Path::new(exe).file_name().unwrap().to_string_lossy().into_owned();
-    Ran { command: format!("{name} {}", args.join(" ")), output, out_dir }
+    let env: String = env.iter().map(|(k, v)| format!(" [{k}={v}]")).collect();
+    Ran { command: format!("{name} {}{env}", args.join(" ")), output, out_dir }
 }
 
 /// Run `opal-build` with `args`.

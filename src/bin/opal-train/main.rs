@@ -246,14 +246,14 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() -> ExitCode {
     alloc::keep_freed_memory();
     let cli = Cli::parse();
-    let result = match cli.command {
+    let result = opal::net::ops::ops_from_env().map_err(anyhow::Error::from).and_then(|_| match cli.command {
         Command::Train(a) => run_train(*a),
         Command::Eval(a) => methods::run_eval(*a),
         Command::Embed(a) => methods::run_embed(*a),
         Command::Export(a) => exchange::run_export(a),
         Command::Info(a) => exchange::run_info(a),
         Command::Plot(a) => run_plot(a),
-    };
+    });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -22,9 +22,50 @@ use burn::prelude::*;
 use std::borrow::Cow;
 use std::mem::MaybeUninit;
 
-/// Whether `device` (or the device an autodiff device wraps) is the `flex` CPU backend.
+/// The environment variable that selects the operations: `generic` makes every wrapper of this
+/// module take Burn's own layers on every backend, `flex` included: the path a GPU runs,
+/// tested on the CPU.
+pub const OPS_VAR: &str = "OPAL_OPS";
+
+/// What [`OPS_VAR`] asks for: true for `generic`, false for `flex` or nothing; another value is
+/// an error (the binaries check it first).
+pub fn ops_from_env() -> crate::error::Result<bool> {
+    match std::env::var(OPS_VAR).as_deref() {
+        Err(_) | Ok("" | "flex") => Ok(false),
+        Ok("generic") => Ok(true),
+        Ok(other) => Err(crate::error::Error::Usage(format!("{OPS_VAR}={other}: expected generic or flex"))),
+    }
+}
+
+thread_local! {
+    /// Set while [`with_generic_ops`] runs on this thread.
+    static GENERIC_HERE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the wrappers take Burn's own layers everywhere: [`OPS_VAR`] (read once per process)
+/// or, on this thread, [`with_generic_ops`].
+pub fn generic_ops() -> bool {
+    static GENERIC: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    GENERIC_HERE.get() || *GENERIC.get_or_init(|| ops_from_env().unwrap_or(false))
+}
+
+/// `f` with Burn's own layers in every wrapper called on this thread (the forward passes it
+/// runs: a backward pass follows the operations its forward pass took), whatever the backend.
+pub fn with_generic_ops<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            GENERIC_HERE.set(self.0);
+        }
+    }
+    let _restore = Restore(GENERIC_HERE.replace(true));
+    f()
+}
+
+/// Whether `device` (or the device an autodiff device wraps) is the `flex` CPU backend and the
+/// operations of this module are to run on it (not [`generic_ops`]).
 fn is_flex(device: &Device) -> bool {
-    matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
+    !generic_ops() && matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
 }
 
 /// A float32 tensor's values in order (borrowed when it is contiguous).
