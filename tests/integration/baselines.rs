@@ -140,7 +140,10 @@ fn bad_method_arguments_are_clear_errors() {
     let base = ["eval", "--shards", s(&f.shards), "--set", "eval-00-roads00", "--out", s(&out)];
     let with = |extra: &[&str]| opal_train(&[&base[..], extra].concat());
     fails_with(with(&[]), &["the opal method needs --model"]);
-    fails_with(with(&["--method", "building1", "--model", s(tiny_run())]), &["--model is for the opal method only"]);
+    fails_with(
+        with(&["--method", "building1", "--model", s(tiny_run())]),
+        &["--model and --reference-weights are for the opal method only"],
+    );
     fails_with(with(&["--methods", "building1,building1"]), &["building1 is listed twice"]);
     fails_with(with(&["--method", "building2", "--building-bins", "0"]), &["--building-bins must be at least 1"]);
     fails_with(with(&["--method", "scan-context", "--sc-range=-5"]), &["--sc-range must be a positive distance"]);
