@@ -2,8 +2,8 @@
 //! own backward pass: the encoder's 3 × 3 convolution ([`conv`]), its BatchNorm + LeakyReLU
 //! ([`batch_norm`]), its 2 × 2 max-pooling ([`pool`]), and the LiDAR branch's per-point linear
 //! layers ([`linear`]) and max-pooling of points per voxel ([`voxel_max`]). They run on the
-//! `flex` backend (with or without autodiff); on any other backend the wrappers fall back to
-//! Burn's own operations.
+//! `flex` backend (with or without autodiff); on any other backend, and everywhere under
+//! [`OPS_VAR`]`=generic` or [`with_generic_ops`], the wrappers fall back to Burn's own operations.
 //!
 //! Burn composes these layers from generic tensor operations (padding by concatenation, patch
 //! gathering, per-channel statistics by transposed copies, masks for the activation, windows
