@@ -127,7 +127,7 @@ fn describe(c: &OpalConfig) -> String {
 pub(crate) fn run_info(a: InfoArgs) -> Result<()> {
     let p = &a.path;
     let device = Device::flex();
-    let is_weights = p.is_file() || (p.is_dir() && Format::of(p).is_ok() && weights::read_sharded(p).is_ok());
+    let is_weights = p.is_file() || (p.is_dir() && weights::shard_index(p).is_ok());
     if p.is_dir() && !is_weights {
         let (cfg, model, ckpt, state) = load_model_path(p, &device).with_context(|| {
             format!("{}: neither a checkpoint or run folder nor a folder of safetensors shards", p.display())

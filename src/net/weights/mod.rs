@@ -122,14 +122,19 @@ pub fn read_safetensors(path: &Path) -> Result<StateDict> {
         .collect()
 }
 
-/// All tensors of a sharded folder: its `*.safetensors.index.json` maps each key to its shard
-/// file, and every listed key must be found in its shard.
-pub fn read_sharded(dir: &Path) -> Result<StateDict> {
-    let index = std::fs::read_dir(dir)
+/// The `*.safetensors.index.json` of a folder of safetensors shards.
+pub fn shard_index(dir: &Path) -> Result<std::path::PathBuf> {
+    std::fs::read_dir(dir)
         .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .find(|p| p.to_string_lossy().ends_with(".safetensors.index.json"))
-        .ok_or_else(|| invalid(dir, "a folder of weights needs a *.safetensors.index.json"))?;
+        .ok_or_else(|| invalid(dir, "a folder of weights needs a *.safetensors.index.json"))
+}
+
+/// All tensors of a sharded folder: its `*.safetensors.index.json` maps each key to its shard
+/// file, and every listed key must be found in its shard.
+pub fn read_sharded(dir: &Path) -> Result<StateDict> {
+    let index = shard_index(dir)?;
     let text = std::fs::read_to_string(&index).map_err(|e| Error::io(&index, e))?;
     let idx: serde_json::Value = serde_json::from_str(&text).map_err(|e| invalid(&index, format!("bad index: {e}")))?;
     let map = idx["weight_map"].as_object().ok_or_else(|| invalid(&index, "no weight_map"))?;
