@@ -13,7 +13,7 @@ SAMPLES := samples
 VENV    := .venv
 PYTHON  := $(VENV)/bin/python
 
-.PHONY: all build demo test bench clean
+.PHONY: all build demo test test-gpu vulkan bench clean
 
 all: build
 
@@ -78,6 +78,26 @@ demo: build $(PYTHON)
 test: $(PYTHON)
 	$(CARGO) clippy --profile $(PROFILE) --locked --all-targets -- -D warnings
 	OPAL_PYTHON=$(abspath $(PYTHON)) $(CARGO) test --profile $(PROFILE) --locked
+
+# The wgpu backend's tests (tests/integration/wgpu.rs) on the machine's default Vulkan adapter:
+# a GPU where one has a driver, else Mesa's software Vulkan (lavapipe), installed by `vulkan`.
+# A build of its own (--features wgpu) in target/wgpu, beside the flex build.
+test-gpu: $(PYTHON) vulkan
+	@if ! ldconfig -p | grep -q 'libvulkan\.so\.1'; then echo "test-gpu: skipped: no Vulkan loader"; else \
+	  set -x; OPAL_PYTHON=$(abspath $(PYTHON)) CARGO_TARGET_DIR=target/wgpu $(CARGO) test --profile $(PROFILE) \
+	  --locked --features wgpu --test integration wgpu:: -- --test-threads 1; fi
+
+# Mesa's Vulkan drivers (lavapipe among them) and the Vulkan loader: apt-get as root where the
+# loader is missing; elsewhere a message (the tests then need a Vulkan driver of the machine's).
+vulkan:
+	@if ldconfig -p | grep -q 'libvulkan\.so\.1' && ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1; then \
+	  echo "vulkan: loader and drivers present ($$(ls /usr/share/vulkan/icd.d | tr '\n' ' '))"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  apt-get install -y --no-install-recommends mesa-vulkan-drivers libvulkan1 \
+	    || { apt-get update && apt-get install -y --no-install-recommends mesa-vulkan-drivers libvulkan1; }; \
+	else \
+	  echo "vulkan: no Vulkan loader or driver and no apt-get as root: install mesa-vulkan-drivers and libvulkan1"; \
+	fi
 
 bench: build
 	scripts/bench-tiles

@@ -10,17 +10,17 @@ use opal::train::train;
 
 #[test]
 fn descriptors_match_the_reference_on_burns_generic_layers() {
-    with_generic_ops(crate::model::descriptors_match_the_reference);
+    with_generic_ops(|| crate::model::descriptors_match_the_reference(&Device::flex()));
 }
 
 #[test]
 fn gradient_check_holds_on_burns_generic_layers() {
-    with_generic_ops(crate::model::gradient_check);
+    with_generic_ops(|| crate::model::gradient_check(&Device::flex()));
 }
 
 /// The first loss is a forward pass of one initialisation: both paths agree to float32
 /// summation order, as the reference's own loss does ([`crate::model`]'s `LOSS_TOL`).
-const FIRST_LOSS_TOL: f64 = 1e-5;
+pub(crate) const FIRST_LOSS_TOL: f64 = 1e-5;
 /// Later losses follow AdamW steps taken from gradients that differ in the last bits; each
 /// step's update is normalised by Adam, so the differences stay near float32 rounding over a
 /// few steps. A layer computed wrongly moves the loss by far more than this.
@@ -31,14 +31,20 @@ const DESC_MAX_ABS: f64 = 1e-5;
 
 #[test]
 fn training_steps_on_burns_generic_layers_follow_the_flex_operations() {
-    let cfg = small().with_epochs(3);
-    let run = |name: &str| train(&fixture().shards, &cfg, &scratch(name), false, &Device::flex(), false);
-    let flex = run("generic-ops-flex").unwrap();
-    let generic = with_generic_ops(|| run("generic-ops-generic")).unwrap();
-    assert_eq!(flex.losses.len(), generic.losses.len());
-    for (step, (f, g)) in flex.losses.iter().zip(&generic.losses).enumerate() {
+    let steps = |name: &str| {
+        let cfg = small().with_epochs(3);
+        train(&fixture().shards, &cfg, &scratch(name), false, &Device::flex(), false).unwrap().losses
+    };
+    let flex = steps("generic-ops-flex");
+    losses_follow(&flex, &with_generic_ops(|| steps("generic-ops-generic")), "generic");
+}
+
+/// The losses `other` of a path under test against the flex operations' own, step by step.
+pub(crate) fn losses_follow(flex: &[f64], other: &[f64], name: &str) {
+    assert_eq!(flex.len(), other.len());
+    for (step, (f, g)) in flex.iter().zip(other).enumerate() {
         let rel = (f - g).abs() / f.abs();
-        eprintln!("step {}: loss {f:.7} (flex) vs {g:.7} (generic), rel {rel:.1e}", step + 1);
+        eprintln!("step {}: loss {f:.7} (flex) vs {g:.7} ({name}), rel {rel:.1e}", step + 1);
         let tol = if step == 0 { FIRST_LOSS_TOL } else { STEP_LOSS_TOL };
         assert!(rel <= tol, "step {}: {f} vs {g}", step + 1);
     }
@@ -46,14 +52,30 @@ fn training_steps_on_burns_generic_layers_follow_the_flex_operations() {
 
 #[test]
 fn opal_ops_generic_switches_the_command_line_and_a_wrong_value_is_refused() {
+    embed_matches_flex("generic-ops-embed", &[("OPAL_OPS", "generic")], "flex, Burn's generic layers");
+    // both variables are checked before the command's own work
+    let exe = env!("CARGO_BIN_EXE_opal-train");
+    let refused = run_with_env(exe, &[("OPAL_OPS", "fast")], &["info", "model.pth"]);
+    fails_with(refused, &["OPAL_OPS=fast", "expected generic or flex"]);
+    let embed = ["embed", "--method", "building2", "--shards", "shards", "--set", "x", "--out", "x.parquet"];
+    fails_with(run_with_env(exe, &[("OPAL_DEVICE", "gpu")], &embed), &["OPAL_DEVICE=gpu: expected flex or wgpu"]);
+    #[cfg(not(feature = "wgpu"))]
+    fails_with(run_with_env(exe, &[("OPAL_DEVICE", "wgpu")], &embed), &["built without the wgpu feature"]);
+}
+
+/// `opal-train embed` of the demo's evaluation set under the environment `env`, which its summary
+/// names as running `on`: scan 0's descriptor (row 0, read back by pyarrow) against the
+/// library's on flex's operations.
+pub(crate) fn embed_matches_flex(name: &str, env: &[(&str, &str)], on: &str) {
     let f = fixture();
-    let file = scratch("generic-ops-embed").join("desc.parquet");
+    let file = scratch(name).join("desc.parquet");
     let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
     let (model, shards, out) = (s(tiny_run()), s(&f.shards), s(&file));
-    let a = ["embed", "--model", &model, "--shards", &shards, "--set", "eval-00-roads00", "--out", &out, "-q"];
-    let exe = env!("CARGO_BIN_EXE_opal-train");
-    ok(run_with_env(exe, &[("OPAL_OPS", "generic")], &a));
-    // row 0 is scan 0's descriptor, on Burn's layers as the library computes it with flex's ops
+    let a = ["embed", "--model", &model, "--shards", &shards, "--set", "eval-00-roads00", "--out", &out];
+    let ran = run_with_env(env!("CARGO_BIN_EXE_opal-train"), env, &a);
+    let summary = ran.stderr_text();
+    assert!(summary.contains(&format!("s on {on}\n")), "{}", ran.context());
+    ok(ran);
     let device = Device::flex();
     let (_, model) = opal::train::load_model(&tiny_run().join("best"), &device).unwrap();
     let set = opal::shards::ShardSet::open(&f.shards).unwrap();
@@ -62,6 +84,6 @@ fn opal_ops_generic_switches_the_command_line_and_a_wrong_value_is_refused() {
     let v = read_with_pyarrow(&file);
     let first: Vec<f64> = v["first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
     let max = first.iter().zip(flex.row(0)).map(|(a, &b)| (a - b as f64).abs()).fold(0.0, f64::max);
-    assert!(max <= DESC_MAX_ABS, "generic against flex: max abs {max}");
-    fails_with(run_with_env(exe, &[("OPAL_OPS", "fast")], &a), &["OPAL_OPS=fast", "expected generic or flex"]);
+    eprintln!("{env:?} embed against flex: max abs {max:.1e}");
+    assert!(max <= DESC_MAX_ABS, "{env:?} against flex: max abs {max}");
 }

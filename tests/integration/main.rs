@@ -30,3 +30,5 @@ mod train;
 mod util;
 #[cfg(feature = "train")]
 mod weights;
+#[cfg(feature = "wgpu")]
+mod wgpu;

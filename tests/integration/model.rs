@@ -238,21 +238,22 @@ fn position_embedding_matches_the_fixture() {
 
 #[test]
 fn descriptors_of_both_branches_match_the_reference() {
-    descriptors_match_the_reference();
+    descriptors_match_the_reference(&Device::flex());
 }
 
-pub(crate) fn descriptors_match_the_reference() {
+/// Both branches of the reference's weights on the stored real inputs, on `device`, against the
+/// reference's activations (also run on Burn's generic layers and on wgpu).
+pub(crate) fn descriptors_match_the_reference(device: &Device) {
     use opal::net::model::{Arf, BevEncoder};
     let dir = shared("opal-reference/model_parity");
     let w = opal::net::weights::read_sharded(&dir).unwrap();
-    let device = Device::flex();
-    let (pc, osm) = bev_inputs(&w, &device);
+    let (pc, osm) = bev_inputs(&w, device);
     let acts = dir.join("activations.safetensors");
     for (branch, key, input, tol) in
         [("pc", "pc_encoder", pc, PC_DESC_MAX_ABS), ("osm", "map_encoder", osm, OSM_DESC_MAX_ABS)]
     {
-        let x5 = BevEncoder::from_reference(&w, key, &device).unwrap().stages(input).pop().unwrap();
-        let d = opal::net::model::l2_normalise(Arf::from_reference(&w, key, &device).unwrap().forward(x5));
+        let x5 = BevEncoder::from_reference(&w, key, device).unwrap().stages(input).pop().unwrap();
+        let d = opal::net::model::l2_normalise(Arf::from_reference(&w, key, device).unwrap().forward(x5));
         let ours: Vec<f32> = d.into_data().try_to_vec().unwrap();
         let want = f32s(&safetensor(&acts, &format!("{branch}.desc")).2);
         assert_eq!(ours.len(), 2048);
@@ -268,27 +269,14 @@ pub(crate) fn descriptors_match_the_reference() {
 
 #[test]
 fn gradient_check_batch_matches_the_reference_loss_and_gradient_norms() {
-    gradient_check();
+    gradient_check(&Device::flex());
 }
 
-pub(crate) fn gradient_check() {
-    use opal::net::batch::PolarResampler;
-    use opal::net::model::Opal;
-    let dir = shared("opal-reference/model_parity");
-    let w = opal::net::weights::read_sharded(&dir).unwrap();
-    let device = Device::flex().autodiff();
+/// The reference's gradient-check batch on `device`: its loss and gradient norms.
+pub(crate) fn gradient_check(device: &Device) {
     // the reference ran model.eval(): running statistics in every BatchNorm
-    let model = Opal::from_reference(&w, &device).unwrap().with_bn_training(false);
-    let inputs = dir.join("inputs.safetensors");
-    let tiles: Vec<Vec<u8>> =
-        ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
-    let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::map::polar::first_invisible_ring(t)).collect();
-    let scans = ["000000", "000001"].map(real_scan);
-    let batch: Vec<opal::net::batch::Scan> =
-        scans.iter().map(|(p, c, f)| (&c[..], &f[..], &p.labels[..], &p.vis_max_range[..])).collect();
-    let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, &device), &tiles, &rings);
-    let pc = model.lidar_descriptors(&batch, 0, &device);
-    let loss = opal::net::loss::CircleLossConfig::new().forward(osm, pc);
+    let (model, loss) = reference_batch_loss(&device.clone().autodiff(), false);
+    let dir = shared("opal-reference/model_parity");
     let value: f32 = loss.clone().into_scalar();
     let g = crate::util::json(&dir.join("gradcheck.json"));
     let want = g["loss"].as_f64().unwrap();
@@ -322,4 +310,24 @@ pub(crate) fn gradient_check() {
         eprintln!("grad norm {key}: {ours:.6} vs {want:.6} (rel {rel:.1e}, tolerance {tol:.1e})");
         assert!(rel <= tol, "{key}: {ours} vs {want}");
     }
+}
+
+/// The reference's weights on `device` and their circle loss on the gradient-check batch (two
+/// real scans and their tiles), BatchNorm on batch statistics when `bn_training`.
+pub(crate) fn reference_batch_loss(device: &Device, bn_training: bool) -> (opal::net::model::Opal, Tensor<1>) {
+    use opal::net::batch::PolarResampler;
+    let dir = shared("opal-reference/model_parity");
+    let w = opal::net::weights::read_sharded(&dir).unwrap();
+    let model = opal::net::model::Opal::from_reference(&w, device).unwrap().with_bn_training(bn_training);
+    let inputs = dir.join("inputs.safetensors");
+    let tiles: Vec<Vec<u8>> =
+        ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
+    let rings: Vec<[u16; 360]> = tiles.iter().map(|t| opal::map::polar::first_invisible_ring(t)).collect();
+    let scans = ["000000", "000001"].map(real_scan);
+    let batch: Vec<opal::net::batch::Scan> =
+        scans.iter().map(|(p, c, f)| (&c[..], &f[..], &p.labels[..], &p.vis_max_range[..])).collect();
+    let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, device), &tiles, &rings);
+    let pc = model.lidar_descriptors(&batch, 0, device);
+    let loss = opal::net::loss::CircleLossConfig::new().forward(osm, pc);
+    (model, loss)
 }

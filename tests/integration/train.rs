@@ -537,7 +537,7 @@ fn bad_input_is_a_clear_error() {
     fails_with(run_train(args), &["nan.toml", "unknown key \"learning_rate\""]);
 }
 
-fn copy_dir(from: &Path, to: &Path) {
+pub(crate) fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap().flatten() {
         if e.path().is_dir() {

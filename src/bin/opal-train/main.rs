@@ -181,12 +181,13 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
 
 fn run_train(a: TrainArgs) -> Result<()> {
     let cfg = train_config(&a)?;
+    let (device, on) = compute_device()?;
     let t0 = Instant::now();
-    let s = train(&a.shards, &cfg, &a.out, a.resume, &compute_device(), !a.quiet)?;
+    let s = train(&a.shards, &cfg, &a.out, a.resume, &device, !a.quiet)?;
     if !a.quiet {
         let (first, last) = (s.losses.first(), s.losses.last());
         eprintln!(
-            "trained {} epochs ({} steps) on {} pairs in {:.1} s: loss {} -> {}; best epoch {}; wrote {}",
+            "trained {} epochs ({} steps) on {} pairs in {:.1} s on {on}: loss {} -> {}; best epoch {}; wrote {}",
             s.epochs.len(),
             s.losses.len(),
             s.pairs,
@@ -229,14 +230,22 @@ fn run_plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
-/// The compute device: Burn's `flex` CPU backend; built with the `wgpu` feature, the default
-/// GPU when `OPAL_DEVICE=wgpu` is set.
-pub(crate) fn compute_device() -> Device {
-    #[cfg(feature = "wgpu")]
-    if std::env::var("OPAL_DEVICE").as_deref() == Ok("wgpu") {
-        return Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
+/// The compute device and its name for the summary lines: Burn's `flex` CPU backend, or with
+/// `OPAL_DEVICE=wgpu` (in a build with the `wgpu` feature) the default wgpu adapter.
+pub(crate) fn compute_device() -> Result<(Device, &'static str)> {
+    match std::env::var("OPAL_DEVICE").as_deref() {
+        Err(_) | Ok("" | "flex") if opal::net::ops::generic_ops() => {
+            Ok((Device::flex(), "flex, Burn's generic layers"))
+        }
+        Err(_) | Ok("" | "flex") => Ok((Device::flex(), "flex")),
+        #[cfg(feature = "wgpu")]
+        Ok("wgpu") => Ok((Device::wgpu(burn::tensor::DeviceKind::DefaultDevice), "wgpu")),
+        #[cfg(not(feature = "wgpu"))]
+        Ok("wgpu") => {
+            anyhow::bail!("OPAL_DEVICE=wgpu: this opal-train is built without the wgpu feature (--features wgpu)")
+        }
+        Ok(other) => anyhow::bail!("OPAL_DEVICE={other}: expected flex or wgpu"),
     }
-    Device::flex()
 }
 
 /// mimalloc, told to keep freed memory ([`alloc::keep_freed_memory`]).

@@ -201,7 +201,7 @@ fn method<'a>(
 }
 
 pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
-    let device = crate::compute_device();
+    let (device, on) = crate::compute_device()?;
     let names = if a.methods.is_empty() { vec![a.method] } else { a.methods.clone() };
     let net = network(&names, &a.network, &device, !a.quiet)?;
     let cfg = a.baselines.config()?;
@@ -231,20 +231,20 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
         } else {
             format!("comparison.csv, comparison.png to {0} and {files} to {0}/METHOD", job.out.display())
         };
-        eprintln!("evaluated in {:.1} s; wrote {what}", t0.elapsed().as_secs_f64());
+        eprintln!("evaluated in {:.1} s on {on}; wrote {what}", t0.elapsed().as_secs_f64());
     }
     Ok(())
 }
 
 pub(crate) fn run_embed(a: EmbedArgs) -> Result<()> {
-    let device = crate::compute_device();
+    let (device, on) = crate::compute_device()?;
     let net = network(&[a.method], &a.network, &device, !a.quiet)?;
     let cfg = a.baselines.config()?;
     let t0 = Instant::now();
     let (scans, tiles) = embed(&method(a.method, &net, &cfg, &device), &a.shards, &a.set, &a.out, !a.quiet)?;
     if !a.quiet {
         eprintln!(
-            "wrote {} descriptors ({scans} scans, {tiles} tiles) to {} in {:.1} s",
+            "wrote {} descriptors ({scans} scans, {tiles} tiles) to {} in {:.1} s on {on}",
             scans + tiles,
             a.out.display(),
             t0.elapsed().as_secs_f64()
