@@ -84,6 +84,7 @@ test: $(PYTHON)
 # A build of its own (--features wgpu) in target/wgpu, beside the flex build.
 test-gpu: $(PYTHON) vulkan
 	@if ! ldconfig -p | grep -q 'libvulkan\.so\.1'; then echo "test-gpu: skipped: no Vulkan loader"; else \
+	  export XDG_RUNTIME_DIR=$${XDG_RUNTIME_DIR:-$$(mktemp -d)}; \
 	  set -x; OPAL_PYTHON=$(abspath $(PYTHON)) CARGO_TARGET_DIR=target/wgpu $(CARGO) test --profile $(PROFILE) \
 	  --locked --features wgpu --test integration wgpu:: -- --test-threads 1; fi
 

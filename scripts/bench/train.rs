@@ -1,10 +1,13 @@
-//! In-process timings for `scripts/bench-train` (`cargo bench --bench train -- MODE`): one
-//! training step (both branches forward + circle loss + backward + AdamW) and the descriptor time
-//! per scan and per tile at batch 1, on the real KITTI 00 scans of `../shared/data`.
+//! In-process timings for `scripts/bench-train` and `scripts/gpu-check` (`cargo bench --bench
+//! train -- MODE`): one training step (both branches forward + circle loss + backward + AdamW)
+//! and the descriptor time per scan and per tile, on the real KITTI 00 scans of `../shared/data`
+//! (4 of them, repeated for larger batches).
 //!
-//! MODE: `step-ref-2`, `step-ref-4` (the reference configuration at batch 2 / 4),
-//! `step-small-2`, `step-small-4` (the small configuration), `desc-ref` (batch-1 descriptors).
-//! Each mode ends with the process's peak resident memory, so run one mode per process.
+//! MODE: `step-CONFIG-B` (a training step of batch B), `desc-CONFIG` or `desc-CONFIG-B`
+//! (descriptors in batches of B, 1 by default), CONFIG `ref` (the reference configuration) or
+//! `small`. `OPAL_DEVICE=wgpu` (a build with the `wgpu` feature) runs them on the default wgpu
+//! adapter. Each mode ends with the process's peak resident memory and, where the backend
+//! reports it, the memory its allocator holds on the device; run one mode per process.
 
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::prelude::*;
@@ -62,14 +65,34 @@ fn pairs() -> Vec<Pair> {
     pairs
 }
 
-fn step(cfg: &OpalConfig, pairs: &[Pair], batch: usize, steps: usize) -> Vec<f64> {
-    let device = Device::flex().autodiff();
+/// `flex`, or the default wgpu adapter under `OPAL_DEVICE=wgpu`, and its name.
+fn compute_device() -> (Device, &'static str) {
+    match std::env::var("OPAL_DEVICE").as_deref() {
+        #[cfg(feature = "wgpu")]
+        Ok("wgpu") => (Device::wgpu(burn::tensor::DeviceKind::DefaultDevice), "wgpu"),
+        Err(_) | Ok("" | "flex") => (Device::flex(), "flex"),
+        Ok(other) => panic!("OPAL_DEVICE={other}: expected flex, or wgpu in a build with the wgpu feature"),
+    }
+}
+
+/// What the device's allocator holds after the work (None where the backend does not say).
+fn device_mib(device: &Device) -> Option<f64> {
+    device.memory_pool_usage().map(|u| u.bytes_reserved as f64 / (1u64 << 20) as f64)
+}
+
+/// `n` pairs, the 4 real ones over and over.
+fn cycled(pairs: &[Pair], n: usize) -> Vec<Pair> {
+    pairs.iter().cycle().take(n).cloned().collect()
+}
+
+fn step(cfg: &OpalConfig, pairs: &[Pair], batch: usize, steps: usize, plain: &Device) -> Vec<f64> {
+    let device = plain.clone().autodiff();
     device.seed(1);
     let mut model = cfg.init(&device).unwrap();
     let mut opt = AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(0.01).init();
     let sampler = PolarResampler::new(model.grid(), &device);
     let loss_cfg = opal::net::loss::CircleLossConfig::new();
-    let batch = &pairs[..batch];
+    let batch = &cycled(pairs, batch);
     let scans: Vec<_> = batch.iter().map(|p| p.scan.clone()).collect();
     let rasters: Vec<Vec<u8>> = batch.iter().map(|p| p.raster.clone()).collect();
     let rings: Vec<[u16; 360]> = batch.iter().map(|p| p.first_ring).collect();
@@ -81,6 +104,7 @@ fn step(cfg: &OpalConfig, pairs: &[Pair], batch: usize, steps: usize) -> Vec<f64
         let loss = loss_cfg.forward(osm, pc);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = opt.step(1e-3, model, grads);
+        device.sync().expect("the device ran the step");
         times.push(t.elapsed().as_secs_f64());
     }
     times
@@ -95,40 +119,59 @@ fn main() {
     alloc::keep_freed_memory();
     let mode = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_else(|| "step-small-2".into());
     let pairs = pairs();
+    let (device, on) = compute_device();
     let (cfg, name) =
         if mode.contains("ref") { (OpalConfig::new(), "reference") } else { (OpalConfig::small(), "small") };
-    if let Some(b) = mode.strip_prefix("step-").and_then(|m| m.rsplit('-').next()?.parse::<usize>().ok()) {
+    let batch = mode.rsplit('-').next().and_then(|b| b.parse::<usize>().ok());
+    let memory = |device: &Device| {
+        let dev = device_mib(device).map_or(String::new(), |m| format!(", {m:.0} MiB held on the device"));
+        format!("peak RSS {:.0} MiB{dev}", peak_rss_mib())
+    };
+    if mode.starts_with("step-") {
+        let b = batch.expect("step-CONFIG-B");
         let steps = if name == "small" { 6 } else { 3 };
-        let t = step(&cfg, &pairs, b, steps);
+        let t = step(&cfg, &pairs, b, steps, &device);
         // the first step also allocates the optimiser state
         let (min, med) = stats(t[1..].to_vec());
         println!(
-            "training step, {name} configuration, batch {b}: min {min:.2} s, median {med:.2} s (first {:.2} s); peak RSS {:.0} MiB",
+            "training step, {name} configuration, batch {b}, {on}: min {min:.3} s, median {med:.3} s (first {:.2} s); {}",
             t[0],
-            peak_rss_mib()
+            memory(&device)
         );
     } else {
-        let device = Device::flex();
+        let b = batch.unwrap_or(1);
         let model = cfg.init(&device).unwrap().valid();
         let sampler = PolarResampler::new(model.grid(), &device);
+        let batch = cycled(&pairs, b);
+        let scans: Vec<_> = batch.iter().map(|p| p.scan.clone()).collect();
+        let rasters: Vec<Vec<u8>> = batch.iter().map(|p| p.raster.clone()).collect();
+        let rings: Vec<[u16; 360]> = batch.iter().map(|p| p.first_ring).collect();
         let (mut scan_t, mut tile_t) = (Vec::new(), Vec::new());
-        for _ in 0..2 {
-            for p in &pairs {
-                let t = Instant::now();
-                let d = model.lidar_descriptors(&scan_inputs(std::slice::from_ref(&p.scan)), 0, &device);
-                let _: Vec<f32> = d.into_data().try_into_vec().unwrap();
-                scan_t.push(t.elapsed().as_secs_f64());
-                let t = Instant::now();
-                let d = model.map_descriptors(&sampler, std::slice::from_ref(&p.raster), &[p.first_ring]);
-                let _: Vec<f32> = d.into_data().try_into_vec().unwrap();
-                tile_t.push(t.elapsed().as_secs_f64());
+        // the first round warms up (kernel compilation on a GPU); each time is per item
+        for round in 0..4 {
+            let t = Instant::now();
+            let d = model.lidar_descriptors(&scan_inputs(&scans), 0, &device);
+            let _: Vec<f32> = d.into_data().try_into_vec().unwrap();
+            let scan = t.elapsed().as_secs_f64() / b as f64;
+            let t = Instant::now();
+            let d = model.map_descriptors(&sampler, &rasters, &rings);
+            let _: Vec<f32> = d.into_data().try_into_vec().unwrap();
+            let tile = t.elapsed().as_secs_f64() / b as f64;
+            if round > 0 {
+                scan_t.push(scan);
+                tile_t.push(tile);
             }
         }
         let (s, sm) = stats(scan_t);
         let (t, tm) = stats(tile_t);
         println!(
-            "descriptors, {name} configuration, batch 1: scan min {s:.3} s / median {sm:.3} s, tile min {t:.3} s / median {tm:.3} s; peak RSS {:.0} MiB",
-            peak_rss_mib()
+            "descriptors, {name} configuration, batch {b}, {on}: per scan min {:.2} ms / median {:.2} ms, per tile min \
+             {:.2} ms / median {:.2} ms; {}",
+            s * 1e3,
+            sm * 1e3,
+            t * 1e3,
+            tm * 1e3,
+            memory(&device)
         );
     }
 }
