@@ -24,9 +24,13 @@ fn the_shipped_model_loads_and_its_record_agrees_with_its_checkpoint() {
     let epochs = csv_rows(&dir.join("epochs.csv"));
     let best = &epochs[stats["epoch"].as_u64().unwrap() as usize - 1];
     assert_eq!(best[1], stats["step"].to_string(), "the checkpoint's step");
-    let val: Vec<f64> = epochs.iter().map(|r| r[3].parse().unwrap()).collect();
-    assert!((val[stats["epoch"].as_u64().unwrap() as usize - 1] - stats["val_loss"].as_f64().unwrap()).abs() < 1e-6);
-    assert!(val.iter().all(|&v| v >= stats["val_loss"].as_f64().unwrap() - 1e-9), "the best validation loss");
+    // the checkpoint kept is the epoch of the highest validation top-1, as its configuration says
+    let cfg: serde_json::Value = json(&dir.join("config.json"));
+    assert_eq!(cfg["select_best_by"], "Top1", "{cfg}");
+    let val: Vec<f64> = epochs.iter().map(|r| r[4].parse().unwrap()).collect();
+    let kept = stats["val_top1"].as_f64().unwrap();
+    assert!((val[stats["epoch"].as_u64().unwrap() as usize - 1] - kept).abs() < 1e-6);
+    assert!(val.iter().all(|&v| v <= kept + 1e-9), "the best validation top-1");
     let steps = csv_rows(&dir.join("metrics.csv"));
     assert_eq!(steps.len().to_string(), epochs.last().unwrap()[1], "a metrics.csv row per step");
 }
