@@ -65,16 +65,6 @@ fn pairs() -> Vec<Pair> {
     pairs
 }
 
-/// `flex`, or the default wgpu adapter under `OPAL_DEVICE=wgpu`, and its name.
-fn compute_device() -> (Device, &'static str) {
-    match std::env::var("OPAL_DEVICE").as_deref() {
-        #[cfg(feature = "wgpu")]
-        Ok("wgpu") => (Device::wgpu(burn::tensor::DeviceKind::DefaultDevice), "wgpu"),
-        Err(_) | Ok("" | "flex") => (Device::flex(), "flex"),
-        Ok(other) => panic!("OPAL_DEVICE={other}: expected flex, or wgpu in a build with the wgpu feature"),
-    }
-}
-
 /// What the device's allocator holds after the work (None where the backend does not say).
 fn device_mib(device: &Device) -> Option<f64> {
     device.memory_pool_usage().map(|u| u.bytes_reserved as f64 / (1u64 << 20) as f64)
@@ -119,7 +109,7 @@ fn main() {
     alloc::keep_freed_memory();
     let mode = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_else(|| "step-small-2".into());
     let pairs = pairs();
-    let (device, on) = compute_device();
+    let (device, on) = opal::net::device::device_from_env().unwrap();
     let (cfg, name) =
         if mode.contains("ref") { (OpalConfig::new(), "reference") } else { (OpalConfig::small(), "small") };
     let batch = mode.rsplit('-').next().and_then(|b| b.parse::<usize>().ok());

@@ -1,10 +1,11 @@
 //! The OPAL network in Burn: the model ([`model`]), its heaviest layers as backend operations
-//! ([`ops`]), the host-side batch building ([`batch`]), the training pairs and their
+//! ([`ops`]), the device it runs on ([`device`]), the host-side batch building ([`batch`]), the training pairs and their
 //! augmentations ([`augment`]), the circle loss ([`loss`]), state-dict files ([`weights`]) and
 //! checkpoints in and out for PyTorch users ([`exchange`]).
 
 pub mod augment;
 pub mod batch;
+pub mod device;
 pub mod exchange;
 pub mod loss;
 pub mod model;

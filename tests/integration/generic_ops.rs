@@ -60,7 +60,10 @@ fn opal_ops_generic_switches_the_command_line_and_a_wrong_value_is_refused() {
     let embed = ["embed", "--method", "building2", "--shards", "shards", "--set", "x", "--out", "x.parquet"];
     fails_with(run_with_env(exe, &[("OPAL_DEVICE", "gpu")], &embed), &["OPAL_DEVICE=gpu: expected flex or wgpu"]);
     #[cfg(not(feature = "wgpu"))]
-    fails_with(run_with_env(exe, &[("OPAL_DEVICE", "wgpu")], &embed), &["built without the wgpu feature"]);
+    fails_with(
+        run_with_env(exe, &[("OPAL_DEVICE", "wgpu")], &embed),
+        &["OPAL_DEVICE=wgpu: this build has no wgpu feature"],
+    );
 }
 
 /// `opal-train embed` of the demo's evaluation set under the environment `env`, which its summary

@@ -1,7 +1,6 @@
 //! `opal-train`: train and evaluate the OPAL network on shards of `opal-build shards`.
 
 use anyhow::{Context, Result};
-use burn::prelude::Device;
 use clap::{Args, Parser, Subcommand};
 use methods::{EmbedArgs, EvalArgs};
 use opal::net::model::{Aggregator, OpalConfig};
@@ -181,7 +180,7 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
 
 fn run_train(a: TrainArgs) -> Result<()> {
     let cfg = train_config(&a)?;
-    let (device, on) = compute_device()?;
+    let (device, on) = opal::net::device::device_from_env()?;
     let t0 = Instant::now();
     let s = train(&a.shards, &cfg, &a.out, a.resume, &device, !a.quiet)?;
     if !a.quiet {
@@ -228,24 +227,6 @@ fn run_plot(a: PlotArgs) -> Result<()> {
         eprintln!("wrote {} ({} {})", a.out.display(), labelled.len(), if runs > 0 { "runs" } else { "evaluations" });
     }
     Ok(())
-}
-
-/// The compute device and its name for the summary lines: Burn's `flex` CPU backend, or with
-/// `OPAL_DEVICE=wgpu` (in a build with the `wgpu` feature) the default wgpu adapter.
-pub(crate) fn compute_device() -> Result<(Device, &'static str)> {
-    match std::env::var("OPAL_DEVICE").as_deref() {
-        Err(_) | Ok("" | "flex") if opal::net::ops::generic_ops() => {
-            Ok((Device::flex(), "flex, Burn's generic layers"))
-        }
-        Err(_) | Ok("" | "flex") => Ok((Device::flex(), "flex")),
-        #[cfg(feature = "wgpu")]
-        Ok("wgpu") => Ok((Device::wgpu(burn::tensor::DeviceKind::DefaultDevice), "wgpu")),
-        #[cfg(not(feature = "wgpu"))]
-        Ok("wgpu") => {
-            anyhow::bail!("OPAL_DEVICE=wgpu: this opal-train is built without the wgpu feature (--features wgpu)")
-        }
-        Ok(other) => anyhow::bail!("OPAL_DEVICE={other}: expected flex or wgpu"),
-    }
 }
 
 /// mimalloc, told to keep freed memory ([`alloc::keep_freed_memory`]).

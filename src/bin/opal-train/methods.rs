@@ -201,7 +201,7 @@ fn method<'a>(
 }
 
 pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
-    let (device, on) = crate::compute_device()?;
+    let (device, on) = opal::net::device::device_from_env()?;
     let names = if a.methods.is_empty() { vec![a.method] } else { a.methods.clone() };
     let net = network(&names, &a.network, &device, !a.quiet)?;
     let cfg = a.baselines.config()?;
@@ -237,7 +237,7 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
 }
 
 pub(crate) fn run_embed(a: EmbedArgs) -> Result<()> {
-    let (device, on) = crate::compute_device()?;
+    let (device, on) = opal::net::device::device_from_env()?;
     let net = network(&[a.method], &a.network, &device, !a.quiet)?;
     let cfg = a.baselines.config()?;
     let t0 = Instant::now();
