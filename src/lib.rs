@@ -10,7 +10,8 @@
 //! in the layout [`scan`] reads; [`shards`] joins scans and tiles into the training shards and reads them back;
 //! [`net`] is the network in Burn (model, backend ops, batches, loss); [`eval`] computes
 //! descriptors, retrieval and recall; [`train`] trains the network with checkpoints (these three
-//! need the default `train` feature, which brings Burn; `opal-build` needs none of them). [`util`]
+//! need the default `train` feature, which brings Burn; `opal-build` needs none of them); [`index`]
+//! describes a map once and locates new scans against it. [`util`]
 //! holds the plumbing every stage shares, [`consts`] the reference's constants and [`error`] the
 //! library's error type.
 
@@ -50,6 +51,10 @@ pub mod eval;
 // Training.
 #[cfg(feature = "train")]
 pub mod train;
+
+// Descriptor indexes of tile databases, and scans located against them.
+#[cfg(feature = "train")]
+pub mod index;
 
 // Shared plumbing.
 pub mod util;

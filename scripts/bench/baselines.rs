@@ -57,15 +57,7 @@ fn scan(f: i32) -> ScanRecord {
     let pts = opal::scan::lidar::read_bin(&bin).unwrap();
     let raw = opal::scan::lidar::read_labels(&lab, pts.len()).unwrap();
     let p = opal::scan::lidar::process(&pts, Some((&raw, &lab)), Default::default()).unwrap();
-    ScanRecord {
-        seq: "00".into(),
-        frame: f,
-        cells: Vec::new(),
-        features: p.features,
-        labels: p.labels,
-        vis_max_range: p.vis_max_range.to_vec(),
-        lat_lon: None,
-    }
+    ScanRecord { cells: Vec::new(), ..ScanRecord::from_processed("00", f, p, None, None) }
 }
 
 fn main() {
@@ -131,6 +123,7 @@ fn main() {
             frame: -1,
             lat: 0.0,
             lon: 0.0,
+            east_north: centre,
             raster: crop.raster,
             vis_first_ring: first,
         }

@@ -3,7 +3,7 @@
 use super::method::{Describer, Method};
 use super::{database, queries, set_members, shard_rows, Members};
 use crate::error::{Error, Result};
-use crate::shards::ShardSet;
+use crate::shards::{ShardSet, TileRecord};
 use crate::util::output::write_atomic;
 use crate::util::parquet::{self, fixed_size_list};
 use crate::util::progress::Progress;
@@ -13,11 +13,12 @@ use std::path::Path;
 use std::sync::Arc;
 
 /// Write a method's descriptors of a set's scans and tiles to a Parquet file: one row per scan
-/// and per tile (`kind`, `seq`, `frame`, `tile_id`, `descriptor` FixedSizeList<Float32, D>;
-/// the file's metadata names the method and its parameters). Returns (scans, tiles) written.
+/// and per tile (`kind`, `seq`, `frame`, `tile_id`, `lat`, `lon`, `east`, `north` (null for a
+/// scan without a position), `descriptor` FixedSizeList<Float32, D>; the file's metadata names
+/// the method and its parameters). Returns (scans, tiles) written.
 pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose: bool) -> Result<(usize, usize)> {
     use arrow_array::types::Float32Type;
-    use arrow_array::{ArrayRef, Int32Array, RecordBatch, StringArray, UInt64Array};
+    use arrow_array::{ArrayRef, Float64Array, Int32Array, RecordBatch, StringArray, UInt64Array};
     use arrow_schema::{DataType, Field, Schema};
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
@@ -28,7 +29,7 @@ pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose:
     let (tiles, t_desc) = database(&describer, &shards, &files, &db, seq_filter.as_deref(), &p)?;
     p.finish();
     let p = bar("scans", frames.len());
-    let (_, s_desc) = queries(&describer, &shards, &seq, &frames, None, &p)?;
+    let (positions, s_desc) = queries(&describer, &shards, &seq, &frames, None, &p)?;
     p.finish();
     let dim = s_desc.dim.max(t_desc.dim);
     if dim == 0 {
@@ -40,6 +41,10 @@ pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose:
         Field::new("seq", DataType::Utf8, false),
         Field::new("frame", DataType::Int32, false),
         Field::new("tile_id", DataType::UInt64, true),
+        Field::new("lat", DataType::Float64, true),
+        Field::new("lon", DataType::Float64, true),
+        Field::new("east", DataType::Float64, true),
+        Field::new("north", DataType::Float64, true),
         Field::new("descriptor", DataType::FixedSizeList(item.clone(), dim as i32), false),
     ]));
     let list = fixed_size_list::<Float32Type>([s_desc.values, t_desc.values].concat(), dim);
@@ -52,8 +57,22 @@ pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose:
     let frame_col = Int32Array::from_iter_values(frames.iter().copied().chain(tiles.iter().map(|t| t.frame)));
     let ids =
         UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
-    let columns: Vec<ArrayRef> =
-        vec![Arc::new(kinds), Arc::new(seqs), Arc::new(frame_col), Arc::new(ids), Arc::new(list)];
+    // positions: the scans' (when known), then the tiles'
+    let coordinate = |scan: &dyn Fn(&super::ScanPosition) -> Option<f64>, tile: &dyn Fn(&TileRecord) -> f64| {
+        let v: Vec<Option<f64>> = positions.iter().map(scan).chain(tiles.iter().map(|t| Some(tile(t)))).collect();
+        Arc::new(Float64Array::from(v)) as ArrayRef
+    };
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(kinds),
+        Arc::new(seqs),
+        Arc::new(frame_col),
+        Arc::new(ids),
+        coordinate(&|p| p.0.map(|l| l[0]), &|t| t.lat),
+        coordinate(&|p| p.0.map(|l| l[1]), &|t| t.lon),
+        coordinate(&|p| p.1.map(|e| e[0]), &|t| t.east_north[0]),
+        coordinate(&|p| p.1.map(|e| e[1]), &|t| t.east_north[1]),
+        Arc::new(list),
+    ];
     let batch = RecordBatch::try_new(schema.clone(), columns).map_err(parquet::arrow_error(out))?;
     let (_, parameters) = method.provenance();
     let metadata = vec![

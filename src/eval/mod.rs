@@ -131,6 +131,9 @@ pub(crate) fn database(
     Ok((metas, desc))
 }
 
+/// A query scan's `[lat, lon]` and `[east, north]`, when its shard set knows them.
+pub(crate) type ScanPosition = (Option<[f64; 2]>, Option<[f64; 2]>);
+
 /// The query scans of a set (rotated if asked), their positions and descriptors, streamed in
 /// batches.
 pub(crate) fn queries(
@@ -140,13 +143,13 @@ pub(crate) fn queries(
     frames: &[i32],
     rotate: Option<u64>,
     progress: &Progress,
-) -> Result<(Vec<Option<[f64; 2]>>, Descriptors)> {
-    let mut lat_lon = Vec::new();
+) -> Result<(Vec<ScanPosition>, Descriptors)> {
+    let mut positions = Vec::new();
     let mut desc = Descriptors::new();
     for chunk in frames.chunks(describer.batches().1) {
         let mut scans: Vec<ScanRecord> = chunk.par_iter().map(|&f| shards.scan(seq, f)).collect::<Result<_>>()?;
         for s in &mut scans {
-            lat_lon.push(s.lat_lon);
+            positions.push((s.lat_lon, s.east_north));
             if let Some(seed) = rotate {
                 let k = Rng::derive(seed, s.frame as u64).below(crate::net::augment::YAW_SECTORS as u64) as usize;
                 crate::net::augment::rotate_scan(s, k);
@@ -155,7 +158,7 @@ pub(crate) fn queries(
         desc.append(describer.scans(&scans));
         progress.inc(chunk.len() as u64);
     }
-    Ok((lat_lon, desc))
+    Ok((positions, desc))
 }
 
 /// Evaluate a method on a set: descriptors, retrieval, recalls, and the files of `out`
@@ -189,7 +192,7 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
     let q_xy: Vec<[f64; 2]> = query_ll
         .iter()
         .zip(&frames)
-        .map(|(l, f)| {
+        .map(|((l, _), f)| {
             l.map(|l| proj.project_unchecked(l[0], l[1])).ok_or_else(|| Error::Invalid {
                 path: job.shards.clone(),
                 msg: format!("seq {seq} frame {f}: the scan has no position (build the shards with --trajectory)"),

@@ -85,6 +85,22 @@ pub fn config_path(file: &Path) -> PathBuf {
     file.with_file_name(format!("{stem}.config.json"))
 }
 
+/// The identity of a network: sha256 (hex) over every tensor under its own names (name, dtype,
+/// shape, bytes, in name order) and the settings that change its descriptors without a tensor
+/// (grid, visibility input, points kept). The same network read from a checkpoint folder or from
+/// its export has the same identity.
+pub fn fingerprint(model: &Opal) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    for (name, t) in own_state_dict(model, false)? {
+        h.update(format!("{name} {} {:?} {}\n", t.dtype, t.shape, t.bytes.len()));
+        h.update(&t.bytes);
+    }
+    let settings = (model.rings, model.sectors, model.visibility, model.max_points_per_voxel, model.points_per_scan);
+    h.update(format!("{settings:?}"));
+    Ok(format!("{:x}", h.finalize()))
+}
+
 /// The tensors of `model` under its own Burn names, in PyTorch's layouts where `pytorch`.
 fn own_state_dict(model: &Opal, pytorch: bool) -> Result<StateDict> {
     let adapter = pytorch.then(|| Box::new(BurnToPyTorchAdapter) as Box<dyn burn::store::ModuleAdapter>);

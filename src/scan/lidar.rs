@@ -173,11 +173,17 @@ fn interval(k: usize) -> f64 {
     (LIDAR_MAX_BOUND[k] - LIDAR_MIN_BOUND[k]) / (LIDAR_GRID[k] - 1) as f64
 }
 
+/// The polar cell of a point's grid indices: ρ index * 360 + φ index.
+#[inline]
+pub fn polar_cell(g: &[i32; 3]) -> u32 {
+    g[0] as u32 * LIDAR_GRID[1] as u32 + g[1] as u32
+}
+
 impl Processed {
-    /// Reorder the points by polar cell (ρ index * 360 + φ index), keeping input order within a
-    /// cell: the order of the scan shards.
+    /// Reorder the points by polar cell ([`polar_cell`]), keeping input order within a cell:
+    /// the order of the scan shards.
     pub fn sort_by_cell(&mut self) {
-        let cell = |g: &[i32; 3]| g[0] as usize * LIDAR_GRID[1] + g[1] as usize;
+        let cell = |g: &[i32; 3]| polar_cell(g) as usize;
         let mut start = vec![0u32; LIDAR_GRID[0] * LIDAR_GRID[1] + 1];
         for g in &self.grid {
             start[cell(g) + 1] += 1;

@@ -6,6 +6,7 @@ use super::manifest::{read_manifest, Manifest, Set, ShardKind};
 use crate::consts::{POLAR_SECTORS, TILE_BYTES, TILE_PX};
 use crate::error::{Error, Result};
 use crate::map::classes::Channel;
+use crate::scan::lidar;
 use crate::tiledb::Kind;
 use crate::util::hash::verify_sha256;
 use crate::util::parquet::{self, column, items};
@@ -28,6 +29,31 @@ pub struct ScanRecord {
     pub vis_max_range: Vec<f32>,
     /// WGS84 position of the frame, when the shard set was built with a trajectory.
     pub lat_lon: Option<[f64; 2]>,
+    /// East/north of the frame in the projection of its database, when known.
+    pub east_north: Option<[f64; 2]>,
+}
+
+impl ScanRecord {
+    /// A scan pre-processed here, as its shard row reads back: the points sorted by cell
+    /// ([`lidar::Processed::sort_by_cell`]) first.
+    pub fn from_processed(
+        seq: &str,
+        frame: i32,
+        data: lidar::Processed,
+        lat_lon: Option<[f64; 2]>,
+        east_north: Option<[f64; 2]>,
+    ) -> ScanRecord {
+        ScanRecord {
+            seq: seq.into(),
+            frame,
+            cells: data.grid.iter().map(lidar::polar_cell).collect(),
+            features: data.features,
+            labels: data.labels,
+            vis_max_range: data.vis_max_range.to_vec(),
+            lat_lon,
+            east_north,
+        }
+    }
 }
 
 /// A tile of a shard set as the trainer and evaluator need it.
@@ -38,6 +64,8 @@ pub struct TileRecord {
     pub frame: i32,
     pub lat: f64,
     pub lon: f64,
+    /// Metres in the database's projection.
+    pub east_north: [f64; 2],
     /// `[3, 200, 200]` class raster.
     pub raster: Vec<u8>,
     pub vis_first_ring: [u16; POLAR_SECTORS],
@@ -201,10 +229,13 @@ impl ShardSet {
             path: self.dir.clone(),
             msg: format!("no scan of seq {seq} frame {frame}"),
         })?;
-        let columns = ["lat", "lon", "cell", "features", "labels", "vis_max_range"];
+        let columns = ["lat", "lon", "east", "north", "cell", "features", "labels", "vis_max_range"];
         let b = one_batch(read_columns(path, self.footers.get(path), Some(*g), &columns)?, path, *g)?;
-        let (lat, lon) = (column::<Float64Array>(&b, "lat", path)?, column::<Float64Array>(&b, "lon", path)?);
-        let lat_lon = (lat.is_valid(*k) && lon.is_valid(*k)).then(|| [lat.value(*k), lon.value(*k)]);
+        let pair = |x: &str, y: &str| -> Result<Option<[f64; 2]>> {
+            let (x, y) = (column::<Float64Array>(&b, x, path)?, column::<Float64Array>(&b, y, path)?);
+            Ok((x.is_valid(*k) && y.is_valid(*k)).then(|| [x.value(*k), y.value(*k)]))
+        };
+        let (lat_lon, east_north) = (pair("lat", "lon")?, pair("east", "north")?);
         let list = |name: &str| -> Result<_> { Ok(column::<ListArray>(&b, name, path)?.value(*k)) };
         let cells = list("cell")?;
         let cells = items::<UInt32Array>(cells.as_ref(), "cell", path)?.values().to_vec();
@@ -227,7 +258,7 @@ impl ShardSet {
         let features = features.to_vec();
         let vis = column::<FixedSizeListArray>(&b, "vis_max_range", path)?.value(*k);
         let vis_max_range = items::<Float32Array>(vis.as_ref(), "vis_max_range", path)?.values().to_vec();
-        Ok(ScanRecord { seq: seq.into(), frame, cells, features, labels, vis_max_range, lat_lon })
+        Ok(ScanRecord { seq: seq.into(), frame, cells, features, labels, vis_max_range, lat_lon, east_north })
     }
 
     /// The set named `name` of the manifest.
@@ -269,12 +300,14 @@ impl ShardSet {
     pub fn read_tile_shard(&self, path: &Path, db: &str) -> Result<Vec<TileRecord>> {
         use arrow_array::{FixedSizeListArray, UInt16Array, UInt64Array};
         let mut out = Vec::new();
-        let columns = ["db", "tile_id", "seq", "frame", "lat", "lon", "raster", "vis_first_ring"];
+        let columns = ["db", "tile_id", "seq", "frame", "lat", "lon", "east", "north", "raster", "vis_first_ring"];
         for b in read_columns(path, self.footers.get(path), None, &columns)? {
             let dbs = column::<StringArray>(&b, "db", path)?;
             let id = column::<UInt64Array>(&b, "tile_id", path)?;
             let (seq, frame) = (column::<StringArray>(&b, "seq", path)?, column::<Int32Array>(&b, "frame", path)?);
             let (lat, lon) = (column::<Float64Array>(&b, "lat", path)?, column::<Float64Array>(&b, "lon", path)?);
+            let (east, north) =
+                (column::<Float64Array>(&b, "east", path)?, column::<Float64Array>(&b, "north", path)?);
             let raster = column::<FixedSizeBinaryArray>(&b, "raster", path)?;
             let rings = column::<FixedSizeListArray>(&b, "vis_first_ring", path)?;
             for i in 0..b.num_rows() {
@@ -291,6 +324,7 @@ impl ShardSet {
                     frame: frame.value(i),
                     lat: lat.value(i),
                     lon: lon.value(i),
+                    east_north: [east.value(i), north.value(i)],
                     raster: raster.value(i).to_vec(),
                     vis_first_ring,
                 });

@@ -106,7 +106,7 @@ fn scan_batch(seq: &str, frames: &[Frame]) -> RecordBatch {
     let mut vis = Vec::with_capacity(frames.len() * VIS_SECTORS);
     for f in frames {
         for g in &f.data.grid {
-            cell.values().append_value(g[0] as u32 * LIDAR_GRID[1] as u32 + g[1] as u32);
+            cell.values().append_value(lidar::polar_cell(g));
         }
         cell.append(true);
         feats.values().append_slice(f.data.features.as_flattened());
@@ -211,12 +211,7 @@ enum Work<'a> {
 /// Build (or resume) the shard set of `job`.
 pub fn build(job: &Job) -> Result<Summary> {
     std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
-    // stale temporary files of an interrupted run
-    for e in std::fs::read_dir(&job.out).map_err(|e| Error::io(&job.out, e))?.flatten() {
-        if e.file_name().to_string_lossy().contains(".tmp-") {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
+    crate::util::output::remove_stale_temporaries(&job.out)?;
     let dbs: Vec<(String, Arc<TileDb>)> = job
         .tile_dbs
         .iter()

@@ -24,31 +24,11 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// A WKB point (little endian), x = lon, y = lat.
-fn wkb_point(lon: f64, lat: f64) -> [u8; 21] {
-    let mut b = [0u8; 21];
-    b[0] = 1;
-    b[1..5].copy_from_slice(&1u32.to_le_bytes());
-    b[5..13].copy_from_slice(&lon.to_le_bytes());
-    b[13..21].copy_from_slice(&lat.to_le_bytes());
-    b
-}
-
 /// Key-value metadata of every file: GeoParquet `geo` and the `opal:*` keys.
 fn file_metadata(tiles: &[TileMeta], prov: &Provenance) -> Vec<KeyValue> {
-    let (lo, hi) = match crate::geo::bbox::bounds_xy(tiles.iter().map(|t| [t.lon, t.lat])) {
-        Some(b) => ([b.min().x, b.min().y], [b.max().x, b.max().y]),
-        None => ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
-    };
-    // No "crs" member: GeoParquet's default is OGC:CRS84 (lon/lat on WGS84).
-    let geo = serde_json::json!({
-        "version": "1.1.0",
-        "primary_column": "geometry",
-        "columns": {"geometry": {"encoding": "WKB", "geometry_types": ["Point"], "bbox": [lo[0], lo[1], hi[0], hi[1]]}}
-    });
     let kv = |k: &str, v: String| KeyValue::new(k.to_string(), v);
     vec![
-        kv("geo", geo.to_string()),
+        crate::util::parquet::geo_points_metadata(tiles.iter().map(|t| [t.lon, t.lat])),
         kv("opal:schema_version", SCHEMA_VERSION.to_string()),
         kv("opal:projection_origin", serde_json::to_string(&prov.projection_origin).unwrap()),
         kv("opal:region", serde_json::to_string(&prov.region).unwrap()),
@@ -79,7 +59,7 @@ fn batch(tiles: &[TileMeta], mosaic: &Mosaic) -> RecordBatch {
         mosaic.crop_into([t.east, t.north], buf);
     });
     let mut columns = tile_columns(tiles.iter(), raster);
-    columns.push(Arc::new(BinaryArray::from_iter_values(tiles.iter().map(|t| wkb_point(t.lon, t.lat)))));
+    columns.push(Arc::new(BinaryArray::from_iter_values(tiles.iter().map(|t| crate::util::parquet::wkb_point(t.lon, t.lat)))));
     RecordBatch::try_new(Arc::new(schema()), columns).expect("columns match the schema")
 }
 

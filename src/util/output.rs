@@ -15,6 +15,16 @@ pub fn temp_name(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
+/// Remove the temporary files ([`temp_name`]) an interrupted run left in `dir`.
+pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+    for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.flatten() {
+        if e.file_name().to_string_lossy().contains(".tmp-") {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+    Ok(())
+}
+
 /// Write `path` through `write`, atomically: on any error the temporary file is removed and
 /// `path` is untouched.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<()> {
@@ -77,7 +87,16 @@ pub fn read_manifest<T: serde::de::DeserializeOwned>(
     version: impl Fn(&T) -> u32,
     expected: u32,
 ) -> Result<T> {
-    let path = dir.join("manifest.json");
+    read_versioned_json(&dir.join("manifest.json"), version, expected)
+}
+
+/// Read the JSON file `path` as `T`, requiring `version(&m) == expected`.
+pub fn read_versioned_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    version: impl Fn(&T) -> u32,
+    expected: u32,
+) -> Result<T> {
+    let path = path.to_path_buf();
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let m: T = serde_json::from_str(&text)
         .map_err(|e| Error::Invalid { path: path.clone(), msg: format!("bad manifest: {e}") })?;

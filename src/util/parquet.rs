@@ -64,3 +64,29 @@ pub fn fixed_size_list<T: ArrowPrimitiveType>(values: Vec<T::Native>, size: usiz
     let item = Arc::new(Field::new("item", T::DATA_TYPE, false));
     FixedSizeListArray::new(item, size as i32, Arc::new(PrimitiveArray::<T>::from_iter_values(values)), None)
 }
+
+/// A WKB point (little endian), x = lon, y = lat: the GeoParquet `geometry` of a position.
+pub fn wkb_point(lon: f64, lat: f64) -> [u8; 21] {
+    let mut b = [0u8; 21];
+    b[0] = 1;
+    b[1..5].copy_from_slice(&1u32.to_le_bytes());
+    b[5..13].copy_from_slice(&lon.to_le_bytes());
+    b[13..21].copy_from_slice(&lat.to_le_bytes());
+    b
+}
+
+/// The GeoParquet `geo` key of a file whose `geometry` column holds the WKB points of these
+/// `[lon, lat]` positions (their bounding box included).
+pub fn geo_points_metadata(lon_lat: impl IntoIterator<Item = [f64; 2]>) -> KeyValue {
+    let (lo, hi) = match crate::geo::bbox::bounds_xy(lon_lat) {
+        Some(b) => ([b.min().x, b.min().y], [b.max().x, b.max().y]),
+        None => ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+    };
+    // No "crs" member: GeoParquet's default is OGC:CRS84 (lon/lat on WGS84).
+    let geo = serde_json::json!({
+        "version": "1.1.0",
+        "primary_column": "geometry",
+        "columns": {"geometry": {"encoding": "WKB", "geometry_types": ["Point"], "bbox": [lo[0], lo[1], hi[0], hi[1]]}}
+    });
+    KeyValue::new("geo".into(), geo.to_string())
+}

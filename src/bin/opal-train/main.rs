@@ -1,4 +1,5 @@
-//! `opal-train`: train and evaluate the OPAL network on shards of `opal-build shards`.
+//! `opal-train`: train and evaluate the OPAL network on shards of `opal-build shards`, and
+//! locate scans against a descriptor index of tile databases.
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -12,6 +13,7 @@ use std::time::Instant;
 #[path = "../common/alloc.rs"]
 mod alloc;
 mod exchange;
+mod locate;
 mod methods;
 
 #[derive(Parser)]
@@ -36,6 +38,12 @@ enum Command {
     Eval(Box<EvalArgs>),
     /// Write a method's descriptors of a set's scans and tiles to a Parquet file.
     Embed(Box<EmbedArgs>),
+    /// Describe every tile of one or more tile databases once: a descriptor index to locate
+    /// scans against (positions, float32 descriptors, compact int8 codes).
+    Index(Box<locate::IndexArgs>),
+    /// Locate scans against an index: the top-k tiles per scan, with their errors and the
+    /// recall table when a trajectory gives the true positions.
+    Locate(Box<locate::LocateArgs>),
     /// Draw the curves of finished runs or evaluations in one picture.
     ///
     /// Training runs (folders with epochs.csv) give the loss and validation curves; evaluations
@@ -240,6 +248,8 @@ fn main() -> ExitCode {
         Command::Train(a) => run_train(*a),
         Command::Eval(a) => methods::run_eval(*a),
         Command::Embed(a) => methods::run_embed(*a),
+        Command::Index(a) => locate::run_index(*a),
+        Command::Locate(a) => locate::run_locate(*a),
         Command::Export(a) => exchange::run_export(a),
         Command::Info(a) => exchange::run_info(a),
         Command::Plot(a) => run_plot(a),

@@ -180,11 +180,16 @@ fn network(methods: &[MethodName], a: &NetworkArgs, device: &Device, verbose: bo
         );
         return Ok(None);
     }
-    Ok(Some(match (&a.model, &a.reference_weights) {
+    load_network(a, device, verbose).map(Some)
+}
+
+/// The network of `--model` or `--reference-weights`, with the path it came from.
+pub(crate) fn load_network(a: &NetworkArgs, device: &Device, verbose: bool) -> Result<(Opal, PathBuf)> {
+    Ok(match (&a.model, &a.reference_weights) {
         (Some(m), _) => crate::exchange::load(m, device)?,
         (None, Some(path)) => (crate::exchange::reference(path, device, verbose)?, path.clone()),
         (None, None) => anyhow::bail!("the opal method needs --model or --reference-weights"),
-    }))
+    })
 }
 
 fn method<'a>(

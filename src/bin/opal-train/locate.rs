@@ -1,0 +1,213 @@
+//! The commands `index` (describe tile databases once) and `locate` (new scans against an index).
+
+use crate::methods::{load_network, NetworkArgs};
+use anyhow::{Context, Result};
+use clap::Args;
+use opal::index::locate::{locate, LocateJob};
+use opal::index::{build_index, Index, IndexJob, Search, CANDIDATES, COMPACT_DIMS};
+use opal::shards::{find_scans, Labels, Layout, ScanSource};
+use opal::tiledb::positions::{self, seq_from_path};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub(crate) struct IndexArgs {
+    #[command(flatten)]
+    network: NetworkArgs,
+    /// Tile database folders (from `opal-build tiles`); repeat for several.
+    #[arg(long = "tiles", value_name = "DB_DIR", required = true)]
+    tiles: Vec<PathBuf>,
+    /// Index folder: index.json, descriptors-NNNNN.parquet, descriptors.f32, compact.parquet,
+    /// projection.parquet. An interrupted build resumes from its finished parts.
+    #[arg(long, value_name = "INDEX")]
+    out: PathBuf,
+    /// Axes of the compact codes (int8 each; at most the descriptor's size, which keeps every
+    /// coordinate).
+    #[arg(long, value_name = "N", default_value_t = COMPACT_DIMS)]
+    compact_dims: usize,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+pub(crate) struct LocateArgs {
+    /// Index folder (from `opal-train index`).
+    #[arg(long, value_name = "INDEX")]
+    index: PathBuf,
+    #[command(flatten)]
+    network: NetworkArgs,
+    /// Root of the scans (KITTI: ROOT/sequences/SS/velodyne; KITTI-360: ROOT/data_3d_raw/SEQ/...).
+    #[arg(long, value_name = "ROOT", requires = "sequences", conflicts_with = "scan")]
+    scans: Option<PathBuf>,
+    /// Folder layout of --scans.
+    #[arg(long, value_enum, default_value = "kitti")]
+    layout: Layout,
+    /// Sequences to locate, comma-separated.
+    #[arg(long, value_name = "SEQS", value_delimiter = ',')]
+    sequences: Vec<String>,
+    /// Only these frames of each sequence: A..B, both included.
+    #[arg(long, value_name = "A..B")]
+    frames: Option<String>,
+    /// One scan file (KITTI .bin) instead of --scans; its frame is the number in its name.
+    #[arg(long, value_name = "FILE.bin")]
+    scan: Option<PathBuf>,
+    /// With --scans: the label folder name beside velodyne/ or `none`; with --scan: its
+    /// .label file (none by default).
+    #[arg(long, value_name = "FOLDER|FILE|none")]
+    labels: Option<String>,
+    /// Drop the moving-object classes first (a network trained on shards built so).
+    #[arg(long)]
+    drop_moving: bool,
+    /// Trajectory CSVs with the scans' true positions (matched to sequences by the file name's
+    /// trailing digits): adds each result's error and prints the recall table.
+    #[arg(long, value_name = "CSV")]
+    trajectory: Vec<PathBuf>,
+    /// Results per scan.
+    #[arg(long, value_name = "K", default_value_t = 5)]
+    top_k: usize,
+    /// Rank with every float32 descriptor instead of the compact codes and re-ranking.
+    #[arg(long)]
+    exact: bool,
+    /// Candidates the compact codes pass to the float32 re-ranking.
+    #[arg(long, value_name = "N", default_value_t = CANDIDATES, conflicts_with = "exact")]
+    candidates: usize,
+    /// Results: .csv, .parquet or .geojson, written atomically.
+    #[arg(long, value_name = "RESULT")]
+    out: PathBuf,
+    /// Print the recall table only.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+pub(crate) fn run_index(a: IndexArgs) -> Result<()> {
+    let (device, on) = opal::net::device::device_from_env()?;
+    anyhow::ensure!(a.compact_dims > 0, "--compact-dims must be at least 1");
+    let (model, source) = load_network(&a.network, &device, !a.quiet)?;
+    let t0 = Instant::now();
+    let job = IndexJob {
+        model: &model,
+        source: &source,
+        databases: a.tiles.clone(),
+        out: a.out.clone(),
+        compact_dims: a.compact_dims,
+        device: &device,
+        verbose: !a.quiet,
+    };
+    let s = build_index(&job)?;
+    if !a.quiet {
+        eprintln!(
+            "indexed {} tiles of {} databases ({}-D descriptors; {} parts written, {} kept) to {}: {:.1} MB, \
+             in {:.1} s on {on}",
+            s.tiles,
+            a.tiles.len(),
+            s.descriptor_dim,
+            s.parts_written,
+            s.parts_kept,
+            a.out.display(),
+            s.bytes as f64 / 1e6,
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// Frames `A..B` (both included).
+fn frame_range(s: &str) -> Result<std::ops::RangeInclusive<i32>> {
+    let (a, b) = s.split_once("..").with_context(|| format!("--frames {s}: expected A..B"))?;
+    let n = |v: &str| v.trim().parse::<i32>().with_context(|| format!("--frames {s}: {v:?} is not a frame number"));
+    let (a, b) = (n(a)?, n(b)?);
+    anyhow::ensure!(a <= b, "--frames {s}: the first frame is after the last");
+    Ok(a..=b)
+}
+
+/// The scans of the arguments, with their true positions where a trajectory gives them.
+fn sources(a: &LocateArgs) -> Result<Vec<ScanSource>> {
+    let mut out = Vec::new();
+    if let Some(file) = &a.scan {
+        let frame = seq_from_path(file).parse::<i32>().unwrap_or(0);
+        let labels = a.labels.as_ref().filter(|l| *l != "none").map(|l| vec![PathBuf::from(l)]);
+        out.push(ScanSource {
+            seq: "scan".into(),
+            frames: vec![(frame, file.clone())],
+            labels,
+            positions: Vec::new(),
+            headings: Vec::new(),
+        });
+    } else if let Some(root) = &a.scans {
+        let labels = match a.labels.as_deref().unwrap_or("labels") {
+            "none" => Labels::None,
+            l => Labels::Folder(l.into()),
+        };
+        let range = a.frames.as_deref().map(frame_range).transpose()?;
+        for seq in &a.sequences {
+            let mut src = find_scans(root, a.layout, seq, &labels)?;
+            if let Some(r) = &range {
+                let keep: Vec<bool> = src.frames.iter().map(|f| r.contains(&f.0)).collect();
+                let mut k = keep.iter();
+                src.frames.retain(|_| *k.next().unwrap());
+                if let Some(l) = &mut src.labels {
+                    let mut k = keep.iter();
+                    l.retain(|_| *k.next().unwrap());
+                }
+                anyhow::ensure!(!src.frames.is_empty(), "sequence {seq}: no scans in --frames {}", a.frames.as_deref().unwrap_or(""));
+            }
+            out.push(src);
+        }
+    } else {
+        anyhow::bail!("give the scans: --scans ROOT --sequences SS, or --scan FILE.bin");
+    }
+    for src in &mut out {
+        let t = if a.scan.is_some() { a.trajectory.first() } else { a.trajectory.iter().find(|t| seq_from_path(t) == src.seq) };
+        if let Some(t) = t {
+            src.positions = positions::read_csv(t, &src.seq, false)?;
+        }
+    }
+    Ok(out)
+}
+
+pub(crate) fn run_locate(a: LocateArgs) -> Result<()> {
+    let (device, on) = opal::net::device::device_from_env()?;
+    opal::index::results::ResultFormat::of(&a.out)?;
+    let scans = sources(&a)?;
+    let t0 = Instant::now();
+    let index = Index::open(&a.index)?;
+    let (model, _) = load_network(&a.network, &device, !a.quiet)?;
+    let search = if a.exact { Search::Exact } else { Search::Compact { candidates: a.candidates.max(1) } };
+    let job = LocateJob {
+        model: &model,
+        index: &index,
+        scans: &scans,
+        top_k: a.top_k,
+        search,
+        options: opal::scan::lidar::Options { drop_moving: a.drop_moving },
+        device: &device,
+        verbose: !a.quiet,
+    };
+    let located = locate(&job)?;
+    let rows = opal::index::results::write_results(&a.out, &index, &located)?;
+    match &located.recalls {
+        Some(r) => print!("{}", r.table()),
+        None if !a.trajectory.is_empty() => {
+            eprintln!("opal-train: warning: the trajectory does not give every scan's position: no recall table")
+        }
+        None => {}
+    }
+    if !a.quiet {
+        let t = located.timings;
+        eprintln!(
+            "located {} scans against {} tiles ({}) in {:.1} s on {on} (read {:.2} s, pre-processing {:.2} s, \
+             descriptors {:.2} s, search {:.2} s); wrote {rows} results to {}",
+            located.scans.len(),
+            index.len(),
+            if a.exact { "exact".to_string() } else { format!("compact, {} candidates re-ranked", a.candidates) },
+            t0.elapsed().as_secs_f64(),
+            t.read,
+            t.preprocess,
+            t.describe,
+            t.search,
+            a.out.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,163 @@
+//! Locating scans against an index: each scan read and pre-processed as the shards do, described
+//! by the network's LiDAR branch (in the batches `eval` uses, so the same scans give the same
+//! bits), searched, and written as the top-k tiles per scan (CSV, Parquet or GeoJSON). With
+//! ground-truth positions every result gets its error in metres and the run its recall table.
+
+use super::format::IndexTile;
+use super::search::{Index, Search};
+use crate::error::{Error, Result};
+use crate::eval::recall::{recalls, Recalls, CURVE_N};
+use crate::eval::retrieval::{scan_descriptors, top_one_percent, SCANS_PER_BATCH};
+use crate::geo::projection::Projection;
+use crate::net::model::Opal;
+use crate::scan::lidar::{self, Options};
+use crate::shards::{ScanRecord, ScanSource};
+use crate::util::progress::Progress;
+use burn::prelude::*;
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// What to locate.
+pub struct LocateJob<'a> {
+    pub model: &'a Opal,
+    pub index: &'a Index,
+    /// The scans (with their positions, when ground truth is known).
+    pub scans: &'a [ScanSource],
+    pub top_k: usize,
+    pub search: Search,
+    pub options: Options,
+    pub device: &'a Device,
+    pub verbose: bool,
+}
+
+/// One located scan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanResult {
+    pub seq: String,
+    pub frame: i32,
+    /// Its true position, when known: `[lat, lon]`.
+    pub lat_lon: Option<[f64; 2]>,
+    /// The best tiles (index rows), best first, with their cosine similarities.
+    pub top: Vec<(usize, f32)>,
+}
+
+/// Seconds spent per stage, over all scans.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    pub read: f64,
+    pub preprocess: f64,
+    pub describe: f64,
+    pub search: f64,
+}
+
+/// What locating found.
+#[derive(Debug, Clone)]
+pub struct Located {
+    pub scans: Vec<ScanResult>,
+    /// When every scan has a true position: the recalls of the results.
+    pub recalls: Option<Recalls>,
+    pub timings: Timings,
+}
+
+/// Refuse an index made with another network.
+pub fn check_model(index: &Index, model: &Opal) -> Result<()> {
+    let sha = crate::net::exchange::fingerprint(model)?;
+    let m = &index.manifest.model;
+    if m.sha256 != sha {
+        return Err(Error::Invalid {
+            path: index.dir.join(super::format::MANIFEST),
+            msg: format!(
+                "the index was made with another network ({}, sha256 {}); this one has sha256 {sha}: \
+                 rebuild the index with it (opal-train index)",
+                m.source, m.sha256
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The points and raw labels of scan `k` of `src`.
+fn read_scan(src: &ScanSource, k: usize) -> Result<(Vec<[f32; 4]>, Option<Vec<u16>>)> {
+    let points = lidar::read_bin(&src.frames[k].1)?;
+    let labels = src.labels.as_ref().map(|l| lidar::read_labels(&l[k], points.len())).transpose()?;
+    Ok((points, labels))
+}
+
+/// Locate every scan of `job`.
+pub fn locate(job: &LocateJob) -> Result<Located> {
+    check_model(job.index, job.model)?;
+    if job.top_k == 0 {
+        return Err(Error::Usage("--top-k must be at least 1".into()));
+    }
+    let total: usize = job.scans.iter().map(|s| s.frames.len()).sum();
+    let truth = job.scans.iter().all(|s| s.frames.iter().all(|f| s.positions.iter().any(|p| p.frame == f.0)));
+    // the recall table reads the top-1 % and the curve's 25
+    let k = if truth { job.top_k.max(CURVE_N).max(top_one_percent(job.index.len())) } else { job.top_k };
+    let valid = job.model.valid();
+    let progress = if job.verbose { Progress::new("scans", total as u64) } else { Progress::hidden() };
+    let (mut out, mut t) = (Vec::with_capacity(total), Timings::default());
+    for src in job.scans {
+        let ks: Vec<usize> = (0..src.frames.len()).collect();
+        for chunk in ks.chunks(SCANS_PER_BATCH) {
+            let t0 = Instant::now();
+            let raw: Vec<_> = chunk.par_iter().map(|&k| read_scan(src, k)).collect::<Result<_>>()?;
+            let t1 = Instant::now();
+            let records: Vec<ScanRecord> = chunk
+                .par_iter()
+                .zip(raw)
+                .map(|(&k, (points, labels))| {
+                    let label_file = src.labels.as_ref().map(|l| l[k].as_path());
+                    let labels = labels.as_deref().zip(label_file);
+                    let mut data = lidar::process(&points, labels, job.options)?;
+                    data.sort_by_cell();
+                    let frame = src.frames[k].0;
+                    let lat_lon = src.positions.iter().find(|p| p.frame == frame).map(|p| [p.lat, p.lon]);
+                    Ok(ScanRecord::from_processed(&src.seq, frame, data, lat_lon, None))
+                })
+                .collect::<Result<_>>()?;
+            let t2 = Instant::now();
+            let desc = scan_descriptors(&valid, &records, 0, job.device);
+            let t3 = Instant::now();
+            let top = job.index.search(&desc, k, job.search, job.device)?;
+            let t4 = Instant::now();
+            t.read += (t1 - t0).as_secs_f64();
+            t.preprocess += (t2 - t1).as_secs_f64();
+            t.describe += (t3 - t2).as_secs_f64();
+            t.search += (t4 - t3).as_secs_f64();
+            for (r, top) in records.into_iter().zip(top) {
+                out.push(ScanResult { seq: r.seq, frame: r.frame, lat_lon: r.lat_lon, top });
+            }
+            progress.inc(chunk.len() as u64);
+        }
+    }
+    progress.finish();
+    let recalls = truth.then(|| {
+        let (proj, db_xy) = index_frame(job.index);
+        let q_xy: Vec<[f64; 2]> =
+            out.iter().map(|l| l.lat_lon.map(|[a, b]| proj.project_unchecked(a, b)).unwrap_or([f64::NAN; 2])).collect();
+        let tops: Vec<Vec<(usize, f32)>> = out.iter().map(|l| l.top.clone()).collect();
+        recalls(&tops, &q_xy, &db_xy)
+    });
+    for l in &mut out {
+        l.top.truncate(job.top_k);
+    }
+    Ok(Located { scans: out, recalls, timings: t })
+}
+
+/// One East-North frame for every tile of an index (the first database's projection) and the
+/// tiles' positions in it.
+pub fn index_frame(index: &Index) -> (Projection, Vec<[f64; 2]>) {
+    let o = index.manifest.databases[0].projection_origin;
+    let proj = Projection::new(o[0], o[1]);
+    let xy = index.tiles.iter().map(|t: &IndexTile| proj.project_unchecked(t.lat, t.lon)).collect();
+    (proj, xy)
+}
+
+/// The error of a result in metres (in `proj`, from [`index_frame`]), when the scan's position
+/// is known.
+pub fn error_m(tile: &IndexTile, proj: &Projection, scan: &ScanResult) -> Option<f64> {
+    scan.lat_lon.map(|[a, b]| {
+        let (q, p) = (proj.project_unchecked(a, b), proj.project_unchecked(tile.lat, tile.lon));
+        ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2)).sqrt()
+    })
+}

@@ -1,0 +1,113 @@
+//! An index opened for search: its tiles' positions, the compact codes in memory and the
+//! float32 store on disk. A query is ranked exactly (every float32 descriptor, as `eval` does)
+//! or through the compact codes: the codes pick candidates, their float32 descriptors re-rank
+//! them.
+
+use super::compact::{Coder, Codes};
+use super::format::{self, IndexTile, Manifest, FLOAT_STORE};
+use super::store::{read_compact, FloatStore};
+use crate::error::{Error, Result};
+use crate::eval::retrieval::{top_k, Descriptors};
+use burn::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Candidates the compact codes pass to the float32 re-ranking by default.
+pub const CANDIDATES: usize = 100;
+
+/// How a query is ranked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Search {
+    /// Cosine similarity with every float32 descriptor (all of them in memory).
+    Exact,
+    /// The compact codes' best `candidates`, re-ranked by their float32 descriptors.
+    Compact { candidates: usize },
+}
+
+/// An index opened for search.
+pub struct Index {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+    /// Every tile, in index order.
+    pub tiles: Vec<IndexTile>,
+    coder: Coder,
+    codes: Codes,
+    store: FloatStore,
+}
+
+impl Index {
+    /// Open a complete index: its parts' positions and its compact codes are read, every size
+    /// checked against `index.json`.
+    pub fn open(dir: &Path) -> Result<Index> {
+        let manifest = format::read_manifest(dir)?;
+        let path = dir.join(format::MANIFEST);
+        if !manifest.complete {
+            return Err(Error::Invalid { path, msg: "the index is incomplete (rerun opal-train index)".into() });
+        }
+        if manifest.tiles == 0 {
+            return Err(Error::Invalid { path, msg: "the index holds no tiles".into() });
+        }
+        let names: Vec<String> = manifest.databases.iter().map(|d| d.name.clone()).collect();
+        let mut tiles = Vec::with_capacity(manifest.tiles);
+        for p in &manifest.parts {
+            let part = format::read_positions(&dir.join(&p.name), &names)?;
+            if part.len() != p.rows {
+                let msg = format!("{} rows, index.json says {}", part.len(), p.rows);
+                return Err(Error::Invalid { path: dir.join(&p.name), msg });
+            }
+            tiles.extend(part);
+        }
+        if tiles.len() != manifest.tiles {
+            return Err(Error::Invalid { path, msg: format!("parts of {} tiles, {} listed", tiles.len(), manifest.tiles) });
+        }
+        let dim = manifest.model.descriptor_dim;
+        let compact = manifest.compact.as_ref().ok_or_else(|| Error::Invalid {
+            path: path.clone(),
+            msg: "no compact codes listed (rerun opal-train index)".into(),
+        })?;
+        let (coder, codes) = read_compact(dir, dim, compact.dims, manifest.tiles)?;
+        let store = FloatStore::open(&dir.join(FLOAT_STORE), dim, manifest.tiles)?;
+        Ok(Index { dir: dir.into(), manifest, tiles, coder, codes, store })
+    }
+
+    pub fn len(&self) -> usize {
+        self.tiles.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tiles.is_empty()
+    }
+
+    /// The `k` best tiles of every query, best first, with their cosine similarities.
+    pub fn search(&self, queries: &Descriptors, k: usize, how: Search, device: &Device) -> Result<Vec<Vec<(usize, f32)>>> {
+        let dim = self.manifest.model.descriptor_dim;
+        if !queries.is_empty() && queries.dim != dim {
+            return Err(Error::Usage(format!("queries of {} values for an index of {dim}-D descriptors", queries.dim)));
+        }
+        match how {
+            Search::Exact => {
+                let db = Descriptors { dim, values: self.store.all()? };
+                Ok(top_k(queries, &db, k, device))
+            }
+            Search::Compact { candidates } => (0..queries.len())
+                .map(|q| {
+                    let query = queries.row(q);
+                    let rows = self.codes.candidates(&self.coder.encode(query).0, candidates.max(k));
+                    Ok(rerank(query, &rows, &self.store.rows(&rows)?, k))
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The `k` best of `rows` (their descriptors `values`, concatenated) by the exact dot product
+/// with `query`, best first (ties to the lower row).
+fn rerank(query: &[f32], rows: &[usize], values: &[f32], k: usize) -> Vec<(usize, f32)> {
+    let mut scored: Vec<(usize, f32)> = rows
+        .iter()
+        .zip(values.chunks_exact(query.len()))
+        .map(|(&r, d)| (r, d.iter().zip(query).map(|(a, b)| a * b).sum()))
+        .collect();
+    scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    scored.truncate(k);
+    scored
+}
