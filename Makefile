@@ -59,6 +59,12 @@ demo: build $(PYTHON)
 	  --trajectory $(OUT)/sim/sequences/00/kitti_00.csv --out $(OUT)/sim_shards
 	$(TRAIN) eval --methods opal,building1,building2,scan-context --model $(SAMPLES)/models/opal-small-sim-liechtenstein \
 	  --shards $(OUT)/sim_shards --set eval-00-karlsruhe_drive_db --map $(OUT)/karlsruhe_drive_db --out $(OUT)/sim_eval
+	@echo "== the same drive located from its scan files: the database described once (an index), then every scan"
+	@echo "   against it (the same recall table as the evaluation's opal row)"
+	$(TRAIN) index --model $(SAMPLES)/models/opal-small-sim-liechtenstein --tiles $(OUT)/karlsruhe_drive_db \
+	  --out $(OUT)/karlsruhe_index
+	$(TRAIN) locate --index $(OUT)/karlsruhe_index --model $(SAMPLES)/models/opal-small-sim-liechtenstein \
+	  --scans $(OUT)/sim --sequences 00 --trajectory $(OUT)/sim/sequences/00/kitti_00.csv --out $(OUT)/sim_located.geojson
 	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
 	rm -rf $(OUT)/run
 	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \
@@ -106,6 +112,7 @@ bench: build
 	scripts/bench-simulate
 	scripts/bench-train
 	scripts/bench-baselines
+	scripts/bench-locate
 
 clean:
 	rm -rf $(OUT) target/test-scratch $(VENV)

@@ -38,6 +38,8 @@ pub struct IndexJob<'a> {
     pub out: PathBuf,
     /// Axes of the compact codes (at most the descriptor's size).
     pub compact_dims: usize,
+    /// Tiles per descriptor part ([`PART_TILES`] by default).
+    pub part_tiles: usize,
     pub device: &'a Device,
     pub verbose: bool,
 }
@@ -70,6 +72,7 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
     let mut dbs = Vec::new();
     for dir in &job.databases {
         let db = TileDb::open(dir)?;
+        db.verify()?;
         let name = format::file_name(dir);
         if dbs.iter().any(|(d, _): &(Database, TileDb)| d.name == name) {
             return Err(Error::Usage(format!("two databases named {name:?}: their tiles would be indistinguishable")));
@@ -117,7 +120,8 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
     // the parts: PART_TILES rows of one database each
     let mut plan: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
     for (k, (_, db)) in dbs.iter().enumerate() {
-        plan.extend((0..db.len()).step_by(PART_TILES).map(|s| (k, s..(s + PART_TILES).min(db.len()))));
+        let per = job.part_tiles.max(1);
+        plan.extend((0..db.len()).step_by(per).map(|s| (k, s..(s + per).min(db.len()))));
     }
     let names: Vec<String> = databases.iter().map(|d| d.name.clone()).collect();
     let mut manifest = Manifest {
@@ -214,15 +218,11 @@ fn finish(job: &IndexJob, m: &Manifest, dim: usize) -> Result<(FileEntry, Compac
     let sample_rows: Vec<usize> = (0..m.tiles).step_by(step).collect();
     let sample = store.rows(&sample_rows)?;
     let coder = Coder::fit(&sample, dim, job.compact_dims.min(dim), 0, job.device);
-    let mut codes = Codes { dims: coder.dims, ..Default::default() };
+    let mut codes = Codes { dims: coder.dims, codes: Vec::with_capacity(m.tiles * coder.dims) };
     for start in (0..m.tiles).step_by(PART_TILES) {
         let rows: Vec<usize> = (start..(start + PART_TILES).min(m.tiles)).collect();
         let d = store.rows(&rows)?;
-        let coded: Vec<(Vec<i8>, f32)> = d.par_chunks_exact(dim).map(|x| coder.encode(x)).collect();
-        for (c, s) in coded {
-            codes.codes.extend(c);
-            codes.scales.push(s);
-        }
+        codes.codes.extend(coder.encode_tiles(&d, job.device));
     }
     let (codes, projection) = super::store::write_compact(&job.out, &coder, &codes)?;
     Ok((store_entry, CompactInfo { dims: coder.dims, fitted_on: sample_rows.len(), codes, projection }))

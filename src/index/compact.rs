@@ -1,13 +1,18 @@
-//! The compact form of an index: each descriptor projected onto the `dims` leading axes of the
-//! descriptors' second moment (an uncentred PCA, fitted on a strided sample of the index) and
-//! quantised to int8 with one scale per tile. A query is coded the same way; its approximate
-//! cosine with a tile is the integer dot product of their codes times the tile's scale (the
-//! query's own scale is the same for every tile). The candidates this ranks first are re-ranked
-//! with the exact float32 descriptors ([`super::search`]).
+//! The compact form of an index: each tile's descriptor less the mean of the index's
+//! descriptors, projected onto the `dims` leading principal axes (a PCA fitted on a strided
+//! sample of the index) and quantised to int8 with one step per axis (the axis's largest
+//! magnitude over the sample / 127, so that a trailing axis keeps as many levels as the first).
+//! A query is projected without the mean: for a tile `t` and the mean `m`,
+//! `q·t = q·(t − m) + q·m`, and `q·m` is the same for every tile, so ranking by `q·(t − m)` is
+//! ranking by the cosine, and the part that all descriptors share (large for a network that has
+//! learnt little) costs no code range. The query's projection, times each axis's step, is
+//! quantised to int16 (its scale is the same for every tile and is dropped), and the approximate
+//! score is the integer dot product of the two codes. The candidates this ranks first are
+//! re-ranked with the exact float32 descriptors ([`super::search`]).
 //!
-//! Inner products between projected descriptors depend only on the subspace, not on the axes
-//! chosen within it, so the fit needs the leading subspace only: subspace iteration with
-//! Gram-Schmidt, from a seeded start.
+//! Inner products between projected vectors depend only on the subspace, not on the axes chosen
+//! within it, so the fit needs the leading subspace only: subspace iteration with Gram-Schmidt,
+//! from a seeded start.
 
 use crate::util::rng::Rng;
 use burn::prelude::*;
@@ -17,54 +22,108 @@ use rayon::prelude::*;
 pub const FIT_SAMPLE: usize = 16384;
 /// Subspace iterations of the fit.
 const ITERATIONS: usize = 30;
-/// Largest magnitude of a code value.
+/// Largest magnitude of a tile's code value (int8) and of a query's (int16): a dot product of
+/// up to 2^16 axes fits an i32 only below this bound (32767 × 127 × 256 < 2^31 for 256 axes;
+/// [`Codes::candidates`] sums in i64 beyond that).
 const CODE_MAX: f32 = 127.0;
+const QUERY_MAX: f32 = 32767.0;
 
-/// A projection onto `dims` orthonormal axes of `dim`-D descriptors.
+/// A projection onto `dims` orthonormal axes of `dim`-D descriptors, and their mean.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Coder {
     pub dim: usize,
     pub dims: usize,
+    /// The mean descriptor, subtracted from a tile's before it is coded.
+    pub mean: Vec<f32>,
     /// `[dims, dim]`, row-major.
     pub axes: Vec<f32>,
+    /// The quantisation step of each axis.
+    pub steps: Vec<f32>,
 }
 
 impl Coder {
-    /// Fit on `sample` (row-major `[n, dim]`): the leading `dims`-D subspace of its second
-    /// moment, the products on `device`. `dims >= dim` keeps every coordinate (the identity).
+    /// Fit on `sample` (row-major `[n, dim]`, `n >= 1`): its mean and the leading `dims`-D
+    /// subspace of its covariance, the products on `device`. `dims >= dim` keeps every
+    /// coordinate (the identity).
     pub fn fit(sample: &[f32], dim: usize, dims: usize, seed: u64, device: &Device) -> Coder {
-        if dims >= dim {
+        let n = sample.len() / dim;
+        let mut mean = vec![0f64; dim];
+        for x in sample.chunks_exact(dim) {
+            mean.iter_mut().zip(x).for_each(|(m, &v)| *m += v as f64);
+        }
+        let mean: Vec<f32> = mean.into_iter().map(|m| (m / n.max(1) as f64) as f32).collect();
+        let centred: Vec<f32> =
+            sample[..n * dim].chunks_exact(dim).flat_map(|x| x.iter().zip(&mean).map(|(v, m)| v - m)).collect();
+        let axes = if dims >= dim {
             let mut axes = vec![0f32; dim * dim];
             (0..dim).for_each(|i| axes[i * dim + i] = 1.0);
-            return Coder { dim, dims: dim, axes };
+            axes
+        } else {
+            leading_axes(&centred, n, dim, dims, seed, device)
+        };
+        let mut coder = Coder { dim, dims: dims.min(dim), mean, axes, steps: Vec::new() };
+        let mut peak = vec![0f32; coder.dims];
+        for x in centred.chunks_exact(dim) {
+            peak.iter_mut().zip(coder.project(x)).for_each(|(p, v)| *p = p.max(v.abs()));
         }
-        let n = sample.len() / dim;
-        let x = Tensor::<2>::from_data(TensorData::new(sample[..n * dim].to_vec(), [n, dim]), device);
-        let moment = x.clone().transpose().matmul(x).div_scalar(n.max(1) as f32);
-        let mut rng = Rng::new(seed);
-        let mut v: Vec<f64> = (0..dims * dim).map(|_| rng.normal()).collect();
-        orthonormalise(&mut v, dim);
-        for _ in 0..ITERATIONS {
-            let rows: Vec<f32> = v.iter().map(|&a| a as f32).collect();
-            let t = Tensor::<2>::from_data(TensorData::new(rows, [dims, dim]), device).matmul(moment.clone());
-            v = t.into_data().try_into_vec::<f32>().expect("float32").into_iter().map(f64::from).collect();
-            orthonormalise(&mut v, dim);
-        }
-        Coder { dim, dims, axes: v.into_iter().map(|x| x as f32).collect() }
+        coder.steps = peak.into_iter().map(|p| if p > 0.0 { p / CODE_MAX } else { 1.0 }).collect();
+        coder
     }
 
-    /// The projection of one descriptor.
+    /// The projection of one vector.
     pub fn project(&self, d: &[f32]) -> Vec<f32> {
         self.axes.chunks_exact(self.dim).map(|a| a.iter().zip(d).map(|(x, y)| x * y).sum()).collect()
     }
 
-    /// The int8 code of one descriptor and its scale (projection ≈ scale × code).
-    pub fn encode(&self, d: &[f32]) -> (Vec<i8>, f32) {
-        let p = self.project(d);
-        let peak = p.iter().fold(0f32, |m, v| m.max(v.abs()));
-        let scale = if peak > 0.0 { peak / CODE_MAX } else { 1.0 };
-        (p.iter().map(|v| (v / scale).round().clamp(-CODE_MAX, CODE_MAX) as i8).collect(), scale)
+    /// The code of a tile's descriptor: its projection less the mean's, in steps.
+    pub fn encode_tile(&self, d: &[f32]) -> Vec<i8> {
+        let centred: Vec<f32> = d.iter().zip(&self.mean).map(|(v, m)| v - m).collect();
+        self.quantise_tile(&self.project(&centred))
     }
+
+    fn quantise_tile(&self, p: &[f32]) -> Vec<i8> {
+        p.iter().zip(&self.steps).map(|(v, s)| (v / s).round().clamp(-CODE_MAX, CODE_MAX) as i8).collect()
+    }
+
+    /// The codes of many tiles' descriptors (`[n, dim]`, row-major), the projection as one
+    /// matrix product on `device`: [`Coder::encode_tile`] of each row, to float32 rounding.
+    pub fn encode_tiles(&self, d: &[f32], device: &Device) -> Vec<i8> {
+        let n = d.len() / self.dim;
+        if n == 0 {
+            return Vec::new();
+        }
+        let centred: Vec<f32> =
+            d.chunks_exact(self.dim).flat_map(|x| x.iter().zip(&self.mean).map(|(v, m)| v - m)).collect();
+        let x = Tensor::<2>::from_data(TensorData::new(centred, [n, self.dim]), device);
+        let axes = Tensor::<2>::from_data(TensorData::new(self.axes.clone(), [self.dims, self.dim]), device);
+        let p = x.matmul(axes.transpose()).into_data().try_into_vec::<f32>().expect("float32");
+        p.chunks_exact(self.dims).flat_map(|row| self.quantise_tile(row)).collect()
+    }
+
+    /// The code of a query's descriptor: its projection times the steps, to int16.
+    pub fn encode_query(&self, d: &[f32]) -> Vec<i16> {
+        let y: Vec<f32> = self.project(d).iter().zip(&self.steps).map(|(v, s)| v * s).collect();
+        let peak = y.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let scale = if peak > 0.0 { peak / QUERY_MAX } else { 1.0 };
+        y.iter().map(|v| (v / scale).round().clamp(-QUERY_MAX, QUERY_MAX) as i16).collect()
+    }
+}
+
+/// The leading `dims`-D subspace of the covariance of `centred` (`[n, dim]`), as orthonormal
+/// rows.
+fn leading_axes(centred: &[f32], n: usize, dim: usize, dims: usize, seed: u64, device: &Device) -> Vec<f32> {
+    let x = Tensor::<2>::from_data(TensorData::new(centred.to_vec(), [n, dim]), device);
+    let moment = x.clone().transpose().matmul(x).div_scalar(n.max(1) as f32);
+    let mut rng = Rng::new(seed);
+    let mut v: Vec<f64> = (0..dims * dim).map(|_| rng.normal()).collect();
+    orthonormalise(&mut v, dim);
+    for _ in 0..ITERATIONS {
+        let rows: Vec<f32> = v.iter().map(|&a| a as f32).collect();
+        let t = Tensor::<2>::from_data(TensorData::new(rows, [dims, dim]), device).matmul(moment.clone());
+        v = t.into_data().try_into_vec::<f32>().expect("float32").into_iter().map(f64::from).collect();
+        orthonormalise(&mut v, dim);
+    }
+    v.into_iter().map(|x| x as f32).collect()
 }
 
 /// Modified Gram-Schmidt on the rows (of `dim` values) of `v`; a row in the span of the rows
@@ -98,31 +157,27 @@ pub struct Codes {
     pub dims: usize,
     /// `[n, dims]`, row-major.
     pub codes: Vec<i8>,
-    pub scales: Vec<f32>,
 }
 
 impl Codes {
     pub fn len(&self) -> usize {
-        self.scales.len()
+        self.codes.len().checked_div(self.dims).unwrap_or(0)
     }
 
     pub fn is_empty(&self) -> bool {
-        self.scales.is_empty()
+        self.codes.is_empty()
     }
 
     /// The `r` tiles of highest approximate similarity to a query coded `query`, best first
     /// (ties to the lower row).
-    pub fn candidates(&self, query: &[i8], r: usize) -> Vec<usize> {
-        let scores: Vec<f32> = self
+    pub fn candidates(&self, query: &[i16], r: usize) -> Vec<usize> {
+        let scores: Vec<i64> = self
             .codes
             .par_chunks(self.dims * 1024)
-            .zip(self.scales.par_chunks(1024))
-            .flat_map_iter(|(codes, scales)| {
-                codes.chunks_exact(self.dims).zip(scales).map(|(c, s)| dot_i8(c, query) as f32 * s)
-            })
+            .flat_map_iter(|codes| codes.chunks_exact(self.dims).map(|c| dot(c, query)))
             .collect();
         let mut idx: Vec<usize> = (0..scores.len()).collect();
-        let better = |a: &usize, b: &usize| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b));
+        let better = |a: &usize, b: &usize| scores[*b].cmp(&scores[*a]).then(a.cmp(b));
         let r = r.min(idx.len());
         if r < idx.len() {
             idx.select_nth_unstable_by(r, better);
@@ -133,18 +188,20 @@ impl Codes {
     }
 }
 
-/// The integer dot product of two codes (in blocks of 16 that the compiler vectorises; a
-/// block's sum fits an i32 easily: 16 × 127² < 2^19).
-fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+/// The integer dot product of a tile's code and a query's, in blocks of 16 that the compiler
+/// vectorises (a block's sum fits an i32: 16 × 127 × 32767 < 2^26), the blocks summed in i64.
+fn dot(a: &[i8], b: &[i16]) -> i64 {
     let (ca, ra) = a.as_chunks::<16>();
     let (cb, rb) = b.as_chunks::<16>();
-    let mut acc = [0i32; 16];
+    let mut total = 0i64;
     for (x, y) in ca.iter().zip(cb) {
+        let mut acc = 0i32;
         for k in 0..16 {
-            acc[k] += x[k] as i32 * y[k] as i32;
+            acc += x[k] as i32 * y[k] as i32;
         }
+        total += acc as i64;
     }
-    acc.iter().sum::<i32>() + ra.iter().zip(rb).map(|(&x, &y)| x as i32 * y as i32).sum::<i32>()
+    total + ra.iter().zip(rb).map(|(&x, &y)| x as i64 * y as i64).sum::<i64>()
 }
 
 #[cfg(test)]
@@ -187,18 +244,17 @@ mod tests {
         };
         let db: Vec<Vec<f32>> = (0..n).map(|_| unit(&mut rng)).collect();
         let coder = Coder::fit(&db.concat(), dim, dim, 1, &Device::flex());
-        let mut codes = Codes { dims: dim, ..Default::default() };
-        for d in &db {
-            let (c, s) = coder.encode(d);
-            codes.codes.extend(c);
-            codes.scales.push(s);
-        }
-        for q in 0..20 {
+        let codes = Codes { dims: dim, codes: db.iter().flat_map(|d| coder.encode_tile(d)).collect() };
+        // the batched encoding agrees (but for a rounding tie, one step at most)
+        let batched = coder.encode_tiles(&db.concat(), &Device::flex());
+        assert!(batched.iter().zip(&codes.codes).all(|(a, b)| (*a as i32 - *b as i32).abs() <= 1));
+        for (q, tile) in db.iter().enumerate().take(20) {
             // a query near tile q: the tile is the exact best and the compact one too
-            let query: Vec<f32> = db[q].iter().map(|v| v + 0.01 * rng.normal() as f32).collect();
-            let best = codes.candidates(&coder.encode(&query).0, 3);
+            let query: Vec<f32> = tile.iter().map(|v| v + 0.01 * rng.normal() as f32).collect();
+            let best = codes.candidates(&coder.encode_query(&query), 3);
             assert_eq!(best[0], q, "query {q}: {best:?}");
         }
-        assert_eq!(dot_i8(&[1; 37], &[-2; 37]), -74);
+        assert_eq!(dot(&[1; 37], &[-2; 37]), -74);
+        assert_eq!(dot(&[127; 40], &[32767; 40]), 127 * 32767 * 40);
     }
 }

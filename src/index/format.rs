@@ -51,7 +51,7 @@ pub struct Database {
     pub name: String,
     pub dir: String,
     pub tiles: usize,
-    /// sha256 of each of its files (from its manifest, checked against the files while read).
+    /// sha256 of each of its files (from its manifest, checked against the files).
     pub files_sha256: Vec<String>,
     /// Its projection origin `[lat, lon]`: the frame of `east` / `north`.
     pub projection_origin: [f64; 2],
@@ -66,15 +66,15 @@ pub struct FileEntry {
     pub sha256: String,
 }
 
-/// The compact form: a projection to `dims` axes and int8 codes with one scale per tile.
+/// The compact form: a projection to `dims` axes and an int8 code per tile.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CompactInfo {
     pub dims: usize,
     /// Descriptors the projection was fitted on (every n-th tile).
     pub fitted_on: usize,
-    /// [`COMPACT_FILE`]: a code and a scale per tile.
+    /// [`COMPACT_FILE`]: a code per tile.
     pub codes: FileEntry,
-    /// [`PROJECTION_FILE`]: the axes.
+    /// [`PROJECTION_FILE`]: the mean, the axes and their steps.
     pub projection: FileEntry,
 }
 
@@ -212,7 +212,8 @@ pub fn read_positions(path: &Path, db_names: &[String]) -> Result<Vec<IndexTile>
     for batch in reader {
         let b = batch.map_err(parquet::arrow_error(path))?;
         let ids = parquet::column::<UInt64Array>(&b, "tile_id", path)?;
-        let (dbs, seqs) = (parquet::column::<StringArray>(&b, "db", path)?, parquet::column::<StringArray>(&b, "seq", path)?);
+        let (dbs, seqs) =
+            (parquet::column::<StringArray>(&b, "db", path)?, parquet::column::<StringArray>(&b, "seq", path)?);
         let frames = parquet::column::<Int32Array>(&b, "frame", path)?;
         let f = |c| parquet::column::<Float64Array>(&b, c, path);
         let (lat, lon, east, north) = (f("lat")?, f("lon")?, f("east")?, f("north")?);

@@ -76,8 +76,11 @@ pub fn check_model(index: &Index, model: &Opal) -> Result<()> {
     Ok(())
 }
 
+/// A scan's points and raw labels (when it has a label file).
+type RawScan = (Vec<[f32; 4]>, Option<Vec<u16>>);
+
 /// The points and raw labels of scan `k` of `src`.
-fn read_scan(src: &ScanSource, k: usize) -> Result<(Vec<[f32; 4]>, Option<Vec<u16>>)> {
+fn read_scan(src: &ScanSource, k: usize) -> Result<RawScan> {
     let points = lidar::read_bin(&src.frames[k].1)?;
     let labels = src.labels.as_ref().map(|l| lidar::read_labels(&l[k], points.len())).transpose()?;
     Ok((points, labels))

@@ -8,7 +8,9 @@ use super::search::Index;
 use crate::error::{Error, Result};
 use crate::util::output::write_atomic;
 use crate::util::parquet;
-use arrow_array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow_array::{
+    ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
 use arrow_schema::{DataType, Field, Schema};
 use std::io::Write;
 use std::path::Path;
@@ -138,7 +140,8 @@ fn write_parquet(path: &Path, rows: &[Row]) -> Result<()> {
         f("error_m", DataType::Float64, true),
     ]));
     let f64s = |g: fn(&Row) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(g))) as ArrayRef;
-    let opt = |g: fn(&Row) -> Option<f64>| Arc::new(Float64Array::from(rows.iter().map(g).collect::<Vec<_>>())) as ArrayRef;
+    let opt =
+        |g: fn(&Row) -> Option<f64>| Arc::new(Float64Array::from(rows.iter().map(g).collect::<Vec<_>>())) as ArrayRef;
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.seq))),
         Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.frame))),
@@ -157,7 +160,8 @@ fn write_parquet(path: &Path, rows: &[Row]) -> Result<()> {
     let batch = RecordBatch::try_new(schema.clone(), columns).map_err(parquet::arrow_error(path))?;
     let props = parquet::properties(parquet::zstd1(), None).build();
     write_atomic(path, |w| {
-        let mut writer = ::parquet::arrow::ArrowWriter::try_new(w, schema, Some(props)).map_err(std::io::Error::other)?;
+        let mut writer =
+            ::parquet::arrow::ArrowWriter::try_new(w, schema, Some(props)).map_err(std::io::Error::other)?;
         writer.write(&batch).map_err(std::io::Error::other)?;
         writer.close().map_err(std::io::Error::other)?;
         Ok(())

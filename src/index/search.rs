@@ -32,6 +32,8 @@ pub struct Index {
     coder: Coder,
     codes: Codes,
     store: FloatStore,
+    /// Every float32 descriptor, read on the first exact search.
+    all: std::sync::OnceLock<Descriptors>,
 }
 
 impl Index {
@@ -57,7 +59,10 @@ impl Index {
             tiles.extend(part);
         }
         if tiles.len() != manifest.tiles {
-            return Err(Error::Invalid { path, msg: format!("parts of {} tiles, {} listed", tiles.len(), manifest.tiles) });
+            return Err(Error::Invalid {
+                path,
+                msg: format!("parts of {} tiles, {} listed", tiles.len(), manifest.tiles),
+            });
         }
         let dim = manifest.model.descriptor_dim;
         let compact = manifest.compact.as_ref().ok_or_else(|| Error::Invalid {
@@ -66,7 +71,7 @@ impl Index {
         })?;
         let (coder, codes) = read_compact(dir, dim, compact.dims, manifest.tiles)?;
         let store = FloatStore::open(&dir.join(FLOAT_STORE), dim, manifest.tiles)?;
-        Ok(Index { dir: dir.into(), manifest, tiles, coder, codes, store })
+        Ok(Index { dir: dir.into(), manifest, tiles, coder, codes, store, all: Default::default() })
     }
 
     pub fn len(&self) -> usize {
@@ -78,25 +83,43 @@ impl Index {
     }
 
     /// The `k` best tiles of every query, best first, with their cosine similarities.
-    pub fn search(&self, queries: &Descriptors, k: usize, how: Search, device: &Device) -> Result<Vec<Vec<(usize, f32)>>> {
+    pub fn search(
+        &self,
+        queries: &Descriptors,
+        k: usize,
+        how: Search,
+        device: &Device,
+    ) -> Result<Vec<Vec<(usize, f32)>>> {
         let dim = self.manifest.model.descriptor_dim;
         if !queries.is_empty() && queries.dim != dim {
             return Err(Error::Usage(format!("queries of {} values for an index of {dim}-D descriptors", queries.dim)));
         }
         match how {
             Search::Exact => {
-                let db = Descriptors { dim, values: self.store.all()? };
-                Ok(top_k(queries, &db, k, device))
+                if self.all.get().is_none() {
+                    let _ = self.all.set(Descriptors { dim, values: self.store.all()? });
+                }
+                Ok(top_k(queries, self.all.get().expect("read above"), k, device))
             }
             Search::Compact { candidates } => (0..queries.len())
-                .map(|q| {
-                    let query = queries.row(q);
-                    let rows = self.codes.candidates(&self.coder.encode(query).0, candidates.max(k));
-                    Ok(rerank(query, &rows, &self.store.rows(&rows)?, k))
-                })
+                .map(|q| compact_top_k(&self.coder, &self.codes, &self.store, queries.row(q), k, candidates))
                 .collect(),
         }
     }
+}
+
+/// The `k` best tiles for one query through the compact codes: their best `candidates` (at
+/// least `k`) re-ranked by the float32 descriptors of `store`.
+pub fn compact_top_k(
+    coder: &Coder,
+    codes: &Codes,
+    store: &FloatStore,
+    query: &[f32],
+    k: usize,
+    candidates: usize,
+) -> Result<Vec<(usize, f32)>> {
+    let rows = codes.candidates(&coder.encode_query(query), candidates.max(k));
+    Ok(rerank(query, &rows, &store.rows(&rows)?, k))
 }
 
 /// The `k` best of `rows` (their descriptors `values`, concatenated) by the exact dot product

@@ -60,25 +60,27 @@ impl FloatStore {
     }
 }
 
-/// Write the codes (`compact.parquet`: `code` FixedSizeBinary(dims), `scale`) and the
-/// projection (`projection.parquet`: `axis` FixedSizeList<Float32, dim>) into `dir`.
+/// Write the codes (`compact.parquet`: `code` FixedSizeBinary(dims)) and the projection
+/// (`projection.parquet`: `vector` FixedSizeList<Float32, dim> and `step`; the mean in its first
+/// row, step 0, then each axis and its quantisation step) into `dir`.
 pub fn write_compact(dir: &Path, coder: &Coder, codes: &Codes) -> Result<(FileEntry, FileEntry)> {
-    let code_schema = Arc::new(Schema::new(vec![
-        Field::new("code", DataType::FixedSizeBinary(codes.dims as i32), false),
-        Field::new("scale", DataType::Float32, false),
-    ]));
+    let code_schema =
+        Arc::new(Schema::new(vec![Field::new("code", DataType::FixedSizeBinary(codes.dims as i32), false)]));
     let bytes: Vec<u8> = bytemuck::cast_slice(&codes.codes).to_vec();
-    let code_cols: Vec<ArrayRef> = vec![
-        Arc::new(FixedSizeBinaryArray::new(codes.dims as i32, arrow_buffer::Buffer::from_vec(bytes), None)),
-        Arc::new(Float32Array::from(codes.scales.clone())),
-    ];
+    let code_cols: Vec<ArrayRef> =
+        vec![Arc::new(FixedSizeBinaryArray::new(codes.dims as i32, arrow_buffer::Buffer::from_vec(bytes), None))];
     let item = Arc::new(Field::new("item", DataType::Float32, false));
-    let axis_schema =
-        Arc::new(Schema::new(vec![Field::new("axis", DataType::FixedSizeList(item, coder.dim as i32), false)]));
-    let axis_cols: Vec<ArrayRef> = vec![Arc::new(fixed_size_list::<Float32Type>(coder.axes.clone(), coder.dim))];
+    let axis_schema = Arc::new(Schema::new(vec![
+        Field::new("vector", DataType::FixedSizeList(item, coder.dim as i32), false),
+        Field::new("step", DataType::Float32, false),
+    ]));
+    let vectors = [coder.mean.clone(), coder.axes.clone()].concat();
+    let steps: Vec<f32> = std::iter::once(0.0).chain(coder.steps.iter().copied()).collect();
+    let axis_cols: Vec<ArrayRef> =
+        vec![Arc::new(fixed_size_list::<Float32Type>(vectors, coder.dim)), Arc::new(Float32Array::from(steps))];
     let mut entries = Vec::new();
     for (name, schema, cols, rows) in
-        [(COMPACT_FILE, code_schema, code_cols, codes.len()), (PROJECTION_FILE, axis_schema, axis_cols, coder.dims)]
+        [(COMPACT_FILE, code_schema, code_cols, codes.len()), (PROJECTION_FILE, axis_schema, axis_cols, coder.dims + 1)]
     {
         let path = dir.join(name);
         let batch = RecordBatch::try_new(schema.clone(), cols).map_err(parquet::arrow_error(&path))?;
@@ -98,19 +100,22 @@ pub fn write_compact(dir: &Path, coder: &Coder, codes: &Codes) -> Result<(FileEn
 /// Read the codes and the projection of `dir` (`dims` axes of `dim`-D descriptors, `rows` tiles).
 pub fn read_compact(dir: &Path, dim: usize, dims: usize, rows: usize) -> Result<(Coder, Codes)> {
     let path = dir.join(PROJECTION_FILE);
-    let mut axes = Vec::with_capacity(dims * dim);
+    let (mut axes, mut steps) = (Vec::with_capacity((dims + 1) * dim), Vec::with_capacity(dims + 1));
     for b in parquet::open(&path)?.build().map_err(parquet::error(&path))? {
         let b = b.map_err(parquet::arrow_error(&path))?;
-        let list = parquet::column::<FixedSizeListArray>(&b, "axis", &path)?;
-        let v = parquet::items::<Float32Array>(list.values().as_ref(), "axis", &path)?;
+        steps.extend_from_slice(parquet::column::<Float32Array>(&b, "step", &path)?.values());
+        let list = parquet::column::<FixedSizeListArray>(&b, "vector", &path)?;
+        let v = parquet::items::<Float32Array>(list.values().as_ref(), "vector", &path)?;
         axes.extend_from_slice(&v.values()[list.offset() * dim..(list.offset() + list.len()) * dim]);
     }
-    if axes.len() != dims * dim {
-        let msg = format!("{} values, index.json says {dims} axes of {dim}", axes.len());
+    if axes.len() != (dims + 1) * dim {
+        let msg = format!("{} values, index.json says a mean and {dims} axes of {dim}", axes.len());
         return Err(Error::Invalid { path, msg });
     }
+    let mean = axes.drain(..dim).collect();
+    steps.remove(0);
     let path = dir.join(COMPACT_FILE);
-    let mut codes = Codes { dims, codes: Vec::with_capacity(rows * dims), scales: Vec::with_capacity(rows) };
+    let mut codes = Codes { dims, codes: Vec::with_capacity(rows * dims) };
     for b in parquet::open(&path)?.with_batch_size(1 << 16).build().map_err(parquet::error(&path))? {
         let b = b.map_err(parquet::arrow_error(&path))?;
         let code = parquet::column::<FixedSizeBinaryArray>(&b, "code", &path)?;
@@ -119,10 +124,9 @@ pub fn read_compact(dir: &Path, dim: usize, dims: usize, rows: usize) -> Result<
             return Err(Error::Invalid { path, msg });
         }
         (0..code.len()).for_each(|i| codes.codes.extend(bytemuck::cast_slice::<u8, i8>(code.value(i))));
-        codes.scales.extend_from_slice(parquet::column::<Float32Array>(&b, "scale", &path)?.values());
     }
     if codes.len() != rows {
         return Err(Error::Invalid { path, msg: format!("{} codes, index.json says {rows} tiles", codes.len()) });
     }
-    Ok((Coder { dim, dims, axes }, codes))
+    Ok((Coder { dim, dims, mean, axes, steps }, codes))
 }

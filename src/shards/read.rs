@@ -306,8 +306,7 @@ impl ShardSet {
             let id = column::<UInt64Array>(&b, "tile_id", path)?;
             let (seq, frame) = (column::<StringArray>(&b, "seq", path)?, column::<Int32Array>(&b, "frame", path)?);
             let (lat, lon) = (column::<Float64Array>(&b, "lat", path)?, column::<Float64Array>(&b, "lon", path)?);
-            let (east, north) =
-                (column::<Float64Array>(&b, "east", path)?, column::<Float64Array>(&b, "north", path)?);
+            let (east, north) = (column::<Float64Array>(&b, "east", path)?, column::<Float64Array>(&b, "north", path)?);
             let raster = column::<FixedSizeBinaryArray>(&b, "raster", path)?;
             let rings = column::<FixedSizeListArray>(&b, "vis_first_ring", path)?;
             for i in 0..b.num_rows() {

@@ -59,7 +59,9 @@ fn batch(tiles: &[TileMeta], mosaic: &Mosaic) -> RecordBatch {
         mosaic.crop_into([t.east, t.north], buf);
     });
     let mut columns = tile_columns(tiles.iter(), raster);
-    columns.push(Arc::new(BinaryArray::from_iter_values(tiles.iter().map(|t| crate::util::parquet::wkb_point(t.lon, t.lat)))));
+    columns.push(Arc::new(BinaryArray::from_iter_values(
+        tiles.iter().map(|t| crate::util::parquet::wkb_point(t.lon, t.lat)),
+    )));
     RecordBatch::try_new(Arc::new(schema()), columns).expect("columns match the schema")
 }
 

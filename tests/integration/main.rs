@@ -13,6 +13,8 @@ mod generic_ops;
 mod golden;
 mod lidar;
 #[cfg(feature = "train")]
+mod locate;
+#[cfg(feature = "train")]
 mod loss;
 #[cfg(feature = "train")]
 mod model;

@@ -66,7 +66,7 @@ pub(crate) fn small() -> TrainConfig {
 }
 
 /// The header and the first `frames` rows of the KITTI 00 trajectory, written to `path`.
-fn first_frames(path: &Path, frames: usize) {
+pub(crate) fn first_frames(path: &Path, frames: usize) {
     let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
     std::fs::write(path, csv.lines().take(frames + 1).collect::<Vec<_>>().join("\n") + "\n").unwrap();
 }

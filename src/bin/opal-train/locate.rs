@@ -3,6 +3,7 @@
 use crate::methods::{load_network, NetworkArgs};
 use anyhow::{Context, Result};
 use clap::Args;
+use opal::index::format::PART_TILES;
 use opal::index::locate::{locate, LocateJob};
 use opal::index::{build_index, Index, IndexJob, Search, CANDIDATES, COMPACT_DIMS};
 use opal::shards::{find_scans, Labels, Layout, ScanSource};
@@ -25,6 +26,9 @@ pub(crate) struct IndexArgs {
     /// coordinate).
     #[arg(long, value_name = "N", default_value_t = COMPACT_DIMS)]
     compact_dims: usize,
+    /// Tiles per descriptor part (the unit a resumed build keeps).
+    #[arg(long, value_name = "N", default_value_t = PART_TILES)]
+    part_tiles: usize,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -82,7 +86,7 @@ pub(crate) struct LocateArgs {
 
 pub(crate) fn run_index(a: IndexArgs) -> Result<()> {
     let (device, on) = opal::net::device::device_from_env()?;
-    anyhow::ensure!(a.compact_dims > 0, "--compact-dims must be at least 1");
+    anyhow::ensure!(a.compact_dims > 0 && a.part_tiles > 0, "--compact-dims and --part-tiles must be at least 1");
     let (model, source) = load_network(&a.network, &device, !a.quiet)?;
     let t0 = Instant::now();
     let job = IndexJob {
@@ -91,6 +95,7 @@ pub(crate) fn run_index(a: IndexArgs) -> Result<()> {
         databases: a.tiles.clone(),
         out: a.out.clone(),
         compact_dims: a.compact_dims,
+        part_tiles: a.part_tiles,
         device: &device,
         verbose: !a.quiet,
     };
@@ -150,7 +155,11 @@ fn sources(a: &LocateArgs) -> Result<Vec<ScanSource>> {
                     let mut k = keep.iter();
                     l.retain(|_| *k.next().unwrap());
                 }
-                anyhow::ensure!(!src.frames.is_empty(), "sequence {seq}: no scans in --frames {}", a.frames.as_deref().unwrap_or(""));
+                anyhow::ensure!(
+                    !src.frames.is_empty(),
+                    "sequence {seq}: no scans in --frames {}",
+                    a.frames.as_deref().unwrap_or("")
+                );
             }
             out.push(src);
         }
@@ -158,7 +167,11 @@ fn sources(a: &LocateArgs) -> Result<Vec<ScanSource>> {
         anyhow::bail!("give the scans: --scans ROOT --sequences SS, or --scan FILE.bin");
     }
     for src in &mut out {
-        let t = if a.scan.is_some() { a.trajectory.first() } else { a.trajectory.iter().find(|t| seq_from_path(t) == src.seq) };
+        let t = if a.scan.is_some() {
+            a.trajectory.first()
+        } else {
+            a.trajectory.iter().find(|t| seq_from_path(t) == src.seq)
+        };
         if let Some(t) = t {
             src.positions = positions::read_csv(t, &src.seq, false)?;
         }
