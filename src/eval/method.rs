@@ -38,7 +38,7 @@ impl Method<'_> {
     /// The network's folder, or null; and the method's parameters, for `metrics.json`.
     pub(crate) fn provenance(&self) -> (serde_json::Value, serde_json::Value) {
         match self {
-            Method::Opal { source, .. } => (serde_json::json!(source), serde_json::Value::Null),
+            Method::Opal { source, .. } => (source.display().to_string().into(), serde_json::Value::Null),
             Method::Baseline(b, cfg) => (serde_json::Value::Null, cfg.parameters(*b)),
         }
     }

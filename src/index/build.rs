@@ -7,7 +7,7 @@
 //! rasters, 30 MB), described `TILES_PER_BATCH` at a time, and a part's descriptors (at most
 //! [`PART_TILES`] rows) are the largest buffer.
 
-use super::compact::{Coder, Codes, FIT_SAMPLE};
+use super::compact::{Coder, Codes, FIT_SAMPLE, MAX_DIMS};
 use super::format::{
     self, write_hashed, write_manifest, CompactInfo, Database, FileEntry, IndexTile, Manifest, ModelIdentity,
     FLOAT_STORE, INDEX_VERSION, PART_TILES,
@@ -96,6 +96,10 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
     let valid = job.model.valid();
     let sampler = PolarResampler::new(valid.grid(), job.device);
     let dim = tile_descriptors(&valid, &sampler, &[(&dbs[0].1.raster(0)?[..], [0; 360])]).dim;
+    let dims = job.compact_dims.min(dim);
+    if dims == 0 || dims > MAX_DIMS {
+        return Err(Error::Usage(format!("compact codes of {dims} axes: 1 to {MAX_DIMS} axes (and at most {dim})")));
+    }
     let model = ModelIdentity {
         source: job.source.display().to_string(),
         sha256: sha.clone(),

@@ -22,11 +22,11 @@ use rayon::prelude::*;
 pub const FIT_SAMPLE: usize = 16384;
 /// Subspace iterations of the fit.
 const ITERATIONS: usize = 30;
-/// Largest magnitude of a tile's code value (int8) and of a query's (int16): a dot product of
-/// up to 2^16 axes fits an i32 only below this bound (32767 × 127 × 256 < 2^31 for 256 axes;
-/// [`Codes::candidates`] sums in i64 beyond that).
+/// Largest magnitude of a tile's code value (int8) and of a query's (int16).
 const CODE_MAX: f32 = 127.0;
 const QUERY_MAX: f32 = 32767.0;
+/// The most axes a code may have (its dot products are summed in an i32).
+pub const MAX_DIMS: usize = 512;
 
 /// A projection onto `dims` orthonormal axes of `dim`-D descriptors, and their mean.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +61,7 @@ impl Coder {
         } else {
             leading_axes(&centred, n, dim, dims, seed, device)
         };
+        assert!(dims.min(dim) <= MAX_DIMS, "at most {MAX_DIMS} axes");
         let mut coder = Coder { dim, dims: dims.min(dim), mean, axes, steps: Vec::new() };
         let mut peak = vec![0f32; coder.dims];
         for x in centred.chunks_exact(dim) {
@@ -169,39 +170,58 @@ impl Codes {
     }
 
     /// The `r` tiles of highest approximate similarity to a query coded `query`, best first
-    /// (ties to the lower row).
+    /// (ties to the lower row): each block of tiles scored and its best `r` kept in parallel,
+    /// then the best `r` of those.
     pub fn candidates(&self, query: &[i16], r: usize) -> Vec<usize> {
-        let scores: Vec<i64> = self
-            .codes
-            .par_chunks(self.dims * 1024)
-            .flat_map_iter(|codes| codes.chunks_exact(self.dims).map(|c| dot(c, query)))
+        const BLOCK: usize = 1 << 14;
+        let (n, d) = (self.len(), self.dims);
+        let mut best: Vec<(i32, usize)> = (0..n.div_ceil(BLOCK))
+            .into_par_iter()
+            .flat_map_iter(|b| {
+                let rows = b * BLOCK..((b + 1) * BLOCK).min(n);
+                let codes = self.codes[rows.start * d..rows.end * d].chunks_exact(d);
+                let mut scored: Vec<(i32, usize)> = codes.zip(rows).map(|(c, t)| (dot(c, query), t)).collect();
+                keep_best(&mut scored, r);
+                scored
+            })
             .collect();
-        let mut idx: Vec<usize> = (0..scores.len()).collect();
-        let better = |a: &usize, b: &usize| scores[*b].cmp(&scores[*a]).then(a.cmp(b));
-        let r = r.min(idx.len());
-        if r < idx.len() {
-            idx.select_nth_unstable_by(r, better);
-            idx.truncate(r);
-        }
-        idx.sort_by(better);
-        idx
+        keep_best(&mut best, r);
+        best.into_iter().map(|(_, t)| t).collect()
     }
 }
 
-/// The integer dot product of a tile's code and a query's, in blocks of 16 that the compiler
-/// vectorises (a block's sum fits an i32: 16 × 127 × 32767 < 2^26), the blocks summed in i64.
-fn dot(a: &[i8], b: &[i16]) -> i64 {
-    let (ca, ra) = a.as_chunks::<16>();
-    let (cb, rb) = b.as_chunks::<16>();
-    let mut total = 0i64;
-    for (x, y) in ca.iter().zip(cb) {
-        let mut acc = 0i32;
-        for k in 0..16 {
-            acc += x[k] as i32 * y[k] as i32;
-        }
-        total += acc as i64;
+/// The `r` highest scores of `v`, best first (ties to the lower row).
+fn keep_best(v: &mut Vec<(i32, usize)>, r: usize) {
+    let order = |a: &(i32, usize), b: &(i32, usize)| b.0.cmp(&a.0).then(a.1.cmp(&b.1));
+    if r < v.len() {
+        v.select_nth_unstable_by(r, order);
+        v.truncate(r);
     }
-    total + ra.iter().zip(rb).map(|(&x, &y)| x as i64 * y as i64).sum::<i64>()
+    v.sort_by(order);
+}
+
+/// The integer dot product of a tile's code and a query's: a plain sum of widened products,
+/// which the compiler turns into pairwise multiply-adds (`pmaddwd`), with AVX2's 16 lanes where
+/// the CPU has them. It fits an i32 for up to [`MAX_DIMS`] axes (512 × 127 × 32767 < 2^31).
+fn dot(a: &[i8], b: &[i16]) -> i32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the function.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_plain(a, b)
+}
+
+#[inline(always)]
+fn dot_plain(a: &[i8], b: &[i16]) -> i32 {
+    a.iter().zip(b).map(|(&x, &y)| x as i32 * y as i32).sum()
+}
+
+/// [`dot_plain`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[i8], b: &[i16]) -> i32 {
+    dot_plain(a, b)
 }
 
 #[cfg(test)]
@@ -255,6 +275,13 @@ mod tests {
             assert_eq!(best[0], q, "query {q}: {best:?}");
         }
         assert_eq!(dot(&[1; 37], &[-2; 37]), -74);
-        assert_eq!(dot(&[127; 40], &[32767; 40]), 127 * 32767 * 40);
+        assert_eq!(dot(&[127; MAX_DIMS], &[32767; MAX_DIMS]), 127 * 32767 * MAX_DIMS as i32);
+        // the AVX2 build of the kernel and the plain one agree, at every length
+        for n in [1, 15, 16, 17, 255, 256, 512] {
+            let a: Vec<i8> = (0..n).map(|_| rng.below(255) as i8).collect();
+            let b: Vec<i16> = (0..n).map(|_| rng.below(65535) as i16).collect();
+            assert_eq!(dot(&a, &b), dot_plain(&a, &b), "{n}");
+        }
+        assert_eq!(dot(&[-127; MAX_DIMS], &[32767; MAX_DIMS]), -127 * 32767 * MAX_DIMS as i32);
     }
 }

@@ -27,8 +27,13 @@ fn invalid(path: &Path, msg: impl Into<String>) -> Error {
     Error::Invalid { path: path.into(), msg: msg.into() }
 }
 
+/// The text of a file, without a UTF-8 byte-order mark (one would hide the first header name).
 fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    Ok(match text.strip_prefix('\u{feff}') {
+        Some(rest) => rest.to_string(),
+        None => text,
+    })
 }
 
 /// The default sequence name of a file: its stem's trailing digits (`kitti_00.csv` -> `00`),
@@ -211,7 +216,9 @@ impl Pose {
 fn numbers(path: &Path, line: usize, s: &str) -> Result<Vec<f64>> {
     s.split(|c: char| c.is_whitespace() || c == ',')
         .filter(|p| !p.is_empty())
-        .map(|p| p.parse::<f64>().map_err(|_| input(path, line, format!("{p:?} is not a number"))))
+        .map(|p| {
+            p.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| input(path, line, format!("{p:?} is not a finite number")))
+        })
         .collect()
 }
 
@@ -254,6 +261,9 @@ impl Anchor {
             if !(4..=6).contains(&v.len()) {
                 return Err(Error::Usage(format!("--anchor {spec:?}: expected LAT,LON,ALT,YAW[,PITCH,ROLL]")));
             }
+            if !(v.iter().all(|x| x.is_finite()) && v[0].abs() <= 90.0 && v[1].abs() <= 180.0) {
+                return Err(Error::Usage(format!("--anchor {spec:?}: not a finite latitude, longitude and angles")));
+            }
             let g = |i: usize| v.get(i).copied().unwrap_or(0.0);
             return Ok(Anchor { lat: v[0], lon: v[1], alt: v[2], rotation: Pose::from_rpy(g(5), g(4), v[3]) });
         }
@@ -268,6 +278,14 @@ impl Anchor {
             let v = numbers(path, i + 2, line)?;
             if v.get(frame) != Some(&0.0) {
                 continue;
+            }
+            if v.len() < header.len() {
+                let msg = format!("the row of frame 0 has {} values, the header names {} columns", v.len(), header.len());
+                return Err(input(path, i + 2, msg));
+            }
+            let (la, lo) = (v[lat], v[lon]);
+            if !(la.abs() <= 90.0 && lo.abs() <= 180.0) {
+                return Err(input(path, i + 2, format!("({la}, {lo}) is not a latitude/longitude")));
             }
             let alt = col("alt_m").map_or(0.0, |c| v[c]);
             let rotation = match (0..9).map(|k| col(&format!("T{}{}", k / 3, k % 3))).collect::<Option<Vec<_>>>() {

@@ -94,6 +94,7 @@ pub fn write(
     progress: &Progress,
 ) -> Result<WriteSummary> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    crate::util::output::remove_stale_temporaries(dir)?;
     let mut ids = FxHashMap::default();
     for t in tiles {
         if let Some(other) = ids.insert(t.tile_id, t) {

@@ -80,6 +80,7 @@ pub(super) fn save_checkpoint(
 ) -> Result<()> {
     let parent = dir.parent().expect("checkpoint parent");
     std::fs::create_dir_all(parent).map_err(io(parent))?;
+    crate::util::output::remove_stale_temporaries(parent)?;
     let name = dir.file_name().expect("name").to_string_lossy().into_owned();
     let tmp = crate::util::output::temp_name(dir);
     let _ = std::fs::remove_dir_all(&tmp);

@@ -132,6 +132,16 @@ impl TrainConfig {
         if self.epochs == 0 || self.step_size == 0 {
             return Err(Error::Config("epochs and step_size must be positive".into()));
         }
+        // NaN fails every comparison: each check is written so that NaN is refused
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            return Err(Error::Config(format!("weight_decay {} is not a finite value >= 0", self.weight_decay)));
+        }
+        if !(self.step_gamma > 0.0 && self.step_gamma.is_finite()) {
+            return Err(Error::Config(format!("step_gamma {} is not a finite value > 0", self.step_gamma)));
+        }
+        if let Some(c) = self.grad_clip_norm.filter(|c| !(*c > 0.0 && c.is_finite())) {
+            return Err(Error::Config(format!("grad_clip_norm {c} is not a finite norm > 0")));
+        }
         if let Some(p) = self.init_from.as_ref().filter(|_| !self.model.is_reference()) {
             return Err(Error::Config(format!(
                 "init_from {} holds the reference's weights: the network must have the reference's architecture",
@@ -178,6 +188,28 @@ mod tests {
         assert!(e.contains("does not divide"), "{e}");
         let e = TrainConfig::from_toml("[model]\nrings = 240\n", p).unwrap_err().to_string();
         assert!(e.contains("proposals must be 15"), "{e}");
+    }
+
+    #[test]
+    fn training_options_out_of_range_or_nan_are_refused() {
+        let ok = TrainConfig::new().with_model(OpalConfig::small());
+        ok.validate().unwrap();
+        let cases = [
+            (ok.clone().with_weight_decay(f64::NAN), "weight_decay NaN"),
+            (ok.clone().with_weight_decay(-0.1), "weight_decay -0.1"),
+            (ok.clone().with_weight_decay(f64::INFINITY), "weight_decay inf"),
+            (ok.clone().with_grad_clip_norm(Some(f64::NAN)), "grad_clip_norm NaN"),
+            (ok.clone().with_grad_clip_norm(Some(0.0)), "grad_clip_norm 0"),
+            (ok.clone().with_step_gamma(f64::NAN), "step_gamma NaN"),
+            (ok.clone().with_lr(f64::NAN), "lr NaN"),
+            // 65 widths: 64 pooling stages, a shift that wraps unchecked
+            (ok.clone().with_model(OpalConfig::small().with_widths(vec![16; 65])), "64 pooling stages leave nothing"),
+        ];
+        for (cfg, want) in cases {
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        ok.with_weight_decay(0.0).with_grad_clip_norm(Some(1.0)).validate().unwrap();
     }
 
     #[test]

@@ -149,6 +149,7 @@ pub fn train(
     shards.verify()?;
     let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg)?;
     std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
+    crate::util::output::remove_stale_temporaries(run_dir)?;
     let device = plain.clone().autodiff();
     device.seed(cfg.seed);
     let mut model = match &cfg.init_from {

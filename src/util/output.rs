@@ -15,14 +15,28 @@ pub fn temp_name(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
-/// Remove the temporary files ([`temp_name`]) an interrupted run left in `dir`.
-pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+/// The process that wrote a temporary (`.NAME.tmp-PID`, or `.NAME.old-PID` of a folder being
+/// replaced), from its name.
+fn temporary_owner(name: &str) -> Option<u32> {
+    let (_, pid) = name.rsplit_once(".tmp-").or_else(|| name.rsplit_once(".old-"))?;
+    name.starts_with('.').then_some(())?;
+    pid.parse().ok()
+}
+
+/// Remove the temporaries (files or folders, [`temp_name`]) that runs no longer alive left in
+/// `dir`; a live process's are its own business. Returns how many were removed.
+pub fn remove_stale_temporaries(dir: &Path) -> Result<usize> {
+    let mut removed = 0;
     for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.flatten() {
-        if e.file_name().to_string_lossy().contains(".tmp-") {
-            let _ = std::fs::remove_file(e.path());
+        let Some(pid) = temporary_owner(&e.file_name().to_string_lossy()) else { continue };
+        let alive = pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists();
+        if !alive {
+            let p = e.path();
+            let gone = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+            removed += gone.is_ok() as usize;
         }
     }
-    Ok(())
+    Ok(removed)
 }
 
 /// Write `path` through `write`, atomically: on any error the temporary file is removed and
@@ -105,4 +119,31 @@ pub fn read_versioned_json<T: serde::de::DeserializeOwned>(
         return Err(Error::Invalid { path, msg: format!("schema version {v} (this tool reads version {expected})") });
     }
     Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn temporaries_of_dead_processes_are_removed_and_a_live_ones_kept() {
+        let dir = std::env::temp_dir().join(format!("opal-stale-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join(".epoch-0001.tmp-4000000000")).unwrap();
+        std::fs::write(dir.join(".epoch-0001.tmp-4000000000/model.bpk"), b"x").unwrap();
+        std::fs::write(dir.join(".tiles.parquet.tmp-4000000001"), b"x").unwrap();
+        std::fs::create_dir_all(dir.join(".epoch-0002.old-4000000002")).unwrap();
+        let mine = temp_name(&dir.join("tiles.parquet"));
+        std::fs::write(&mine, b"x").unwrap();
+        std::fs::write(dir.join("tiles.parquet"), b"x").unwrap();
+        std::fs::write(dir.join(".hidden.tmp-notapid"), b"x").unwrap();
+        assert_eq!(remove_stale_temporaries(&dir).unwrap(), 3);
+        let mut left: Vec<String> =
+            std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        left.sort();
+        let mut want = vec![".hidden.tmp-notapid".to_string(), mine.file_name().unwrap().to_string_lossy().into(), "tiles.parquet".into()];
+        want.sort();
+        assert_eq!(left, want);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

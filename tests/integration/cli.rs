@@ -314,3 +314,61 @@ fn bad_input_is_one_error_line_and_leaves_nothing() {
         assert_fails(case.name, &out, &dir, &inputs, case.needles);
     }
 }
+
+#[test]
+fn an_xml_coordinate_that_is_no_latitude_or_longitude_names_its_node() {
+    // a tagged node at such a coordinate was dropped silently
+    let dir = scratch("bad-xml-coordinates");
+    for (k, (lat, lon)) in [("inf", "8.0"), ("48.0", "NaN"), ("1e308", "8.0"), ("95.0", "8.0"), ("48.0", "-180.5")]
+        .iter()
+        .enumerate()
+    {
+        let path = dir.join(format!("coord{k}.osm"));
+        let node = format!("<node id=\"7{k}\" lat=\"{lat}\" lon=\"{lon}\"><tag k=\"amenity\" v=\"bench\"/></node>");
+        write_xml(&path, &node);
+        let png = dir.join(format!("m{k}.png"));
+        let args = ["tiles", "--osm", path.to_str().unwrap(), "--origin", "48,8", "--bbox=-300,-300,300,300"];
+        let ran = opal_build(&[&args[..], &["--mosaic", png.to_str().unwrap()]].concat());
+        let needle = format!("coord{k}.osm: node 7{k}: ({lat}");
+        crate::util::fails_with(ran, &[&needle, "is not a latitude/longitude"]);
+        assert!(!png.exists());
+    }
+}
+
+/// A path whose last component is not valid UTF-8 (Linux allows any bytes but `/` and NUL).
+fn non_utf8(dir: &Path, stem: &str) -> PathBuf {
+    use std::os::unix::ffi::OsStrExt;
+    dir.join(std::ffi::OsStr::from_bytes(&[stem.as_bytes(), b"-\xff\xfe"].concat()))
+}
+
+#[test]
+fn paths_that_are_not_utf8_work_where_the_os_allows_them() {
+    let dir = scratch("non-utf8");
+    // tiles --out: the provenance line once unwrapped env::args
+    let out = non_utf8(&dir, "db");
+    let ran = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
+        .args(["tiles", "--osm", sample("osm/ira_kitti_00.osm").to_str().unwrap(), "--mode", "train"])
+        .args(["--trajectory", sample("kitti/kitti_00.csv").to_str().unwrap(), "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    assert!(out.join("manifest.json").exists());
+    // eval --model: metrics.json once unwrapped the JSON of the path, after all the work
+    #[cfg(feature = "train")]
+    {
+        let model = non_utf8(&dir, "model");
+        std::os::unix::fs::symlink(sample("models/opal-small-sim-liechtenstein"), &model).unwrap();
+        let f = crate::train::fixture();
+        let eval = dir.join("eval");
+        let ran = std::process::Command::new(env!("CARGO_BIN_EXE_opal-train"))
+            .args(["eval", "--shards", f.shards.to_str().unwrap(), "--set", "eval-00-roads00", "-q", "--model"])
+            .arg(&model)
+            .args(["--out", eval.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+        let metrics = crate::util::json(&eval.join("metrics.json"));
+        assert!(metrics["model"].as_str().unwrap().contains("model-\u{fffd}"), "{metrics}");
+    }
+}

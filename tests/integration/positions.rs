@@ -1,6 +1,6 @@
 //! Positions from KITTI poses, OXTS folders and CSVs.
 
-use crate::util::{scratch, shared};
+use crate::util::{sample, scratch, shared};
 use opal::tiledb::positions::{read_csv, read_kitti_poses, read_oxts, Anchor};
 
 /// KITTI calib.txt of odometry seq 00-02 (the `Tr` line is from the KITTI devkit, as quoted in
@@ -44,6 +44,46 @@ fn csv_forms_and_skip_first_row() {
     std::fs::write(&en, "frame,east,north\n5,150.25,-20.75\n").unwrap();
     let q = read_csv(&en, "s", false).unwrap();
     assert_eq!((q[0].frame, q[0].east_north), (5, Some([150.25, -20.75])));
+}
+
+#[test]
+fn a_byte_order_mark_hides_no_column() {
+    // the KITTI 00 trajectory saved with a UTF-8 BOM (as some editors do): the same frames and
+    // headings as without it (the BOM once hid `frame`: frames renumbered, headings lost)
+    let dir = scratch("csv-bom");
+    let csv = sample("kitti/kitti_00.csv");
+    let bom = dir.join("kitti_00.csv");
+    std::fs::write(&bom, [&b"\xef\xbb\xbf"[..], &std::fs::read(&csv).unwrap()].concat()).unwrap();
+    assert_eq!(read_csv(&bom, "00", false).unwrap(), read_csv(&csv, "00", false).unwrap());
+    let headings = opal::tiledb::positions::read_headings(&bom).unwrap();
+    assert!(!headings.is_empty());
+    assert_eq!(headings, opal::tiledb::positions::read_headings(&csv).unwrap());
+    // a header that names no known column is an error, with or without a BOM
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "\u{feff}x,y\n48.98,8.39\n").unwrap();
+    let e = read_csv(&bad, "s", false).unwrap_err().to_string();
+    assert!(e.contains("bad.csv:1") && e.contains("names neither lat,lon nor east,north"), "{e}");
+}
+
+#[test]
+fn a_short_or_impossible_anchor_row_is_an_error() {
+    let dir = scratch("anchor-bad");
+    let short = dir.join("short.csv");
+    std::fs::write(&short, "frame,lat_deg,lon_deg,alt_m,yaw_velo_rad\n0,48.98,8.39\n").unwrap();
+    let e = Anchor::parse(short.to_str().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("short.csv:2") && e.contains("3 values, the header names 5 columns"), "{e}");
+    let far = dir.join("far.csv");
+    std::fs::write(&far, "frame,lat_deg,lon_deg,alt_m,yaw_velo_rad\n0,148.98,8.39,0,0\n").unwrap();
+    let e = Anchor::parse(far.to_str().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("far.csv:2") && e.contains("not a latitude/longitude"), "{e}");
+    let inf = dir.join("inf.csv");
+    std::fs::write(&inf, "frame,lat_deg,lon_deg,alt_m,yaw_velo_rad\n0,48.98,8.39,inf,0\n").unwrap();
+    let e = Anchor::parse(inf.to_str().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("inf.csv:2") && e.contains("\"inf\" is not a finite number"), "{e}");
+    for spec in ["95,8,0,0", "48,8,NaN,0", "48,inf,0,0"] {
+        let e = Anchor::parse(spec).unwrap_err().to_string();
+        assert!(e.contains("not a finite latitude"), "{spec}: {e}");
+    }
 }
 
 #[test]

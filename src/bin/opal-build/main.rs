@@ -279,7 +279,7 @@ fn database(args: &TilesArgs, out: &std::path::Path, mode: Kind) -> Result<()> {
         origin,
         region,
         out: out.to_path_buf(),
-        command_line: std::env::args().collect::<Vec<_>>().join(" "),
+        command_line: std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect::<Vec<_>>().join(" "),
     };
     let s = build(&job)?;
     let m = &s.write.manifest;

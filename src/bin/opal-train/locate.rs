@@ -22,7 +22,7 @@ pub(crate) struct IndexArgs {
     /// projection.parquet. An interrupted build resumes from its finished parts.
     #[arg(long, value_name = "INDEX")]
     out: PathBuf,
-    /// Axes of the compact codes (int8 each; at most the descriptor's size, which keeps every
+    /// Axes of the compact codes (int8 each, at most 512; the descriptor's size keeps every
     /// coordinate).
     #[arg(long, value_name = "N", default_value_t = COMPACT_DIMS)]
     compact_dims: usize,

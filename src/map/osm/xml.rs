@@ -109,11 +109,19 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             let a = p.attrs(e)?;
             tags.clear();
             cur = match name {
-                b"node" => Current::Node {
-                    id: p.number(&a, "node", "id")?,
-                    lat: p.number(&a, "node", "lat")?,
-                    lon: p.number(&a, "node", "lon")?,
-                },
+                b"node" => {
+                    let id = p.number(&a, "node", "id")?;
+                    let (lat, lon): (f64, f64) = (p.number(&a, "node", "lat")?, p.number(&a, "node", "lon")?);
+                    // NaN fails both comparisons
+                    if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
+                        return Err(Error::Element {
+                            path: path.into(),
+                            element: format!("node {id}"),
+                            msg: format!("({lat:?}, {lon:?}) is not a latitude/longitude"),
+                        });
+                    }
+                    Current::Node { id, lat, lon }
+                }
                 b"way" => Current::Way { id: p.number(&a, "way", "id")?, refs: Vec::new() },
                 b"relation" => Current::Relation { id: p.number(&a, "relation", "id")?, members: Vec::new() },
                 b"bounds" => {

@@ -86,9 +86,11 @@ impl OpalConfig {
         if self.widths.len() < 2 || self.widths.contains(&0) {
             return Err(Error::Config("widths needs at least two non-zero values (inc and one pooling stage)".into()));
         }
-        if grid.rings >> stages == 0 || grid.sectors >> stages == 0 {
+        // checked: a shift by 64 or more would wrap in a release build
+        let pooled = |n: usize| u32::try_from(stages).ok().and_then(|s| n.checked_shr(s)).unwrap_or(0);
+        if pooled(grid.rings) == 0 || pooled(grid.sectors) == 0 {
             return Err(Error::Config(format!(
-                "{stages} pooling stages leave nothing of a {} x {} grid",
+                "{stages} pooling stages leave nothing of a {} x {} grid (each stage halves it)",
                 grid.rings, grid.sectors
             )));
         }
@@ -96,7 +98,7 @@ impl OpalConfig {
         if self.heads == 0 || !dim.is_multiple_of(self.heads) {
             return Err(Error::Config(format!("heads ({}) must divide the last width ({dim})", self.heads)));
         }
-        let rings_out = grid.rings >> stages;
+        let rings_out = pooled(grid.rings);
         if self.aggregator == Aggregator::Arf && self.proposals != rings_out {
             return Err(Error::Config(format!(
                 "the ARF needs one radial proposal per ring band of the encoder output: proposals must be {rings_out} \
