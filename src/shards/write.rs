@@ -57,6 +57,8 @@ pub struct Summary {
     pub shards_written: usize,
     pub shards_kept: usize,
     pub bytes: u64,
+    /// Training-pair and evaluation sets in the manifest.
+    pub sets: usize,
 }
 
 /// Shards hold bulk numbers (features, rasters): no dictionaries and no statistics anywhere.
@@ -210,16 +212,30 @@ enum Work<'a> {
 
 /// Build (or resume) the shard set of `job`.
 pub fn build(job: &Job) -> Result<Summary> {
+    let name_of = |d: &Path| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "db".into());
+    // a database given twice would double its tiles; two folders of one name would share shard
+    // and set names
+    for (i, d) in job.tile_dbs.iter().enumerate() {
+        let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+        if let Some(j) = (0..i).find(|&j| name_of(&job.tile_dbs[j]) == name_of(d)) {
+            let msg = if canon(&job.tile_dbs[j]) == canon(d) {
+                format!("the tile database {} is given twice", d.display())
+            } else {
+                format!(
+                    "two tile databases are named {:?} ({} and {}): shards and sets are named by the folder's name; \
+                     rename one",
+                    name_of(d),
+                    job.tile_dbs[j].display(),
+                    d.display()
+                )
+            };
+            return Err(Error::Usage(msg));
+        }
+    }
     std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
     crate::util::output::remove_stale_temporaries(&job.out)?;
-    let dbs: Vec<(String, Arc<TileDb>)> = job
-        .tile_dbs
-        .iter()
-        .map(|d| {
-            let name = d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "db".into());
-            TileDb::open(d).map(|db| (name, Arc::new(db)))
-        })
-        .collect::<Result<_>>()?;
+    let dbs: Vec<(String, Arc<TileDb>)> =
+        job.tile_dbs.iter().map(|d| TileDb::open(d).map(|db| (name_of(d), Arc::new(db)))).collect::<Result<_>>()?;
     let config = Config {
         layout: job.layout,
         labels: job.labels.clone(),
@@ -395,5 +411,6 @@ pub fn build(job: &Job) -> Result<Summary> {
     manifest_now(true, &d)?;
     let mut s = summary.into_inner().unwrap();
     s.bytes = d.iter().flatten().map(|e| e.bytes).sum();
+    s.sets = sets.len();
     Ok(s)
 }

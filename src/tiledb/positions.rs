@@ -217,7 +217,10 @@ fn numbers(path: &Path, line: usize, s: &str) -> Result<Vec<f64>> {
     s.split(|c: char| c.is_whitespace() || c == ',')
         .filter(|p| !p.is_empty())
         .map(|p| {
-            p.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| input(path, line, format!("{p:?} is not a finite number")))
+            p.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| input(path, line, format!("{p:?} is not a finite number")))
         })
         .collect()
 }
@@ -280,7 +283,8 @@ impl Anchor {
                 continue;
             }
             if v.len() < header.len() {
-                let msg = format!("the row of frame 0 has {} values, the header names {} columns", v.len(), header.len());
+                let msg =
+                    format!("the row of frame 0 has {} values, the header names {} columns", v.len(), header.len());
                 return Err(input(path, i + 2, msg));
             }
             let (la, lo) = (v[lat], v[lon]);

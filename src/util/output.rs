@@ -141,7 +141,11 @@ mod tests {
         let mut left: Vec<String> =
             std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
         left.sort();
-        let mut want = vec![".hidden.tmp-notapid".to_string(), mine.file_name().unwrap().to_string_lossy().into(), "tiles.parquet".into()];
+        let mut want = vec![
+            ".hidden.tmp-notapid".to_string(),
+            mine.file_name().unwrap().to_string_lossy().into(),
+            "tiles.parquet".into(),
+        ];
         want.sort();
         assert_eq!(left, want);
         std::fs::remove_dir_all(&dir).unwrap();

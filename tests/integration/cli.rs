@@ -319,9 +319,8 @@ fn bad_input_is_one_error_line_and_leaves_nothing() {
 fn an_xml_coordinate_that_is_no_latitude_or_longitude_names_its_node() {
     // a tagged node at such a coordinate was dropped silently
     let dir = scratch("bad-xml-coordinates");
-    for (k, (lat, lon)) in [("inf", "8.0"), ("48.0", "NaN"), ("1e308", "8.0"), ("95.0", "8.0"), ("48.0", "-180.5")]
-        .iter()
-        .enumerate()
+    for (k, (lat, lon)) in
+        [("inf", "8.0"), ("48.0", "NaN"), ("1e308", "8.0"), ("95.0", "8.0"), ("48.0", "-180.5")].iter().enumerate()
     {
         let path = dir.join(format!("coord{k}.osm"));
         let node = format!("<node id=\"7{k}\" lat=\"{lat}\" lon=\"{lon}\"><tag k=\"amenity\" v=\"bench\"/></node>");

@@ -295,3 +295,60 @@ fn a_database_alone_gives_tile_shards_only() {
     assert_eq!(m.shards.iter().filter(|e| e.kind == ShardKind::Tile).map(|e| e.rows).sum::<usize>(), 4541);
     assert!(m.shards.iter().any(|e| e.kind == ShardKind::Table));
 }
+
+#[test]
+fn a_database_given_twice_or_two_of_one_name_are_refused() {
+    let dir = scratch("shards-duplicate-db");
+    let db = train_db(&dir);
+    let (db_s, out) = (db.to_str().unwrap(), dir.join("s"));
+    // twice, once through another spelling of its path: its tiles would be counted twice
+    let other_spelling = dir.join(".").join("kitti00_train");
+    let ran = opal_build(&[
+        "shards",
+        "--tiles",
+        db_s,
+        "--tiles",
+        other_spelling.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    crate::util::fails_with(ran, &["kitti00_train", "is given twice"]);
+    // another folder of the same name: shard and set names would collide
+    let copy = dir.join("elsewhere/kitti00_train");
+    std::fs::create_dir_all(copy.parent().unwrap()).unwrap();
+    assert!(std::process::Command::new("cp").arg("-r").arg(&db).arg(&copy).status().unwrap().success());
+    let ran =
+        opal_build(&["shards", "--tiles", db_s, "--tiles", copy.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    crate::util::fails_with(ran, &["two tile databases are named \"kitti00_train\"", "elsewhere", "rename one"]);
+    assert!(!out.exists(), "nothing written");
+}
+
+#[test]
+fn a_trajectory_of_no_sequence_is_refused_and_a_set_less_build_warned() {
+    let dir = scratch("shards-no-sets");
+    let root = kitti_root(&dir, true);
+    // KITTI 00's first frames under the name of sequence 05
+    let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
+    let five = dir.join("kitti_05.csv");
+    std::fs::write(&five, csv.lines().take(4).collect::<Vec<_>>().join("\n") + "\n").unwrap();
+    let db = dir.join("train05");
+    let osm = sample("osm/ira_kitti_00.osm");
+    ok(opal_build(&[
+        "tiles",
+        "--osm",
+        osm.to_str().unwrap(),
+        "--trajectory",
+        five.to_str().unwrap(),
+        "--mode",
+        "train",
+        "--out",
+        db.to_str().unwrap(),
+    ]));
+    let out = dir.join("s");
+    let ran = opal_build_shards(&[&db], &root, &five, &out, &[]);
+    crate::util::fails_with(ran, &["kitti_05.csv", "sequence \"05\"", "[\"00\"]"]);
+    // with the right trajectory the scans have positions, but the database is of another sequence
+    let ran = opal_build_shards(&[&db], &root, &sample("kitti/kitti_00.csv"), &out, &["--labels", "none"]);
+    assert!(ran.status.success(), "{}", ran.context());
+    assert!(ran.stderr_text().contains("warning: no training pairs and no evaluation sets"), "{}", ran.context());
+}

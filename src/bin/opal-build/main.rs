@@ -319,6 +319,15 @@ fn shards(args: ShardsArgs) -> Result<()> {
     let layout = args.layout;
     let labels = if args.labels == "none" { Labels::None } else { Labels::Folder(args.labels.clone()) };
     let mut scans = Vec::new();
+    // a trajectory matched to no sequence would leave its scans without positions, silently
+    if let Some(t) = args.trajectory.iter().find(|t| !args.sequences.contains(&seq_from_path(t))) {
+        bail!(
+            "--trajectory {} is of sequence {:?} (the digits its name ends with), but --sequences are {:?}",
+            t.display(),
+            seq_from_path(t),
+            args.sequences
+        );
+    }
     if let Some(root) = &args.scans {
         for seq in &args.sequences {
             let mut src = find_scans(root, layout, seq, &labels)?;
@@ -342,6 +351,13 @@ fn shards(args: ShardsArgs) -> Result<()> {
         abort_after: std::env::var("OPAL_ABORT_AFTER_SHARDS").ok().and_then(|v| v.parse().ok()),
     };
     let s = opal::shards::build(&job)?;
+    if s.sets == 0 && !job.scans.is_empty() && !job.tile_dbs.is_empty() {
+        eprintln!(
+            "opal-build: warning: no training pairs and no evaluation sets: pairs need a train database of the \
+             scans' sequence ({}), evaluation sets a road (db) database",
+            args.sequences.join(", ")
+        );
+    }
     println!(
         "wrote {} shards ({} kept from an earlier run) to {}: {} frames, {} points ({} non-finite and {} moving \
          dropped), {} tiles, {:.1} MB, in {:.2} s",
