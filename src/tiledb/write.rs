@@ -24,7 +24,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Key-value metadata of every file: GeoParquet `geo` and the `opal:*` keys.
+/// Key-value metadata of every file: GeoParquet `geo` and the `opal:*` keys. The command line is
+/// in the manifest only, so that the data files depend on nothing but the inputs and options.
 fn file_metadata(tiles: &[TileMeta], prov: &Provenance) -> Vec<KeyValue> {
     let kv = |k: &str, v: String| KeyValue::new(k.to_string(), v);
     vec![
@@ -39,7 +40,6 @@ fn file_metadata(tiles: &[TileMeta], prov: &Provenance) -> Vec<KeyValue> {
         kv("opal:osm_file", prov.osm_file.clone()),
         kv("opal:osm_sha256", prov.osm_sha256.clone()),
         kv("opal:tool", prov.tool.clone()),
-        kv("opal:command_line", prov.command_line.clone()),
     ]
 }
 

@@ -270,3 +270,29 @@ fn training_tiles_from_kitti_poses_match_those_from_the_trajectory() {
         da.metas().iter().zip(db.metas()).map(|(x, y)| (x.east - y.east).hypot(x.north - y.north)).fold(0.0, f64::max);
     assert!(worst < 1e-3, "positions differ by up to {worst} m");
 }
+
+#[test]
+fn the_data_files_depend_on_the_inputs_not_on_the_command_line() {
+    // the same database from a command line in another order, a relative path and an option at
+    // its default: byte-identical tiles files (the command line is in the manifest alone)
+    let dir = scratch("db-command-line");
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    build_train(&a);
+    let osm = sample("osm/ira_kitti_00.osm");
+    let rel = std::path::PathBuf::from("..").join(osm.strip_prefix(crate::util::root().parent().unwrap()).unwrap());
+    let ran = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
+        .current_dir(crate::util::root())
+        .args(["tiles", "--mode", "train", "--out", b.to_str().unwrap(), "--trajectory"])
+        .arg(sample("kitti/kitti_00.csv"))
+        .arg("--osm")
+        .arg(&rel)
+        .output()
+        .unwrap();
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    let (ma, mb) = (opal::tiledb::read_manifest(&a).unwrap(), opal::tiledb::read_manifest(&b).unwrap());
+    assert_ne!(ma.provenance.command_line, mb.provenance.command_line);
+    assert_eq!(ma.files, mb.files, "names, rows, sizes and sha256 of the data files");
+    for f in &ma.files {
+        assert_eq!(std::fs::read(a.join(&f.name)).unwrap(), std::fs::read(b.join(&f.name)).unwrap(), "{}", f.name);
+    }
+}
