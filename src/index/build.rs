@@ -91,7 +91,7 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
         let names: Vec<String> = job.databases.iter().map(|d| d.display().to_string()).collect();
         return Err(Error::Usage(format!("the databases hold no tiles: {}", names.join(", "))));
     }
-    std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
+    let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
     crate::util::output::remove_stale_temporaries(&job.out)?;
     let valid = job.model.valid();
     let sampler = PolarResampler::new(valid.grid(), job.device);

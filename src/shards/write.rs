@@ -232,7 +232,7 @@ pub fn build(job: &Job) -> Result<Summary> {
             return Err(Error::Usage(msg));
         }
     }
-    std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
+    let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
     crate::util::output::remove_stale_temporaries(&job.out)?;
     let dbs: Vec<(String, Arc<TileDb>)> =
         job.tile_dbs.iter().map(|d| TileDb::open(d).map(|db| (name_of(d), Arc::new(db)))).collect::<Result<_>>()?;

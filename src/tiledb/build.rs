@@ -177,6 +177,7 @@ pub fn build(job: &Job) -> Result<Summary> {
         command_line: job.command_line.clone(),
     };
     let progress = Progress::new("write", metas.len() as u64);
+    let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
     let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &pictures, &progress)?;
     progress.finish();
     Ok(Summary { tiles: metas.len(), region, origin, write, read_time, render_time, write_time: t2.elapsed(), samples })

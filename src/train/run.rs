@@ -148,7 +148,7 @@ pub fn train(
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
     let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg)?;
-    std::fs::create_dir_all(run_dir).map_err(io(run_dir))?;
+    let _lock = crate::util::lock::FolderLock::acquire(run_dir)?;
     crate::util::output::remove_stale_temporaries(run_dir)?;
     let device = plain.clone().autodiff();
     device.seed(cfg.seed);

@@ -1,8 +1,9 @@
 //! Plumbing shared by every stage: atomic output files and PNGs ([`output`]), sha256 of files
-//! ([`hash`]), Parquet helpers ([`parquet`]), progress bars ([`progress`]), pictures
+//! ([`hash`]), one writer per output folder ([`lock`]), Parquet helpers ([`parquet`]), progress bars ([`progress`]), pictures
 //! ([`plot`]) and the seeded random numbers ([`rng`]).
 
 pub mod hash;
+pub mod lock;
 pub mod output;
 pub mod parquet;
 pub mod plot;

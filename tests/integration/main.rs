@@ -22,6 +22,7 @@ mod polar;
 mod positions;
 mod projection;
 mod readers;
+mod reliability;
 mod roads;
 mod shards;
 #[cfg(feature = "train")]
