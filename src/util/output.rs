@@ -39,6 +39,67 @@ pub fn remove_stale_temporaries(dir: &Path) -> Result<usize> {
     Ok(removed)
 }
 
+/// `path` made absolute with its links resolved, as far as it exists (a missing tail is kept as
+/// given), so that two spellings of one file compare equal.
+fn resolved(path: &Path) -> PathBuf {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return p;
+    }
+    match (path.parent(), path.file_name()) {
+        (Some(parent), Some(name)) => {
+            resolved(if parent.as_os_str().is_empty() { Path::new(".") } else { parent }).join(name)
+        }
+        _ => path.to_path_buf(),
+    }
+}
+
+/// Refuse an output that is one of the inputs or lies inside an input folder: writing it would
+/// destroy what the command reads.
+pub fn refuse_output_over_inputs(output: &Path, inputs: &[&Path]) -> Result<()> {
+    let out = resolved(output);
+    for input in inputs {
+        let inp = resolved(input);
+        if out == inp || (inp.is_dir() && out.starts_with(&inp)) {
+            return Err(Error::Usage(format!(
+                "the output {} would overwrite the input {}: choose another output",
+                output.display(),
+                input.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// What an existing folder holds, by the files this project writes into its folders.
+pub fn folder_kind(dir: &Path) -> Option<&'static str> {
+    if dir.join("index.json").exists() {
+        return Some("descriptor index");
+    }
+    if dir.join("epochs.csv").exists() || dir.join("checkpoints").is_dir() {
+        return Some("training run");
+    }
+    let manifest: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
+    if manifest.get("shards").is_some() {
+        Some("shard set")
+    } else if manifest.get("kind").is_some() {
+        Some("tile database")
+    } else {
+        None
+    }
+}
+
+/// Refuse an output folder that already holds something else than a `kind` (a rerun into a
+/// folder of its own kind is fine: resuming, or replacing it).
+pub fn refuse_other_kind(dir: &Path, kind: &str) -> Result<()> {
+    match folder_kind(dir) {
+        Some(k) if k != kind => Err(Error::Usage(format!(
+            "{} holds a {k}, not a {kind}: choose another output (or remove it first)",
+            dir.display()
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Write `path` through `write`, atomically: on any error the temporary file is removed and
 /// `path` is untouched.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<()> {

@@ -53,3 +53,48 @@ fn a_second_writer_of_a_folder_is_refused_and_a_dead_ones_lock_taken_over() {
         assert!(!run.join("config.json").exists());
     }
 }
+
+#[test]
+fn an_output_that_is_an_input_or_a_folder_of_another_kind_is_refused() {
+    let dir = scratch("output-over-input");
+    let osm = dir.join("k.osm");
+    std::fs::copy(sample("osm/ira_kitti_00.osm"), &osm).unwrap();
+    let before = std::fs::read(&osm).unwrap();
+    let tiles = ["tiles", "--osm", s(&osm), "--origin", "48.9825,8.3904", "--bbox=-100,-100,100,100"];
+    // --mosaic onto the OSM file (another spelling of it), --preview onto the mosaic
+    let same = dir.join(".").join("k.osm");
+    fails_with(opal_build(&[&tiles[..], &["--mosaic", s(&same)]].concat()), &["would overwrite the input", "k.osm"]);
+    let png = dir.join("m.png");
+    fails_with(opal_build(&[&tiles[..], &["--mosaic", s(&png), "--preview", s(&png)]].concat()), &["m.png"]);
+    assert_eq!(std::fs::read(&osm).unwrap(), before, "the OSM file is untouched");
+    // a database, then shards --out onto it, and tiles --out onto the shard set
+    let db = dir.join("db");
+    let csv = sample("kitti/kitti_00.csv");
+    crate::util::ok(opal_build(&[
+        "tiles",
+        "--osm",
+        s(&osm),
+        "--trajectory",
+        s(&csv),
+        "--mode",
+        "train",
+        "--out",
+        s(&db),
+    ]));
+    fails_with(opal_build(&["shards", "--tiles", s(&db), "--out", s(&db)]), &["would overwrite the input"]);
+    let shards = dir.join("shards");
+    crate::util::ok(opal_build(&["shards", "--tiles", s(&db), "--out", s(&shards)]));
+    let onto = ["tiles", "--osm", s(&osm), "--trajectory", s(&csv), "--mode", "train", "--out", s(&shards)];
+    fails_with(opal_build(&onto), &["holds a shard set, not a tile database"]);
+    #[cfg(feature = "train")]
+    {
+        // embed --out onto a shard file, train --out onto the database
+        let model = sample("models/opal-small-sim-liechtenstein");
+        let shard = shards.join("polar_table.parquet");
+        let embed = ["embed", "--model", s(&model), "--shards", s(&shards), "--set", "x", "--out", s(&shard)];
+        fails_with(crate::util::opal_train(&embed), &["would overwrite the input"]);
+        let train = ["train", "--shards", s(&shards), "--small", "--out", s(&db)];
+        fails_with(crate::util::opal_train(&train), &["holds a tile database, not a training run"]);
+    }
+    assert!(opal::shards::ShardSet::open(&shards).unwrap().verify().is_ok(), "the shard set is intact");
+}

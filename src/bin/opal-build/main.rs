@@ -306,6 +306,19 @@ fn database(args: &TilesArgs, out: &std::path::Path, mode: Kind) -> Result<()> {
 }
 
 fn tiles(args: TilesArgs) -> Result<()> {
+    use opal::util::output::{refuse_other_kind, refuse_output_over_inputs};
+    let mut inputs: Vec<&std::path::Path> = vec![&args.osm];
+    inputs.extend(args.positions.trajectory.as_deref().or(args.positions.positions.as_deref()));
+    inputs.extend(args.around.as_deref());
+    for out in [&args.mosaic, &args.out].into_iter().flatten() {
+        refuse_output_over_inputs(out, &inputs)?;
+    }
+    if let (Some(mosaic), Some(preview)) = (&args.mosaic, &args.preview) {
+        refuse_output_over_inputs(preview, &[&args.osm, mosaic])?;
+    }
+    if let Some(out) = &args.out {
+        refuse_other_kind(out, "tile database")?;
+    }
     match (&args.mosaic, &args.out, args.mode) {
         (Some(out), _, _) => mosaic(&args, out),
         (None, Some(out), Some(mode)) => database(&args, out, mode),
@@ -314,6 +327,11 @@ fn tiles(args: TilesArgs) -> Result<()> {
 }
 
 fn shards(args: ShardsArgs) -> Result<()> {
+    let mut inputs: Vec<&std::path::Path> = args.tiles.iter().map(|p| p.as_path()).collect();
+    inputs.extend(args.scans.as_deref());
+    inputs.extend(args.trajectory.iter().map(|p| p.as_path()));
+    opal::util::output::refuse_output_over_inputs(&args.out, &inputs)?;
+    opal::util::output::refuse_other_kind(&args.out, "shard set")?;
     use opal::shards::{find_scans, Job as ShardJob, Labels};
     let t0 = Instant::now();
     let layout = args.layout;

@@ -85,6 +85,10 @@ pub(crate) struct LocateArgs {
 }
 
 pub(crate) fn run_index(a: IndexArgs) -> Result<()> {
+    let mut inputs: Vec<&std::path::Path> = a.tiles.iter().map(|p| p.as_path()).collect();
+    inputs.extend(a.network.model.as_deref().into_iter().chain(a.network.reference_weights.as_deref()));
+    opal::util::output::refuse_output_over_inputs(&a.out, &inputs)?;
+    opal::util::output::refuse_other_kind(&a.out, "descriptor index")?;
     let (device, on) = opal::net::device::device_from_env()?;
     anyhow::ensure!(a.compact_dims > 0 && a.part_tiles > 0, "--compact-dims and --part-tiles must be at least 1");
     let (model, source) = load_network(&a.network, &device, !a.quiet)?;
@@ -182,6 +186,10 @@ fn sources(a: &LocateArgs) -> Result<Vec<ScanSource>> {
 pub(crate) fn run_locate(a: LocateArgs) -> Result<()> {
     let (device, on) = opal::net::device::device_from_env()?;
     opal::index::results::ResultFormat::of(&a.out)?;
+    let mut inputs: Vec<&std::path::Path> = vec![&a.index];
+    inputs.extend(a.scans.as_deref().into_iter().chain(a.scan.as_deref()));
+    inputs.extend(a.network.model.as_deref().into_iter().chain(a.network.reference_weights.as_deref()));
+    opal::util::output::refuse_output_over_inputs(&a.out, &inputs)?;
     let scans = sources(&a)?;
     let t0 = Instant::now();
     let index = Index::open(&a.index)?;

@@ -187,6 +187,8 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
 }
 
 fn run_train(a: TrainArgs) -> Result<()> {
+    opal::util::output::refuse_output_over_inputs(&a.out, &[&a.shards])?;
+    opal::util::output::refuse_other_kind(&a.out, "training run")?;
     let cfg = train_config(&a)?;
     let (device, on) = opal::net::device::device_from_env()?;
     let t0 = Instant::now();

@@ -205,7 +205,15 @@ fn method<'a>(
     }
 }
 
+/// Refuse an output over the shard set or the network it reads.
+fn refuse_over_inputs(out: &std::path::Path, shards: &std::path::Path, network: &NetworkArgs) -> Result<()> {
+    let mut inputs = vec![shards];
+    inputs.extend(network.model.as_deref().into_iter().chain(network.reference_weights.as_deref()));
+    Ok(opal::util::output::refuse_output_over_inputs(out, &inputs)?)
+}
+
 pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
+    refuse_over_inputs(&a.out, &a.shards, &a.network)?;
     let (device, on) = opal::net::device::device_from_env()?;
     let names = if a.methods.is_empty() { vec![a.method] } else { a.methods.clone() };
     let net = network(&names, &a.network, &device, !a.quiet)?;
@@ -242,6 +250,7 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
 }
 
 pub(crate) fn run_embed(a: EmbedArgs) -> Result<()> {
+    refuse_over_inputs(&a.out, &a.shards, &a.network)?;
     let (device, on) = opal::net::device::device_from_env()?;
     let net = network(&[a.method], &a.network, &device, !a.quiet)?;
     let cfg = a.baselines.config()?;
