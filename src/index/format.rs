@@ -57,14 +57,8 @@ pub struct Database {
     pub projection_origin: [f64; 2],
 }
 
-/// One written file of an index.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FileEntry {
-    pub name: String,
-    pub rows: usize,
-    pub bytes: u64,
-    pub sha256: String,
-}
+/// One written file of an index: the tile databases' entry (name, rows, bytes, sha256).
+pub use crate::tiledb::format::FileEntry;
 
 /// The compact form: a projection to `dims` axes and an int8 code per tile.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -51,6 +51,18 @@ impl Region {
         Some(Region::new(down(b.min().x), down(b.min().y), up(b.max().x), up(b.max().y)))
     }
 
+    /// Refuse a region whose mosaic would not fit in memory ([`crate::util::memory`]): the
+    /// 3-channel mosaic and, at its peak, two pictures of its size (the PNG's pixel order, the
+    /// preview), before anything is read or allocated.
+    pub fn check_memory(&self) -> Result<()> {
+        let bytes = 3 * (CHANNELS * self.width_px() * self.height_px()) as u64;
+        crate::util::memory::check(
+            &format!("the region {self} ({} x {} px)", self.width_px(), self.height_px()),
+            bytes,
+            "render it in pieces: several smaller --bbox regions (each a multiple of 100 m), one database each",
+        )
+    }
+
     /// Tiles along East (`i`).
     pub fn tiles_x(&self) -> usize {
         ((self.xmax - self.xmin) / TILE_SIZE_M) as usize

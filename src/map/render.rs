@@ -69,6 +69,7 @@ pub fn render_file(
     region: &Region,
     progress: &Progress,
 ) -> Result<(Mosaic, RenderStats)> {
+    region.check_memory()?;
     let t0 = Instant::now();
     let osm = osm::read(path)?;
     let read_time = t0.elapsed();

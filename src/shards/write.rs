@@ -234,8 +234,14 @@ pub fn build(job: &Job) -> Result<Summary> {
     }
     let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
     crate::util::output::remove_stale_temporaries(&job.out)?;
-    let dbs: Vec<(String, Arc<TileDb>)> =
-        job.tile_dbs.iter().map(|d| TileDb::open(d).map(|db| (name_of(d), Arc::new(db)))).collect::<Result<_>>()?;
+    let open = |d: &PathBuf| -> Result<(String, Arc<TileDb>)> {
+        // a damaged database, or one whose rebuild was killed between its renames (new parts
+        // beside the old manifest), fails its checksums here
+        let db = TileDb::open(d)?;
+        db.verify()?;
+        Ok((name_of(d), Arc::new(db)))
+    };
+    let dbs: Vec<(String, Arc<TileDb>)> = job.tile_dbs.iter().map(open).collect::<Result<_>>()?;
     let config = Config {
         layout: job.layout,
         labels: job.labels.clone(),

@@ -145,6 +145,7 @@ pub fn build(job: &Job) -> Result<Summary> {
             region_around(&xy, margin)?
         }
     };
+    region.check_memory()?;
     let progress = Progress::new("render", (region.tiles_x() * region.tiles_y()) as u64);
     let (mosaic, map) = render_data(&osm_data, &proj, &region, &progress)?;
     progress.finish();

@@ -87,6 +87,12 @@ impl TileDb {
             }
             parts.push(Part { path, first_row: metas.len() - n, group_starts });
         }
+        if metas.len() != manifest.rows {
+            return Err(Error::Invalid {
+                path: dir.join("manifest.json"),
+                msg: format!("rows: {}, but its files hold {} tiles", manifest.rows, metas.len()),
+            });
+        }
         let by_id = metas.iter().enumerate().map(|(i, m)| (m.tile_id, i)).collect();
         Ok(TileDb { dir: dir.into(), manifest, metadata, metas, by_id, parts, cache: Mutex::new(None) })
     }

@@ -1,9 +1,10 @@
 //! Plumbing shared by every stage: atomic output files and PNGs ([`output`]), sha256 of files
-//! ([`hash`]), one writer per output folder ([`lock`]), Parquet helpers ([`parquet`]), progress bars ([`progress`]), pictures
+//! ([`hash`]), one writer per output folder ([`lock`]), the memory a job may take ([`memory`]), Parquet helpers ([`parquet`]), progress bars ([`progress`]), pictures
 //! ([`plot`]) and the seeded random numbers ([`rng`]).
 
 pub mod hash;
 pub mod lock;
+pub mod memory;
 pub mod output;
 pub mod parquet;
 pub mod plot;

@@ -250,22 +250,7 @@ fn bad_input_to_index_and_locate_is_one_clear_error() {
 fn an_index_of_the_reference_network_has_the_schema_and_one_identity_from_either_file() {
     // a database of the training tiles of frames 0 and 1
     let dir = scratch("locate-reference");
-    std::fs::create_dir_all(dir.join("two-frames")).unwrap();
-    let two = dir.join("two-frames/kitti_00.csv");
-    crate::train::first_frames(&two, 2);
-    let db = dir.join("two");
-    let osm = sample("osm/ira_kitti_00.osm");
-    ok(crate::util::opal_build(&[
-        "tiles",
-        "--osm",
-        s(&osm),
-        "--trajectory",
-        s(&two),
-        "--out",
-        s(&db),
-        "--mode",
-        "train",
-    ]));
+    let (_, db) = crate::train::two_frames(&dir);
     let shards = crate::util::shared("opal-reference/model_parity");
     let index = dir.join("index");
     ok(opal_train(&["index", "--reference-weights", s(&shards), "--tiles", s(&db), "--out", s(&index), "-q"]));

@@ -98,3 +98,61 @@ fn an_output_that_is_an_input_or_a_folder_of_another_kind_is_refused() {
     }
     assert!(opal::shards::ShardSet::open(&shards).unwrap().verify().is_ok(), "the shard set is intact");
 }
+
+#[test]
+fn a_tile_database_with_a_wrong_checksum_or_row_count_is_refused_by_shards() {
+    let dir = scratch("db-checksums");
+    let db = dir.join("db");
+    let (osm, csv) = (sample("osm/ira_kitti_00.osm"), sample("kitti/kitti_00.csv"));
+    crate::util::ok(opal_build(&[
+        "tiles",
+        "--osm",
+        s(&osm),
+        "--trajectory",
+        s(&csv),
+        "--mode",
+        "train",
+        "--out",
+        s(&db),
+    ]));
+    let manifest = std::fs::read_to_string(db.join("manifest.json")).unwrap();
+    let m: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    let sha = m["files"][0]["sha256"].as_str().unwrap().to_string();
+    let out = dir.join("shards");
+    // a wrong sha256 (as a part replaced by a killed rebuild would show)
+    std::fs::write(db.join("manifest.json"), manifest.replace(&sha, &"0".repeat(64))).unwrap();
+    fails_with(
+        opal_build(&["shards", "--tiles", s(&db), "--out", s(&out)]),
+        &["tiles-00000.parquet", "checksum mismatch"],
+    );
+    // a manifest that lists no files beside its row count
+    let mut v = m.clone();
+    v["files"] = serde_json::json!([]);
+    std::fs::write(db.join("manifest.json"), v.to_string()).unwrap();
+    let rows = m["rows"].as_u64().unwrap();
+    fails_with(
+        opal_build(&["shards", "--tiles", s(&db), "--out", s(&out)]),
+        &[&format!("rows: {rows}, but its files hold 0 tiles")],
+    );
+}
+
+#[test]
+fn a_region_larger_than_the_memory_is_refused_up_front_with_its_estimate() {
+    // 50 km x 50 km (the largest region allowed): a 100 000 x 100 000 px mosaic, 90 GB at its peak
+    let dir = scratch("memory");
+    let png = dir.join("m.png");
+    let ka = sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf");
+    let args = ["tiles", "--osm", s(&ka), "--origin", "49.0113,8.4231", "--bbox=-25000,-25000,25000,25000"];
+    let t0 = std::time::Instant::now();
+    let ran = opal_build(&[&args[..], &["--mosaic", s(&png)]].concat());
+    fails_with(ran, &["100000 x 100000 px", "needs about 90.0 GB", "smaller --bbox regions"]);
+    assert!(t0.elapsed().as_secs_f64() < 10.0, "refused before any work");
+    // a cap below what a small region needs (1 km: 6 MB at its peak), through OPAL_MAX_MEMORY
+    let small =
+        ["tiles", "--osm", s(&ka), "--origin", "49.0113,8.4231", "--bbox=-500,-500,500,500", "--mosaic", s(&png)];
+    let ran = crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-build"), &[("OPAL_MAX_MEMORY", "1M")], &small);
+    fails_with(ran, &["needs about 36 MB", "more than the 1 MB available", "OPAL_MAX_MEMORY"]);
+    crate::util::ok(crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-build"), &[("OPAL_MAX_MEMORY", "1G")], &small));
+    let ran = crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-build"), &[("OPAL_MAX_MEMORY", "lots")], &small);
+    fails_with(ran, &["OPAL_MAX_MEMORY=lots"]);
+}

@@ -65,8 +65,20 @@ pub(crate) fn small() -> TrainConfig {
         .with_keep_checkpoints(1)
 }
 
+/// The trajectory of KITTI 00's frames 0 and 1 (`DIR/two-frames/kitti_00.csv`) and a database of
+/// their training tiles (`DIR/two`).
+pub(crate) fn two_frames(dir: &Path) -> (PathBuf, PathBuf) {
+    std::fs::create_dir_all(dir.join("two-frames")).unwrap();
+    let two = dir.join("two-frames/kitti_00.csv");
+    first_frames(&two, 2);
+    let db = dir.join("two");
+    let osm = sample("osm/ira_kitti_00.osm");
+    ok(opal_build(&["tiles", "--osm", s(&osm), "--trajectory", s(&two), "--out", s(&db), "--mode", "train"]));
+    (two, db)
+}
+
 /// The header and the first `frames` rows of the KITTI 00 trajectory, written to `path`.
-pub(crate) fn first_frames(path: &Path, frames: usize) {
+fn first_frames(path: &Path, frames: usize) {
     let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();
     std::fs::write(path, csv.lines().take(frames + 1).collect::<Vec<_>>().join("\n") + "\n").unwrap();
 }
@@ -369,21 +381,7 @@ fn embed_writes_the_descriptors_that_pyarrow_reads() {
 fn embed_with_the_reference_weights_reproduces_the_reference_descriptor() {
     // a database of the training tiles of frames 0 and 1 only, and their scans
     let dir = scratch("train-embed-ref");
-    std::fs::create_dir_all(dir.join("two-frames")).unwrap();
-    let two = dir.join("two-frames/kitti_00.csv");
-    first_frames(&two, 2);
-    let db = dir.join("two");
-    ok(opal_build(&[
-        "tiles",
-        "--osm",
-        s(&sample("osm/ira_kitti_00.osm")),
-        "--trajectory",
-        s(&two),
-        "--out",
-        s(&db),
-        "--mode",
-        "train",
-    ]));
+    let (two, db) = two_frames(&dir);
     let shards = dir.join("shards");
     ok(opal_build_shards(&[&db], &sample("kitti"), &two, &shards, &[]));
     let file = dir.join("desc.parquet");
