@@ -3,12 +3,12 @@
 
 use super::recall::{Recalls, CURVE_N, THRESHOLDS_M};
 use super::{EvalJob, EvalReport, Method, QueryResult};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::shards::TileRecord;
 use crate::util::output::write_atomic;
 use crate::util::plot::{Canvas, PALETTE};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 const NAMES: [&str; 3] = ["top1", "top5", "top1pct"];
 
@@ -20,7 +20,19 @@ pub(super) fn write_outputs(
     db_xy: &[[f64; 2]],
     map: Option<&(PathBuf, crate::tiledb::Manifest)>,
 ) -> Result<()> {
-    std::fs::create_dir_all(&job.out).map_err(|e| Error::io(&job.out, e))?;
+    crate::util::output::write_folder_atomic(&job.out, |dir| write_files(dir, job, method, r, tiles, db_xy, map))
+}
+
+/// The files of [`write_outputs`], into `dir`.
+fn write_files(
+    dir: &Path,
+    job: &EvalJob,
+    method: &Method,
+    r: &EvalReport,
+    tiles: &[TileRecord],
+    db_xy: &[[f64; 2]],
+    map: Option<&(PathBuf, crate::tiledb::Manifest)>,
+) -> Result<()> {
     let rc = &r.recalls;
     let by_threshold = |row: &[f64; 3]| serde_json::json!({"1m": row[0], "5m": row[1], "10m": row[2]});
     let mut recall = serde_json::Map::new();
@@ -31,7 +43,7 @@ pub(super) fn write_outputs(
     let metrics = serde_json::json!({
         "method": r.method,
         "set": job.set,
-        "shards": job.shards,
+        "shards": job.shards.display().to_string(),
         "model": model,
         "parameters": parameters,
         "queries": rc.queries,
@@ -46,15 +58,15 @@ pub(super) fn write_outputs(
         "seconds": r.seconds,
     });
     let json = serde_json::to_string_pretty(&metrics).expect("json") + "\n";
-    write_atomic(&job.out.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;
-    write_atomic(&job.out.join("recall_curve.csv"), |w| {
+    write_atomic(&dir.join("metrics.json"), |w| w.write_all(json.as_bytes()))?;
+    write_atomic(&dir.join("recall_curve.csv"), |w| {
         writeln!(w, "n,recall_1m,recall_5m,recall_10m")?;
         for (n, c) in rc.curve.iter().enumerate() {
             writeln!(w, "{},{:.6},{:.6},{:.6}", n + 1, c[0], c[1], c[2])?;
         }
         Ok(())
     })?;
-    write_atomic(&job.out.join("queries.csv"), |w| {
+    write_atomic(&dir.join("queries.csv"), |w| {
         writeln!(w, "frame,east,north,top1_tile_id,top1_east,top1_north,distance_m,hit_1m,hit_5m,hit_10m,similarity")?;
         for q in &r.queries {
             let top1 = match &q.top1 {
@@ -76,9 +88,9 @@ pub(super) fn write_outputs(
         Ok(())
     })?;
     let (w, h, rgb) = curve_picture(rc, r.method);
-    crate::util::output::write_rgb_png(&job.out.join("recall_curve.png"), w, h, &rgb)?;
+    crate::util::output::write_rgb_png(&dir.join("recall_curve.png"), w, h, &rgb)?;
     let (w, h, rgb) = trajectory_picture(&r.queries, db_xy, map)?;
-    crate::util::output::write_rgb_png(&job.out.join("trajectory.png"), w, h, &rgb)
+    crate::util::output::write_rgb_png(&dir.join("trajectory.png"), w, h, &rgb)
 }
 
 /// One curve of a recall@N plot: recall at N = 1..=CURVE_N.

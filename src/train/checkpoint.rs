@@ -84,13 +84,20 @@ pub(super) fn save_checkpoint(
     let name = dir.file_name().expect("name").to_string_lossy().into_owned();
     let tmp = crate::util::output::temp_name(dir);
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
-    model.clone().save_file(tmp.join("model.bpk")).map_err(record_err(&tmp))?;
-    if let Some(o) = opt {
-        o.save(tmp.join("optimizer.bpk")).map_err(record_err(&tmp))?;
+    let written = (|| -> Result<()> {
+        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        model.clone().save_file(tmp.join("model.bpk")).map_err(record_err(&tmp))?;
+        if let Some(o) = opt {
+            o.save(tmp.join("optimizer.bpk")).map_err(record_err(&tmp))?;
+        }
+        std::fs::write(tmp.join("config.json"), to_json(cfg)).map_err(io(&tmp))?;
+        std::fs::write(tmp.join("state.json"), to_json(state)).map_err(io(&tmp))
+    })();
+    if written.is_err() {
+        // a full disk leaves no half-written checkpoint folder behind
+        let _ = std::fs::remove_dir_all(&tmp);
     }
-    std::fs::write(tmp.join("config.json"), to_json(cfg)).map_err(io(&tmp))?;
-    std::fs::write(tmp.join("state.json"), to_json(state)).map_err(io(&tmp))?;
+    written?;
     if dir.exists() {
         let old = parent.join(format!(".{name}.old-{}", std::process::id()));
         std::fs::rename(dir, &old).map_err(io(dir))?;

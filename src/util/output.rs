@@ -100,6 +100,49 @@ pub fn refuse_other_kind(dir: &Path, kind: &str) -> Result<()> {
     }
 }
 
+/// Write the files of a folder all or nothing: `write` fills a staging folder beside `out`
+/// (`.NAME.tmp-PID`), whose files are then renamed into `out` (renames take no space, so a full
+/// disk fails the writing, never the moves). On any error the staging folder is removed and `out`
+/// is as it was.
+pub fn write_folder_atomic(out: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let staging = temp_name(out);
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    let _ = std::fs::remove_dir_all(&staging);
+    let result = std::fs::create_dir(&staging)
+        .map_err(|e| Error::io(&staging, e))
+        .and_then(|()| write(&staging))
+        .and_then(|()| {
+            std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+            for e in std::fs::read_dir(&staging).map_err(|e| Error::io(&staging, e))? {
+                let e = e.map_err(|e| Error::io(&staging, e))?;
+                let to = out.join(e.file_name());
+                std::fs::rename(e.path(), &to).map_err(|err| Error::io(&to, err))?;
+            }
+            Ok(())
+        });
+    let _ = std::fs::remove_dir_all(&staging);
+    result
+}
+
+/// Write several files all or nothing: each to its temporary name, then every one renamed into
+/// place; on any error the temporaries are removed and no file is replaced.
+pub fn write_files_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
+    let temps: Vec<PathBuf> = files.iter().map(|(p, _)| temp_name(p)).collect();
+    let written = files.iter().zip(&temps).try_for_each(|((_, bytes), tmp)| {
+        let mut f = File::create(tmp).map_err(|e| Error::io(tmp, e))?;
+        f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| Error::io(tmp, e))
+    });
+    let result = written.and_then(|()| {
+        files.iter().zip(&temps).try_for_each(|((p, _), tmp)| std::fs::rename(tmp, p).map_err(|e| Error::io(p, e)))
+    });
+    if result.is_err() {
+        temps.iter().for_each(|t| drop(std::fs::remove_file(t)));
+    }
+    result
+}
+
 /// Write `path` through `write`, atomically: on any error the temporary file is removed and
 /// `path` is untouched.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<()> {

@@ -156,3 +156,70 @@ fn a_region_larger_than_the_memory_is_refused_up_front_with_its_estimate() {
     let ran = crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-build"), &[("OPAL_MAX_MEMORY", "lots")], &small);
     fails_with(ran, &["OPAL_MAX_MEMORY=lots"]);
 }
+
+/// A tmpfs of `bytes` at `dir` for the duration of `f` (root only: `None` where it cannot be
+/// mounted, and the test says it skipped).
+fn on_small_disk<T>(dir: &Path, bytes: u64, f: impl FnOnce() -> T) -> Option<T> {
+    std::fs::create_dir_all(dir).unwrap();
+    let size = format!("size={}", bytes.div_ceil(4096) * 4096);
+    let mounted = std::process::Command::new("mount").args(["-t", "tmpfs", "-o", &size, "tmpfs", s(dir)]).output();
+    if !mounted.is_ok_and(|o| o.status.success()) {
+        eprintln!("skipped: cannot mount a tmpfs at {} (needs root)", dir.display());
+        return None;
+    }
+    let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    let _ = std::process::Command::new("umount").arg(dir).status();
+    Some(out.unwrap_or_else(|e| std::panic::resume_unwind(e)))
+}
+
+fn files_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|r| r.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_full_disk_leaves_nothing_new_behind() {
+    let dir = scratch("full-disk");
+    let ka = sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf");
+    let tiles = ["tiles", "--osm", s(&ka), "--origin", "49.0113,8.4231", "--bbox=-300,-300,300,300"];
+    // the mosaic and its preview on a roomy disk: their sizes
+    let (m, p) = (dir.join("m.png"), dir.join("p.png"));
+    crate::util::ok(opal_build(&[&tiles[..], &["--mosaic", s(&m), "--preview", s(&p)]].concat()));
+    let (mb, pb) = (std::fs::metadata(&m).unwrap().len(), std::fs::metadata(&p).unwrap().len());
+    // a disk with room for the mosaic but not for both: neither is written
+    let small = dir.join("small");
+    let (m2, p2) = (small.join("m.png"), small.join("p.png"));
+    let left = on_small_disk(&small, mb + pb / 2, || {
+        let ran = opal_build(&[&tiles[..], &["--mosaic", s(&m2), "--preview", s(&p2)]].concat());
+        fails_with(ran, &["small/", "No space left on device"]);
+        files_in(&small)
+    });
+    if let Some(left) = left {
+        assert!(left.is_empty(), "{left:?}");
+    }
+    #[cfg(feature = "train")]
+    {
+        // an evaluation's five files on a roomy disk, then on one with room for half of them
+        let f = crate::train::fixture();
+        let args = ["eval", "--method", "building2", "--shards", s(&f.shards), "--set", "eval-00-roads00", "-q"];
+        let roomy = dir.join("eval");
+        crate::util::ok(crate::util::opal_train(&[&args[..], &["--out", s(&roomy)]].concat()));
+        let total: u64 = files_in(&roomy).iter().map(|n| std::fs::metadata(roomy.join(n)).unwrap().len()).sum();
+        assert_eq!(files_in(&roomy).len(), 5);
+        let small = dir.join("small-eval");
+        let left = on_small_disk(&small, total / 2, || {
+            let out = small.join("eval");
+            fails_with(
+                crate::util::opal_train(&[&args[..], &["--out", s(&out)]].concat()),
+                &["No space left on device"],
+            );
+            files_in(&small)
+        });
+        if let Some(left) = left {
+            assert!(left.is_empty(), "{left:?}");
+        }
+    }
+}

@@ -11,7 +11,7 @@ use opal::shards::Layout;
 use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
 use opal::tiledb::Kind;
-use opal::util::output::{chw_to_hwc, write_rgb_png};
+use opal::util::output::{chw_to_hwc, encode_rgb_png};
 use opal::util::progress::Progress;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -195,13 +195,18 @@ fn mosaic(args: &TilesArgs, out: &std::path::Path) -> Result<()> {
     let (mosaic, stats) = render_file(&args.osm, &proj, &region, &progress)?;
     progress.finish();
     let t_write = Instant::now();
-    write_rgb_png(out, mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
+    // the mosaic and its preview together or neither
+    let hwc = chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height);
+    let png = encode_rgb_png(mosaic.width, mosaic.height, &hwc).with_context(|| out.display().to_string())?;
+    let mut files: Vec<(&std::path::Path, Vec<u8>)> = vec![(out, png)];
     let mut wrote = vec![format!("{} ({}x{})", out.display(), mosaic.width, mosaic.height)];
     if let Some(path) = &args.preview {
         let (w, h, rgb) = opal::map::preview::render(&mosaic);
-        write_rgb_png(path, w, h, &rgb)?;
+        files.push((path, encode_rgb_png(w, h, &rgb).with_context(|| path.display().to_string())?));
         wrote.push(path.display().to_string());
     }
+    let files: Vec<(&std::path::Path, &[u8])> = files.iter().map(|(p, b)| (*p, b.as_slice())).collect();
+    opal::util::output::write_files_atomic(&files)?;
     let hist = mosaic.histogram();
     let px = |c: usize| hist[c].iter().skip(1).sum::<u64>();
     let absent = if stats.map.absent_refs > 0 {
