@@ -223,3 +223,45 @@ fn a_full_disk_leaves_nothing_new_behind() {
         }
     }
 }
+
+#[test]
+#[cfg(feature = "train")]
+fn identical_runs_differ_only_in_timings_and_burns_parameter_ids() {
+    let (f, dir) = (crate::train::fixture(), scratch("determinism"));
+    let run = |name: &str| {
+        let out = dir.join(name);
+        let args = ["train", "--shards", s(&f.shards), "--small", "--points-per-scan", "8192", "--batch-size", "3"];
+        crate::util::ok(crate::util::opal_train(
+            &[&args[..], &["--epochs", "1", "--no-augment", "-q", "--out", s(&out)]].concat(),
+        ));
+        let export = dir.join(format!("{name}.safetensors"));
+        let args = ["export", "--model", s(&out), "--format", "safetensors", "--out", s(&export), "-q"];
+        crate::util::ok(crate::util::opal_train(&args));
+        out
+    };
+    let (a, b) = (run("a"), run("b"));
+    // the weights, out of Burn's format: byte-identical
+    assert_eq!(std::fs::read(dir.join("a.safetensors")).unwrap(), std::fs::read(dir.join("b.safetensors")).unwrap());
+    // the losses: identical (the seconds column aside)
+    let losses = |r: &Path| {
+        crate::train::csv_rows(&r.join("metrics.csv")).into_iter().map(|row| row[..4].to_vec()).collect::<Vec<_>>()
+    };
+    assert_eq!(losses(&a), losses(&b));
+    // model.bpk: the same length, differing only inside its header, whose per-tensor param_id
+    // Burn draws at random for every new parameter
+    let (x, y) = (std::fs::read(a.join("best/model.bpk")).unwrap(), std::fs::read(b.join("best/model.bpk")).unwrap());
+    assert_eq!(x.len(), y.len());
+    let header_end = x.windows(8).rposition(|w| w == b"param_id").unwrap() + 8 + 9;
+    let diffs: Vec<usize> = (0..x.len()).filter(|&i| x[i] != y[i]).collect();
+    assert!(
+        !diffs.is_empty() && diffs.iter().all(|&i| i < header_end),
+        "{} differing bytes, last at {:?}, header ends at {header_end}",
+        diffs.len(),
+        diffs.last()
+    );
+    eprintln!(
+        "model.bpk: {} of {} bytes differ, all in the first {header_end} (the header's param ids)",
+        diffs.len(),
+        x.len()
+    );
+}
