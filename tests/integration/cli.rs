@@ -371,3 +371,76 @@ fn paths_that_are_not_utf8_work_where_the_os_allows_them() {
         assert!(metrics["model"].as_str().unwrap().contains("model-\u{fffd}"), "{metrics}");
     }
 }
+
+/// Protobuf pieces for a hand-made PBF: a varint, a length-delimited field, a varint field.
+fn varint(mut v: u64, out: &mut Vec<u8>) {
+    while v >= 0x80 {
+        out.push(v as u8 | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
+}
+
+fn field_bytes(no: u64, bytes: &[u8], out: &mut Vec<u8>) {
+    varint(no << 3 | 2, out);
+    varint(bytes.len() as u64, out);
+    out.extend_from_slice(bytes);
+}
+
+fn packed(no: u64, values: &[u64], out: &mut Vec<u8>) {
+    let mut p = Vec::new();
+    values.iter().for_each(|&v| varint(v, &mut p));
+    field_bytes(no, &p, out);
+}
+
+/// A file block: its header (type, size) and an uncompressed blob.
+fn file_block(kind: &str, data: &[u8], out: &mut Vec<u8>) {
+    let mut blob = Vec::new();
+    field_bytes(1, data, &mut blob); // raw
+    varint(2 << 3, &mut blob); // raw_size
+    varint(data.len() as u64, &mut blob);
+    let mut header = Vec::new();
+    field_bytes(1, kind.as_bytes(), &mut header);
+    varint(3 << 3, &mut header); // datasize
+    varint(blob.len() as u64, &mut header);
+    out.extend_from_slice(&(header.len() as u32).to_be_bytes());
+    out.extend(header);
+    out.extend(blob);
+}
+
+#[test]
+fn a_pbf_relation_member_of_unknown_type_is_an_error_naming_the_relation() {
+    // a building multipolygon whose one member has type 3 (node 0, way 1, relation 2 exist):
+    // osmpbf's member iterator unwrapped the enum and the command panicked
+    let mut pbf = Vec::new();
+    let mut header = Vec::new();
+    field_bytes(4, b"OsmSchema-V0.6", &mut header);
+    file_block("OSMHeader", &header, &mut pbf);
+    let mut strings = Vec::new();
+    for s in ["", "type", "multipolygon", "building", "yes", "outer"] {
+        field_bytes(1, s.as_bytes(), &mut strings);
+    }
+    let mut rel = Vec::new();
+    varint(1 << 3, &mut rel);
+    varint(4242, &mut rel); // id
+    packed(2, &[1, 3], &mut rel); // keys: type, building
+    packed(3, &[2, 4], &mut rel); // vals: multipolygon, yes
+    packed(8, &[5], &mut rel); // roles_sid: outer
+    packed(9, &[14], &mut rel); // memids (zigzag 7)
+    packed(10, &[3], &mut rel); // types: unknown
+    let mut group = Vec::new();
+    field_bytes(4, &rel, &mut group);
+    let mut block = Vec::new();
+    field_bytes(1, &strings, &mut block);
+    field_bytes(2, &group, &mut block);
+    file_block("OSMData", &block, &mut pbf);
+    let dir = scratch("bad-pbf-member");
+    let path = dir.join("member.osm.pbf");
+    std::fs::write(&path, &pbf).unwrap();
+    let png = dir.join("m.png");
+    let args = ["tiles", "--osm", path.to_str().unwrap(), "--origin", "48,8", "--bbox=-300,-300,300,300"];
+    let ran = opal_build(&[&args[..], &["--mosaic", png.to_str().unwrap()]].concat());
+    let stderr = ran.stderr_text();
+    assert!(!stderr.contains("panicked"), "{}", ran.context());
+    crate::util::fails_with(ran, &["member.osm.pbf: relation 4242", "a member of unknown type"]);
+}

@@ -405,6 +405,7 @@ fn shards(args: ShardsArgs) -> Result<()> {
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
+    opal::map::osm::quiet_reader_panics();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Tiles(args) => tiles(*args),

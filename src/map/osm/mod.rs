@@ -7,6 +7,7 @@
 //! same [`OsmData`] for the same content.
 
 mod pbf;
+pub use pbf::quiet_reader_panics;
 pub mod physical;
 mod xml;
 

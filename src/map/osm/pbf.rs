@@ -161,6 +161,39 @@ struct WaysAndRelations {
     relations: Vec<Multipolygon>,
     n_ways: u64,
     n_relations: u64,
+    /// A relation with a member of unknown type, by id.
+    bad_relation: Option<i64>,
+}
+
+/// The way members of a relation with their roles; `None` when a member's type is none of node,
+/// way and relation: osmpbf's member iterator panics on such a member (it unwraps the enum), so
+/// the call is guarded ([`quiet_reader_panics`] keeps the caught panic off stderr).
+fn way_members(rel: &osmpbf::Relation) -> Option<Vec<(i64, super::Role)>> {
+    GUARDED.set(true);
+    let members = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        rel.members()
+            .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
+            .filter_map(|m| super::role(m.role().unwrap_or("")).map(|r| (m.member_id, r)))
+            .collect()
+    }));
+    GUARDED.set(false);
+    members.ok()
+}
+
+thread_local! {
+    /// This thread is in a call [`way_members`] guards.
+    static GUARDED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Keep the panics that [`way_members`] catches off stderr (every other panic is reported as
+/// before). For binaries: the hook is process-wide.
+pub fn quiet_reader_panics() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !GUARDED.get() {
+            default(info)
+        }
+    }));
 }
 
 fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
@@ -185,11 +218,10 @@ fn pass_ways(block: &PrimitiveBlock) -> WaysAndRelations {
             tags.clear();
             tags.extend(rel.tags());
             if let Some(class) = relation_class(&tags) {
-                let members = rel
-                    .members()
-                    .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
-                    .filter_map(|m| super::role(m.role().unwrap_or("")).map(|r| (m.member_id, r)))
-                    .collect();
+                let Some(members) = way_members(&rel) else {
+                    out.bad_relation = Some(rel.id());
+                    return out;
+                };
                 out.relations.push(Multipolygon { id: rel.id(), class, members, physical: Physical::of(&tags) });
             }
         }
@@ -220,6 +252,13 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     let mut kinds = vec![BlobKinds::default(); n_blobs];
     let mut col = Collector::default();
     for (i, b) in blocks {
+        if let Some(id) = b.bad_relation {
+            return Err(Error::Element {
+                path: path.into(),
+                element: format!("relation {id}"),
+                msg: "a member of unknown type (a member is a node, a way or a relation)".into(),
+            });
+        }
         kinds[i] = b.kinds;
         col.data.counts.ways += b.n_ways;
         col.data.counts.relations += b.n_relations;
