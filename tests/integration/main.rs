@@ -8,6 +8,7 @@ mod baselines;
 mod checkpoints;
 mod cli;
 mod database;
+mod fuzz;
 #[cfg(feature = "train")]
 mod generic_ops;
 mod golden;
