@@ -40,6 +40,7 @@ pub fn train_db(tmp: &Path) -> PathBuf {
         region: None,
         out: db.clone(),
         command_line: "bench".into(),
+        abort_after_parts: None,
     })
     .unwrap();
     db

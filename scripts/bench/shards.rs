@@ -107,6 +107,7 @@ fn main() {
         region: None,
         out: tiny_db.clone(),
         command_line: "bench".into(),
+        abort_after_parts: None,
     })
     .unwrap();
     // 112 frames (the 7 scans, each under 16 frame numbers): the per-scan cost of the scan shards

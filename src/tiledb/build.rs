@@ -45,6 +45,9 @@ pub struct Job {
     pub region: Option<Region>,
     pub out: PathBuf,
     pub command_line: String,
+    /// End the process at once, as a kill would, once this many parts are renamed into place:
+    /// the fault-injection point of the kill tests (`OPAL_ABORT_AFTER_PARTS` in `opal-build`).
+    pub abort_after_parts: Option<usize>,
 }
 
 /// What building a database did.
@@ -179,7 +182,7 @@ pub fn build(job: &Job) -> Result<Summary> {
     };
     let progress = Progress::new("write", metas.len() as u64);
     let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
-    let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &pictures, &progress)?;
+    let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &pictures, &progress, job.abort_after_parts)?;
     progress.finish();
     Ok(Summary { tiles: metas.len(), region, origin, write, read_time, render_time, write_time: t2.elapsed(), samples })
 }

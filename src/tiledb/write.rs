@@ -92,6 +92,7 @@ pub fn write(
     prov: &Provenance,
     extras: &[(String, Vec<u8>)],
     progress: &Progress,
+    abort_after: Option<usize>,
 ) -> Result<WriteSummary> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     crate::util::output::remove_stale_temporaries(dir)?;
@@ -137,18 +138,25 @@ pub fn write(
         }
         return Err(e);
     }
-    for (tmp, path) in &extra_tmp {
-        std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
-    }
-    // Files of an earlier database in the same folder that this one does not reuse.
+    // An earlier database in the folder: its manifest goes first, so that a kill during the
+    // renames below leaves no manifest naming a mix of old and new parts (the folder is then no
+    // database until a rerun), and its files this one does not reuse go too.
     if let Ok(old) = read_manifest(dir) {
+        std::fs::remove_file(dir.join("manifest.json")).map_err(|e| Error::io(dir.join("manifest.json"), e))?;
         for f in old.files.iter().filter(|f| !names.contains(&f.name)) {
             let _ = std::fs::remove_file(dir.join(&f.name));
         }
     }
+    for (tmp, path) in &extra_tmp {
+        std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;
+    }
     let mut files = Vec::new();
     let mut bytes = 0;
-    for (tmp, path, rows) in &staged {
+    for (k, (tmp, path, rows)) in staged.iter().enumerate() {
+        if abort_after.is_some_and(|n| k >= n) {
+            eprintln!("interrupted after {k} parts (OPAL_ABORT_AFTER_PARTS)");
+            std::process::exit(3);
+        }
         let size = std::fs::metadata(tmp).map_err(|e| Error::io(tmp, e))?.len();
         let sha256 = sha256_file(tmp)?;
         std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;

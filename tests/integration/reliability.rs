@@ -265,3 +265,45 @@ fn identical_runs_differ_only_in_timings_and_burns_parameter_ids() {
         x.len()
     );
 }
+
+#[test]
+fn a_tile_database_build_killed_in_the_middle_reruns_to_the_same_files() {
+    let dir = scratch("tiles-kill");
+    let (osm, csv) = (sample("osm/ira_kitti_00.osm"), sample("kitti/kitti_00.csv"));
+    let args = |out: &Path| {
+        ["tiles", "--osm", s(&osm), "--trajectory", s(&csv), "--mode", "train", "--out", s(out)].map(String::from)
+    };
+    let build = |out: &Path, abort: Option<&str>| {
+        let a = args(out);
+        let a: Vec<&str> = a.iter().map(|x| x.as_str()).collect();
+        match abort {
+            Some(n) => {
+                crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-build"), &[("OPAL_ABORT_AFTER_PARTS", n)], &a)
+            }
+            None => opal_build(&a),
+        }
+    };
+    let clean = dir.join("clean");
+    crate::util::ok(build(&clean, None));
+    let want = opal::tiledb::read_manifest(&clean).unwrap();
+    assert!(want.files.len() >= 2, "{} parts: the kill must fall between two", want.files.len());
+    // killed before any part is in place (a fresh folder), and in the middle of a rebuild
+    let fresh = dir.join("fresh");
+    let rebuilt = dir.join("rebuilt");
+    crate::util::ok(build(&rebuilt, None));
+    for (out, at) in [(&fresh, "0"), (&rebuilt, "1")] {
+        let ran = build(out, Some(at));
+        assert_eq!(ran.status.code(), Some(3), "{}", ran.context());
+        // no manifest names a mix of old and new parts: the folder is no database until a rerun
+        assert!(opal::tiledb::TileDb::open(out).is_err(), "{} after a kill at {at}", out.display());
+        let stderr = ok_stderr(build(out, None));
+        assert!(stderr.contains("taking over the lock"), "{stderr}");
+        let got = opal::tiledb::read_manifest(out).unwrap();
+        assert_eq!(got.files, want.files, "{}: names, rows, sizes, sha256", out.display());
+        for f in got.files.iter().map(|f| f.name.as_str()).chain(["mosaic.png", "preview.png"]) {
+            assert_eq!(std::fs::read(out.join(f)).unwrap(), std::fs::read(clean.join(f)).unwrap(), "{f}");
+        }
+        let left: Vec<String> = files_in(out).into_iter().filter(|n| n.starts_with('.')).collect();
+        assert!(left.is_empty(), "temporaries or a lock left: {left:?}");
+    }
+}

@@ -285,6 +285,8 @@ fn database(args: &TilesArgs, out: &std::path::Path, mode: Kind) -> Result<()> {
         region,
         out: out.to_path_buf(),
         command_line: std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect::<Vec<_>>().join(" "),
+        // the kill tests' fault-injection point: die after N parts, as a killed run would
+        abort_after_parts: std::env::var("OPAL_ABORT_AFTER_PARTS").ok().and_then(|v| v.parse().ok()),
     };
     let s = build(&job)?;
     let m = &s.write.manifest;
