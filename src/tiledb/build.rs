@@ -182,7 +182,12 @@ pub fn build(job: &Job) -> Result<Summary> {
     };
     let progress = Progress::new("write", metas.len() as u64);
     let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
-    let write = tiledb::write(&job.out, job.kind, &metas, &mosaic, &prov, &pictures, &progress, job.abort_after_parts)?;
+    let write = tiledb::write(
+        &job.out,
+        tiledb::write::Contents { kind: job.kind, tiles: &metas, mosaic: &mosaic, prov: &prov, extras: &pictures },
+        &progress,
+        job.abort_after_parts,
+    )?;
     progress.finish();
     Ok(Summary { tiles: metas.len(), region, origin, write, read_time, render_time, write_time: t2.elapsed(), samples })
 }

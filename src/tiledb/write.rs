@@ -81,19 +81,23 @@ fn part_names(rows: usize) -> Vec<String> {
     }
 }
 
-/// Write a tile database into `dir` (created if missing): the tiles cropped from `mosaic` at
-/// their east/north, the `extras` (name, contents) beside them, and the manifest. Everything is
-/// staged under temporary names and renamed into place at the end, the manifest last.
-pub fn write(
-    dir: &Path,
-    kind: Kind,
-    tiles: &[TileMeta],
-    mosaic: &Mosaic,
-    prov: &Provenance,
-    extras: &[(String, Vec<u8>)],
-    progress: &Progress,
-    abort_after: Option<usize>,
-) -> Result<WriteSummary> {
+/// What a database holds: its kind, its tiles' positions, the mosaic they are cropped from, its
+/// provenance and the files (name, contents) written beside the tiles.
+#[derive(Clone, Copy)]
+pub struct Contents<'a> {
+    pub kind: Kind,
+    pub tiles: &'a [TileMeta],
+    pub mosaic: &'a Mosaic,
+    pub prov: &'a Provenance,
+    pub extras: &'a [(String, Vec<u8>)],
+}
+
+/// Write a tile database into `dir` (created if missing): the tiles cropped from the mosaic at
+/// their east/north, the extras beside them, and the manifest. Everything is staged under
+/// temporary names and renamed into place at the end, the manifest last; `abort_after` ends the
+/// process after that many parts are in place (the kill tests' fault injection).
+pub fn write(dir: &Path, contents: Contents, progress: &Progress, abort_after: Option<usize>) -> Result<WriteSummary> {
+    let Contents { kind, tiles, mosaic, prov, extras } = contents;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     crate::util::output::remove_stale_temporaries(dir)?;
     let mut ids = FxHashMap::default();
