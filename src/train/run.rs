@@ -132,6 +132,10 @@ fn opt_csv(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.6}")).unwrap_or_default()
 }
 
+/// The kill tests' fault-injection point: end the process at once, as a kill would, after this
+/// many steps in all.
+pub const ABORT_VAR: &str = "OPAL_ABORT_AFTER_STEPS";
+
 /// Train on the shard set `shards_dir` into `run_dir` on `device` (the steps run on its autodiff
 /// wrapper); `resume`: continue from the latest checkpoint, which must have the same network
 /// configuration.
@@ -210,6 +214,7 @@ pub fn train(
         if cfg.drop_last { pairs.len() / cfg.batch_size } else { pairs.len().div_ceil(cfg.batch_size) }.max(1);
     let total = cfg.max_steps.map_or(per_epoch * cfg.epochs, |m| m.min(per_epoch * cfg.epochs));
     let sampler = PolarResampler::new(model.grid(), &device);
+    let abort_after: Option<usize> = std::env::var(ABORT_VAR).ok().and_then(|v| v.parse().ok());
     let progress = if verbose { Progress::new("train", (total - step.min(total)) as u64) } else { Progress::hidden() };
     let (mut summary_epochs, mut losses) = (Vec::new(), Vec::new());
     let t_run = Instant::now();
@@ -269,6 +274,10 @@ pub fn train(
                 &format!("{step},{epoch},{value:.6},{lr:e},{:.3}", t_run.elapsed().as_secs_f64()),
             )?;
             progress.inc(1);
+            if abort_after.is_some_and(|n| step >= n) {
+                eprintln!("interrupted after step {step} ({ABORT_VAR})");
+                std::process::exit(3);
+            }
         }
         // validation and the epoch's checkpoint
         let valid = model.valid();

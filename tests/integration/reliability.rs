@@ -307,3 +307,47 @@ fn a_tile_database_build_killed_in_the_middle_reruns_to_the_same_files() {
         assert!(left.is_empty(), "temporaries or a lock left: {left:?}");
     }
 }
+
+#[test]
+#[cfg(feature = "train")]
+fn a_training_run_killed_in_the_middle_resumes_to_the_same_result() {
+    let (f, dir) = (crate::train::fixture(), scratch("train-kill"));
+    let args = |out: &Path| {
+        let a = ["train", "--shards", s(&f.shards), "--small", "--points-per-scan", "8192", "--batch-size", "3"];
+        [&a[..], &["--epochs", "3", "-q", "--out", s(out)]].concat().iter().map(|x| x.to_string()).collect::<Vec<_>>()
+    };
+    let run = |out: &Path, extra: &[&str], env: &[(&str, &str)]| {
+        let a = args(out);
+        let a: Vec<&str> = a.iter().map(|x| x.as_str()).chain(extra.iter().copied()).collect();
+        crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-train"), env, &a)
+    };
+    let (clean, killed) = (dir.join("clean"), dir.join("killed"));
+    crate::util::ok(run(&clean, &[], &[]));
+    // killed after step 2 (in epoch 2, before its checkpoint), then resumed
+    let ran = run(&killed, &[], &[("OPAL_ABORT_AFTER_STEPS", "2")]);
+    assert_eq!(ran.status.code(), Some(3), "{}", ran.context());
+    crate::util::ok(run(&killed, &["--resume"], &[]));
+    let rows =
+        |p: &Path, cols: usize| crate::train::csv_rows(p).into_iter().map(|r| r[..cols].to_vec()).collect::<Vec<_>>();
+    assert_eq!(rows(&killed.join("metrics.csv"), 4), rows(&clean.join("metrics.csv"), 4), "step, epoch, loss, lr");
+    assert_eq!(rows(&killed.join("epochs.csv"), 6), rows(&clean.join("epochs.csv"), 6));
+    let export = |run: &Path| {
+        let out = dir.join(format!("{}.safetensors", run.file_name().unwrap().to_string_lossy()));
+        crate::util::ok(crate::util::opal_train(&[
+            "export",
+            "--model",
+            s(run),
+            "--format",
+            "safetensors",
+            "--out",
+            s(&out),
+            "-q",
+        ]));
+        std::fs::read(out).unwrap()
+    };
+    assert_eq!(export(&killed), export(&clean), "the resumed run's weights are the uninterrupted one's");
+    for d in [killed.clone(), killed.join("checkpoints")] {
+        let left: Vec<String> = files_in(&d).into_iter().filter(|n| n.starts_with('.')).collect();
+        assert!(left.is_empty(), "{}: temporaries or a lock left: {left:?}", d.display());
+    }
+}
