@@ -149,6 +149,11 @@ pub fn train(
 ) -> Result<TrainSummary> {
     let plain = device;
     cfg.validate()?;
+    // the parameters with their gradients and AdamW's moments, and one first-stage activation
+    // of each branch per pair: a lower bound of what training takes
+    let m = &cfg.model;
+    let activations = (cfg.batch_size as u64 * 2 * 4).saturating_mul((m.widths[0] * m.rings * m.sectors) as u64);
+    m.check_memory(16, activations, "training the network")?;
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
     let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg)?;

@@ -351,3 +351,37 @@ fn a_training_run_killed_in_the_middle_resumes_to_the_same_result() {
         assert!(left.is_empty(), "{}: temporaries or a lock left: {left:?}", d.display());
     }
 }
+
+#[test]
+#[cfg(feature = "train")]
+fn a_network_too_large_for_the_memory_is_refused_before_it_is_allocated() {
+    use opal::net::model::OpalConfig;
+    let device = burn::prelude::Device::flex();
+    // huge widths, or huge rows: refused at once, with the estimate (they once aborted or took
+    // all memory)
+    for (cfg, what) in [
+        (OpalConfig::small().with_widths(vec![16, 32, 64, 1 << 20]), "widths [16, 32, 64, 1048576]"),
+        (OpalConfig::small().with_rows(1 << 31), "rows 2147483648"),
+    ] {
+        let t0 = std::time::Instant::now();
+        let e = cfg.init(&device).err().expect("refused").to_string();
+        assert!(e.contains(what) && e.contains("needs about") && e.contains("smaller widths or rows"), "{e}");
+        assert!(t0.elapsed().as_secs_f64() < 1.0, "refused before allocating");
+    }
+    // the reference network is not: 18.4 M parameters, of which the bound counts most
+    let r = OpalConfig::new();
+    assert!(r.min_parameters() > 15_000_000 && r.min_parameters() < 18_442_992, "{}", r.min_parameters());
+    r.check_memory(4, 0, "the network").unwrap();
+    // training: the same from the command line, before any work
+    let (f, dir) = (crate::train::fixture(), scratch("memory-train"));
+    let toml = dir.join("huge.toml");
+    std::fs::write(
+        &toml,
+        "[model]\nrings = 120\nsectors = 90\nwidths = [16, 32, 64, 1048576]\nproposals = 15\nheads = 4\n",
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let ran = crate::util::opal_train(&["train", "--shards", s(&f.shards), "--config", s(&toml), "--out", s(&out)]);
+    fails_with(ran, &["training the network", "needs about", "choose smaller widths or rows"]);
+    assert!(!out.exists());
+}

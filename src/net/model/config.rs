@@ -70,6 +70,50 @@ impl OpalConfig {
             && self.visibility == r.visibility
     }
 
+    /// A lower bound of the network's parameter count (the encoders' convolutions and the heads'
+    /// largest layers, both branches; the point MLP and the embeddings left out), saturating:
+    /// what a configuration asks for before anything is allocated.
+    pub fn min_parameters(&self) -> u64 {
+        let sat = |a: u64, b: u64| a.saturating_mul(b);
+        let dim = *self.widths.last().unwrap_or(&0) as u64;
+        let encoder = |input: usize| -> u64 {
+            let mut prev = input as u64;
+            let mut n = 0u64;
+            for &w in &self.widths {
+                let w = w as u64;
+                n = n.saturating_add(sat(9, sat(prev, w).saturating_add(sat(w, w))));
+                prev = w;
+            }
+            n
+        };
+        let head = match self.aggregator {
+            Aggregator::Arf => sat(9, sat(dim, dim))
+                .saturating_add(sat(8, sat(dim, dim)))
+                .saturating_add(sat(self.proposals as u64, self.rows as u64)),
+            Aggregator::Aap => sat(self.proposals as u64, self.rows as u64),
+            Aggregator::Gap => sat(dim, sat(dim, self.rows as u64)),
+        };
+        let vis = self.visibility as usize;
+        encoder(VOXEL_FEATURES + vis).saturating_add(encoder(3 * EMBEDDING_DIM + vis)).saturating_add(sat(2, head))
+    }
+
+    /// Refuse a network whose parameters alone (`bytes_per_parameter` each: 4 for the weights,
+    /// 16 in training with their gradients and AdamW's two moments), plus `extra` bytes, exceed the
+    /// memory the machine has ([`crate::util::memory`]).
+    pub fn check_memory(&self, bytes_per_parameter: u64, extra: u64, what: &str) -> Result<()> {
+        let bytes = self.min_parameters().saturating_mul(bytes_per_parameter).saturating_add(extra);
+        crate::util::memory::check(
+            &format!(
+                "{what} (widths {:?}, rows {}: at least {} parameters)",
+                self.widths,
+                self.rows,
+                self.min_parameters()
+            ),
+            bytes,
+            "choose smaller widths or rows",
+        )
+    }
+
     pub fn grid(&self) -> Result<Grid> {
         Grid::new(self.rings, self.sectors)
     }
@@ -115,6 +159,7 @@ impl OpalConfig {
     /// A randomly initialised network (seed the device first for a reproducible one).
     pub fn init(&self, device: &Device) -> Result<Opal> {
         self.validate()?;
+        self.check_memory(4, 0, "the network")?;
         let vis = self.visibility as usize;
         let dim = *self.widths.last().expect("widths");
         let rings_out = self.rings >> (self.widths.len() - 1);
