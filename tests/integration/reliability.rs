@@ -364,7 +364,7 @@ fn a_network_too_large_for_the_memory_is_refused_before_it_is_allocated() {
         (OpalConfig::small().with_rows(1 << 31), "rows 2147483648"),
     ] {
         let t0 = std::time::Instant::now();
-        let e = cfg.init(&device).err().expect("refused").to_string();
+        let e = cfg.init(&device).expect_err("refused").to_string();
         assert!(e.contains(what) && e.contains("needs about") && e.contains("smaller widths or rows"), "{e}");
         assert!(t0.elapsed().as_secs_f64() < 1.0, "refused before allocating");
     }
