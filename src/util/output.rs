@@ -123,16 +123,23 @@ pub fn write_folder_atomic(out: &Path, write: impl FnOnce(&Path) -> Result<()>) 
             Ok(())
         });
     let _ = std::fs::remove_dir_all(&staging);
-    result
+    // an error in the staging folder names the output the user asked for
+    result.map_err(|e| match e {
+        Error::Io { path, err } if path.starts_with(&staging) => {
+            Error::Io { path: out.join(path.strip_prefix(&staging).unwrap_or(&path)), err }
+        }
+        e => e,
+    })
 }
 
 /// Write several files all or nothing: each to its temporary name, then every one renamed into
 /// place; on any error the temporaries are removed and no file is replaced.
 pub fn write_files_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
     let temps: Vec<PathBuf> = files.iter().map(|(p, _)| temp_name(p)).collect();
-    let written = files.iter().zip(&temps).try_for_each(|((_, bytes), tmp)| {
-        let mut f = File::create(tmp).map_err(|e| Error::io(tmp, e))?;
-        f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| Error::io(tmp, e))
+    // errors name the file asked for, not its temporary name
+    let written = files.iter().zip(&temps).try_for_each(|((path, bytes), tmp)| {
+        let mut f = File::create(tmp).map_err(|e| Error::io(*path, e))?;
+        f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| Error::io(*path, e))
     });
     let result = written.and_then(|()| {
         files.iter().zip(&temps).try_for_each(|((p, _), tmp)| std::fs::rename(tmp, p).map_err(|e| Error::io(p, e)))

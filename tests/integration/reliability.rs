@@ -214,7 +214,7 @@ fn a_full_disk_leaves_nothing_new_behind() {
             let out = small.join("eval");
             fails_with(
                 crate::util::opal_train(&[&args[..], &["--out", s(&out)]].concat()),
-                &["No space left on device"],
+                &["small-eval/eval/", "No space left on device"],
             );
             files_in(&small)
         });
