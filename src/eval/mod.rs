@@ -222,6 +222,9 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
     let unmatched = results.iter().filter(|q| q.top1.is_none()).count();
     let report =
         EvalReport { method: method.name(), recalls, queries: results, unmatched, seconds: t0.elapsed().as_secs_f64() };
-    report::write_outputs(job, method, &report, &tiles, &db_xy, map.as_ref())?;
+    // all five files or none
+    crate::util::output::write_folder_atomic(&job.out, |dir| {
+        report::write_outputs(dir, job, method, &report, &tiles, &db_xy, map.as_ref())
+    })?;
     Ok(report)
 }

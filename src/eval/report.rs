@@ -12,19 +12,8 @@ use std::path::{Path, PathBuf};
 
 const NAMES: [&str; 3] = ["top1", "top5", "top1pct"];
 
+/// The files of an evaluation, into `dir` (the staging folder of `job.out`).
 pub(super) fn write_outputs(
-    job: &EvalJob,
-    method: &Method,
-    r: &EvalReport,
-    tiles: &[TileRecord],
-    db_xy: &[[f64; 2]],
-    map: Option<&(PathBuf, crate::tiledb::Manifest)>,
-) -> Result<()> {
-    crate::util::output::write_folder_atomic(&job.out, |dir| write_files(dir, job, method, r, tiles, db_xy, map))
-}
-
-/// The files of [`write_outputs`], into `dir`.
-fn write_files(
     dir: &Path,
     job: &EvalJob,
     method: &Method,

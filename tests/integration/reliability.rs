@@ -103,18 +103,7 @@ fn an_output_that_is_an_input_or_a_folder_of_another_kind_is_refused() {
 fn a_tile_database_with_a_wrong_checksum_or_row_count_is_refused_by_shards() {
     let dir = scratch("db-checksums");
     let db = dir.join("db");
-    let (osm, csv) = (sample("osm/ira_kitti_00.osm"), sample("kitti/kitti_00.csv"));
-    crate::util::ok(opal_build(&[
-        "tiles",
-        "--osm",
-        s(&osm),
-        "--trajectory",
-        s(&csv),
-        "--mode",
-        "train",
-        "--out",
-        s(&db),
-    ]));
+    crate::database::build_train(&db);
     let manifest = std::fs::read_to_string(db.join("manifest.json")).unwrap();
     let m: serde_json::Value = serde_json::from_str(&manifest).unwrap();
     let sha = m["files"][0]["sha256"].as_str().unwrap().to_string();
