@@ -24,7 +24,8 @@ pub struct Recalls {
     pub curve: Vec<[f64; 3]>,
 }
 
-pub(super) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+/// The distance of two East-North points, m.
+pub(crate) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 

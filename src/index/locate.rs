@@ -6,7 +6,7 @@
 use super::format::IndexTile;
 use super::search::{Index, Search};
 use crate::error::{Error, Result};
-use crate::eval::recall::{recalls, Recalls, CURVE_N};
+use crate::eval::recall::{dist, recalls, Recalls, CURVE_N};
 use crate::eval::retrieval::{scan_descriptors, top_one_percent, SCANS_PER_BATCH};
 use crate::geo::projection::Projection;
 use crate::net::model::Opal;
@@ -135,7 +135,8 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
     }
     progress.finish();
     let recalls = truth.then(|| {
-        let (proj, db_xy) = index_frame(job.index);
+        let proj = index_projection(job.index);
+        let db_xy: Vec<[f64; 2]> = job.index.tiles.iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
         let q_xy: Vec<[f64; 2]> =
             out.iter().map(|l| l.lat_lon.map(|[a, b]| proj.project_unchecked(a, b)).unwrap_or([f64::NAN; 2])).collect();
         let tops: Vec<Vec<(usize, f32)>> = out.iter().map(|l| l.top.clone()).collect();
@@ -147,20 +148,15 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
     Ok(Located { scans: out, recalls, timings: t })
 }
 
-/// One East-North frame for every tile of an index (the first database's projection) and the
-/// tiles' positions in it.
-pub fn index_frame(index: &Index) -> (Projection, Vec<[f64; 2]>) {
+/// One East-North frame for every tile of an index and the scans: the first database's
+/// projection.
+pub fn index_projection(index: &Index) -> Projection {
     let o = index.manifest.databases[0].projection_origin;
-    let proj = Projection::new(o[0], o[1]);
-    let xy = index.tiles.iter().map(|t: &IndexTile| proj.project_unchecked(t.lat, t.lon)).collect();
-    (proj, xy)
+    Projection::new(o[0], o[1])
 }
 
-/// The error of a result in metres (in `proj`, from [`index_frame`]), when the scan's position
-/// is known.
+/// The error of a result in metres (in `proj`, from [`index_projection`]), when the scan's
+/// position is known.
 pub fn error_m(tile: &IndexTile, proj: &Projection, scan: &ScanResult) -> Option<f64> {
-    scan.lat_lon.map(|[a, b]| {
-        let (q, p) = (proj.project_unchecked(a, b), proj.project_unchecked(tile.lat, tile.lon));
-        ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2)).sqrt()
-    })
+    scan.lat_lon.map(|[a, b]| dist(proj.project_unchecked(a, b), proj.project_unchecked(tile.lat, tile.lon)))
 }

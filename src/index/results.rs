@@ -3,7 +3,7 @@
 //! position is known `scan_lat`, `scan_lon` and `error_m`), as CSV, Parquet or GeoJSON (a point
 //! feature per row, at the tile), chosen by the file's extension and written atomically.
 
-use super::locate::{error_m, index_frame, Located};
+use super::locate::{error_m, index_projection, Located};
 use super::search::Index;
 use crate::error::{Error, Result};
 use crate::util::output::write_atomic;
@@ -49,7 +49,7 @@ struct Row<'a> {
 }
 
 fn rows<'a>(index: &'a Index, located: &'a Located) -> Vec<Row<'a>> {
-    let (proj, _) = index_frame(index);
+    let proj = index_projection(index);
     let mut out = Vec::new();
     for s in &located.scans {
         for (rank, &(row, similarity)) in s.top.iter().enumerate() {

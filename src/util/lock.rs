@@ -10,6 +10,11 @@ use std::path::{Path, PathBuf};
 /// The lock file's name in a folder.
 pub const LOCK_FILE: &str = ".opal-lock";
 
+/// Whether process `pid` runs (this one included).
+pub fn process_alive(pid: u32) -> bool {
+    pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists()
+}
+
 /// A held lock on a folder; dropping it releases the folder.
 #[derive(Debug)]
 pub struct FolderLock {
@@ -38,7 +43,7 @@ impl FolderLock {
                     let pid: Option<u32> = lines.next().and_then(|l| l.trim().parse().ok());
                     let command = lines.next().unwrap_or("").to_string();
                     match pid {
-                        Some(pid) if pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists() => {
+                        Some(pid) if process_alive(pid) => {
                             return Err(Error::Invalid {
                                 path: dir.into(),
                                 msg: format!(

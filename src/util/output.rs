@@ -29,8 +29,7 @@ pub fn remove_stale_temporaries(dir: &Path) -> Result<usize> {
     let mut removed = 0;
     for e in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.flatten() {
         let Some(pid) = temporary_owner(&e.file_name().to_string_lossy()) else { continue };
-        let alive = pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists();
-        if !alive {
+        if !crate::util::lock::process_alive(pid) {
             let p = e.path();
             let gone = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
             removed += gone.is_ok() as usize;
