@@ -3,12 +3,12 @@
 //! method at each threshold (`comparison.png`), as the paper's figure of recall curves;
 //! [`plot_evaluations`] draws the same picture from finished evaluation folders.
 
+use super::charts::{recall_panel, Curve};
 use super::recall::{CURVE_N, THRESHOLDS_M};
-use super::report::{curve_panel, legend_entry, Curve};
 use super::{evaluate, EvalJob, EvalReport, Method};
 use crate::error::{Error, Result};
+use crate::util::chart::{self, font, PALETTE};
 use crate::util::output::write_atomic;
-use crate::util::plot::{Canvas, PALETTE};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -57,8 +57,7 @@ pub fn compare(job: &EvalJob, methods: &[Method], verbose: bool) -> Result<Vec<E
     let curves: Vec<Labelled> =
         reports.iter().map(|r| Labelled { label: r.method.into(), curve: r.recalls.curve.clone() }).collect();
     let header = reports.first().map(|r| (r.recalls.queries, r.recalls.database));
-    let (w, h, rgb) = picture(&curves, header);
-    crate::util::output::write_rgb_png(&job.out.join("comparison.png"), w, h, &rgb)?;
+    write_picture(&job.out.join("comparison.png"), &curves, header)?;
     Ok(reports)
 }
 
@@ -96,8 +95,7 @@ pub fn plot_evaluations(evals: &[(String, PathBuf)], out: &Path) -> Result<()> {
             .collect::<Result<Vec<_>>>()?;
         curves.push(Labelled { label: label.clone(), curve });
     }
-    let (w, h, rgb) = picture(&curves, header);
-    crate::util::output::write_rgb_png(out, w, h, &rgb)
+    write_picture(out, &curves, header)
 }
 
 /// The methods' recalls side by side, as text.
@@ -125,13 +123,9 @@ pub fn table(reports: &[EvalReport]) -> String {
     s
 }
 
-/// Three panels (1, 5, 10 m), a curve per method in each, and one legend below them;
-/// `header`: (queries, database tiles).
-fn picture(methods: &[Labelled], header: Option<(usize, usize)>) -> (usize, usize, Vec<u8>) {
-    const PER_ROW: usize = 4;
-    let (pw, ph, gap) = (330.0, 300.0, 70.0);
-    let rows = methods.len().div_ceil(PER_ROW);
-    let mut c = Canvas::new((3.0 * (pw + gap) + 20.0) as usize, 400 + 16 * rows, [255, 255, 255]);
+/// Three charts (1, 5, 10 m), a curve per method in each with its legend, under a header of
+/// the queries and database tiles (`header`), into the PNG `path`.
+fn write_picture(path: &Path, methods: &[Labelled], header: Option<(usize, usize)>) -> Result<()> {
     let curves_at = |t: usize| -> Vec<Curve> {
         methods
             .iter()
@@ -143,15 +137,15 @@ fn picture(methods: &[Labelled], header: Option<(usize, usize)>) -> (usize, usiz
             })
             .collect()
     };
-    for (t, &threshold) in THRESHOLDS_M.iter().enumerate() {
-        let left = gap - 14.0 + t as f64 * (pw + gap);
-        curve_panel(&mut c, (left, 50.0), (pw, ph), &format!("recall@N within {threshold} m"), &curves_at(t), false);
-    }
-    for (i, curve) in curves_at(0).iter().enumerate() {
-        legend_entry(&mut c, (56 + 300 * (i % PER_ROW), 392 + 16 * (i / PER_ROW)), curve);
-    }
-    if let Some((queries, database)) = header {
-        c.text(10, 8, &format!("{queries} queries, {database} database tiles"));
-    }
-    (c.width, c.height, c.rgb)
+    let title = match header {
+        Some((queries, database)) => format!("recall@N of each method: {queries} queries, {database} database tiles"),
+        None => "recall@N of each method".into(),
+    };
+    chart::write(path, (1500, 540), None, |root| {
+        let panels = root.titled(&title, font(19.0))?;
+        for (t, (area, threshold)) in panels.split_evenly((1, 3)).iter().zip(THRESHOLDS_M).enumerate() {
+            recall_panel(area, &format!("top-N within {threshold} m"), &curves_at(t))?;
+        }
+        Ok(())
+    })
 }

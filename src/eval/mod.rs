@@ -5,6 +5,7 @@
 //! ([`mod@embed`]).
 
 pub mod baseline;
+mod charts;
 pub mod compare;
 pub mod embed;
 pub mod method;

@@ -2,7 +2,8 @@
 //! (`epochs.csv`) of one or more runs, read back and drawn as one picture (`training.png`).
 
 use crate::error::{Error, Result};
-use crate::util::plot::{nice_ceiling, Axes, Canvas, PALETTE};
+use crate::util::chart::{self, font, nice_ceiling, PALETTE};
+use plotters::prelude::*;
 use std::path::Path;
 
 /// Steps over which the drawn training loss is averaged (the per-step loss is noisy).
@@ -88,48 +89,66 @@ fn smoothed(steps: &[(f64, f64)]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Two panels: the loss per step (training, smoothed: lines; validation after each epoch: dots)
-/// and the validation top-1 after each epoch, a colour per run. Returns (width, height, RGB).
-pub fn picture(runs: &[Curves]) -> (usize, usize, Vec<u8>) {
-    let (pw, ph) = (420.0, 300.0);
-    let mut c = Canvas::new(1040, 420, [255, 255, 255]);
+/// Two charts side by side: the loss per step (training, smoothed: lines; validation after each
+/// epoch: dots) and the validation top-1 after each epoch, a colour per run, into the PNG `out`.
+pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
     let max_step = runs.iter().flat_map(|r| r.steps.iter().map(|p| p.0)).fold(1.0, f64::max);
     let loss = runs
         .iter()
         .flat_map(|r| smoothed(&r.steps).into_iter().map(|p| p.1).chain(r.epochs.iter().filter_map(|e| e.1)))
         .fold(0.0, f64::max);
     let top1 = runs.iter().flat_map(|r| r.epochs.iter().filter_map(|e| e.2)).fold(0.0, f64::max);
-    let left =
-        Axes { origin: (70.0, 50.0), size: (pw, ph), x: (0.0, nice_ceiling(max_step)), y: (0.0, nice_ceiling(loss)) };
-    let right = Axes { origin: (590.0, 50.0), size: (pw, ph), x: left.x, y: (0.0, nice_ceiling(top1.max(1e-3))) };
-    left.draw(&mut c, 5, "loss (lines: training, mean of 10 steps; dots: validation)", "step");
-    right.draw(&mut c, 5, "validation top-1 (own tile among the validation tiles)", "step");
-    for (i, (run, colour)) in runs.iter().zip(PALETTE.iter().cycle()).enumerate() {
-        let s = smoothed(&run.steps);
-        for w in s.windows(2) {
-            c.line(left.px(w[0].0, w[0].1), left.px(w[1].0, w[1].1), *colour, 2);
-        }
-        let val_loss = run.epochs.iter().filter_map(|e| e.1.map(|v| left.px(e.0, v))).collect::<Vec<_>>();
-        let val_top1 = run.epochs.iter().filter_map(|e| e.2.map(|v| right.px(e.0, v))).collect::<Vec<_>>();
-        for points in [val_loss, val_top1] {
-            for w in points.windows(2) {
-                c.line(w[0], w[1], *colour, 1);
+    let x = 0.0..nice_ceiling(max_step);
+    chart::write(out, (1200, 500), None, |root| {
+        let panels = root.split_evenly((1, 2));
+        let titles = [
+            ("loss (lines: training, mean of 10 steps; dots: validation)", "loss", nice_ceiling(loss)),
+            (
+                "validation top-1 (own tile among the validation tiles)",
+                "top-1 (share of tiles)",
+                nice_ceiling(top1.max(1e-3)),
+            ),
+        ];
+        for (k, (area, (title, y_desc, y_max))) in panels.iter().zip(titles).enumerate() {
+            let mut c = ChartBuilder::on(area)
+                .caption(title, font(16.0))
+                .margin(14)
+                .x_label_area_size(46)
+                .y_label_area_size(64)
+                .build_cartesian_2d(x.clone(), 0.0..y_max)?;
+            c.configure_mesh()
+                .x_desc("step")
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_desc(y_desc)
+                .label_style(font(13.0))
+                .axis_desc_style(font(14.0))
+                .max_light_lines(1)
+                .light_line_style(RGBColor(242, 242, 242))
+                .bold_line_style(RGBColor(215, 215, 215))
+                .draw()?;
+            for (run, colour) in runs.iter().zip(PALETTE.iter().cycle()) {
+                let validation: Vec<(f64, f64)> =
+                    run.epochs.iter().filter_map(|e| if k == 0 { e.1 } else { e.2 }.map(|v| (e.0, v))).collect();
+                if k == 0 {
+                    let style = colour.stroke_width(2);
+                    c.draw_series(LineSeries::new(smoothed(&run.steps), style))?
+                        .label(run.label.as_str())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+                }
+                c.draw_series(LineSeries::new(validation.iter().copied(), colour.stroke_width(1)))?;
+                c.draw_series(validation.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
             }
-            for &p in &points {
-                c.dot(p, 4.0, *colour);
+            if k == 0 {
+                c.configure_series_labels()
+                    .position(SeriesLabelPosition::UpperRight)
+                    .background_style(WHITE.mix(0.9))
+                    .border_style(RGBColor(160, 160, 160))
+                    .label_font(font(13.0))
+                    .draw()?;
             }
         }
-        let (lx, ly) = (600.0, 60.0 + 14.0 * i as f64);
-        c.line((lx, ly + 4.0), (lx + 20.0, ly + 4.0), *colour, 2);
-        c.text(lx as usize + 26, ly as usize, &run.label);
-    }
-    (c.width, c.height, c.rgb)
-}
-
-/// [`picture`] of the runs, written to the PNG `out`.
-pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
-    let (w, h, rgb) = picture(runs);
-    crate::util::output::write_rgb_png(out, w, h, &rgb)
+        Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -155,9 +174,10 @@ mod tests {
         let c = read(&d, "run").unwrap();
         assert_eq!(c.steps, vec![(1.0, 5.5), (2.0, 4.5)]);
         assert_eq!(c.epochs, vec![(2.0, Some(7.25), Some(0.125))]);
-        let (w, h, rgb) = picture(&[c]);
-        assert_eq!(rgb.len(), 3 * w * h);
-        assert!(rgb.chunks(3).any(|p| p == PALETTE[0]), "the run's colour is drawn");
+        write_picture(&[c], &d.join("training.png")).unwrap();
+        let (_, _, rgb) = crate::util::output::read_rgb_png(&d.join("training.png")).unwrap();
+        let RGBColor(r, g, b) = PALETTE[0];
+        assert!(rgb.chunks(3).any(|p| p == [r, g, b]), "the run's colour is drawn");
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -1,81 +1,7 @@
-//! A small RGB canvas for the pictures the tools write (map previews, recall curves,
-//! trajectories, training curves): pixels, lines, dots, 8 x 8 bitmap text and plot axes.
+//! A small RGB canvas for the pixel pictures of `opal-build` (map previews, simulated scans):
+//! pixels, lines, dots and 8 x 8 bitmap text. Charts with axes are `util::chart`'s.
 
 use font8x8::UnicodeFonts;
-
-/// Curve colours, in the order the pictures assign them (matplotlib's "tab10").
-pub const PALETTE: [[u8; 3]; 8] = [
-    [214, 39, 40],
-    [31, 119, 180],
-    [44, 160, 44],
-    [148, 103, 189],
-    [255, 127, 14],
-    [23, 190, 207],
-    [140, 86, 75],
-    [227, 119, 194],
-];
-
-/// A plot's frame on a canvas: the panel's pixel rectangle and the data ranges it shows.
-pub struct Axes {
-    /// Top-left corner of the panel, in pixels.
-    pub origin: (f64, f64),
-    /// Width and height of the panel, in pixels.
-    pub size: (f64, f64),
-    pub x: (f64, f64),
-    pub y: (f64, f64),
-}
-
-impl Axes {
-    /// The pixel of the data point (x, y).
-    pub fn px(&self, x: f64, y: f64) -> (f64, f64) {
-        let fx = (x - self.x.0) / (self.x.1 - self.x.0);
-        let fy = (y - self.y.0) / (self.y.1 - self.y.0);
-        (self.origin.0 + fx * self.size.0, self.origin.1 + (1.0 - fy) * self.size.1)
-    }
-
-    /// The frame: `ticks` + 1 grid lines with their values on each axis, the title above and
-    /// the x label below.
-    pub fn draw(&self, c: &mut Canvas, ticks: usize, title: &str, x_label: &str) {
-        let ((left, top), (w, h)) = (self.origin, self.size);
-        for k in 0..=ticks {
-            let f = k as f64 / ticks as f64;
-            let (v, u) = (self.y.0 + f * (self.y.1 - self.y.0), self.x.0 + f * (self.x.1 - self.x.0));
-            let (_, py) = self.px(self.x.0, v);
-            let (px, _) = self.px(u, self.y.0);
-            c.line((left, py), (left + w, py), [230, 230, 230], 1);
-            let label = tick_label(v);
-            c.text((left - 8.0 * label.len() as f64 - 6.0).max(0.0) as usize, py as usize - 4, &label);
-            c.line((px, top + h), (px, top + h + 4.0), [0, 0, 0], 1);
-            let label = tick_label(u);
-            c.text((px - 4.0 * label.len() as f64).max(0.0) as usize, (top + h + 8.0) as usize, &label);
-        }
-        c.line((left, top), (left, top + h), [0, 0, 0], 1);
-        c.line((left, top + h), (left + w, top + h), [0, 0, 0], 1);
-        c.text(left as usize, (top - 20.0).max(0.0) as usize, title);
-        let centre = left + w / 2.0 - 4.0 * x_label.len() as f64;
-        c.text(centre.max(0.0) as usize, (top + h + 22.0) as usize, x_label);
-    }
-}
-
-/// A tick's value with no more digits than it needs.
-fn tick_label(v: f64) -> String {
-    if v == v.round() && v.abs() >= 1.0 {
-        format!("{v:.0}")
-    } else if (10.0 * v).round() == 10.0 * v {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.2}")
-    }
-}
-
-/// A round upper end for an axis showing values up to `v` (1, 2 or 5 times a power of ten).
-pub fn nice_ceiling(v: f64) -> f64 {
-    if v <= 0.0 || !v.is_finite() {
-        return 1.0;
-    }
-    let p = 10f64.powf(v.log10().floor());
-    [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * p).find(|&c| c >= v).unwrap_or(10.0 * p)
-}
 
 /// Interleaved 8-bit RGB, row-major.
 pub struct Canvas {
@@ -106,10 +32,6 @@ impl Canvas {
 
     /// Text in black, 8 px per character, top-left at (x, y).
     pub fn text(&mut self, x: usize, y: usize, s: &str) {
-        self.text_in(x, y, s, [0, 0, 0]);
-    }
-
-    pub fn text_in(&mut self, x: usize, y: usize, s: &str, c: [u8; 3]) {
         for (k, ch) in s.chars().enumerate() {
             let Some(glyph) = font8x8::BASIC_FONTS.get(ch) else {
                 continue;
@@ -117,7 +39,7 @@ impl Canvas {
             for (row, bits) in glyph.iter().enumerate() {
                 for col in 0..8 {
                     if bits & (1 << col) != 0 {
-                        self.set(x + 8 * k + col, y + row, c);
+                        self.set(x + 8 * k + col, y + row, [0, 0, 0]);
                     }
                 }
             }
@@ -162,27 +84,5 @@ impl Canvas {
                 }
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn nice_ceiling_rounds_up_to_1_2_5() {
-        assert_eq!(nice_ceiling(0.126), 0.2);
-        assert_eq!(nice_ceiling(7.05), 10.0);
-        assert_eq!(nice_ceiling(14.4), 20.0);
-        assert_eq!(nice_ceiling(3.0), 5.0);
-        assert_eq!(nice_ceiling(0.0), 1.0);
-    }
-
-    #[test]
-    fn axes_map_the_data_corners_to_the_panel_corners() {
-        let a = Axes { origin: (10.0, 20.0), size: (100.0, 50.0), x: (0.0, 4.0), y: (1.0, 3.0) };
-        assert_eq!(a.px(0.0, 1.0), (10.0, 70.0));
-        assert_eq!(a.px(4.0, 3.0), (110.0, 20.0));
-        assert_eq!(a.px(2.0, 2.0), (60.0, 45.0));
     }
 }

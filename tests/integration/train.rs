@@ -319,9 +319,10 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
     assert!(curve.windows(2).all(|w| (0..3).all(|i| w[1][i] >= w[0][i])));
     let (w, h, _) = opal::util::output::read_rgb_png(&out.join("recall_curve.png")).unwrap();
     assert!(w > 100 && h > 100);
-    let (w, _, _) = opal::util::output::read_rgb_png(&out.join("trajectory.png")).unwrap();
-    let (pw, _, _) = opal::util::output::read_rgb_png(&f.road_db.join("preview.png")).unwrap();
-    assert_eq!(w, pw, "the trajectory is drawn over the map preview");
+    let (w, h, rgb) = opal::util::output::read_rgb_png(&out.join("trajectory.png")).unwrap();
+    assert!(w >= 900 && h >= 800, "{w} x {h}");
+    // Over the map preview, faded (0.55 of it over white): its background (245, 245, 240) shows.
+    assert!(rgb.chunks(3).any(|p| p == [249, 249, 246]), "the trajectory is drawn over the map preview");
     // rotated queries: the same database, other similarities, the seed recorded
     let rot = scratch("train-eval-rot");
     ok(eval_tiny(&rot, &["--rotate-queries", "3", "-q"]));
