@@ -444,3 +444,42 @@ fn a_pbf_relation_member_of_unknown_type_is_an_error_naming_the_relation() {
     assert!(!stderr.contains("panicked"), "{}", ran.context());
     crate::util::fails_with(ran, &["member.osm.pbf: relation 4242", "a member of unknown type"]);
 }
+
+#[test]
+fn a_pbf_blob_inflating_past_32_mib_is_an_error_naming_its_offset() {
+    // An OSMData blob whose zlib data inflates to 33 string tables of 1 MiB each: osmpbf's
+    // reader inflated only the first 32 MiB, whole fields, and parsed them as a valid block.
+    use std::io::Write;
+    let mut pbf = Vec::new();
+    let mut header = Vec::new();
+    field_bytes(4, b"OsmSchema-V0.6", &mut header);
+    file_block("OSMHeader", &header, &mut pbf);
+    let offset = pbf.len();
+    let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::best());
+    let (mut strings, mut field) = (Vec::new(), Vec::new());
+    field_bytes(1, &vec![b'x'; (1 << 20) - 8], &mut strings); // StringTable.s
+    field_bytes(1, &strings, &mut field); // PrimitiveBlock.stringtable: 1 MiB in all
+    assert_eq!(field.len(), 1 << 20);
+    for _ in 0..33 {
+        z.write_all(&field).unwrap();
+    }
+    let zlib = z.finish().unwrap();
+    let mut blob = Vec::new();
+    field_bytes(3, &zlib, &mut blob);
+    let mut h = Vec::new();
+    field_bytes(1, b"OSMData", &mut h);
+    varint(3 << 3, &mut h);
+    varint(blob.len() as u64, &mut h);
+    pbf.extend_from_slice(&(h.len() as u32).to_be_bytes());
+    pbf.extend(h);
+    pbf.extend(blob);
+    let dir = scratch("bad-pbf-inflate");
+    let path = dir.join("big.osm.pbf");
+    std::fs::write(&path, &pbf).unwrap();
+    let png = dir.join("m.png");
+    let args = ["tiles", "--osm", path.to_str().unwrap(), "--origin", "48,8", "--bbox=-300,-300,300,300"];
+    let ran = opal_build(&[&args[..], &["--mosaic", png.to_str().unwrap()]].concat());
+    let at = format!("big.osm.pbf: corrupt or truncated OSM PBF at byte offset {offset}");
+    crate::util::fails_with(ran, &[&at, "inflates past the format's 32 MiB limit"]);
+    assert!(!png.exists());
+}

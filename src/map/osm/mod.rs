@@ -7,6 +7,7 @@
 //! same [`OsmData`] for the same content.
 
 mod pbf;
+mod pbf_blob;
 pub use pbf::quiet_reader_panics;
 pub mod physical;
 mod xml;

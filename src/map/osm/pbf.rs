@@ -6,35 +6,20 @@
 //! themselves) re-reads the way blobs for those member ways. Pass 2 reads only the node blobs,
 //! keeping classified tagged nodes and the coordinates of the nodes the kept ways reference.
 
+use super::pbf_blob::{Framing, StoredBlob};
 use super::physical::{self, prop_kind, Physical, Prop};
 use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
 use crate::error::{Error, Result};
 use crate::map::classes::{node_class, relation_class, WayClasses};
-use osmpbf::{BlobDecode, BlobReader, PrimitiveBlock};
+use osmpbf::{BlobDecode, PrimitiveBlock};
 use rayon::prelude::*;
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::BufReader;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 
 /// Blobs decoded together; bounds memory to about this many decompressed blocks.
 const CHUNK: usize = 64;
-
-/// A reader that counts the bytes it has handed out, for error offsets.
-struct Counting<R> {
-    inner: R,
-    count: Arc<AtomicU64>,
-}
-
-impl<R: Read> Read for Counting<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.count.fetch_add(n as u64, Ordering::Relaxed);
-        Ok(n)
-    }
-}
 
 /// What a blob holds, learnt in the first pass.
 #[derive(Debug, Clone, Copy, Default)]
@@ -81,22 +66,22 @@ impl<'p> Blocks<'p> {
         }
         let path = self.path;
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let count = Arc::new(AtomicU64::new(0));
-        let mut reader =
-            BlobReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() });
+        let reader = Framing::new(BufReader::with_capacity(1 << 20, file));
         let mut out = Vec::new();
         let mut cache = Vec::new();
         let mut chunk = Vec::with_capacity(CHUNK);
         let mut index = 0usize;
         let keep = self.keep;
-        let mut decode_chunk = |chunk: &mut Vec<(usize, u64, osmpbf::Blob)>,
-                                bounds: &mut Option<GeoBox>|
-         -> Result<()> {
+        let mut decode_chunk = |chunk: &mut Vec<(usize, StoredBlob)>, bounds: &mut Option<GeoBox>| -> Result<()> {
             let decoded: Vec<Result<Decoded>> = chunk
                 .par_iter()
-                .map(|(i, offset, blob)| {
-                    let err = |e: osmpbf::Error| Error::Pbf { path: path.into(), offset: *offset, msg: e.to_string() };
-                    Ok(match blob.decode().map_err(err)? {
+                .map(|(i, stored)| {
+                    if !stored.is_osm() {
+                        return Ok(Decoded::Other);
+                    }
+                    let err = |(offset, msg)| Error::Pbf { path: path.into(), offset, msg };
+                    let blob = stored.inflate().map_err(err)?;
+                    Ok(match blob.decode().map_err(|e| err((stored.offset, e.to_string())))? {
                         BlobDecode::OsmData(block) => Decoded::Data(*i, block),
                         // osmpbf's `top` is the minimum latitude; order the fields ourselves.
                         BlobDecode::OsmHeader(h) => Decoded::Header(h.bbox().map(|b| GeoBox {
@@ -125,18 +110,12 @@ impl<'p> Blocks<'p> {
             Ok(())
         };
         let mut bounds = self.bounds;
-        loop {
-            let offset = count.load(Ordering::Relaxed);
-            match reader.next() {
-                None => break,
-                Some(Err(e)) => return Err(Error::Pbf { path: path.into(), offset, msg: e.to_string() }),
-                Some(Ok(blob)) => {
-                    if wanted(index) {
-                        chunk.push((index, offset, blob));
-                    }
-                    index += 1;
-                }
+        for blob in reader {
+            let blob = blob.map_err(|(offset, msg)| Error::Pbf { path: path.into(), offset, msg })?;
+            if wanted(index) {
+                chunk.push((index, blob));
             }
+            index += 1;
             if chunk.len() == CHUNK {
                 decode_chunk(&mut chunk, &mut bounds)?;
             }
