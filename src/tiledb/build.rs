@@ -12,7 +12,7 @@ use crate::map::render::render_data;
 use crate::map::roads::sample_roads;
 use crate::tiledb::positions::Position;
 use crate::tiledb::{self, tile_id, Kind, Provenance, TileMeta, WriteSummary};
-use crate::util::output::{chw_to_hwc, encode_rgb_png};
+use crate::util::output::{encode_planar_png, encode_rgb_png};
 use crate::util::progress::Progress;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -194,7 +194,7 @@ pub fn build(job: &Job) -> Result<Summary> {
 
 /// `mosaic.png` and `preview.png` of a database, encoded.
 fn pictures(mosaic: &Mosaic) -> std::io::Result<Vec<(String, Vec<u8>)>> {
-    let raw = encode_rgb_png(mosaic.width, mosaic.height, &chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height))?;
+    let raw = encode_planar_png(mosaic.width, mosaic.height, &mosaic.data)?;
     let (w, h, rgb) = crate::map::preview::render(mosaic);
     Ok(vec![("mosaic.png".into(), raw), ("preview.png".into(), encode_rgb_png(w, h, &rgb)?)])
 }

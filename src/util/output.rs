@@ -181,16 +181,35 @@ pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Re
     write_atomic(path, |w| w.write_all(&png))
 }
 
-/// Interleave a `[3, H, W]` planar raster into `H x W x 3`.
-pub fn chw_to_hwc(chw: &[u8], width: usize, height: usize) -> Vec<u8> {
+/// A `[3, H, W]` planar raster as an 8-bit RGB PNG, with the settings of [`encode_rgb_png`]:
+/// each row interleaved as it is written, so the picture is never copied whole (a 2000 x 2000
+/// mosaic spent 6 ms and 12 MB of fresh pages on the copy).
+pub fn encode_planar_png(width: usize, height: usize, chw: &[u8]) -> std::io::Result<Vec<u8>> {
     let plane = width * height;
-    let mut out = vec![0u8; 3 * plane];
-    for (i, px) in out.chunks_exact_mut(3).enumerate() {
-        px[0] = chw[i];
-        px[1] = chw[plane + i];
-        px[2] = chw[2 * plane + i];
+    if chw.len() != 3 * plane {
+        return Err(std::io::Error::other(format!("{} bytes for a 3 x {height} x {width} raster", chw.len())));
     }
-    out
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    encoder.set_filter(png::Filter::Sub);
+    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+    let mut stream = writer.stream_writer_with_size(1 << 20).map_err(std::io::Error::other)?;
+    let mut row = vec![0u8; 3 * width];
+    for y in 0..height {
+        let at = y * width;
+        for (x, px) in row.chunks_exact_mut(3).enumerate() {
+            px[0] = chw[at + x];
+            px[1] = chw[plane + at + x];
+            px[2] = chw[2 * plane + at + x];
+        }
+        stream.write_all(&row)?;
+    }
+    stream.finish().map_err(std::io::Error::other)?;
+    drop(writer);
+    Ok(out)
 }
 
 /// Read a PNG as 8-bit RGB (`H x W x 3`), with its width and height.

@@ -11,7 +11,7 @@ use opal::shards::Layout;
 use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
 use opal::tiledb::Kind;
-use opal::util::output::{chw_to_hwc, encode_rgb_png};
+use opal::util::output::{encode_planar_png, encode_rgb_png};
 use opal::util::progress::Progress;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -196,8 +196,8 @@ fn mosaic(args: &TilesArgs, out: &std::path::Path) -> Result<()> {
     progress.finish();
     let t_write = Instant::now();
     // the mosaic and its preview together or neither
-    let hwc = chw_to_hwc(&mosaic.data, mosaic.width, mosaic.height);
-    let png = encode_rgb_png(mosaic.width, mosaic.height, &hwc).with_context(|| out.display().to_string())?;
+    let png =
+        encode_planar_png(mosaic.width, mosaic.height, &mosaic.data).with_context(|| out.display().to_string())?;
     let mut files: Vec<(&std::path::Path, Vec<u8>)> = vec![(out, png)];
     let mut wrote = vec![format!("{} ({}x{})", out.display(), mosaic.width, mosaic.height)];
     if let Some(path) = &args.preview {
