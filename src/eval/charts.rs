@@ -23,15 +23,9 @@ pub(super) fn recall_panel(area: &Area, title: &str, curves: &[Curve]) -> Drawn 
         .x_label_area_size(46)
         .y_label_area_size(58)
         .build_cartesian_2d(1..CURVE_N as i32, 0f64..1f64)?;
-    chart
-        .configure_mesh()
+    chart::quiet_grid(&mut chart.configure_mesh())
         .x_desc("N (tiles retrieved)")
         .y_desc("recall (share of queries)")
-        .label_style(font(13.0))
-        .axis_desc_style(font(14.0))
-        .max_light_lines(1)
-        .light_line_style(RGBColor(242, 242, 242))
-        .bold_line_style(RGBColor(215, 215, 215))
         .draw()?;
     for c in curves {
         let style = c.colour.stroke_width(2);
@@ -41,14 +35,7 @@ pub(super) fn recall_panel(area: &Area, title: &str, curves: &[Curve]) -> Drawn 
             .label(c.label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(RGBColor(160, 160, 160))
-        .label_font(font(13.0))
-        .draw()?;
-    Ok(())
+    chart::legend(&mut chart, SeriesLabelPosition::LowerRight)
 }
 
 /// The map behind the trajectory: the database's preview picture and where it lies.

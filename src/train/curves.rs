@@ -116,15 +116,10 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
                 .x_label_area_size(46)
                 .y_label_area_size(64)
                 .build_cartesian_2d(x.clone(), 0.0..y_max)?;
-            c.configure_mesh()
+            chart::quiet_grid(&mut c.configure_mesh())
                 .x_desc("step")
                 .x_label_formatter(&|v| format!("{v:.0}"))
                 .y_desc(y_desc)
-                .label_style(font(13.0))
-                .axis_desc_style(font(14.0))
-                .max_light_lines(1)
-                .light_line_style(RGBColor(242, 242, 242))
-                .bold_line_style(RGBColor(215, 215, 215))
                 .draw()?;
             for (run, colour) in runs.iter().zip(PALETTE.iter().cycle()) {
                 let validation: Vec<(f64, f64)> =
@@ -139,12 +134,7 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
                 c.draw_series(validation.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
             }
             if k == 0 {
-                c.configure_series_labels()
-                    .position(SeriesLabelPosition::UpperRight)
-                    .background_style(WHITE.mix(0.9))
-                    .border_style(RGBColor(160, 160, 160))
-                    .label_font(font(13.0))
-                    .draw()?;
+                chart::legend(&mut c, SeriesLabelPosition::UpperRight)?;
             }
         }
         Ok(())

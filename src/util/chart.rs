@@ -3,6 +3,7 @@
 //! the same on every machine and reads no system font.
 
 use crate::error::{Error, Result};
+use plotters::chart::{MeshStyle, SeriesLabelPosition};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -80,6 +81,32 @@ pub fn write(
     let rgb = render(width, height, background, f)
         .map_err(|msg| Error::Image { path: path.into(), msg: format!("drawing the chart: {msg}") })?;
     crate::util::output::write_rgb_png(path, width as usize, height as usize, &rgb)
+}
+
+/// The charts' grid and axis text: quiet grid lines, labels in the charts' font.
+pub fn quiet_grid<'m, 'a, 'b, X: Ranged, Y: Ranged>(
+    mesh: &'m mut MeshStyle<'a, 'b, X, Y, BitMapBackend<'a>>,
+) -> &'m mut MeshStyle<'a, 'b, X, Y, BitMapBackend<'a>> {
+    mesh.label_style(font(13.0))
+        .axis_desc_style(font(14.0))
+        .max_light_lines(1)
+        .light_line_style(RGBColor(242, 242, 242))
+        .bold_line_style(RGBColor(215, 215, 215))
+}
+
+/// The legend of a chart's labelled series, at `position`, on a light box.
+pub fn legend<'a, X: Ranged, Y: Ranged>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, Cartesian2d<X, Y>>,
+    position: SeriesLabelPosition,
+) -> Drawn {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(160, 160, 160))
+        .label_font(font(13.0))
+        .draw()?;
+    Ok(())
 }
 
 /// A round length for a scale bar of about `span / 5` (1, 2 or 5 times a power of ten).

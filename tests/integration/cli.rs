@@ -399,23 +399,43 @@ fn file_block(kind: &str, data: &[u8], out: &mut Vec<u8>) {
     field_bytes(1, data, &mut blob); // raw
     varint(2 << 3, &mut blob); // raw_size
     varint(data.len() as u64, &mut blob);
+    framed(kind, &blob, out);
+}
+
+/// A blob message after its length and header.
+fn framed(kind: &str, blob: &[u8], out: &mut Vec<u8>) {
     let mut header = Vec::new();
     field_bytes(1, kind.as_bytes(), &mut header);
     varint(3 << 3, &mut header); // datasize
     varint(blob.len() as u64, &mut header);
     out.extend_from_slice(&(header.len() as u32).to_be_bytes());
     out.extend(header);
-    out.extend(blob);
+    out.extend_from_slice(blob);
+}
+
+/// A PBF stream's first block: an `OSMHeader` with only the schema it requires.
+fn header_block() -> Vec<u8> {
+    let (mut pbf, mut header) = (Vec::new(), Vec::new());
+    field_bytes(4, b"OsmSchema-V0.6", &mut header);
+    file_block("OSMHeader", &header, &mut pbf);
+    pbf
+}
+
+/// `tiles --mosaic` of the PBF `bytes`, written as `name` in a scratch folder `scratch_name`:
+/// the run and the mosaic's path.
+fn mosaic_of(scratch_name: &str, name: &str, bytes: &[u8]) -> (Ran, PathBuf) {
+    let dir = scratch(scratch_name);
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    let png = dir.join("m.png");
+    (tiles(&path, "48,8", "-300,-300,300,300", &png), png)
 }
 
 #[test]
 fn a_pbf_relation_member_of_unknown_type_is_an_error_naming_the_relation() {
     // a building multipolygon whose one member has type 3 (node 0, way 1, relation 2 exist):
     // osmpbf's member iterator unwrapped the enum and the command panicked
-    let mut pbf = Vec::new();
-    let mut header = Vec::new();
-    field_bytes(4, b"OsmSchema-V0.6", &mut header);
-    file_block("OSMHeader", &header, &mut pbf);
+    let mut pbf = header_block();
     let mut strings = Vec::new();
     for s in ["", "type", "multipolygon", "building", "yes", "outer"] {
         field_bytes(1, s.as_bytes(), &mut strings);
@@ -434,12 +454,7 @@ fn a_pbf_relation_member_of_unknown_type_is_an_error_naming_the_relation() {
     field_bytes(1, &strings, &mut block);
     field_bytes(2, &group, &mut block);
     file_block("OSMData", &block, &mut pbf);
-    let dir = scratch("bad-pbf-member");
-    let path = dir.join("member.osm.pbf");
-    std::fs::write(&path, &pbf).unwrap();
-    let png = dir.join("m.png");
-    let args = ["tiles", "--osm", path.to_str().unwrap(), "--origin", "48,8", "--bbox=-300,-300,300,300"];
-    let ran = opal_build(&[&args[..], &["--mosaic", png.to_str().unwrap()]].concat());
+    let (ran, _) = mosaic_of("bad-pbf-member", "member.osm.pbf", &pbf);
     let stderr = ran.stderr_text();
     assert!(!stderr.contains("panicked"), "{}", ran.context());
     crate::util::fails_with(ran, &["member.osm.pbf: relation 4242", "a member of unknown type"]);
@@ -450,10 +465,7 @@ fn a_pbf_blob_inflating_past_32_mib_is_an_error_naming_its_offset() {
     // An OSMData blob whose zlib data inflates to 33 string tables of 1 MiB each: osmpbf's
     // reader inflated only the first 32 MiB, whole fields, and parsed them as a valid block.
     use std::io::Write;
-    let mut pbf = Vec::new();
-    let mut header = Vec::new();
-    field_bytes(4, b"OsmSchema-V0.6", &mut header);
-    file_block("OSMHeader", &header, &mut pbf);
+    let mut pbf = header_block();
     let offset = pbf.len();
     let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::best());
     let (mut strings, mut field) = (Vec::new(), Vec::new());
@@ -466,19 +478,8 @@ fn a_pbf_blob_inflating_past_32_mib_is_an_error_naming_its_offset() {
     let zlib = z.finish().unwrap();
     let mut blob = Vec::new();
     field_bytes(3, &zlib, &mut blob);
-    let mut h = Vec::new();
-    field_bytes(1, b"OSMData", &mut h);
-    varint(3 << 3, &mut h);
-    varint(blob.len() as u64, &mut h);
-    pbf.extend_from_slice(&(h.len() as u32).to_be_bytes());
-    pbf.extend(h);
-    pbf.extend(blob);
-    let dir = scratch("bad-pbf-inflate");
-    let path = dir.join("big.osm.pbf");
-    std::fs::write(&path, &pbf).unwrap();
-    let png = dir.join("m.png");
-    let args = ["tiles", "--osm", path.to_str().unwrap(), "--origin", "48,8", "--bbox=-300,-300,300,300"];
-    let ran = opal_build(&[&args[..], &["--mosaic", png.to_str().unwrap()]].concat());
+    framed("OSMData", &blob, &mut pbf);
+    let (ran, png) = mosaic_of("bad-pbf-inflate", "big.osm.pbf", &pbf);
     let at = format!("big.osm.pbf: corrupt or truncated OSM PBF at byte offset {offset}");
     crate::util::fails_with(ran, &[&at, "inflates past the format's 32 MiB limit"]);
     assert!(!png.exists());
