@@ -143,26 +143,26 @@ pub(super) fn write_trajectory(
         } else {
             c.draw_series(db_xy.iter().map(|p| Circle::new((p[0], p[1]), 1, RGBColor(175, 175, 175).filled())))?;
         }
-        c.configure_mesh()
+        chart::quiet_grid(&mut c.configure_mesh())
             .disable_mesh()
             .x_desc("east (m)")
             .y_desc("north (m)")
             .x_label_formatter(&|v| metres(*v, side))
             .y_label_formatter(&|v| metres(*v, side))
-            .label_style(font(13.0))
-            .axis_desc_style(font(14.0))
             .draw()?;
-        for q in queries {
-            if let Some(t) = &q.top1 {
-                let colour = error_colour(t.distance);
-                c.draw_series(std::iter::once(PathElement::new(
-                    vec![(q.xy[0], q.xy[1]), (t.xy[0], t.xy[1])],
-                    colour.stroke_width(2),
-                )))?;
-                c.draw_series(std::iter::once(Cross::new((t.xy[0], t.xy[1]), 5, colour.stroke_width(2))))?;
-            }
+        // The worst first, so that the short (green) lines are not buried under the long ones.
+        let mut ranked: Vec<(&QueryResult, &super::Top1)> =
+            queries.iter().filter_map(|q| q.top1.as_ref().map(|t| (q, t))).collect();
+        ranked.sort_by(|a, b| b.1.distance.total_cmp(&a.1.distance));
+        for (q, t) in ranked {
+            let colour = error_colour(t.distance);
+            c.draw_series(std::iter::once(PathElement::new(
+                vec![(q.xy[0], q.xy[1]), (t.xy[0], t.xy[1])],
+                colour.stroke_width(2),
+            )))?;
+            c.draw_series(std::iter::once(Cross::new((t.xy[0], t.xy[1]), 5, colour.stroke_width(2))))?;
         }
-        c.draw_series(queries.iter().map(|q| Circle::new((q.xy[0], q.xy[1]), 3, BLACK.filled())))?;
+        c.draw_series(queries.iter().map(|q| Circle::new((q.xy[0], q.xy[1]), 2, BLACK.filled())))?;
         // The scale bar, lower left inside the plot.
         let bar = chart::scale_bar_length(side);
         let bar_px = (bar / side * f64::from(VIEW_PX)).round() as i32;
