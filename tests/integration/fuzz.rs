@@ -1,4 +1,4 @@
-//! A fuzz harness that stays: the real samples (a PBF and an XML extract, a scan and its labels,
+//! A fuzz harness that stays: the real samples (a PBF, as it is and with its blobs inflated, and an XML extract, a scan and its labels,
 //! a trajectory, a tile database's Parquet file and manifest, a shard set's scan shard and
 //! manifest) mutated thousands of times, each mutation read back by the library's readers, which
 //! must return a result or a clean error: no panic, no hang. Seeded; bounded by
@@ -88,6 +88,75 @@ fn err(e: impl std::fmt::Display) -> String {
     e.to_string()
 }
 
+/// A protobuf message's fields: (number, varint value or length-delimited bytes).
+fn fields(mut m: &[u8]) -> Vec<(u64, u64, &[u8])> {
+    fn varint(m: &mut &[u8]) -> u64 {
+        let (mut v, mut shift) = (0u64, 0);
+        loop {
+            let b = m[0];
+            *m = &m[1..];
+            v |= u64::from(b & 0x7f) << shift;
+            shift += 7;
+            if b & 0x80 == 0 {
+                return v;
+            }
+        }
+    }
+    let mut out = Vec::new();
+    while !m.is_empty() {
+        let key = varint(&mut m);
+        match key & 7 {
+            0 => out.push((key >> 3, varint(&mut m), &[][..])),
+            2 => {
+                let n = varint(&mut m) as usize;
+                out.push((key >> 3, 0, &m[..n]));
+                m = &m[n..];
+            }
+            t => panic!("wire type {t} in the sample"),
+        }
+    }
+    out
+}
+
+/// The PBF `bytes` with every blob stored raw (inflated), so that mutations reach the blocks
+/// themselves instead of mostly breaking the zlib streams.
+fn inflated_pbf(mut bytes: &[u8]) -> Vec<u8> {
+    use std::io::Read;
+    fn put(out: &mut Vec<u8>, mut v: u64) {
+        while v >= 0x80 {
+            out.push(v as u8 | 0x80);
+            v >>= 7;
+        }
+        out.push(v as u8);
+    }
+    let mut out = Vec::new();
+    while !bytes.is_empty() {
+        let n = u32::from_be_bytes(bytes[..4].try_into().unwrap()) as usize;
+        let header = fields(&bytes[4..4 + n]);
+        let kind = header.iter().find(|f| f.0 == 1).unwrap().2;
+        let size = header.iter().find(|f| f.0 == 3).unwrap().1 as usize;
+        let blob = &bytes[4 + n..4 + n + size];
+        let mut raw = Vec::new();
+        match fields(blob).iter().find(|f| f.0 == 1 || f.0 == 3).unwrap() {
+            (1, _, data) => raw.extend_from_slice(data),
+            (_, _, zlib) => drop(flate2::read::ZlibDecoder::new(*zlib).read_to_end(&mut raw).unwrap()),
+        }
+        let mut new_blob = vec![1 << 3 | 2];
+        put(&mut new_blob, raw.len() as u64);
+        new_blob.extend(&raw);
+        let mut new_header = vec![1 << 3 | 2];
+        put(&mut new_header, kind.len() as u64);
+        new_header.extend(kind);
+        new_header.push(3 << 3);
+        put(&mut new_header, new_blob.len() as u64);
+        out.extend((new_header.len() as u32).to_be_bytes());
+        out.extend(new_header);
+        out.extend(new_blob);
+        bytes = &bytes[4 + n + size..];
+    }
+    out
+}
+
 #[test]
 fn mutated_inputs_give_results_or_clean_errors_never_panics() {
     let seconds: u64 = std::env::var("OPAL_FUZZ_SECONDS").ok().and_then(|v| v.parse().ok()).unwrap_or(100);
@@ -119,6 +188,11 @@ fn mutated_inputs_give_results_or_clean_errors_never_panics() {
         to
     };
     let (db_copy, shards_copy) = (copy("db-copy", &db), copy("shards-copy", &shards));
+    let pbf = sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf");
+    let inflated = dir.join("inflated.osm.pbf");
+    std::fs::write(&inflated, inflated_pbf(&std::fs::read(&pbf).unwrap())).unwrap();
+    let (a, b) = (opal::map::osm::read(&pbf).unwrap(), opal::map::osm::read(&inflated).unwrap());
+    assert_eq!((a.ways.len(), a.coords.len()), (b.ways.len(), b.coords.len()), "the inflated PBF holds the same map");
     let labels = sample("kitti/sequences/00/labels/000000.label");
     let bin = sample("kitti/sequences/00/velodyne/000000.bin");
     let scan_case = |bin: &Path, label: &Path| -> Result<(), String> {
@@ -129,9 +203,16 @@ fn mutated_inputs_give_results_or_clean_errors_never_panics() {
     let targets: Vec<Target> = vec![
         Target {
             name: "PBF",
-            original: sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf"),
+            original: pbf.clone(),
             text: false,
             path: dir.join("m.osm.pbf"),
+            read: Box::new(|p| opal::map::osm::read(p).map(drop).map_err(err)),
+        },
+        Target {
+            name: "PBF inflated",
+            original: inflated.clone(),
+            text: false,
+            path: dir.join("mi.osm.pbf"),
             read: Box::new(|p| opal::map::osm::read(p).map(drop).map_err(err)),
         },
         Target {
