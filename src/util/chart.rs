@@ -116,13 +116,13 @@ pub fn scale_bar_length(span: f64) -> f64 {
     [5.0, 2.0, 1.0].iter().map(|m| m * p).find(|&c| c <= target).unwrap_or(p)
 }
 
-/// A round upper end for an axis showing values up to `v` (1, 2 or 5 times a power of ten).
+/// A round upper end for an axis showing values up to `v` (1, 2, 2.5 or 5 times a power of ten).
 pub fn nice_ceiling(v: f64) -> f64 {
     if v <= 0.0 || !v.is_finite() {
         return 1.0;
     }
     let p = 10f64.powf(v.log10().floor());
-    [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * p).find(|&c| c >= v).unwrap_or(10.0 * p)
+    [1.0, 2.0, 2.5, 5.0, 10.0].iter().map(|m| m * p).find(|&c| c >= v).unwrap_or(10.0 * p)
 }
 
 #[cfg(test)]
@@ -130,12 +130,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn nice_ceiling_rounds_up_to_1_2_5() {
+    fn nice_ceiling_rounds_up_to_1_2_2_5_5() {
         assert_eq!(nice_ceiling(0.126), 0.2);
         assert_eq!(nice_ceiling(7.05), 10.0);
         assert_eq!(nice_ceiling(14.4), 20.0);
         assert_eq!(nice_ceiling(3.0), 5.0);
         assert_eq!(nice_ceiling(0.0), 1.0);
+        assert_eq!(nice_ceiling(23.5), 25.0);
+        assert_eq!(nice_ceiling(0.209), 0.25);
     }
 
     #[test]
