@@ -484,3 +484,36 @@ fn a_pbf_blob_inflating_past_32_mib_is_an_error_naming_its_offset() {
     crate::util::fails_with(ran, &[&at, "inflates past the format's 32 MiB limit"]);
     assert!(!png.exists());
 }
+
+/// An `OSMData` block of one dense node `id` at the raw (lat, lon), granularity 100.
+fn dense_node_block(id: i64, lat: i64, lon: i64) -> Vec<u8> {
+    let zigzag = |v: i64| ((v << 1) ^ (v >> 63)) as u64;
+    let mut dense = Vec::new();
+    packed(1, &[zigzag(id)], &mut dense);
+    packed(8, &[zigzag(lat)], &mut dense);
+    packed(9, &[zigzag(lon)], &mut dense);
+    let (mut group, mut strings, mut block) = (Vec::new(), Vec::new(), Vec::new());
+    field_bytes(2, &dense, &mut group);
+    field_bytes(1, b"", &mut strings);
+    field_bytes(1, &strings, &mut block);
+    field_bytes(2, &group, &mut block);
+    let mut pbf = header_block();
+    file_block("OSMData", &block, &mut pbf);
+    pbf
+}
+
+#[test]
+fn pbf_nodes_off_the_globe_or_past_64_bits_are_errors() {
+    // 91 degrees north (raw 910 000 000 at granularity 100) is no latitude: the node was taken
+    let (ran, png) = mosaic_of("bad-pbf-lat", "lat.osm.pbf", &dense_node_block(77, 910_000_000, 0));
+    crate::util::fails_with(ran, &["lat.osm.pbf: node 77", "latitude 91, longitude 0: not on the globe"]);
+    assert!(!png.exists());
+    // a longitude whose nanodegrees (100 x raw) pass 64 bits: osmpbf's arithmetic panicked in
+    // the tests' overflow-checked build and wrapped to a wrong coordinate in a release build
+    let (ran, png) = mosaic_of("bad-pbf-overflow", "overflow.osm.pbf", &dense_node_block(78, 0, 1 << 60));
+    let stderr = ran.stderr_text();
+    assert!(!stderr.contains("panicked"), "{}", ran.context());
+    let either = if stderr.contains("corrupt block") { "PBF blob 1 (from 0" } else { "node 78" };
+    crate::util::fails_with(ran, &["overflow.osm.pbf: ", either]);
+    assert!(!png.exists());
+}

@@ -162,6 +162,8 @@ fn mutated_inputs_give_results_or_clean_errors_never_panics() {
     let seconds: u64 = std::env::var("OPAL_FUZZ_SECONDS").ok().and_then(|v| v.parse().ok()).unwrap_or(100);
     let seed: u64 = std::env::var("OPAL_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
     let dir = scratch("fuzz");
+    // as the binaries do: the panics the PBF reader catches itself are not printed
+    opal::map::osm::quiet_reader_panics();
     // a small road database and a shard set of the 3 labelled frames, to mutate
     let start = dir.join("kitti_00.csv");
     let csv = std::fs::read_to_string(sample("kitti/kitti_00.csv")).unwrap();

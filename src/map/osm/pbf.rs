@@ -145,26 +145,42 @@ struct WaysAndRelations {
 }
 
 /// The way members of a relation with their roles; `None` when a member's type is none of node,
-/// way and relation: osmpbf's member iterator panics on such a member (it unwraps the enum), so
-/// the call is guarded ([`quiet_reader_panics`] keeps the caught panic off stderr).
+/// way and relation: osmpbf's member iterator panics on such a member (it unwraps the enum).
 fn way_members(rel: &osmpbf::Relation) -> Option<Vec<(i64, super::Role)>> {
-    GUARDED.set(true);
-    let members = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+    guarded(|| {
         rel.members()
             .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
             .filter_map(|m| super::role(m.role().unwrap_or("")).map(|r| (m.member_id, r)))
             .collect()
-    }));
-    GUARDED.set(false);
-    members.ok()
+    })
+}
+
+/// `f()`, or `None` where it panics: osmpbf's iterators panic on some corrupt blocks (an enum
+/// they unwrap; delta-coded ids and coordinates that overflow, where overflow checks are on, as
+/// in the `ci` profile). [`quiet_reader_panics`] keeps the caught panic off stderr.
+fn guarded<T>(f: impl FnOnce() -> T) -> Option<T> {
+    let outer = GUARDED.replace(true);
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    GUARDED.set(outer);
+    r.ok()
+}
+
+/// The error of a block whose decoding panicked (see [`guarded`]).
+fn corrupt_block(path: &Path, blob: usize) -> Error {
+    Error::Invalid {
+        path: path.into(),
+        msg: format!(
+            "PBF blob {blob} (from 0, the header's first): a corrupt block (an id, coordinate or delta beyond 64 bits)"
+        ),
+    }
 }
 
 thread_local! {
-    /// This thread is in a call [`way_members`] guards.
+    /// This thread is in a call [`guarded`] guards.
     static GUARDED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
-/// Keep the panics that [`way_members`] catches off stderr (every other panic is reported as
+/// Keep the panics that [`guarded`] catches off stderr (every other panic is reported as
 /// before). For binaries: the hook is process-wide.
 pub fn quiet_reader_panics() {
     let default = std::panic::take_hook();
@@ -215,6 +231,8 @@ struct Nodes {
     props: Vec<Prop>,
     coords: Vec<(i64, [f64; 2])>,
     n_nodes: u64,
+    /// The first node whose coordinates are not a latitude and longitude: id, lat, lon.
+    off_globe: Option<(i64, f64, f64)>,
 }
 
 /// Degrees from nanodegrees, correctly rounded: the same double as parsing the decimal text
@@ -226,11 +244,12 @@ fn degrees(nano: i64) -> f64 {
 pub(super) fn read(path: &Path) -> Result<OsmData> {
     let mut source = Blocks::new(path)?;
     // Pass 1: ways and relations.
-    let blocks = source.map(&|_| true, &pass_ways)?;
+    let blocks = source.map(&|_| true, &|b| guarded(|| pass_ways(b)))?;
     let n_blobs = blocks.iter().map(|(i, _)| i + 1).max().unwrap_or(0);
     let mut kinds = vec![BlobKinds::default(); n_blobs];
     let mut col = Collector::default();
     for (i, b) in blocks {
+        let b = b.ok_or_else(|| corrupt_block(path, i))?;
         if let Some(id) = b.bad_relation {
             return Err(Error::Element {
                 path: path.into(),
@@ -266,8 +285,8 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             out
         };
         let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.ways);
-        for (_, ways) in source.map(&wanted, &members)? {
-            col.data.ways.extend(ways);
+        for (i, ways) in source.map(&wanted, &|b| guarded(|| members(b)))? {
+            col.data.ways.extend(ways.ok_or_else(|| corrupt_block(path, i))?);
         }
     }
 
@@ -279,6 +298,10 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
         let visit = |id: i64, nlat: i64, nlon: i64, tags: &[(&str, &str)], out: &mut Nodes| {
             out.n_nodes += 1;
             let (lat, lon) = (degrees(nlat), degrees(nlon));
+            if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
+                out.off_globe.get_or_insert((id, lat, lon));
+                return;
+            }
             if needed.contains(&id) {
                 out.coords.push((id, [lat, lon]));
             }
@@ -307,7 +330,15 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     };
     let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.nodes);
     let mut coords = HashMap::with_capacity_and_hasher(needed.len(), Default::default());
-    for (_, b) in source.map(&wanted, &node_pass)? {
+    for (i, b) in source.map(&wanted, &|b| guarded(|| node_pass(b)))? {
+        let b = b.ok_or_else(|| corrupt_block(path, i))?;
+        if let Some((id, lat, lon)) = b.off_globe {
+            return Err(Error::Element {
+                path: path.into(),
+                element: format!("node {id}"),
+                msg: format!("latitude {lat}, longitude {lon}: not on the globe"),
+            });
+        }
         col.data.counts.nodes += b.n_nodes;
         col.data.nodes.extend(b.pois);
         col.data.props.extend(b.props);
