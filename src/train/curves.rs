@@ -89,6 +89,9 @@ fn smoothed(steps: &[(f64, f64)]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Width and height of [`write_picture`]'s charts, px.
+pub const PICTURE_SIZE: (u32, u32) = (1200, 500);
+
 /// Two charts side by side: the loss per step (training, smoothed: lines; validation after each
 /// epoch: dots) and the validation top-1 after each epoch, a colour per run, into the PNG `out`.
 pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
@@ -99,7 +102,7 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
         .fold(0.0, f64::max);
     let top1 = runs.iter().flat_map(|r| r.epochs.iter().filter_map(|e| e.2)).fold(0.0, f64::max);
     let x = 0.0..nice_ceiling(max_step);
-    chart::write(out, (1200, 500), None, |root| {
+    chart::write(out, PICTURE_SIZE, None, |root| {
         let panels = root.split_evenly((1, 2));
         let titles = [
             ("loss (lines: training, mean of 10 steps; dots: validation)", "loss", nice_ceiling(loss)),

@@ -94,11 +94,17 @@ fn plot_draws_runs_or_evaluations_and_refuses_a_mix() {
     let f = fixture();
     let dir = scratch("plot");
     // a run's own picture, written after every epoch
+    let size = opal::train::curves::PICTURE_SIZE;
     let (w, h, _) = opal::util::output::read_rgb_png(&tiny_run().join("training.png")).unwrap();
-    assert_eq!((w, h), (1040, 420));
+    assert_eq!((w as u32, h as u32), size);
     let png = dir.join("runs.png");
     ok(opal_train(&["plot", &format!("tiny={}", s(tiny_run())), s(tiny_run()), "--out", s(&png)]));
-    assert_eq!(opal::util::output::read_rgb_png(&png).unwrap().0, 1040);
+    let (w, _, rgb) = opal::util::output::read_rgb_png(&png).unwrap();
+    assert_eq!(w as u32, size.0);
+    // two runs, two curves: the first two colours of the palette are drawn
+    for c in &opal::util::chart::PALETTE[..2] {
+        assert!(rgb.chunks(3).any(|p| p == [c.0, c.1, c.2]), "{c:?}");
+    }
     // two evaluations of one set, one curve each
     for m in ["building2", "scan-context"] {
         let args = ["eval", "--method", m, "--shards", s(&f.shards), "--set", "eval-00-roads00", "-q"];
