@@ -213,19 +213,38 @@ fn a_full_disk_leaves_nothing_new_behind() {
     }
 }
 
+/// The command line of a quiet small-configuration training run on `shards` into `out` (3 pairs
+/// a batch, 8192 points per scan), then `extra`.
+#[cfg(feature = "train")]
+fn small_training(shards: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+    let a = ["train", "--shards", s(shards), "--small", "--points-per-scan", "8192", "--batch-size", "3", "-q"];
+    a.iter().chain(extra).chain(&["--out", s(out)]).map(|x| x.to_string()).collect()
+}
+
+/// `opal-train export` of the run `run` as the safetensors file `out`.
+#[cfg(feature = "train")]
+fn export_safetensors(run: &Path, out: &Path) {
+    crate::util::ok(crate::util::opal_train(&[
+        "export",
+        "--model",
+        s(run),
+        "--format",
+        "safetensors",
+        "--out",
+        s(out),
+        "-q",
+    ]));
+}
+
 #[test]
 #[cfg(feature = "train")]
 fn identical_runs_differ_only_in_timings_and_burns_parameter_ids() {
     let (f, dir) = (crate::train::fixture(), scratch("determinism"));
     let run = |name: &str| {
         let out = dir.join(name);
-        let args = ["train", "--shards", s(&f.shards), "--small", "--points-per-scan", "8192", "--batch-size", "3"];
-        crate::util::ok(crate::util::opal_train(
-            &[&args[..], &["--epochs", "1", "--no-augment", "-q", "--out", s(&out)]].concat(),
-        ));
-        let export = dir.join(format!("{name}.safetensors"));
-        let args = ["export", "--model", s(&out), "--format", "safetensors", "--out", s(&export), "-q"];
-        crate::util::ok(crate::util::opal_train(&args));
+        let args = small_training(&f.shards, &out, &["--epochs", "1", "--no-augment"]);
+        crate::util::ok(crate::util::opal_train(&args.iter().map(String::as_str).collect::<Vec<_>>()));
+        export_safetensors(&out, &dir.join(format!("{name}.safetensors")));
         out
     };
     let (a, b) = (run("a"), run("b"));
@@ -301,12 +320,8 @@ fn a_tile_database_build_killed_in_the_middle_reruns_to_the_same_files() {
 #[cfg(feature = "train")]
 fn a_training_run_killed_in_the_middle_resumes_to_the_same_result() {
     let (f, dir) = (crate::train::fixture(), scratch("train-kill"));
-    let args = |out: &Path| {
-        let a = ["train", "--shards", s(&f.shards), "--small", "--points-per-scan", "8192", "--batch-size", "3"];
-        [&a[..], &["--epochs", "3", "-q", "--out", s(out)]].concat().iter().map(|x| x.to_string()).collect::<Vec<_>>()
-    };
     let run = |out: &Path, extra: &[&str], env: &[(&str, &str)]| {
-        let a = args(out);
+        let a = small_training(&f.shards, out, &["--epochs", "3"]);
         let a: Vec<&str> = a.iter().map(|x| x.as_str()).chain(extra.iter().copied()).collect();
         crate::util::run_with_env(env!("CARGO_BIN_EXE_opal-train"), env, &a)
     };
@@ -322,16 +337,7 @@ fn a_training_run_killed_in_the_middle_resumes_to_the_same_result() {
     assert_eq!(rows(&killed.join("epochs.csv"), 6), rows(&clean.join("epochs.csv"), 6));
     let export = |run: &Path| {
         let out = dir.join(format!("{}.safetensors", run.file_name().unwrap().to_string_lossy()));
-        crate::util::ok(crate::util::opal_train(&[
-            "export",
-            "--model",
-            s(run),
-            "--format",
-            "safetensors",
-            "--out",
-            s(&out),
-            "-q",
-        ]));
+        export_safetensors(run, &out);
         std::fs::read(out).unwrap()
     };
     assert_eq!(export(&killed), export(&clean), "the resumed run's weights are the uninterrupted one's");
