@@ -114,7 +114,7 @@ pub(super) fn write_trajectory(
     let (width, height) = (LEFT + VIEW_PX + RIGHT, TOP + VIEW_PX + BOTTOM);
     let hits = queries.iter().filter(|q| q.hit[2]).count();
     let title = format!("top-1 tile of each query: {hits} of {} within 10 m", queries.len());
-    chart::write(path, (width, height), None, |root| {
+    chart::write(path, (width, height), |root| {
         root.draw(&Text::new(title.as_str(), (LEFT as i32, 12), font(18.0)))?;
         let inner = root.margin(TOP, BOTTOM - 50, LEFT - 70, RIGHT);
         let mut c = ChartBuilder::on(&inner)

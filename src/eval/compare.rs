@@ -141,7 +141,7 @@ fn write_picture(path: &Path, methods: &[Labelled], header: Option<(usize, usize
         Some((queries, database)) => format!("recall@N of each method: {queries} queries, {database} database tiles"),
         None => "recall@N of each method".into(),
     };
-    chart::write(path, (1500, 540), None, |root| {
+    chart::write(path, (1500, 540), |root| {
         let panels = root.titled(&title, font(19.0))?;
         for (t, (area, threshold)) in panels.split_evenly((1, 3)).iter().zip(THRESHOLDS_M).enumerate() {
             recall_panel(area, &format!("top-N within {threshold} m"), &curves_at(t))?;

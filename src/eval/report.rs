@@ -85,7 +85,7 @@ pub(super) fn write_outputs(
         })
         .collect();
     let title = format!("{}: recall@N, {} queries, {} tiles", r.method, rc.queries, rc.database);
-    chart::write(&dir.join("recall_curve.png"), (760, 500), None, |a| recall_panel(a, &title, &curves))?;
+    chart::write(&dir.join("recall_curve.png"), (760, 500), |a| recall_panel(a, &title, &curves))?;
     let map = match map {
         Some((dir, m)) => {
             let (width, height, rgb) = crate::util::output::read_rgb_png(&dir.join("preview.png"))?;

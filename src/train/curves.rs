@@ -102,7 +102,7 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
         .fold(0.0, f64::max);
     let top1 = runs.iter().flat_map(|r| r.epochs.iter().filter_map(|e| e.2)).fold(0.0, f64::max);
     let x = 0.0..nice_ceiling(max_step);
-    chart::write(out, PICTURE_SIZE, None, |root| {
+    chart::write(out, PICTURE_SIZE, |root| {
         let panels = root.split_evenly((1, 2));
         let titles = [
             ("loss (lines: training, mean of 10 steps; dots: validation)", "loss", nice_ceiling(loss)),

@@ -45,26 +45,13 @@ pub fn font(size: f64) -> TextStyle<'static> {
     (FONT, size).into_font().color(&BLACK)
 }
 
-/// Draw a `width` x `height` chart with `f`, over `background` (RGB, row-major) or white.
-/// Returns the RGB pixels; an error is the drawing's message.
-pub fn render(
-    width: u32,
-    height: u32,
-    background: Option<Vec<u8>>,
-    f: impl FnOnce(&Area) -> Drawn,
-) -> std::result::Result<Vec<u8>, String> {
+/// Draw a `width` x `height` chart with `f` on white. Returns the RGB pixels; an error is the
+/// drawing's message.
+pub fn render(width: u32, height: u32, f: impl FnOnce(&Area) -> Drawn) -> std::result::Result<Vec<u8>, String> {
     register_font();
-    let n = 3 * width as usize * height as usize;
-    let white = background.is_none();
-    let mut rgb = background.unwrap_or_else(|| vec![255; n]);
-    if rgb.len() != n {
-        return Err(format!("a background of {} bytes for a {width} x {height} chart", rgb.len()));
-    }
+    let mut rgb = vec![255; 3 * width as usize * height as usize];
     {
         let area = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
-        if white {
-            area.fill(&WHITE).map_err(|e| e.to_string())?;
-        }
         f(&area).map_err(|e| e.to_string())?;
         area.present().map_err(|e| e.to_string())?;
     }
@@ -72,13 +59,8 @@ pub fn render(
 }
 
 /// [`render`] the chart and write it to the PNG `path` (atomically).
-pub fn write(
-    path: &Path,
-    (width, height): (u32, u32),
-    background: Option<Vec<u8>>,
-    f: impl FnOnce(&Area) -> Drawn,
-) -> Result<()> {
-    let rgb = render(width, height, background, f)
+pub fn write(path: &Path, (width, height): (u32, u32), f: impl FnOnce(&Area) -> Drawn) -> Result<()> {
+    let rgb = render(width, height, f)
         .map_err(|msg| Error::Image { path: path.into(), msg: format!("drawing the chart: {msg}") })?;
     crate::util::output::write_rgb_png(path, width as usize, height as usize, &rgb)
 }
@@ -150,8 +132,8 @@ mod tests {
 
     #[test]
     fn text_is_drawn_in_the_embedded_font() {
-        let blank = render(200, 40, None, |_| Ok(())).unwrap();
-        let text = render(200, 40, None, |a| {
+        let blank = render(200, 40, |_| Ok(())).unwrap();
+        let text = render(200, 40, |a| {
             a.draw(&Text::new("recall@N", (5, 5), font(20.0)))?;
             Ok(())
         })
@@ -159,6 +141,5 @@ mod tests {
         let dark = text.chunks(3).filter(|p| p.iter().all(|&v| v < 100)).count();
         assert!(blank.iter().all(|&v| v == 255));
         assert!(dark > 50, "{dark} dark pixels");
-        assert!(render(10, 10, Some(vec![0; 5]), |_| Ok(())).is_err());
     }
 }

@@ -2,8 +2,6 @@
 //! partial file is ever left under the final name, and PNG encoding.
 
 use crate::error::{Error, Result};
-use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-use image::{ExtendedColorType, ImageEncoder};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -166,29 +164,9 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std
     })
 }
 
-/// Encode an 8-bit RGB (interleaved, row-major) image as PNG bytes.
-pub fn encode_rgb_png(width: usize, height: usize, rgb: &[u8]) -> std::io::Result<Vec<u8>> {
-    let mut out = Vec::new();
-    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
-        .write_image(rgb, width as u32, height as u32, ExtendedColorType::Rgb8)
-        .map_err(std::io::Error::other)?;
-    Ok(out)
-}
-
-/// Write an 8-bit RGB image as a PNG file, atomically.
-pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
-    let png = encode_rgb_png(width, height, rgb).map_err(|e| Error::io(path, e))?;
-    write_atomic(path, |w| w.write_all(&png))
-}
-
-/// A `[3, H, W]` planar raster as an 8-bit RGB PNG, with the settings of [`encode_rgb_png`]:
-/// each row interleaved as it is written, so the picture is never copied whole (a 2000 x 2000
-/// mosaic spent 6 ms and 12 MB of fresh pages on the copy).
-pub fn encode_planar_png(width: usize, height: usize, chw: &[u8]) -> std::io::Result<Vec<u8>> {
-    let plane = width * height;
-    if chw.len() != 3 * plane {
-        return Err(std::io::Error::other(format!("{} bytes for a 3 x {height} x {width} raster", chw.len())));
-    }
+/// An 8-bit RGB image as PNG bytes (fast deflate, Sub filter), its rows of `3 * width` bytes
+/// written by `row(y, buffer)` one at a time: no whole copy of a picture in another layout.
+fn encode_png(width: usize, height: usize, mut row: impl FnMut(usize, &mut [u8])) -> std::io::Result<Vec<u8>> {
     let mut out = Vec::new();
     let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
     encoder.set_color(png::ColorType::Rgb);
@@ -197,19 +175,45 @@ pub fn encode_planar_png(width: usize, height: usize, chw: &[u8]) -> std::io::Re
     encoder.set_filter(png::Filter::Sub);
     let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
     let mut stream = writer.stream_writer_with_size(1 << 20).map_err(std::io::Error::other)?;
-    let mut row = vec![0u8; 3 * width];
+    let mut buffer = vec![0u8; 3 * width];
     for y in 0..height {
+        row(y, &mut buffer);
+        stream.write_all(&buffer)?;
+    }
+    stream.finish().map_err(std::io::Error::other)?;
+    drop(writer);
+    Ok(out)
+}
+
+/// Encode an 8-bit RGB (interleaved, row-major) image as PNG bytes.
+pub fn encode_rgb_png(width: usize, height: usize, rgb: &[u8]) -> std::io::Result<Vec<u8>> {
+    if rgb.len() != 3 * width * height {
+        return Err(std::io::Error::other(format!("{} bytes for a {width} x {height} RGB image", rgb.len())));
+    }
+    encode_png(width, height, |y, row| row.copy_from_slice(&rgb[3 * width * y..3 * width * (y + 1)]))
+}
+
+/// Write an 8-bit RGB image as a PNG file, atomically.
+pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
+    let png = encode_rgb_png(width, height, rgb).map_err(|e| Error::io(path, e))?;
+    write_atomic(path, |w| w.write_all(&png))
+}
+
+/// A `[3, H, W]` planar raster as an 8-bit RGB PNG, each row interleaved as it is written (a
+/// 2000 x 2000 mosaic spent 6 ms and 12 MB of fresh pages on a whole interleaved copy).
+pub fn encode_planar_png(width: usize, height: usize, chw: &[u8]) -> std::io::Result<Vec<u8>> {
+    let plane = width * height;
+    if chw.len() != 3 * plane {
+        return Err(std::io::Error::other(format!("{} bytes for a 3 x {height} x {width} raster", chw.len())));
+    }
+    encode_png(width, height, |y, row| {
         let at = y * width;
         for (x, px) in row.chunks_exact_mut(3).enumerate() {
             px[0] = chw[at + x];
             px[1] = chw[plane + at + x];
             px[2] = chw[2 * plane + at + x];
         }
-        stream.write_all(&row)?;
-    }
-    stream.finish().map_err(std::io::Error::other)?;
-    drop(writer);
-    Ok(out)
+    })
 }
 
 /// Read a PNG as 8-bit RGB (`H x W x 3`), with its width and height.

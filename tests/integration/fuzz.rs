@@ -122,18 +122,11 @@ fn fields(mut m: &[u8]) -> Vec<(u64, u64, &[u8])> {
 /// themselves instead of mostly breaking the zlib streams.
 fn inflated_pbf(mut bytes: &[u8]) -> Vec<u8> {
     use std::io::Read;
-    fn put(out: &mut Vec<u8>, mut v: u64) {
-        while v >= 0x80 {
-            out.push(v as u8 | 0x80);
-            v >>= 7;
-        }
-        out.push(v as u8);
-    }
     let mut out = Vec::new();
     while !bytes.is_empty() {
         let n = u32::from_be_bytes(bytes[..4].try_into().unwrap()) as usize;
         let header = fields(&bytes[4..4 + n]);
-        let kind = header.iter().find(|f| f.0 == 1).unwrap().2;
+        let kind = std::str::from_utf8(header.iter().find(|f| f.0 == 1).unwrap().2).unwrap();
         let size = header.iter().find(|f| f.0 == 3).unwrap().1 as usize;
         let blob = &bytes[4 + n..4 + n + size];
         let mut raw = Vec::new();
@@ -141,17 +134,7 @@ fn inflated_pbf(mut bytes: &[u8]) -> Vec<u8> {
             (1, _, data) => raw.extend_from_slice(data),
             (_, _, zlib) => drop(flate2::read::ZlibDecoder::new(*zlib).read_to_end(&mut raw).unwrap()),
         }
-        let mut new_blob = vec![1 << 3 | 2];
-        put(&mut new_blob, raw.len() as u64);
-        new_blob.extend(&raw);
-        let mut new_header = vec![1 << 3 | 2];
-        put(&mut new_header, kind.len() as u64);
-        new_header.extend(kind);
-        new_header.push(3 << 3);
-        put(&mut new_header, new_blob.len() as u64);
-        out.extend((new_header.len() as u32).to_be_bytes());
-        out.extend(new_header);
-        out.extend(new_blob);
+        crate::pbf::file_block(kind, &raw, &mut out);
         bytes = &bytes[4 + n + size..];
     }
     out

@@ -28,7 +28,7 @@ fn packed(no: u64, values: &[u64], out: &mut Vec<u8>) {
 }
 
 /// A file block: its header (type, size) and an uncompressed blob.
-fn file_block(kind: &str, data: &[u8], out: &mut Vec<u8>) {
+pub(crate) fn file_block(kind: &str, data: &[u8], out: &mut Vec<u8>) {
     let mut blob = Vec::new();
     field_bytes(1, data, &mut blob); // raw
     varint(2 << 3, &mut blob); // raw_size

@@ -90,18 +90,21 @@ impl StoredBlob {
     pub fn inflate(&self) -> Result<Blob, FrameError> {
         let fail = |msg: String| (self.offset, msg);
         let fields = parse_blob(&self.message).map_err(fail)?;
-        let raw = match (fields.raw, fields.zlib) {
-            (Some(raw), _) => raw.to_vec(),
+        // The data goes after room for the frame that osmpbf reads it from (osmpbf builds blobs
+        // only from a stream), so it is inflated into place and not copied again.
+        let room = 32 + self.kind.len();
+        let mut buf = vec![0u8; room];
+        match (fields.raw, fields.zlib) {
+            (Some(raw), _) => buf.extend_from_slice(raw),
             (None, Some(zlib)) => {
-                let mut out = Vec::with_capacity(fields.raw_size.unwrap_or(0).min(MAX_BLOB_BYTES) as usize);
+                buf.reserve(fields.raw_size.unwrap_or(0).min(MAX_BLOB_BYTES) as usize);
                 ZlibDecoder::new(zlib)
                     .take(MAX_BLOB_BYTES)
-                    .read_to_end(&mut out)
+                    .read_to_end(&mut buf)
                     .map_err(|e| fail(format!("the blob's zlib data does not inflate: {e}")))?;
-                if out.len() as u64 >= MAX_BLOB_BYTES {
+                if (buf.len() - room) as u64 >= MAX_BLOB_BYTES {
                     return Err(fail("the blob inflates past the format's 32 MiB limit".into()));
                 }
-                out
             }
             (None, None) => {
                 return Err(fail(match fields.other {
@@ -109,20 +112,23 @@ impl StoredBlob {
                     None => "the blob holds no data".into(),
                 }))
             }
-        };
-        if raw.len() as u64 >= MAX_BLOB_BYTES {
-            return Err(fail(format!("a blob of {} bytes of data, over the format's 32 MiB limit", raw.len())));
         }
-        if let Some(declared) = fields.raw_size.filter(|&n| n != raw.len() as u64) {
-            return Err(fail(format!("the blob declares {declared} bytes of data but holds {}", raw.len())));
+        let len = buf.len() - room;
+        if len as u64 >= MAX_BLOB_BYTES {
+            return Err(fail(format!("a blob of {len} bytes of data, over the format's 32 MiB limit")));
         }
-        // The same blob re-framed with its data raw: osmpbf builds blobs only from a stream.
-        let mut blob = Vec::with_capacity(raw.len() + 16);
-        put_field(&mut blob, 1, &raw);
-        let mut framed = header_bytes(&self.kind, blob.len());
-        framed.splice(0..0, (framed.len() as u32).to_be_bytes());
-        framed.extend_from_slice(&blob);
-        match BlobReader::new(Cursor::new(framed)).next() {
+        if let Some(declared) = fields.raw_size.filter(|&n| n != len as u64) {
+            return Err(fail(format!("the blob declares {declared} bytes of data but holds {len}")));
+        }
+        // The frame: length, header, and the `Blob`'s raw-data field key and length.
+        let mut field = Vec::with_capacity(6);
+        put_varint(&mut field, 1 << 3 | 2);
+        put_varint(&mut field, len as u64);
+        let header = header_bytes(&self.kind, field.len() + len);
+        let frame = [&(header.len() as u32).to_be_bytes()[..], &header, &field].concat();
+        let start = room - frame.len();
+        buf[start..room].copy_from_slice(&frame);
+        match BlobReader::new(Cursor::new(&buf[start..])).next() {
             Some(Ok(b)) => Ok(b),
             Some(Err(e)) => Err(fail(e.to_string())),
             None => Err(fail("the blob could not be re-read".into())),
