@@ -26,7 +26,7 @@ pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose:
     let describer = Describer::new(method);
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
     let p = bar("tiles", shard_rows(&shards, &files));
-    let (tiles, t_desc) = database(&describer, &shards, &files, &db, seq_filter.as_deref(), &p)?;
+    let (tiles, t_desc) = database(Some(&describer), &shards, &files, &db, seq_filter.as_deref(), &p)?;
     p.finish();
     let p = bar("scans", frames.len());
     let (positions, s_desc) = queries(&describer, &shards, &seq, &frames, None, &p)?;

@@ -5,12 +5,14 @@
 //! ([`mod@embed`]).
 
 pub mod baseline;
+pub mod cache;
 mod charts;
 pub mod compare;
 pub mod embed;
 pub mod method;
 pub mod recall;
 pub mod report;
+pub mod rerank;
 pub mod retrieval;
 
 pub use compare::compare;
@@ -40,6 +42,18 @@ pub struct EvalJob {
     pub rotate_queries: Option<u64>,
     /// A tile database folder whose `preview.png` is the trajectory picture's background.
     pub map: Option<PathBuf>,
+    /// Re-rank the network's first this many candidates with Building²'s shift search
+    /// ([`rerank`]); the baselines rank as their authors do.
+    pub rerank: Option<usize>,
+    /// A folder that keeps the network's database descriptors between evaluations ([`cache`]).
+    pub cache: Option<PathBuf>,
+}
+
+impl EvalJob {
+    /// The candidates re-ranked for `method`: none for a baseline.
+    pub fn rerank_of(&self, method: &Method) -> Option<usize> {
+        self.rerank.filter(|_| matches!(method, Method::Opal { .. }))
+    }
 }
 
 /// A query's top-1 result.
@@ -109,9 +123,10 @@ pub(crate) fn shard_rows(shards: &ShardSet, files: &[PathBuf]) -> usize {
     shards.manifest.shards.iter().filter(|e| names.iter().any(|n| *n == e.name.as_str())).map(|e| e.rows).sum()
 }
 
-/// The database tiles of a set and their descriptors, streamed shard by shard.
+/// The database tiles of a set and their descriptors, streamed shard by shard (`describer`
+/// `None`: the tiles alone).
 pub(crate) fn database(
-    describer: &Describer,
+    describer: Option<&Describer>,
     shards: &ShardSet,
     files: &[PathBuf],
     db: &str,
@@ -122,9 +137,12 @@ pub(crate) fn database(
     for f in files {
         let mut tiles = shards.read_tile_shard(f, db)?;
         tiles.retain(|t| seq.is_none_or(|s| t.seq == s));
-        for chunk in tiles.chunks(describer.batches().0) {
-            desc.append(describer.tiles(chunk));
-            progress.inc(chunk.len() as u64);
+        match describer {
+            Some(d) => tiles.chunks(d.batches().0).for_each(|chunk| {
+                desc.append(d.tiles(chunk));
+                progress.inc(chunk.len() as u64);
+            }),
+            None => progress.inc(tiles.len() as u64),
         }
         // keep positions only: the rasters are done with
         metas.extend(tiles.into_iter().map(|t| TileRecord { raster: Vec::new(), ..t }));
@@ -162,6 +180,54 @@ pub(crate) fn queries(
     Ok((positions, desc))
 }
 
+/// The queries' positions in `proj`; a query without one is an error naming it.
+fn query_xy(
+    proj: &Projection,
+    query_ll: &[ScanPosition],
+    frames: &[i32],
+    seq: &str,
+    shards: &std::path::Path,
+) -> Result<Vec<[f64; 2]>> {
+    query_ll
+        .iter()
+        .zip(frames)
+        .map(|((l, _), f)| {
+            l.map(|l| proj.project_unchecked(l[0], l[1])).ok_or_else(|| Error::Invalid {
+                path: shards.into(),
+                msg: format!("seq {seq} frame {f}: the scan has no position (build the shards with --trajectory)"),
+            })
+        })
+        .collect()
+}
+
+/// How many of the queries of the `eval` sets `sets` have their top-1 tile within `threshold_m`,
+/// and how many queries there are (what validation on road databases measures; no files).
+pub fn top1_hits(method: &Method, shards: &ShardSet, sets: &[String], threshold_m: f64) -> Result<(usize, usize)> {
+    let describer = Describer::new(method);
+    let hidden = Progress::hidden();
+    let (mut hits, mut total) = (0, 0);
+    for name in sets {
+        let Members { seq, frames, files, db, seq_filter } = set_members(shards, name)?;
+        let (tiles, db_desc) = database(Some(&describer), shards, &files, &db, seq_filter.as_deref(), &hidden)?;
+        let Some(first) = tiles.first() else { continue };
+        let proj = Projection::new(first.lat, first.lon);
+        let (query_ll, q_desc) = queries(&describer, shards, &seq, &frames, None, &hidden)?;
+        let q_xy = query_xy(&proj, &query_ll, &frames, &seq, &shards.dir)?;
+        let top = describer.rank(&q_desc, &db_desc, 1, &hidden);
+        hits += top
+            .iter()
+            .zip(&q_xy)
+            .filter(|(t, &xy)| {
+                t.first().is_some_and(|&(row, _)| {
+                    dist(proj.project_unchecked(tiles[row].lat, tiles[row].lon), xy) <= threshold_m
+                })
+            })
+            .count();
+        total += frames.len();
+    }
+    Ok((hits, total))
+}
+
 /// Evaluate a method on a set: descriptors, retrieval, recalls, and the files of `out`
 /// (`metrics.json`, `recall_curve.csv`, `recall_curve.png`, `queries.csv`, `trajectory.png`).
 pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalReport> {
@@ -173,7 +239,25 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
     let map = job.map.as_ref().map(|d| crate::tiledb::read_manifest(d).map(|m| (d.clone(), m))).transpose()?;
     let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
     let p = bar("database", shard_rows(&shards, &files));
-    let (tiles, db_desc) = database(&describer, &shards, &files, &db, seq_filter.as_deref(), &p)?;
+    let cache_file = match (&job.cache, &describer) {
+        (Some(dir), Describer::Opal { model, .. }) => {
+            let network = crate::net::exchange::fingerprint(model)?;
+            Some(cache::entry(dir, &network, &shards, &files, &db, seq_filter.as_deref()))
+        }
+        _ => None,
+    };
+    let (tiles, db_desc) = match cache_file.as_deref().filter(|f| f.exists()) {
+        Some(file) => {
+            let (tiles, _) = database(None, &shards, &files, &db, seq_filter.as_deref(), &p)?;
+            let desc = cache::read(file, tiles.len())?.expect("the cache file exists");
+            (tiles, desc)
+        }
+        None => {
+            let (tiles, desc) = database(Some(&describer), &shards, &files, &db, seq_filter.as_deref(), &p)?;
+            cache_file.as_deref().map(|f| cache::write(f, &desc)).transpose()?;
+            (tiles, desc)
+        }
+    };
     p.finish();
     if tiles.is_empty() {
         return Err(Error::Invalid {
@@ -190,20 +274,17 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
         None => Projection::new(tiles[0].lat, tiles[0].lon),
     };
     let db_xy: Vec<[f64; 2]> = tiles.iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
-    let q_xy: Vec<[f64; 2]> = query_ll
-        .iter()
-        .zip(&frames)
-        .map(|((l, _), f)| {
-            l.map(|l| proj.project_unchecked(l[0], l[1])).ok_or_else(|| Error::Invalid {
-                path: job.shards.clone(),
-                msg: format!("seq {seq} frame {f}: the scan has no position (build the shards with --trajectory)"),
-            })
-        })
-        .collect::<Result<_>>()?;
+    let q_xy = query_xy(&proj, &query_ll, &frames, &seq, &job.shards)?;
     let k = CURVE_N.max(top_one_percent(tiles.len()));
     let p = bar("matching", frames.len());
-    let top = describer.rank(&q_desc, &db_desc, k, &p);
+    let mut top = describer.rank(&q_desc, &db_desc, k, &p);
     p.finish();
+    if let Some(candidates) = job.rerank_of(method) {
+        let cfg = baseline::BaselineConfig::default();
+        let building = Describer::Baseline(baseline::Baseline::Building2, &cfg);
+        let (_, scans) = queries(&building, &shards, &seq, &frames, job.rotate_queries, &Progress::hidden())?;
+        top = rerank::rerank(&top, &scans, |row| &tiles[row].building_rays[..], candidates);
+    }
     let recalls = recalls(&top, &q_xy, &db_xy);
     let results: Vec<QueryResult> = top
         .iter()

@@ -44,6 +44,7 @@ pub(super) fn write_outputs(
         "recall_at_n": rc.curve.iter().enumerate().map(|(n, c)| serde_json::json!({"n": n + 1, "1m": c[0], "5m": c[1], "10m": c[2]})).collect::<Vec<_>>(),
         "unmatched_queries": r.unmatched,
         "rotate_queries": job.rotate_queries,
+        "rerank": job.rerank_of(method),
         "database_tiles": tiles.len(),
         "seconds": r.seconds,
     });

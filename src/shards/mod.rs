@@ -16,7 +16,7 @@ pub mod sources;
 pub mod write;
 
 pub use manifest::{read_manifest, Config, Manifest, Set, SetKind, ShardEntry, ShardKind, SCHEMA_VERSION};
-pub use read::{ScanRecord, ShardSet, TileRecord};
+pub use read::{ScanRecord, ShardSet, TileLoc, TilePlace, TileRecord};
 pub use sources::{find_scans, Labels, Layout, ScanSource};
 pub use write::{build, Job, Summary};
 

@@ -73,6 +73,22 @@ pub struct TileRecord {
     pub building_rays: [f32; BUILDING_RAYS],
 }
 
+/// Where a tile lives in a shard set: its shard, row group and row within the group.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct TileLoc {
+    pub path: PathBuf,
+    pub group: usize,
+    pub row: usize,
+}
+
+/// A database tile's WGS84 position and where it lives (what picking a training positive among
+/// a road database's tiles needs, without their rasters).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TilePlace {
+    pub lat_lon: [f64; 2],
+    pub loc: TileLoc,
+}
+
 /// A shard set opened for reading: which file and row group holds every scan and training tile.
 pub struct ShardSet {
     pub dir: PathBuf,
@@ -224,6 +240,27 @@ impl ShardSet {
         f
     }
 
+    /// The WGS84 position of every scan of `seq` (`None` where the set has none), by frame,
+    /// read without the points.
+    pub fn scan_positions(&self, seq: &str) -> Result<rustc_hash::FxHashMap<i32, Option<[f64; 2]>>> {
+        use arrow_array::Array;
+        let mut paths: Vec<&PathBuf> = self.scans.iter().filter(|(k, _)| k.0 == seq).map(|(_, v)| &v.0).collect();
+        paths.sort();
+        paths.dedup();
+        let mut out = rustc_hash::FxHashMap::default();
+        for path in paths {
+            for b in read_columns(path, self.footers.get(path), None, &["seq", "frame", "lat", "lon"])? {
+                let (seqs, frame) = (column::<StringArray>(&b, "seq", path)?, column::<Int32Array>(&b, "frame", path)?);
+                let (lat, lon) = (column::<Float64Array>(&b, "lat", path)?, column::<Float64Array>(&b, "lon", path)?);
+                for i in (0..b.num_rows()).filter(|&i| seqs.value(i) == seq) {
+                    let ll = (lat.is_valid(i) && lon.is_valid(i)).then(|| [lat.value(i), lon.value(i)]);
+                    out.insert(frame.value(i), ll);
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The scan of (seq, frame).
     pub fn scan(&self, seq: &str, frame: i32) -> Result<ScanRecord> {
         use arrow_array::{Array, FixedSizeListArray, Float32Array, ListArray, UInt32Array, UInt8Array};
@@ -356,17 +393,52 @@ impl ShardSet {
 
     /// The training tile of (seq, frame) in database `db`: raster and first invisible rings.
     pub fn train_tile(&self, db: &str, seq: &str, frame: i32) -> Result<(Vec<u8>, [u16; POLAR_SECTORS])> {
+        let (path, group, row) =
+            self.tiles.get(&(db.to_string(), seq.to_string(), frame)).ok_or_else(|| Error::Invalid {
+                path: self.dir.clone(),
+                msg: format!("no training tile of seq {seq} frame {frame} in {db}"),
+            })?;
+        self.tile_at(&TileLoc { path: path.clone(), group: *group, row: *row })
+    }
+
+    /// Every tile of database `db` (any kind): its position and where it lives, in file order.
+    pub fn tile_places(&self, db: &str) -> Result<Vec<TilePlace>> {
+        let mut out = Vec::new();
+        for path in self.tile_shards(db) {
+            let groups: Vec<usize> = self
+                .footers
+                .get(&path)
+                .map_or_else(Vec::new, |m| m.metadata().row_groups().iter().map(|g| g.num_rows() as usize).collect());
+            let mut row = 0usize;
+            for b in read_columns(&path, self.footers.get(&path), None, &["db", "lat", "lon"])? {
+                let dbs = column::<StringArray>(&b, "db", &path)?;
+                let (lat, lon) = (column::<Float64Array>(&b, "lat", &path)?, column::<Float64Array>(&b, "lon", &path)?);
+                for i in 0..b.num_rows() {
+                    if dbs.value(i) == db {
+                        let (group, r) = locate(&groups, row);
+                        let loc = TileLoc { path: path.clone(), group, row: r };
+                        out.push(TilePlace { lat_lon: [lat.value(i), lon.value(i)], loc });
+                    }
+                    row += 1;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The raster and first invisible rings of the tile at `loc`.
+    pub fn tile_at(&self, loc: &TileLoc) -> Result<(Vec<u8>, [u16; POLAR_SECTORS])> {
         use arrow_array::{FixedSizeListArray, UInt16Array};
-        let (path, g, k) = self.tiles.get(&(db.to_string(), seq.to_string(), frame)).ok_or_else(|| Error::Invalid {
-            path: self.dir.clone(),
-            msg: format!("no training tile of seq {seq} frame {frame} in {db}"),
-        })?;
+        let (path, g, k) = (&loc.path, loc.group, loc.row);
         let b =
-            one_batch(read_columns(path, self.footers.get(path), Some(*g), &["raster", "vis_first_ring"])?, path, *g)?;
-        let raster = column::<FixedSizeBinaryArray>(&b, "raster", path)?.value(*k).to_vec();
-        check_raster(&raster, path, *k)?;
-        let rings = column::<FixedSizeListArray>(&b, "vis_first_ring", path)?.value(*k);
-        Ok((raster, first_rings(items::<UInt16Array>(rings.as_ref(), "vis_first_ring", path)?.values(), path, *k)?))
+            one_batch(read_columns(path, self.footers.get(path), Some(g), &["raster", "vis_first_ring"])?, path, g)?;
+        if k >= b.num_rows() {
+            return Err(Error::Invalid { path: path.clone(), msg: format!("row group {g} has no row {k}") });
+        }
+        let raster = column::<FixedSizeBinaryArray>(&b, "raster", path)?.value(k).to_vec();
+        check_raster(&raster, path, k)?;
+        let rings = column::<FixedSizeListArray>(&b, "vis_first_ring", path)?.value(k);
+        Ok((raster, first_rings(items::<UInt16Array>(rings.as_ref(), "vis_first_ring", path)?.values(), path, k)?))
     }
 }
 

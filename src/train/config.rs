@@ -19,12 +19,15 @@ pub enum Schedule {
 }
 
 /// The validation metric that picks the best checkpoint.
-#[derive(Config, Debug, Copy, PartialEq, Eq)]
+#[derive(Config, Debug, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Selection {
     /// Lowest circle loss on the validation set (the reference's choice).
     Loss,
     /// Highest share of validation scans whose own tile is the top-1 result among the set's tiles.
     Top1,
+    /// Highest top-1 recall @5 m of the `val_road_sets`' scans against their road databases
+    /// (what the test measures).
+    Recall,
 }
 
 /// Training hyper-parameters. Read from a TOML file (every key optional; unknown keys are an
@@ -35,9 +38,28 @@ pub struct TrainConfig {
     pub model: OpalConfig,
     #[config(default = "CircleLossConfig::new()")]
     pub loss: CircleLossConfig,
-    /// `pairs` sets to train on (default: every `pairs` set but the validation set).
+    /// Sets to train on (default: every `pairs` set but the validation set). A `pairs` set gives
+    /// each scan its training tile; an `eval` set (a sequence against a road database) gives each
+    /// scan a tile of the database within `positive_radius_m`, drawn anew every epoch.
     #[config(default = "Vec::new()")]
     pub train_sets: Vec<String>,
+    /// Road-database positives: the largest distance from the scan of a tile that may be its
+    /// positive, m (default: the evaluation's 5 m, so every tile a test counts as a hit may be one).
+    #[config(default = 5.0)]
+    pub positive_radius_m: f64,
+    /// Scans of one drive per neighbourhood of a batch (hard negatives: each other's places a
+    /// street away; it must divide `batch_size`); 1 gives the reference's batches of scans drawn
+    /// at random.
+    #[config(default = 1)]
+    pub neighbours: usize,
+    /// Distances between the scans of one neighbourhood, m: nearer ones would share a positive's
+    /// view (at 1 m spacing they are positives), farther ones are the easy negatives any batch has.
+    #[config(default = "[10.0, 50.0]")]
+    pub neighbour_range_m: [f64; 2],
+    /// `eval` sets (a validation town's scans against its road database) whose top-1 recall @5 m
+    /// is measured after every epoch.
+    #[config(default = "Vec::new()")]
+    pub val_road_sets: Vec<String>,
     /// A `pairs` set for validation after every epoch (none by default: the reference validated on
     /// its test sequence).
     pub val_set: Option<String>,
@@ -142,6 +164,24 @@ impl TrainConfig {
         if let Some(c) = self.grad_clip_norm.filter(|c| !(*c > 0.0 && c.is_finite())) {
             return Err(Error::Config(format!("grad_clip_norm {c} is not a finite norm > 0")));
         }
+        if !(self.positive_radius_m > 0.0 && self.positive_radius_m.is_finite()) {
+            return Err(Error::Config(format!(
+                "positive_radius_m {} is not a finite distance > 0",
+                self.positive_radius_m
+            )));
+        }
+        let [near, far] = self.neighbour_range_m;
+        let divides = self.neighbours > 0 && self.batch_size % self.neighbours == 0;
+        if !divides || !(near >= 0.0 && far > near && far.is_finite()) {
+            return Err(Error::Config(format!(
+                "neighbours {} must divide batch_size ({}), and neighbour_range_m [{near}, {far}] be an interval \
+                 0 <= near < far",
+                self.neighbours, self.batch_size
+            )));
+        }
+        if self.select_best_by == Selection::Recall && self.val_road_sets.is_empty() {
+            return Err(Error::Config("select_best_by = \"Recall\" needs val_road_sets".into()));
+        }
         if let Some(p) = self.init_from.as_ref().filter(|_| !self.model.is_reference()) {
             return Err(Error::Config(format!(
                 "init_from {} holds the reference's weights: the network must have the reference's architecture",
@@ -202,6 +242,11 @@ mod tests {
             (ok.clone().with_grad_clip_norm(Some(0.0)), "grad_clip_norm 0"),
             (ok.clone().with_step_gamma(f64::NAN), "step_gamma NaN"),
             (ok.clone().with_lr(f64::NAN), "lr NaN"),
+            (ok.clone().with_positive_radius_m(f64::NAN), "positive_radius_m NaN"),
+            (ok.clone().with_neighbours(0), "neighbours 0"),
+            (ok.clone().with_neighbours(3), "neighbours 3"),
+            (ok.clone().with_neighbour_range_m([50.0, 10.0]), "[50, 10]"),
+            (ok.clone().with_select_best_by(Selection::Recall), "needs val_road_sets"),
             // 65 widths: 64 pooling stages, a shift that wraps unchecked
             (ok.clone().with_model(OpalConfig::small().with_widths(vec![16; 65])), "64 pooling stages leave nothing"),
         ];

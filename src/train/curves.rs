@@ -15,8 +15,8 @@ pub struct Curves {
     pub label: String,
     /// (step, loss) of every step.
     pub steps: Vec<(f64, f64)>,
-    /// (step after the epoch, validation loss, validation top-1) of every epoch.
-    pub epochs: Vec<(f64, Option<f64>, Option<f64>)>,
+    /// (step after the epoch, validation loss, validation top-1, road recall) of every epoch.
+    pub epochs: Vec<(f64, Option<f64>, Option<f64>, Option<f64>)>,
 }
 
 /// A CSV log's rows as the values of the named columns (an empty cell is `None`).
@@ -72,9 +72,14 @@ pub fn read(run_dir: &Path, label: &str) -> Result<Curves> {
     }
     let path = run_dir.join("epochs.csv");
     let mut epochs = Vec::new();
-    for (i, row) in read_columns(&path, &["step", "val_loss", "val_top1"])?.iter().enumerate() {
+    // runs from before the road validation have no `val_recall` column
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let has_recall = text.lines().next().is_some_and(|h| h.split(',').any(|c| c == "val_recall"));
+    let names: &[&str] =
+        if has_recall { &["step", "val_loss", "val_top1", "val_recall"] } else { &["step", "val_loss", "val_top1"] };
+    for (i, row) in read_columns(&path, names)?.iter().enumerate() {
         let step = need(&path, &row[..1], i + 2)?[0];
-        epochs.push((step, row[1], row[2]));
+        epochs.push((step, row[1], row[2], row.get(3).copied().flatten()));
     }
     Ok(Curves { label: label.into(), steps, epochs })
 }
@@ -93,22 +98,23 @@ fn smoothed(steps: &[(f64, f64)]) -> Vec<(f64, f64)> {
 pub const PICTURE_SIZE: (u32, u32) = (1200, 500);
 
 /// Two charts side by side: the loss per step (training, smoothed: lines; validation after each
-/// epoch: dots) and the validation top-1 after each epoch, a colour per run, into the PNG `out`.
+/// epoch: dots) and the validation top-1 and road recall after each epoch (dots and squares), a
+/// colour per run, into the PNG `out`.
 pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
     let max_step = runs.iter().flat_map(|r| r.steps.iter().map(|p| p.0)).fold(1.0, f64::max);
     let loss = runs
         .iter()
         .flat_map(|r| smoothed(&r.steps).into_iter().map(|p| p.1).chain(r.epochs.iter().filter_map(|e| e.1)))
         .fold(0.0, f64::max);
-    let top1 = runs.iter().flat_map(|r| r.epochs.iter().filter_map(|e| e.2)).fold(0.0, f64::max);
+    let top1 = runs.iter().flat_map(|r| r.epochs.iter().flat_map(|e| [e.2, e.3]).flatten()).fold(0.0, f64::max);
     let x = 0.0..nice_ceiling(max_step);
     chart::write(out, PICTURE_SIZE, |root| {
         let panels = root.split_evenly((1, 2));
         let titles = [
             ("loss (lines: training, mean of 10 steps; dots: validation)", "loss", nice_ceiling(loss)),
             (
-                "validation top-1 (own tile among the validation tiles)",
-                "top-1 (share of tiles)",
+                "validation (dots: own tile top-1; squares: road recall@5m)",
+                "share of scans",
                 nice_ceiling(top1.max(1e-3)),
             ),
         ];
@@ -135,6 +141,13 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
                 }
                 c.draw_series(LineSeries::new(validation.iter().copied(), colour.stroke_width(1)))?;
                 c.draw_series(validation.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
+                if k == 1 {
+                    let recall: Vec<(f64, f64)> = run.epochs.iter().filter_map(|e| e.3.map(|v| (e.0, v))).collect();
+                    c.draw_series(LineSeries::new(recall.iter().copied(), colour.stroke_width(2)))?;
+                    c.draw_series(recall.iter().map(|&(x, y)| {
+                        EmptyElement::at((x, y)) + Rectangle::new([(-4, -4), (4, 4)], colour.filled())
+                    }))?;
+                }
             }
             if k == 0 {
                 chart::legend(&mut c, SeriesLabelPosition::UpperRight)?;
@@ -166,7 +179,13 @@ mod tests {
         .unwrap();
         let c = read(&d, "run").unwrap();
         assert_eq!(c.steps, vec![(1.0, 5.5), (2.0, 4.5)]);
-        assert_eq!(c.epochs, vec![(2.0, Some(7.25), Some(0.125))]);
+        assert_eq!(c.epochs, vec![(2.0, Some(7.25), Some(0.125), None)], "a log from before the road recall");
+        std::fs::write(
+            d.join("epochs.csv"),
+            "epoch,step,train_loss,val_loss,val_top1,val_recall,train_top1,seconds,cpu_seconds\n1,2,5.0,,,0.375,,2.0,3.5\n",
+        )
+        .unwrap();
+        assert_eq!(read(&d, "run").unwrap().epochs, vec![(2.0, None, None, Some(0.375))]);
         write_picture(&[c], &d.join("training.png")).unwrap();
         let (_, _, rgb) = crate::util::output::read_rgb_png(&d.join("training.png")).unwrap();
         let RGBColor(r, g, b) = PALETTE[0];

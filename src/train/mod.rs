@@ -7,9 +7,11 @@
 //! Every random choice derives from the seed and the (epoch, step, sample) it belongs to, so a run
 //! is deterministic on the CPU backend and a resumed run continues as the uninterrupted one would.
 
+mod batches;
 pub mod checkpoint;
 pub mod config;
 pub mod curves;
+pub mod positives;
 pub mod run;
 pub mod validation;
 

@@ -1,11 +1,13 @@
 //! The training loop: seeded shuffles and augmentations, AdamW steps, per-step and per-epoch logs,
 //! validation, and a checkpoint per epoch (resumable) with the best one kept apart.
 
+use super::batches::epoch_batches;
 use super::checkpoint::{
     checkpoint_dir, io, latest_checkpoint, read_config, record_err, save_checkpoint, to_json, CheckpointState,
 };
 use super::config::{Selection, TrainConfig};
-use super::validation::{batched_loss, load_pair, own_tile_top1, pair_descriptors};
+use super::positives::{training_scans, Scans, TrainScan};
+use super::validation::{batched_loss, own_tile_top1, pair_descriptors, road_recall};
 use crate::error::{Error, Result};
 use crate::eval::retrieval::Descriptors;
 use crate::net::augment::{Augmentation, Pair};
@@ -30,8 +32,12 @@ pub struct EpochStats {
     pub train_loss: f64,
     pub val_loss: Option<f64>,
     pub val_top1: Option<f64>,
+    /// Top-1 recall @5 m on the validation road databases.
+    pub val_recall: Option<f64>,
     pub train_top1: Option<f64>,
     pub seconds: f64,
+    /// CPU time of the process after this epoch, s (of this invocation: a resumed run restarts it).
+    pub cpu_seconds: Option<f64>,
 }
 
 /// What a training run did.
@@ -45,25 +51,28 @@ pub struct TrainSummary {
     pub run_dir: PathBuf,
 }
 
-/// The training sets, their pairs (set index, frame) and the validation set with its frames.
+/// The training sets, their scans and the validation set with its frames.
 struct Sets {
     train: Vec<Set>,
-    pairs: Vec<(usize, i32)>,
+    pairs: Vec<TrainScan>,
     val: Option<(Set, Vec<i32>)>,
 }
 
-/// The pairs (set index, frame) of the training sets and the validation set.
-fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<Sets> {
-    let pairs_set = |name: &str| -> Result<Set> {
-        let s = shards.set(name)?.clone();
-        if s.kind != SetKind::Pairs {
-            return Err(Error::Invalid {
-                path: shards.dir.join("manifest.json"),
-                msg: format!("set {name:?} is an {} set, training needs pairs sets", s.kind),
-            });
-        }
-        Ok(s)
-    };
+/// The set `name` of `shards`, which must be of `kind`.
+fn set_of_kind(shards: &ShardSet, name: &str, kind: SetKind, role: &str) -> Result<Set> {
+    let s = shards.set(name)?.clone();
+    if s.kind != kind {
+        return Err(Error::Invalid {
+            path: shards.dir.join("manifest.json"),
+            msg: format!("set {name:?} is a {} set, {role} needs {kind} sets", s.kind),
+        });
+    }
+    Ok(s)
+}
+
+/// The scans of the training sets and the validation set.
+fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig, verbose: bool) -> Result<Sets> {
+    let pairs_set = |name: &str| set_of_kind(shards, name, SetKind::Pairs, "validation");
     let names: Vec<String> = if cfg.train_sets.is_empty() {
         shards
             .manifest
@@ -75,9 +84,17 @@ fn resolve_sets(shards: &ShardSet, cfg: &TrainConfig) -> Result<Sets> {
     } else {
         cfg.train_sets.clone()
     };
-    let sets: Vec<Set> = names.iter().map(|n| pairs_set(n)).collect::<Result<_>>()?;
-    let pairs: Vec<(usize, i32)> =
-        sets.iter().enumerate().flat_map(|(i, s)| shards.pair_frames(s).into_iter().map(move |f| (i, f))).collect();
+    let sets: Vec<Set> = names.iter().map(|n| shards.set(n).cloned()).collect::<Result<_>>()?;
+    let Scans { scans: pairs, without_positive } = training_scans(shards, &sets, cfg)?;
+    if verbose && without_positive > 0 {
+        eprintln!(
+            "{without_positive} scans of the road-database sets have no tile within {} m and are left out",
+            cfg.positive_radius_m
+        );
+    }
+    for n in &cfg.val_road_sets {
+        set_of_kind(shards, n, SetKind::Eval, "road validation")?;
+    }
     if pairs.len() < 2 || (cfg.drop_last && pairs.len() < cfg.batch_size) {
         return Err(Error::Invalid {
             path: shards.dir.join("manifest.json"),
@@ -156,7 +173,7 @@ pub fn train(
     m.check_memory(16, activations, "training the network")?;
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
-    let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg)?;
+    let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg, verbose)?;
     let _lock = crate::util::lock::FolderLock::acquire(run_dir)?;
     crate::util::output::remove_stale_temporaries(run_dir)?;
     let device = plain.clone().autodiff();
@@ -228,12 +245,7 @@ pub fn train(
             break;
         }
         let t0 = Instant::now();
-        let mut order = pairs.clone();
-        Rng::derive(cfg.seed, epoch as u64).shuffle(&mut order);
-        let batches: Vec<&[(usize, i32)]> = order
-            .chunks(cfg.batch_size)
-            .filter(|c| c.len() == cfg.batch_size || (!cfg.drop_last && c.len() >= 2))
-            .collect();
+        let batches = epoch_batches(&pairs, cfg, epoch);
         let mut epoch_losses = Vec::new();
         for (b, batch) in batches.iter().enumerate() {
             if step >= total {
@@ -242,8 +254,8 @@ pub fn train(
             let batch_pairs: Vec<Pair> = batch
                 .par_iter()
                 .enumerate()
-                .map(|(i, &(s, f))| {
-                    let p = load_pair(&shards, &sets[s], f)?;
+                .map(|(i, &k)| {
+                    let p = pairs[k].load(&shards, &sets, cfg.seed, epoch, k)?;
                     let stream = ((epoch as u64) << 40) ^ ((b as u64) << 16) ^ i as u64;
                     let a = if cfg.augment {
                         Augmentation::draw(&mut Rng::derive(cfg.seed, stream))
@@ -293,10 +305,13 @@ pub fn train(
             }
             None => (None, None),
         };
+        let val_recall = (!cfg.val_road_sets.is_empty())
+            .then(|| road_recall(&valid, &shards, &cfg.val_road_sets, plain))
+            .transpose()?;
         let train_top1 = if cfg.train_top1 {
             let (mut t, mut sc) = (Descriptors::new(), Descriptors::new());
-            for (i, s) in sets.iter().enumerate() {
-                let frames: Vec<i32> = pairs.iter().filter(|p| p.0 == i).map(|p| p.1).collect();
+            for (i, s) in sets.iter().enumerate().filter(|(_, s)| s.kind == SetKind::Pairs) {
+                let frames: Vec<i32> = pairs.iter().filter(|p| p.set == i).map(|p| p.frame).collect();
                 let (a, b) = pair_descriptors(&valid, &shards, s, &frames, plain)?;
                 t.append(a);
                 sc.append(b);
@@ -306,12 +321,15 @@ pub fn train(
             None
         };
         let train_loss = epoch_losses.iter().sum::<f64>() / epoch_losses.len().max(1) as f64;
+        let seconds = t0.elapsed().as_secs_f64();
+        let cpu_seconds = crate::util::cpu::cpu_seconds();
         let stats =
-            EpochStats { epoch, step, train_loss, val_loss, val_top1, train_top1, seconds: t0.elapsed().as_secs_f64() };
-        let metric = match (cfg.select_best_by, val_loss, val_top1) {
-            (Selection::Loss, Some(l), _) => Some(l),
-            (Selection::Top1, _, Some(t)) => Some(-t),
-            _ if val.is_none() => Some(train_loss),
+            EpochStats { epoch, step, train_loss, val_loss, val_top1, val_recall, train_top1, seconds, cpu_seconds };
+        let metric = match (cfg.select_best_by, val_loss, val_top1, val_recall) {
+            (Selection::Loss, Some(l), _, _) => Some(l),
+            (Selection::Top1, _, Some(t), _) => Some(-t),
+            (Selection::Recall, _, _, Some(r)) => Some(-r),
+            _ if val.is_none() && val_recall.is_none() => Some(train_loss),
             _ => None,
         };
         let improved = metric.is_some_and(|m| best.is_none_or(|(_, b)| m < b));
@@ -328,24 +346,27 @@ pub fn train(
         }
         append(
             &epochs_csv,
-            "epoch,step,train_loss,val_loss,val_top1,train_top1,seconds",
+            "epoch,step,train_loss,val_loss,val_top1,val_recall,train_top1,seconds,cpu_seconds",
             &format!(
-                "{epoch},{step},{train_loss:.6},{},{},{},{:.3}",
+                "{epoch},{step},{train_loss:.6},{},{},{},{},{:.3},{}",
                 opt_csv(val_loss),
                 opt_csv(val_top1),
+                opt_csv(val_recall),
                 opt_csv(train_top1),
-                stats.seconds
+                stats.seconds,
+                opt_csv(cpu_seconds)
             ),
         )?;
         super::curves::write_picture(&[super::curves::read(run_dir, "")?], &run_dir.join("training.png"))?;
         if verbose {
             progress.suspend(|| {
                 eprintln!(
-                    "epoch {epoch}/{}: {} steps, train loss {train_loss:.4}{}{}{}, {:.1} s{}",
+                    "epoch {epoch}/{}: {} steps, train loss {train_loss:.4}{}{}{}{}, {:.1} s{}",
                     cfg.epochs,
                     epoch_losses.len(),
                     val_loss.map(|v| format!(", val loss {v:.4}")).unwrap_or_default(),
                     val_top1.map(|v| format!(", val top-1 {:.1} %", v * 100.0)).unwrap_or_default(),
+                    val_recall.map(|v| format!(", val recall@5m {:.1} %", v * 100.0)).unwrap_or_default(),
                     train_top1.map(|v| format!(", train top-1 {:.1} %", v * 100.0)).unwrap_or_default(),
                     stats.seconds,
                     if improved { " (best)" } else { "" }

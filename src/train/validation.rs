@@ -38,6 +38,15 @@ pub fn pair_descriptors(
     Ok((tiles, scans))
 }
 
+/// Top-1 recall @5 m of the scans of the `eval` sets `sets` against their road databases, pooled
+/// over their queries.
+pub fn road_recall(model: &Opal, shards: &ShardSet, sets: &[String], device: &Device) -> Result<f64> {
+    let source = std::path::PathBuf::from("(training)");
+    let method = crate::eval::Method::Opal { model, source: &source, device };
+    let (hits, total) = crate::eval::top1_hits(&method, shards, sets, crate::eval::THRESHOLDS_M[1])?;
+    Ok(hits as f64 / total.max(1) as f64)
+}
+
 /// Share of scans whose own tile (same index) is the top-1 tile.
 pub fn own_tile_top1(tiles: &Descriptors, scans: &Descriptors, device: &Device) -> f64 {
     let top = retrieval::top_k(scans, tiles, 1, device);

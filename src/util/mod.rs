@@ -4,6 +4,7 @@
 
 #[cfg(feature = "train")]
 pub mod chart;
+pub mod cpu;
 pub mod hash;
 pub mod lock;
 pub mod memory;

@@ -74,7 +74,15 @@ fn the_shipped_model_localises_a_town_it_never_saw_far_better_than_chance_and_un
     for (name, model) in [("shipped", &shipped), ("untrained", &untrained)] {
         // with the database as the map, the queries' positions are in its projection
         let (set, out) = ("eval-07-drive_db".to_string(), dir.join(name));
-        let job = EvalJob { shards: shards.clone(), set, out, rotate_queries: None, map: Some(db.clone()) };
+        let job = EvalJob {
+            shards: shards.clone(),
+            set,
+            out,
+            rotate_queries: None,
+            map: Some(db.clone()),
+            rerank: None,
+            cache: None,
+        };
         let report = evaluate(&job, &Method::Opal { model, source: &source, device: &device }, false).unwrap();
         let (hit, chance) = top1_and_chance(&report, &db);
         println!(

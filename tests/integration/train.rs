@@ -551,3 +551,79 @@ fn every_command_has_help() {
         assert!(out.contains("Usage"), "{out}");
     }
 }
+
+#[test]
+fn road_positives_are_the_database_tiles_within_the_radius_and_validation_measures_what_eval_does() {
+    use opal::geo::projection::Projection;
+    use opal::train::positives::training_scans;
+    let f = fixture();
+    let shards = ShardSet::open(&f.shards).unwrap();
+    let set = shards.set("eval-00-roads00").unwrap().clone();
+    // every scan's candidates are exactly the road tiles within the radius, nearest first
+    let db = opal::tiledb::TileDb::open(&f.road_db).unwrap();
+    let traj = opal::tiledb::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
+    let places = shards.tile_places("roads00").unwrap();
+    assert_eq!(places.len(), db.len());
+    for radius in [5.0, 12.0] {
+        let cfg = small().with_positive_radius_m(radius);
+        let found = training_scans(&shards, std::slice::from_ref(&set), &cfg).unwrap();
+        assert_eq!(found.scans.len() + found.without_positive, 3);
+        for scan in &found.scans {
+            let pose = traj.iter().find(|p| p.frame == scan.frame).unwrap();
+            let proj = Projection::new(pose.lat, pose.lon);
+            let d = |ll: [f64; 2]| {
+                let [x, y] = proj.project_unchecked(ll[0], ll[1]);
+                x.hypot(y)
+            };
+            let mut want: Vec<&opal::shards::TileLoc> =
+                places.iter().filter(|p| d(p.lat_lon) <= radius).map(|p| &p.loc).collect();
+            assert!(!want.is_empty(), "frame {}: the road database lies along the drive", scan.frame);
+            let dist: Vec<f64> = scan.road.iter().map(|l| d(lat_lon_of(&places, l))).collect();
+            assert!(dist.windows(2).all(|w| w[0] <= w[1] + 1e-9), "frame {}: nearest first", scan.frame);
+            let mut got: Vec<&opal::shards::TileLoc> = scan.road.iter().collect();
+            let key = |l: &&opal::shards::TileLoc| (l.path.clone(), l.group, l.row);
+            got.sort_by_key(key);
+            want.sort_by_key(key);
+            assert_eq!(got, want, "frame {} radius {radius}", scan.frame);
+        }
+    }
+    let none = training_scans(&shards, std::slice::from_ref(&set), &small().with_positive_radius_m(0.01)).unwrap();
+    assert_eq!((none.scans.len(), none.without_positive), (0, 3), "no tile lies within 1 cm of a pose");
+
+    // training on the road positives, validated and checkpointed by the road recall
+    let run = scratch("train-road");
+    let cfg = small()
+        .with_epochs(2)
+        .with_train_sets(vec!["eval-00-roads00".into()])
+        .with_val_road_sets(vec!["eval-00-roads00".into()])
+        .with_select_best_by(opal::train::Selection::Recall);
+    let summary = train(&f.shards, &cfg, &run, false, &Device::flex(), false).unwrap();
+    let recall: Vec<f64> = summary.epochs.iter().map(|e| e.val_recall.unwrap()).collect();
+    let best = json(&run.join("best/state.json"))["stats"]["epoch"].as_u64().unwrap() as usize;
+    let want = if recall[1] > recall[0] { 2 } else { 1 };
+    assert_eq!(best, want, "the best checkpoint has the highest road recall: {recall:?}");
+    let rows = csv_rows(&run.join("epochs.csv"));
+    for (r, want) in rows.iter().zip(&recall) {
+        assert!((r[5].parse::<f64>().unwrap() - want).abs() < 1e-6, "epochs.csv val_recall {} for {want}", r[5]);
+    }
+    // the recall validation measured is what `opal-train eval` of that checkpoint reports
+    let out = scratch("train-road-eval");
+    let best_dir = run.join("best");
+    ok(opal_train(&[
+        "eval",
+        "--model",
+        s(&best_dir),
+        "--shards",
+        s(&f.shards),
+        "--set",
+        "eval-00-roads00",
+        "--out",
+        s(&out),
+    ]));
+    let m = json(&out.join("metrics.json"));
+    assert_eq!(m["recall"]["top1"]["5m"].as_f64().unwrap(), recall[best - 1]);
+}
+
+fn lat_lon_of(places: &[opal::shards::TilePlace], loc: &opal::shards::TileLoc) -> [f64; 2] {
+    places.iter().find(|p| &p.loc == loc).unwrap().lat_lon
+}

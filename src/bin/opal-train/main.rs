@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use methods::{EmbedArgs, EvalArgs};
 use opal::net::model::{Aggregator, OpalConfig};
-use opal::train::{train, Schedule, TrainConfig};
+use opal::train::{train, Schedule, Selection, TrainConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -25,7 +25,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train on the `pairs` sets of a shard set: circle loss, AdamW, a checkpoint per epoch.
+    /// Train on a shard set: `pairs` sets (each scan with its tile) or `eval` sets (each scan with a
+    /// road-database tile near it); circle loss, AdamW, a checkpoint per epoch.
     ///
     /// The configuration is the reference's unless --config (a TOML file, every key optional)
     /// or the flags below change it; flags override the file.
@@ -121,12 +122,26 @@ struct TrainArgs {
     /// Train without the random yaw / rot90 / flip augmentations.
     #[arg(long)]
     no_augment: bool,
-    /// `pairs` sets to train on (default: all but the validation set); repeat for several.
+    /// Sets to train on (default: every `pairs` set but the validation set); an `eval` set draws
+    /// each scan's positive from its road database; repeat for several.
     #[arg(long = "train-set", value_name = "NAME")]
     train_sets: Vec<String>,
     /// A `pairs` set to validate on after every epoch (picks the best checkpoint).
     #[arg(long, value_name = "NAME")]
     val_set: Option<String>,
+    /// An `eval` set (a validation town against its road database) whose top-1 recall @5 m is
+    /// measured after every epoch; repeat for several.
+    #[arg(long = "val-road-set", value_name = "NAME")]
+    val_road_sets: Vec<String>,
+    /// The validation metric that picks the best checkpoint (default loss).
+    #[arg(long, value_enum)]
+    select_best_by: Option<Selection>,
+    /// Road-database positives of `eval` training sets: tiles up to this far from the scan, m (default 5).
+    #[arg(long, value_name = "M")]
+    positive_radius: Option<f64>,
+    /// Scans of one drive 10-50 m apart per neighbourhood of a batch, as hard negatives (default 1: none).
+    #[arg(long, value_name = "N")]
+    neighbours: Option<usize>,
     /// Also measure the train-set top-1 retrieval every epoch.
     #[arg(long)]
     train_top1: bool,
@@ -167,6 +182,12 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     set!(lr);
     set!(weight_decay);
     set!(seed);
+    set!(neighbours);
+    set!(select_best_by);
+    cfg.positive_radius_m = a.positive_radius.unwrap_or(cfg.positive_radius_m);
+    if !a.val_road_sets.is_empty() {
+        cfg.val_road_sets = a.val_road_sets.clone();
+    }
     cfg.max_steps = a.max_steps.or(cfg.max_steps);
     cfg.init_from = a.init_from.clone().or(cfg.init_from);
     cfg.grad_clip_norm = a.grad_clip_norm.or(cfg.grad_clip_norm);

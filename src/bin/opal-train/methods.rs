@@ -132,6 +132,14 @@ pub(crate) struct EvalArgs {
     /// Tile database folder whose preview.png is the background of trajectory.png.
     #[arg(long, value_name = "DB_DIR")]
     map: Option<PathBuf>,
+    /// Re-rank the network's first K candidates by the sum of their rank and their rank by
+    /// Building²'s shift distance (opal only; the baselines rank as their authors do).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(2..))]
+    rerank: Option<u64>,
+    /// Keep the network's database descriptors in this folder and reuse them when the same
+    /// network meets the same database again (another drive, OPAL-Rot, --rerank).
+    #[arg(long, value_name = "DIR")]
+    descriptor_cache: Option<PathBuf>,
     #[command(flatten)]
     baselines: BaselineArgs,
     /// Print the recall table only.
@@ -225,7 +233,15 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
     let net = network(&names, &a.network, &device, !a.quiet)?;
     let cfg = a.baselines.config()?;
     let methods: Vec<Method> = names.iter().map(|&n| method(n, &net, &cfg, &device)).collect();
-    let job = EvalJob { shards: a.shards, set: a.set, out: a.out, rotate_queries: a.rotate_queries, map: a.map };
+    let job = EvalJob {
+        shards: a.shards,
+        set: a.set,
+        out: a.out,
+        rotate_queries: a.rotate_queries,
+        map: a.map,
+        rerank: a.rerank.map(|k| k as usize),
+        cache: a.descriptor_cache,
+    };
     let t0 = Instant::now();
     let reports = if a.methods.is_empty() {
         let r = evaluate(&job, &methods[0], !a.quiet)?;

@@ -1,0 +1,119 @@
+//! The batches of an epoch. The other pairs of a batch are each pair's negatives; drawn at random
+//! from many towns they are mostly easy (another town). With `neighbours` > 1 a batch is made of
+//! neighbourhoods: scans of one drive a street apart (10-50 m by default), whose tiles are the
+//! look-alikes the test has to tell apart, none so near that it shares the positive's view.
+
+use super::config::TrainConfig;
+use super::positives::TrainScan;
+use crate::util::rng::Rng;
+
+/// The batches of `epoch`: indices into `scans`, each scan at most once. With one neighbour per
+/// neighbourhood, the reference's: a seeded shuffle cut into batches.
+pub(super) fn epoch_batches(scans: &[TrainScan], cfg: &TrainConfig, epoch: usize) -> Vec<Vec<usize>> {
+    let mut rng = Rng::derive(cfg.seed, epoch as u64);
+    let mut order: Vec<usize> = (0..scans.len()).collect();
+    rng.shuffle(&mut order);
+    if cfg.neighbours > 1 {
+        order = neighbourhoods(scans, &order, cfg.neighbours, cfg.neighbour_range_m, &mut rng);
+    }
+    order
+        .chunks(cfg.batch_size)
+        .filter(|c| c.len() == cfg.batch_size || (!cfg.drop_last && c.len() >= 2))
+        .map(<[usize]>::to_vec)
+        .collect()
+}
+
+/// `order` regrouped: each scan in turn (not yet taken) with up to `size - 1` others of its set,
+/// in `order`'s order, each `range[0]..=range[1]` m from it and at least `range[0]` m from every
+/// other member; the neighbourhoods shuffled, the whole ones first, and laid end to end.
+fn neighbourhoods(scans: &[TrainScan], order: &[usize], size: usize, range: [f64; 2], rng: &mut Rng) -> Vec<usize> {
+    let d = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let mut taken = vec![false; scans.len()];
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for &a in order {
+        if taken[a] {
+            continue;
+        }
+        taken[a] = true;
+        let mut group = vec![a];
+        if let Some(at) = scans[a].xy {
+            for &b in order {
+                if group.len() == size {
+                    break;
+                }
+                let Some(bt) = scans[b].xy.filter(|_| !taken[b] && scans[b].set == scans[a].set) else { continue };
+                let near = |g: &usize| scans[*g].xy.is_some_and(|x| d(x, bt) < range[0]);
+                if (range[0]..=range[1]).contains(&d(at, bt)) && !group.iter().any(near) {
+                    taken[b] = true;
+                    group.push(b);
+                }
+            }
+        }
+        groups.push(group);
+    }
+    rng.shuffle(&mut groups);
+    // whole neighbourhoods first, so that they do not straddle batches (`size` divides the batch)
+    groups.sort_by_key(|g| std::cmp::Reverse(g.len()));
+    groups.concat()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::config::TrainConfig;
+
+    /// Two straight drives of 201 scans, 4 m apart.
+    fn drives() -> Vec<TrainScan> {
+        (0..2)
+            .flat_map(|set| {
+                (0..201).map(move |i| TrainScan { set, frame: i, xy: Some([4.0 * i as f64, 0.0]), road: Vec::new() })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn one_neighbour_is_the_seeded_shuffle_cut_into_batches() {
+        let scans = drives();
+        let cfg = TrainConfig::new().with_seed(7);
+        let b = epoch_batches(&scans, &cfg, 3);
+        let mut want: Vec<usize> = (0..scans.len()).collect();
+        Rng::derive(7, 3).shuffle(&mut want);
+        assert_eq!(b.len(), scans.len() / 16);
+        assert_eq!(b.concat(), want[..b.len() * 16]);
+        assert_ne!(epoch_batches(&scans, &cfg, 4), b, "another epoch, another order");
+    }
+
+    #[test]
+    fn neighbourhoods_are_one_drive_a_street_apart() {
+        let scans = drives();
+        let cfg = TrainConfig::new().with_seed(7).with_neighbours(4).with_drop_last(false);
+        let batches = epoch_batches(&scans, &cfg, 1);
+        let all = batches.concat();
+        let mut seen = all.clone();
+        seen.sort();
+        seen.dedup();
+        assert_eq!(seen.len(), all.len(), "each scan at most once");
+        assert!(all.len() >= scans.len() - 1, "all but a last lone scan are used: {}", all.len());
+        let d = |a: usize, b: usize| {
+            let (p, q) = (scans[a].xy.unwrap(), scans[b].xy.unwrap());
+            (p[0] - q[0]).hypot(p[1] - q[1])
+        };
+        let (mut full, mut groups) = (0, 0);
+        for batch in &batches {
+            for g in batch.chunks(4) {
+                // a chunk of 4 is one neighbourhood where the groups before it were full
+                if g.iter().all(|&x| scans[x].set == scans[g[0]].set)
+                    && g.iter().skip(1).all(|&x| (10.0..=50.0).contains(&d(g[0], x)))
+                {
+                    full += 1;
+                    for (i, &x) in g.iter().enumerate() {
+                        assert!(g[i + 1..].iter().all(|&y| d(x, y) >= 10.0), "{g:?}: two members nearer than 10 m");
+                    }
+                }
+                groups += 1;
+            }
+        }
+        // a straight drive is the hardest case (its last scans have no free neighbours left): 88 %
+        assert!(full * 100 >= groups * 85, "{full} of {groups} chunks are neighbourhoods");
+    }
+}
