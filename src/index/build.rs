@@ -10,7 +10,7 @@
 use super::compact::{Coder, Codes, FIT_SAMPLE, MAX_DIMS};
 use super::format::{
     self, write_hashed, write_manifest, CompactInfo, Database, FileEntry, IndexTile, Manifest, ModelIdentity,
-    FLOAT_STORE, INDEX_VERSION, PART_TILES,
+    BUILDING_STORE, FLOAT_STORE, INDEX_VERSION, PART_TILES,
 };
 use super::store::FloatStore;
 use crate::error::{Error, Result};
@@ -136,6 +136,7 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
         tiles: total,
         parts: Vec::new(),
         float_store: None,
+        building_store: None,
         compact: None,
         tool: format!("opal-rs {}", env!("CARGO_PKG_VERSION")),
     };
@@ -161,12 +162,14 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
         let _ = std::fs::remove_file(job.out.join(&e.name));
     }
     let (store, compact) = finish(job, &manifest, dim)?;
+    manifest.building_store = Some(building_store(&job.out, &dbs.iter().map(|d| &d.1).collect::<Vec<_>>())?);
     manifest.float_store = Some(store);
     manifest.compact = Some(compact);
     manifest.complete = true;
     write_manifest(&job.out, &manifest)?;
     let mut bytes: u64 = manifest.parts.iter().map(|p| p.bytes).sum();
     bytes += manifest.float_store.as_ref().map_or(0, |f| f.bytes);
+    bytes += manifest.building_store.as_ref().map_or(0, |f| f.bytes);
     bytes += manifest.compact.as_ref().map_or(0, |c| c.codes.bytes + c.projection.bytes);
     Ok(IndexSummary { tiles: total, parts_written: written, parts_kept: kept, descriptor_dim: dim, bytes })
 }
@@ -201,6 +204,33 @@ fn describe(
         progress.inc(chunk.len() as u64);
     }
     Ok((tiles, values))
+}
+
+/// The building ranges of every tile of `dbs`, in index order ([`BUILDING_STORE`]), read a row
+/// group at a time.
+fn building_store(dir: &Path, dbs: &[&TileDb]) -> Result<FileEntry> {
+    let path = dir.join(BUILDING_STORE);
+    let group = crate::tiledb::format::ROW_GROUP;
+    let mut failed = None;
+    let (bytes, sha256) = write_hashed(&path, |w| {
+        for db in dbs {
+            for start in (0..db.len()).step_by(group) {
+                let tiles = match db.read_range(start..(start + group).min(db.len())) {
+                    Ok(t) => t,
+                    Err(e) => {
+                        failed = Some(e);
+                        return Err(std::io::Error::other("reading a tile database"));
+                    }
+                };
+                for v in tiles.iter().flat_map(|t| t.building_rays) {
+                    w.write_all(&v.to_le_bytes())?;
+                }
+            }
+        }
+        Ok(())
+    })
+    .map_err(|e| failed.take().unwrap_or(e))?;
+    Ok(FileEntry { name: BUILDING_STORE.into(), rows: dbs.iter().map(|d| d.len()).sum(), bytes, sha256 })
 }
 
 /// The float32 store (the parts' descriptors, concatenated) and the compact codes (fitted on

@@ -1,6 +1,6 @@
 //! The files of a descriptor index (`schemas/index.json`): `index.json`, the descriptor parts
 //! (`descriptors-NNNNN.parquet`, GeoParquet points), the float32 re-ranking store
-//! (`descriptors.f32`) and the compact codes (`compact.parquet`, `projection.parquet`).
+//! (`descriptors.f32`), the tiles' building ranges (`buildings.f32`) and the compact codes (`compact.parquet`, `projection.parquet`).
 
 use crate::error::{Error, Result};
 use crate::util::output::write_atomic;
@@ -26,6 +26,9 @@ const ROW_GROUP: usize = 1024;
 /// The re-ranking store: row-major little-endian float32 descriptors, one row per tile in index
 /// order. Parquet has no cheap read of one scattered row; this file is read a row at a time.
 pub const FLOAT_STORE: &str = "descriptors.f32";
+/// The Building descriptors' map side (`locate --rerank`): 360 building ranges per tile,
+/// row-major little-endian float32 in index order, read a row at a time.
+pub const BUILDING_STORE: &str = "buildings.f32";
 /// The compact codes: one row per tile in index order.
 pub const COMPACT_FILE: &str = "compact.parquet";
 /// The projection of the compact codes: one row per axis.
@@ -84,6 +87,9 @@ pub struct Manifest {
     /// Descriptor parts, in index order.
     pub parts: Vec<FileEntry>,
     pub float_store: Option<FileEntry>,
+    /// [`BUILDING_STORE`] (absent from indexes made before it).
+    #[serde(default)]
+    pub building_store: Option<FileEntry>,
     pub compact: Option<CompactInfo>,
     pub tool: String,
 }

@@ -25,6 +25,9 @@ pub struct LocateJob<'a> {
     pub scans: &'a [ScanSource],
     pub top_k: usize,
     pub search: Search,
+    /// Re-rank the first this many candidates with Building²'s shift search
+    /// ([`crate::eval::rerank`]).
+    pub rerank: Option<usize>,
     pub options: Options,
     pub device: &'a Device,
     pub verbose: bool,
@@ -96,6 +99,8 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
     let truth = job.scans.iter().all(|s| s.frames.iter().all(|f| s.positions.iter().any(|p| p.frame == f.0)));
     // the recall table reads the top-1 % and the curve's 25
     let k = if truth { job.top_k.max(CURVE_N).max(top_one_percent(job.index.len())) } else { job.top_k };
+    let k = k.max(job.rerank.unwrap_or(0));
+    let buildings = crate::eval::baseline::BaselineConfig::default();
     let valid = job.model.valid();
     let progress = if job.verbose { Progress::new("scans", total as u64) } else { Progress::hidden() };
     let (mut out, mut t) = (Vec::with_capacity(total), Timings::default());
@@ -121,7 +126,10 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
             let t2 = Instant::now();
             let desc = scan_descriptors(&valid, &records, 0, job.device);
             let t3 = Instant::now();
-            let top = job.index.search(&desc, k, job.search, job.device)?;
+            let mut top = job.index.search(&desc, k, job.search, job.device)?;
+            if let Some(candidates) = job.rerank {
+                top = rerank_by_buildings(job.index, &buildings, &records, &top, candidates)?;
+            }
             let t4 = Instant::now();
             t.read += (t1 - t0).as_secs_f64();
             t.preprocess += (t2 - t1).as_secs_f64();
@@ -146,6 +154,28 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
         l.top.truncate(job.top_k);
     }
     Ok(Located { scans: out, recalls, timings: t })
+}
+
+/// `top` with each scan's first `candidates` re-ranked by Building²'s shift search against the
+/// index's building ranges of those tiles.
+fn rerank_by_buildings(
+    index: &Index,
+    cfg: &crate::eval::baseline::BaselineConfig,
+    scans: &[ScanRecord],
+    top: &[Vec<(usize, f32)>],
+    candidates: usize,
+) -> Result<Vec<Vec<(usize, f32)>>> {
+    let mut rows: Vec<usize> = top.iter().flat_map(|t| t.iter().take(candidates).map(|r| r.0)).collect();
+    rows.sort_unstable();
+    rows.dedup();
+    let rays = index.building_rays(&rows)?;
+    let n = crate::consts::BUILDING_RAYS;
+    let of = |row: usize| {
+        let i = rows.binary_search(&row).expect("every candidate's rays are read");
+        &rays[i * n..(i + 1) * n]
+    };
+    let desc = cfg.scans(crate::eval::baseline::Baseline::Building2, scans);
+    Ok(crate::eval::rerank::rerank(top, &desc, of, candidates))
 }
 
 /// One East-North frame for every tile of an index and the scans: the first database's

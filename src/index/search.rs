@@ -4,7 +4,7 @@
 //! them.
 
 use super::compact::{Coder, Codes};
-use super::format::{self, IndexTile, Manifest, FLOAT_STORE};
+use super::format::{self, IndexTile, Manifest, BUILDING_STORE, FLOAT_STORE};
 use super::store::{read_compact, FloatStore};
 use crate::error::{Error, Result};
 use crate::eval::retrieval::{top_k, Descriptors};
@@ -32,6 +32,8 @@ pub struct Index {
     coder: Coder,
     codes: Codes,
     store: FloatStore,
+    /// The tiles' building ranges, where the index has them.
+    buildings: Option<FloatStore>,
     /// Every float32 descriptor, read on the first exact search.
     all: std::sync::OnceLock<Descriptors>,
 }
@@ -71,11 +73,28 @@ impl Index {
         })?;
         let (coder, codes) = read_compact(dir, dim, compact.dims, manifest.tiles)?;
         let store = FloatStore::open(&dir.join(FLOAT_STORE), dim, manifest.tiles)?;
-        Ok(Index { dir: dir.into(), manifest, tiles, coder, codes, store, all: Default::default() })
+        let buildings = manifest
+            .building_store
+            .as_ref()
+            .map(|_| FloatStore::open(&dir.join(BUILDING_STORE), crate::consts::BUILDING_RAYS, manifest.tiles))
+            .transpose()?;
+        Ok(Index { dir: dir.into(), manifest, tiles, coder, codes, store, buildings, all: Default::default() })
     }
 
     pub fn len(&self) -> usize {
         self.tiles.len()
+    }
+
+    /// The building ranges of `rows` (360 per row, concatenated); an error naming the index
+    /// when it was made without them.
+    pub fn building_rays(&self, rows: &[usize]) -> Result<Vec<f32>> {
+        match &self.buildings {
+            Some(b) => b.rows(rows),
+            None => Err(Error::Invalid {
+                path: self.dir.join(format::MANIFEST),
+                msg: format!("the index has no {BUILDING_STORE} (made by an older opal-train): rebuild it to re-rank"),
+            }),
+        }
     }
 
     pub fn is_empty(&self) -> bool {

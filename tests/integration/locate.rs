@@ -92,6 +92,16 @@ fn the_index_holds_the_bits_of_the_evaluations_tile_descriptors_and_their_positi
     // the float32 store is the parts' descriptors, and pyarrow reads the part (GeoParquet points)
     let store = std::fs::read(i.index.join("descriptors.f32")).unwrap();
     assert_eq!(store, desc.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>());
+    // the building store is the database's building rays, in index order
+    let rays: Vec<u8> = db
+        .read_range(0..db.len())
+        .unwrap()
+        .iter()
+        .flat_map(|t| t.building_rays)
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    assert_eq!(std::fs::read(i.index.join("buildings.f32")).unwrap(), rays);
+    assert_eq!(m.building_store.as_ref().map(|b| (b.rows, b.bytes)), Some((db.len(), rays.len() as u64)));
     let code = "import sys, json, pyarrow.parquet as pq; f = pq.ParquetFile(sys.argv[1]); t = f.read(); \
                 print(json.dumps({'rows': t.num_rows, 'geo': json.loads(f.metadata.metadata[b'geo']), \
                 'dim': t.schema.field('descriptor').type.list_size, 'wkb': len(t.column('geometry')[0].as_py())}))";
@@ -160,6 +170,12 @@ fn locate_on_the_real_labelled_frames_gives_evals_top_k_and_recall() {
         let errors: Vec<f64> = csv_rows(&csv).iter().map(|r| r[12].parse().unwrap()).collect();
         assert!(errors.iter().all(|e| e.is_finite() && *e >= 0.0 && *e < 60.0), "{errors:?}");
     }
+    // re-ranked by the buildings, locate ranks as eval does
+    let args = ["eval", "--model", s(&model), "--shards", s(&f.shards), "--set", "eval-00-roads00", "--rerank", "5"];
+    let eval_reranked = ok(opal_train(&[&args[..], &["--out", s(&dir.join("eval-rerank")), "-q"]].concat()));
+    let csv = dir.join("rerank.csv");
+    let args = ["locate", "--index", s(&index), "--model", s(&model), "--exact", "--rerank", "5"];
+    assert_eq!(ok(opal_train(&[&args[..], &scans, &["--out", s(&csv)]].concat())), eval_reranked);
     // one scan file with its labels, to GeoJSON and Parquet
     let scan = sample("kitti/sequences/00/velodyne/000001.bin");
     let labels = sample("kitti/sequences/00/labels/000001.label");

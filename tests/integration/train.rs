@@ -627,3 +627,29 @@ fn road_positives_are_the_database_tiles_within_the_radius_and_validation_measur
 fn lat_lon_of(places: &[opal::shards::TilePlace], loc: &opal::shards::TileLoc) -> [f64; 2] {
     places.iter().find(|p| &p.loc == loc).unwrap().lat_lon
 }
+
+#[test]
+fn re_ranking_reorders_only_the_first_candidates_and_the_descriptor_cache_changes_nothing() {
+    let cache = scratch("train-cache");
+    let (plain, again, reranked) = (scratch("train-plain"), scratch("train-cached"), scratch("train-rerank"));
+    let c = s(&cache);
+    ok(eval_tiny(&plain, &["--descriptor-cache", c]));
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1, "one network on one database: one cache file");
+    ok(eval_tiny(&again, &["--descriptor-cache", c]));
+    for f in ["queries.csv", "recall_curve.csv"] {
+        let read = |d: &Path| std::fs::read_to_string(d.join(f)).unwrap();
+        assert_eq!(read(&plain), read(&again), "{f}: the cached descriptors are the network's");
+    }
+    let k = 5;
+    ok(eval_tiny(&reranked, &["--descriptor-cache", c, "--rerank", &k.to_string()]));
+    let (p, r) = (json(&plain.join("metrics.json")), json(&reranked.join("metrics.json")));
+    assert_eq!((p["rerank"].clone(), r["rerank"].as_u64()), (serde_json::Value::Null, Some(k)));
+    // the first K candidates change their order, not their set: recall@N from N = K on is the network's
+    let curve = |m: &serde_json::Value| m["recall_at_n"].as_array().unwrap().clone();
+    assert_eq!(curve(&p)[k as usize - 1..], curve(&r)[k as usize - 1..]);
+    // the baselines rank as their authors do, re-ranking asked or not
+    let both = scratch("train-rerank-both");
+    ok(eval_tiny(&both, &["--methods", "opal,building2", "--rerank", "5"]));
+    assert_eq!(json(&both.join("building2/metrics.json"))["rerank"], serde_json::Value::Null);
+    assert_eq!(json(&both.join("opal/metrics.json"))["recall"], r["recall"]);
+}

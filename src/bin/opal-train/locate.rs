@@ -76,6 +76,10 @@ pub(crate) struct LocateArgs {
     /// Candidates the compact codes pass to the float32 re-ranking.
     #[arg(long, value_name = "N", default_value_t = CANDIDATES, conflicts_with = "exact")]
     candidates: usize,
+    /// Re-rank the network's first K candidates by the sum of their rank and their rank by
+    /// Building²'s shift distance (as `eval --rerank`; the scans' labels give their buildings).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(2..))]
+    rerank: Option<u64>,
     /// Results: .csv, .parquet or .geojson, written atomically.
     #[arg(long, value_name = "RESULT")]
     out: PathBuf,
@@ -201,6 +205,7 @@ pub(crate) fn run_locate(a: LocateArgs) -> Result<()> {
         scans: &scans,
         top_k: a.top_k,
         search,
+        rerank: a.rerank.map(|k| k as usize),
         options: opal::scan::lidar::Options { drop_moving: a.drop_moving },
         device: &device,
         verbose: !a.quiet,
