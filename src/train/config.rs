@@ -171,8 +171,8 @@ impl TrainConfig {
             )));
         }
         let [near, far] = self.neighbour_range_m;
-        let divides = self.neighbours > 0 && self.batch_size % self.neighbours == 0;
-        if !divides || !(near >= 0.0 && far > near && far.is_finite()) {
+        let divides = self.neighbours > 0 && self.batch_size.is_multiple_of(self.neighbours);
+        if !(divides && near >= 0.0 && far > near && far.is_finite()) {
             return Err(Error::Config(format!(
                 "neighbours {} must divide batch_size ({}), and neighbour_range_m [{near}, {far}] be an interval \
                  0 <= near < far",

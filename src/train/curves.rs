@@ -15,8 +15,19 @@ pub struct Curves {
     pub label: String,
     /// (step, loss) of every step.
     pub steps: Vec<(f64, f64)>,
-    /// (step after the epoch, validation loss, validation top-1, road recall) of every epoch.
-    pub epochs: Vec<(f64, Option<f64>, Option<f64>, Option<f64>)>,
+    /// The validation of every epoch.
+    pub epochs: Vec<EpochPoint>,
+}
+
+/// One epoch's validation, for the picture.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochPoint {
+    /// The step after the epoch.
+    pub step: f64,
+    pub val_loss: Option<f64>,
+    pub val_top1: Option<f64>,
+    /// Top-1 recall @5 m on the validation road databases.
+    pub val_recall: Option<f64>,
 }
 
 /// A CSV log's rows as the values of the named columns (an empty cell is `None`).
@@ -79,7 +90,7 @@ pub fn read(run_dir: &Path, label: &str) -> Result<Curves> {
         if has_recall { &["step", "val_loss", "val_top1", "val_recall"] } else { &["step", "val_loss", "val_top1"] };
     for (i, row) in read_columns(&path, names)?.iter().enumerate() {
         let step = need(&path, &row[..1], i + 2)?[0];
-        epochs.push((step, row[1], row[2], row.get(3).copied().flatten()));
+        epochs.push(EpochPoint { step, val_loss: row[1], val_top1: row[2], val_recall: row.get(3).copied().flatten() });
     }
     Ok(Curves { label: label.into(), steps, epochs })
 }
@@ -104,9 +115,12 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
     let max_step = runs.iter().flat_map(|r| r.steps.iter().map(|p| p.0)).fold(1.0, f64::max);
     let loss = runs
         .iter()
-        .flat_map(|r| smoothed(&r.steps).into_iter().map(|p| p.1).chain(r.epochs.iter().filter_map(|e| e.1)))
+        .flat_map(|r| smoothed(&r.steps).into_iter().map(|p| p.1).chain(r.epochs.iter().filter_map(|e| e.val_loss)))
         .fold(0.0, f64::max);
-    let top1 = runs.iter().flat_map(|r| r.epochs.iter().flat_map(|e| [e.2, e.3]).flatten()).fold(0.0, f64::max);
+    let top1 = runs
+        .iter()
+        .flat_map(|r| r.epochs.iter().flat_map(|e| [e.val_top1, e.val_recall]).flatten())
+        .fold(0.0, f64::max);
     let x = 0.0..nice_ceiling(max_step);
     chart::write(out, PICTURE_SIZE, |root| {
         let panels = root.split_evenly((1, 2));
@@ -131,8 +145,11 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
                 .y_desc(y_desc)
                 .draw()?;
             for (run, colour) in runs.iter().zip(PALETTE.iter().cycle()) {
-                let validation: Vec<(f64, f64)> =
-                    run.epochs.iter().filter_map(|e| if k == 0 { e.1 } else { e.2 }.map(|v| (e.0, v))).collect();
+                let validation: Vec<(f64, f64)> = run
+                    .epochs
+                    .iter()
+                    .filter_map(|e| if k == 0 { e.val_loss } else { e.val_top1 }.map(|v| (e.step, v)))
+                    .collect();
                 if k == 0 {
                     let style = colour.stroke_width(2);
                     c.draw_series(LineSeries::new(smoothed(&run.steps), style))?
@@ -142,7 +159,8 @@ pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
                 c.draw_series(LineSeries::new(validation.iter().copied(), colour.stroke_width(1)))?;
                 c.draw_series(validation.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
                 if k == 1 {
-                    let recall: Vec<(f64, f64)> = run.epochs.iter().filter_map(|e| e.3.map(|v| (e.0, v))).collect();
+                    let recall: Vec<(f64, f64)> =
+                        run.epochs.iter().filter_map(|e| e.val_recall.map(|v| (e.step, v))).collect();
                     c.draw_series(LineSeries::new(recall.iter().copied(), colour.stroke_width(2)))?;
                     c.draw_series(recall.iter().map(|&(x, y)| {
                         EmptyElement::at((x, y)) + Rectangle::new([(-4, -4), (4, 4)], colour.filled())
@@ -179,13 +197,15 @@ mod tests {
         .unwrap();
         let c = read(&d, "run").unwrap();
         assert_eq!(c.steps, vec![(1.0, 5.5), (2.0, 4.5)]);
-        assert_eq!(c.epochs, vec![(2.0, Some(7.25), Some(0.125), None)], "a log from before the road recall");
+        let point = EpochPoint { step: 2.0, val_loss: Some(7.25), val_top1: Some(0.125), val_recall: None };
+        assert_eq!(c.epochs, vec![point], "a log from before the road recall");
         std::fs::write(
             d.join("epochs.csv"),
             "epoch,step,train_loss,val_loss,val_top1,val_recall,train_top1,seconds,cpu_seconds\n1,2,5.0,,,0.375,,2.0,3.5\n",
         )
         .unwrap();
-        assert_eq!(read(&d, "run").unwrap().epochs, vec![(2.0, None, None, Some(0.375))]);
+        let point = EpochPoint { step: 2.0, val_loss: None, val_top1: None, val_recall: Some(0.375) };
+        assert_eq!(read(&d, "run").unwrap().epochs, vec![point]);
         write_picture(&[c], &d.join("training.png")).unwrap();
         let (_, _, rgb) = crate::util::output::read_rgb_png(&d.join("training.png")).unwrap();
         let RGBColor(r, g, b) = PALETTE[0];
