@@ -275,7 +275,8 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
     };
     let db_xy: Vec<[f64; 2]> = tiles.iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
     let q_xy = query_xy(&proj, &query_ll, &frames, &seq, &job.shards)?;
-    let k = CURVE_N.max(top_one_percent(tiles.len()));
+    // the metrics read the first 25 and the top 1 %; re-ranking reads its K
+    let k = CURVE_N.max(top_one_percent(tiles.len())).max(job.rerank_of(method).unwrap_or(0));
     let p = bar("matching", frames.len());
     let mut top = describer.rank(&q_desc, &db_desc, k, &p);
     p.finish();
