@@ -114,6 +114,12 @@ pub(super) fn to_json<T: serde::Serialize>(v: &T) -> String {
     serde_json::to_string_pretty(v).expect("serialisable") + "\n"
 }
 
+/// Whether `path` is a checkpoint folder or a run folder of this project (not, say, a folder of
+/// reference weight shards).
+pub fn is_own(path: &Path) -> bool {
+    path.join("model.bpk").is_file() || path.join("best/model.bpk").is_file()
+}
+
 /// A checkpoint folder: `path` itself, or `path/best` for a run folder.
 pub fn checkpoint_of(path: &Path) -> PathBuf {
     if path.join("model.bpk").exists() || !path.join("best").exists() {

@@ -96,8 +96,10 @@ pub struct TrainConfig {
     /// Epoch checkpoints kept (the oldest are removed; `best/` is kept apart). 0 keeps all.
     #[config(default = 3)]
     pub keep_checkpoints: usize,
-    /// Initial weights instead of a random initialisation: a reference state dict in any
-    /// format `--reference-weights` reads (the network must have the reference's architecture).
+    /// Initial weights instead of a random initialisation: a run or checkpoint folder of this
+    /// project (the same network configuration; a warm start: fresh optimiser, step 0), or a
+    /// reference state dict in any format `--reference-weights` reads (the network must have the
+    /// reference's architecture).
     pub init_from: Option<std::path::PathBuf>,
     #[config(default = 42)]
     pub seed: u64,
@@ -182,7 +184,7 @@ impl TrainConfig {
         if self.select_best_by == Selection::Recall && self.val_road_sets.is_empty() {
             return Err(Error::Config("select_best_by = \"Recall\" needs val_road_sets".into()));
         }
-        if let Some(p) = self.init_from.as_ref().filter(|_| !self.model.is_reference()) {
+        if let Some(p) = self.init_from.as_ref().filter(|p| !super::checkpoint::is_own(p) && !self.model.is_reference()) {
             return Err(Error::Config(format!(
                 "init_from {} holds the reference's weights: the network must have the reference's architecture",
                 p.display()

@@ -149,6 +149,23 @@ fn opt_csv(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.6}")).unwrap_or_default()
 }
 
+/// The network of a run or checkpoint folder of this project, which must have `cfg`'s network
+/// configuration: a warm start (the optimiser and the step count start afresh).
+fn warm_start(path: &Path, cfg: &TrainConfig, device: &Device) -> Result<crate::net::model::Opal> {
+    let dir = super::checkpoint::checkpoint_of(path);
+    let (old, model) = super::checkpoint::load_model(&dir, device)?;
+    if old.model != cfg.model {
+        return Err(Error::Invalid {
+            path: dir.join("config.json"),
+            msg: format!(
+                "init_from: a network of another configuration ({:?}), not the requested one ({:?})",
+                old.model, cfg.model
+            ),
+        });
+    }
+    Ok(model)
+}
+
 /// The kill tests' fault-injection point: end the process at once, as a kill would, after this
 /// many steps in all.
 pub const ABORT_VAR: &str = "OPAL_ABORT_AFTER_STEPS";
@@ -179,6 +196,7 @@ pub fn train(
     let device = plain.clone().autodiff();
     device.seed(cfg.seed);
     let mut model = match &cfg.init_from {
+        Some(path) if !resume && super::checkpoint::is_own(path) => warm_start(path, cfg, &device)?,
         Some(path) if !resume => {
             let net = crate::net::exchange::import_reference(path, &device)?.model;
             crate::net::model::Opal {

@@ -235,3 +235,41 @@ fn training_starts_from_the_reference_checkpoint() {
         &["init_from", "reference's architecture"],
     );
 }
+
+#[test]
+fn training_warm_starts_from_a_run_of_its_own() {
+    let dir = scratch("checkpoints-warm");
+    let device = Device::flex();
+    let source = tiny_run();
+    // a learning rate too small to move a weight: the step leaves the source's weights as they are
+    let cfg = crate::train::small()
+        .with_epochs(1)
+        .with_max_steps(Some(1))
+        .with_lr(1e-30)
+        .with_augment(false)
+        .with_train_sets(vec!["train-00".into()])
+        .with_init_from(Some(source.clone()));
+    let summary = opal::train::train(&fixture().shards, &cfg, &dir.join("run"), false, &device, false).unwrap();
+    assert_eq!(summary.losses.len(), 1, "a warm start begins at step 0");
+    assert_eq!(summary.epochs[0].step, 1, "a warm start begins at step 0");
+    let (last, _) = opal::train::checkpoint::latest_checkpoint(&dir.join("run")).expect("a checkpoint");
+    let (_, warm) = opal::train::load_model(&last, &device).unwrap();
+    let (source_cfg, best) = opal::train::load_model(&source.join("best"), &device).unwrap();
+    // the learned tensors are the source's (the step's forward pass moves BatchNorm's running statistics)
+    let tensors = |model: &Opal, name: &str| {
+        let file = dir.join(name);
+        let record = Record { epoch: 0, step: 0, val_loss: f64::NAN };
+        exchange::export(model, &source_cfg.model, Format::Safetensors, &file, record).unwrap();
+        weights::read(&file).unwrap().tensors
+    };
+    let (warm, best) = (tensors(&warm, "warm.safetensors"), tensors(&best, "best.safetensors"));
+    let learned: Vec<_> = best.keys().filter(|k| !k.contains("running") && !k.contains("num_batches")).collect();
+    assert!(learned.len() > 20 && learned.iter().any(|k| k.contains("conv")), "{learned:?}");
+    for key in learned {
+        assert_eq!(warm[key], best[key], "{key}: not the source run's best weight");
+    }
+    // a network of another configuration is refused, naming its configuration file
+    let other = cfg.clone().with_model(cfg.model.clone().with_widths(vec![8, 16, 32, 64]));
+    let err = opal::train::train(&fixture().shards, &other, &dir.join("other"), false, &device, false).unwrap_err();
+    assert!(err.to_string().contains("config.json") && err.to_string().contains("another configuration"), "{err}");
+}

@@ -88,8 +88,9 @@ struct TrainArgs {
     /// Continue from the run folder's latest checkpoint (same network configuration).
     #[arg(long)]
     resume: bool,
-    /// Start from the reference's weights instead of a random initialisation: a PyTorch
-    /// checkpoint, a .safetensors file or a folder of shards (the reference configuration).
+    /// Start from given weights instead of a random initialisation: a run or checkpoint folder
+    /// of this project (same network; fresh optimiser, step 0), or the reference's weights (a
+    /// PyTorch checkpoint, a .safetensors file or a folder of shards; the reference configuration).
     #[arg(long, value_name = "PATH")]
     init_from: Option<PathBuf>,
     /// The small network configuration (120 x 90 grid, 16384 points per scan, widths 16-128, 512-D descriptor).
