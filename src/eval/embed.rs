@@ -29,7 +29,8 @@ pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose:
     let (tiles, t_desc) = database(Some(&describer), &shards, &files, &db, seq_filter.as_deref(), &p)?;
     p.finish();
     let p = bar("scans", frames.len());
-    let (positions, s_desc) = queries(&describer, &shards, &seq, &frames, None, &p)?;
+    let (positions, mut s_desc) = queries(&[&describer], &shards, &seq, &frames, None, &p)?;
+    let s_desc = s_desc.pop().expect("one describer");
     p.finish();
     let dim = s_desc.dim.max(t_desc.dim);
     if dim == 0 {

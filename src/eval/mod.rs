@@ -26,6 +26,7 @@ use crate::geo::projection::Projection;
 use crate::shards::{ScanRecord, SetKind, ShardSet, TileRecord};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
+use baseline::Ranked;
 use method::Describer;
 use rayon::prelude::*;
 use recall::dist;
@@ -153,19 +154,20 @@ pub(crate) fn database(
 /// A query scan's `[lat, lon]` and `[east, north]`, when its shard set knows them.
 pub(crate) type ScanPosition = (Option<[f64; 2]>, Option<[f64; 2]>);
 
-/// The query scans of a set (rotated if asked), their positions and descriptors, streamed in
-/// batches.
+/// The query scans of a set (rotated if asked), their positions and their descriptors by each
+/// of `describers`, read once and streamed in batches.
 pub(crate) fn queries(
-    describer: &Describer,
+    describers: &[&Describer],
     shards: &ShardSet,
     seq: &str,
     frames: &[i32],
     rotate: Option<u64>,
     progress: &Progress,
-) -> Result<(Vec<ScanPosition>, Descriptors)> {
+) -> Result<(Vec<ScanPosition>, Vec<Descriptors>)> {
     let mut positions = Vec::new();
-    let mut desc = Descriptors::new();
-    for chunk in frames.chunks(describer.batches().1) {
+    let mut desc: Vec<Descriptors> = describers.iter().map(|_| Descriptors::new()).collect();
+    let batch = describers.first().map_or(1, |d| d.batches().1);
+    for chunk in frames.chunks(batch) {
         let mut scans: Vec<ScanRecord> = chunk.par_iter().map(|&f| shards.scan(seq, f)).collect::<Result<_>>()?;
         for s in &mut scans {
             positions.push((s.lat_lon, s.east_north));
@@ -174,7 +176,9 @@ pub(crate) fn queries(
                 crate::net::augment::rotate_scan(s, k);
             }
         }
-        desc.append(describer.scans(&scans));
+        for (d, out) in describers.iter().zip(&mut desc) {
+            out.append(d.scans(&scans));
+        }
         progress.inc(chunk.len() as u64);
     }
     Ok((positions, desc))
@@ -200,30 +204,97 @@ fn query_xy(
         .collect()
 }
 
-/// How many of the queries of the `eval` sets `sets` have their top-1 tile within `threshold_m`,
-/// and how many queries there are (what validation on road databases measures; no files).
+/// The candidates ranked per query: the 25 of the recall curve and the top 1 % the metrics
+/// read, or the `rerank` candidates where more.
+pub fn candidates(tiles: usize, rerank: Option<usize>) -> usize {
+    CURVE_N.max(top_one_percent(tiles)).max(rerank.unwrap_or(0))
+}
+
+/// How a set is retrieved, besides the method.
+#[derive(Debug, Clone, Copy, Default)]
+struct RetrievalJob<'a> {
+    rotate_queries: Option<u64>,
+    rerank: Option<usize>,
+    cache: Option<&'a std::path::Path>,
+    /// The origin of the local East-North frame (`[lat, lon]`); else the first tile.
+    origin: Option<[f64; 2]>,
+    verbose: bool,
+}
+
+/// A set's retrieval: each query's ranked candidates, and the queries and tiles in one local
+/// East-North frame.
+struct Retrieval {
+    frames: Vec<i32>,
+    tiles: Vec<TileRecord>,
+    db_xy: Vec<[f64; 2]>,
+    q_xy: Vec<[f64; 2]>,
+    top: Vec<Ranked>,
+}
+
+/// Describe a set's database and queries, rank the database for every query, and re-rank the
+/// network's first candidates where asked.
+fn retrieve(describer: &Describer, shards: &ShardSet, set: &str, job: RetrievalJob) -> Result<Retrieval> {
+    let Members { seq, frames, files, db, seq_filter } = set_members(shards, set)?;
+    let bar = |label: &str, n: usize| if job.verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
+    let p = bar("database", shard_rows(shards, &files));
+    let cache_file = match (job.cache, describer) {
+        (Some(dir), Describer::Opal { model, .. }) => {
+            let network = crate::net::exchange::fingerprint(model)?;
+            Some(cache::entry(dir, &network, shards, &files, &db, seq_filter.as_deref()))
+        }
+        _ => None,
+    };
+    let (tiles, db_desc) = match cache_file.as_deref().filter(|f| f.exists()) {
+        Some(file) => {
+            let (tiles, _) = database(None, shards, &files, &db, seq_filter.as_deref(), &p)?;
+            let desc = cache::read(file, tiles.len())?.expect("the cache file exists");
+            (tiles, desc)
+        }
+        None => {
+            let (tiles, desc) = database(Some(describer), shards, &files, &db, seq_filter.as_deref(), &p)?;
+            cache_file.as_deref().map(|f| cache::write(f, &desc)).transpose()?;
+            (tiles, desc)
+        }
+    };
+    p.finish();
+    let Some(first) = tiles.first() else {
+        return Err(Error::Invalid { path: shards.dir.clone(), msg: format!("set {set:?}: the database is empty") });
+    };
+    let rerank = job.rerank.filter(|_| matches!(describer, Describer::Opal { .. }));
+    let cfg = baseline::BaselineConfig::default();
+    let building = Describer::Baseline(baseline::Baseline::Building2, &cfg);
+    let describers: Vec<&Describer> = std::iter::once(describer).chain(rerank.map(|_| &building)).collect();
+    let p = bar("queries", frames.len());
+    let (query_ll, mut q_desc) = queries(&describers, shards, &seq, &frames, job.rotate_queries, &p)?;
+    p.finish();
+    let [lat, lon] = job.origin.unwrap_or([first.lat, first.lon]);
+    let proj = Projection::new(lat, lon);
+    let db_xy: Vec<[f64; 2]> = tiles.iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
+    let q_xy = query_xy(&proj, &query_ll, &frames, &seq, &shards.dir)?;
+    let building_desc = rerank.map(|_| q_desc.pop().expect("the queries' Building² descriptors"));
+    let p = bar("matching", frames.len());
+    let mut top = describer.rank(&q_desc[0], &db_desc, candidates(tiles.len(), rerank), &p);
+    p.finish();
+    if let (Some(k), Some(scans)) = (rerank, building_desc) {
+        top = rerank::rerank(&top, &scans, |row| &tiles[row].building_rays[..], k);
+    }
+    Ok(Retrieval { frames, tiles, db_xy, q_xy, top })
+}
+
+/// Top-1 hits within `threshold_m` and queries, summed over `sets` (the training's validation
+/// by recall; the metrics of [`evaluate`] without its files).
 pub fn top1_hits(method: &Method, shards: &ShardSet, sets: &[String], threshold_m: f64) -> Result<(usize, usize)> {
     let describer = Describer::new(method);
-    let hidden = Progress::hidden();
     let (mut hits, mut total) = (0, 0);
     for name in sets {
-        let Members { seq, frames, files, db, seq_filter } = set_members(shards, name)?;
-        let (tiles, db_desc) = database(Some(&describer), shards, &files, &db, seq_filter.as_deref(), &hidden)?;
-        let Some(first) = tiles.first() else { continue };
-        let proj = Projection::new(first.lat, first.lon);
-        let (query_ll, q_desc) = queries(&describer, shards, &seq, &frames, None, &hidden)?;
-        let q_xy = query_xy(&proj, &query_ll, &frames, &seq, &shards.dir)?;
-        let top = describer.rank(&q_desc, &db_desc, 1, &hidden);
-        hits += top
+        let r = retrieve(&describer, shards, name, RetrievalJob::default())?;
+        hits += r
+            .top
             .iter()
-            .zip(&q_xy)
-            .filter(|(t, &xy)| {
-                t.first().is_some_and(|&(row, _)| {
-                    dist(proj.project_unchecked(tiles[row].lat, tiles[row].lon), xy) <= threshold_m
-                })
-            })
+            .zip(&r.q_xy)
+            .filter(|(t, &xy)| t.first().is_some_and(|&(row, _)| dist(r.db_xy[row], xy) <= threshold_m))
             .count();
-        total += frames.len();
+        total += r.frames.len();
     }
     Ok((hits, total))
 }
@@ -234,58 +305,18 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
     let t0 = Instant::now();
     let shards = ShardSet::open(&job.shards)?;
     shards.verify()?;
-    let Members { seq, frames, files, db, seq_filter } = set_members(&shards, &job.set)?;
     let describer = Describer::new(method);
     let map = job.map.as_ref().map(|d| crate::tiledb::read_manifest(d).map(|m| (d.clone(), m))).transpose()?;
-    let bar = |label: &str, n: usize| if verbose { Progress::new(label, n as u64) } else { Progress::hidden() };
-    let p = bar("database", shard_rows(&shards, &files));
-    let cache_file = match (&job.cache, &describer) {
-        (Some(dir), Describer::Opal { model, .. }) => {
-            let network = crate::net::exchange::fingerprint(model)?;
-            Some(cache::entry(dir, &network, &shards, &files, &db, seq_filter.as_deref()))
-        }
-        _ => None,
-    };
-    let (tiles, db_desc) = match cache_file.as_deref().filter(|f| f.exists()) {
-        Some(file) => {
-            let (tiles, _) = database(None, &shards, &files, &db, seq_filter.as_deref(), &p)?;
-            let desc = cache::read(file, tiles.len())?.expect("the cache file exists");
-            (tiles, desc)
-        }
-        None => {
-            let (tiles, desc) = database(Some(&describer), &shards, &files, &db, seq_filter.as_deref(), &p)?;
-            cache_file.as_deref().map(|f| cache::write(f, &desc)).transpose()?;
-            (tiles, desc)
-        }
-    };
-    p.finish();
-    if tiles.is_empty() {
-        return Err(Error::Invalid {
-            path: job.shards.clone(),
-            msg: format!("set {:?}: the database is empty", job.set),
-        });
-    }
-    let p = bar("queries", frames.len());
-    let (query_ll, q_desc) = queries(&describer, &shards, &seq, &frames, job.rotate_queries, &p)?;
-    p.finish();
     // one local East-North frame for both: the map's projection, else one at the first tile
-    let proj = match &map {
-        Some((_, m)) => Projection::new(m.provenance.projection_origin[0], m.provenance.projection_origin[1]),
-        None => Projection::new(tiles[0].lat, tiles[0].lon),
+    let origin = map.as_ref().map(|(_, m)| m.provenance.projection_origin);
+    let retrieval = RetrievalJob {
+        rotate_queries: job.rotate_queries,
+        rerank: job.rerank_of(method),
+        cache: job.cache.as_deref(),
+        origin,
+        verbose,
     };
-    let db_xy: Vec<[f64; 2]> = tiles.iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
-    let q_xy = query_xy(&proj, &query_ll, &frames, &seq, &job.shards)?;
-    // the metrics read the first 25 and the top 1 %; re-ranking reads its K
-    let k = CURVE_N.max(top_one_percent(tiles.len())).max(job.rerank_of(method).unwrap_or(0));
-    let p = bar("matching", frames.len());
-    let mut top = describer.rank(&q_desc, &db_desc, k, &p);
-    p.finish();
-    if let Some(candidates) = job.rerank_of(method) {
-        let cfg = baseline::BaselineConfig::default();
-        let building = Describer::Baseline(baseline::Baseline::Building2, &cfg);
-        let (_, scans) = queries(&building, &shards, &seq, &frames, job.rotate_queries, &Progress::hidden())?;
-        top = rerank::rerank(&top, &scans, |row| &tiles[row].building_rays[..], candidates);
-    }
+    let Retrieval { frames, tiles, db_xy, q_xy, top } = retrieve(&describer, &shards, &job.set, retrieval)?;
     let recalls = recalls(&top, &q_xy, &db_xy);
     let results: Vec<QueryResult> = top
         .iter()
@@ -310,4 +341,19 @@ pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalRep
         report::write_outputs(dir, job, method, &report, &tiles, &db_xy, map.as_ref())
     })?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_candidates_ranked_cover_the_curve_the_top_one_percent_and_the_re_ranked() {
+        assert_eq!(candidates(100, None), CURVE_N);
+        assert_eq!(candidates(10_000, None), 100);
+        assert_eq!(candidates(10_000, Some(5)), 100);
+        // re-ranking more candidates than the metrics read ranks them all
+        assert_eq!(candidates(10_000, Some(400)), 400);
+        assert_eq!(candidates(100, Some(40)), 40);
+    }
 }
