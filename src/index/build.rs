@@ -206,25 +206,19 @@ fn describe(
     Ok((tiles, values))
 }
 
-/// The building ranges of every tile of `dbs`, in index order ([`BUILDING_STORE`]), read a row
-/// group at a time.
+/// The building ranges of every tile of `dbs`, in index order ([`BUILDING_STORE`]), their
+/// column alone read.
 fn building_store(dir: &Path, dbs: &[&TileDb]) -> Result<FileEntry> {
     let path = dir.join(BUILDING_STORE);
-    let group = crate::tiledb::format::ROW_GROUP;
     let mut failed = None;
     let (bytes, sha256) = write_hashed(&path, |w| {
         for db in dbs {
-            for start in (0..db.len()).step_by(group) {
-                let tiles = match db.read_range(start..(start + group).min(db.len())) {
-                    Ok(t) => t,
-                    Err(e) => {
-                        failed = Some(e);
-                        return Err(std::io::Error::other("reading a tile database"));
-                    }
-                };
-                for v in tiles.iter().flat_map(|t| t.building_rays) {
-                    w.write_all(&v.to_le_bytes())?;
-                }
+            let written = db.for_each_building_rays(|rays| {
+                rays.iter().try_for_each(|v| w.write_all(&v.to_le_bytes())).map_err(|e| Error::io(&path, e))
+            });
+            if let Err(e) = written {
+                failed = Some(e);
+                return Err(std::io::Error::other("reading a tile database"));
             }
         }
         Ok(())

@@ -2,6 +2,7 @@
 //! by name.
 
 use super::format::{building_rays, read_manifest, Kind, Manifest, Tile, TileMeta, ROW_GROUP};
+use crate::consts::BUILDING_RAYS;
 use crate::error::{Error, Result};
 use crate::util::hash::verify_sha256;
 use crate::util::parquet;
@@ -218,6 +219,30 @@ impl TileDb {
     /// Tile with id `tile_id`, if any.
     pub fn get_by_id(&self, tile_id: u64) -> Result<Option<Tile>> {
         self.row_of(tile_id).map(|r| self.get(r)).transpose()
+    }
+
+    /// The building ranges of every tile in row order, handed to `each` one tile at a time; only
+    /// their column is read (not the rasters).
+    pub fn for_each_building_rays(&self, mut each: impl FnMut(&[f32; BUILDING_RAYS]) -> Result<()>) -> Result<()> {
+        for part in &self.parts {
+            let path = &part.path;
+            let builder = parquet::open(path)?;
+            let mask = ProjectionMask::columns(builder.parquet_schema(), ["building_rays"]);
+            let reader =
+                builder.with_projection(mask).with_batch_size(ROW_GROUP.max(1)).build().map_err(parquet::error(path))?;
+            let mut row = 0;
+            for b in reader {
+                let b = b.map_err(parquet::arrow_error(path))?;
+                let rays = parquet::column::<FixedSizeListArray>(&b, "building_rays", path)?;
+                for i in 0..b.num_rows() {
+                    let values = rays.value(i);
+                    let values = parquet::items::<Float32Array>(values.as_ref(), "building_rays", path)?.values();
+                    each(&building_rays(values, path, row)?)?;
+                    row += 1;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// All tiles in row order (each row group is read once).
