@@ -25,15 +25,15 @@ pub struct RenderStats {
     pub render_time: Duration,
 }
 
-/// The lat/lon box of a region's corners.
+/// The lat/lon box of a region.
 pub fn region_geobox(proj: &Projection, region: &Region) -> GeoBox {
-    let corners = [
-        (region.xmin, region.ymin),
-        (region.xmin, region.ymax),
-        (region.xmax, region.ymin),
-        (region.xmax, region.ymax),
-    ];
-    GeoBox::around(corners.iter().map(|&(x, y)| proj.unproject(x, y))).expect("four corners")
+    osm::region::geo_box(proj, region.rect(), 0.0)
+}
+
+/// What reading must keep of a file to draw `region`: [`osm::region::READ_MARGIN_M`] around it.
+pub fn read_regions_of(proj: &Projection, region: &Region) -> osm::region::Regions {
+    let b = osm::region::geo_box(proj, region.rect(), osm::region::READ_MARGIN_M);
+    osm::region::Regions::new(vec![b]).expect("one region")
 }
 
 /// Fail unless the region overlaps the file's data (its declared bounds, or its coordinates).
@@ -71,7 +71,7 @@ pub fn render_file(
 ) -> Result<(Mosaic, RenderStats)> {
     region.check_memory()?;
     let t0 = Instant::now();
-    let osm = osm::read(path)?;
+    let osm = osm::read_regions(path, &read_regions_of(proj, region))?;
     let read_time = t0.elapsed();
     let t1 = Instant::now();
     let (mosaic, map) = render_data(&osm, proj, region, progress)?;

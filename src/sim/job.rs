@@ -170,7 +170,7 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
     let t0 = Instant::now();
     let sensor = Sensor::read_csv(&job.sensor)?;
     let proj = Projection::new(job.origin.0, job.origin.1);
-    let osm = crate::map::osm::read(&job.osm)?;
+    let osm = crate::map::osm::read_regions(&job.osm, &crate::map::render::read_regions_of(&proj, &job.region))?;
     check_coverage(&osm, &proj, &job.region)?;
     let map = MapData::build(&osm, &proj, job.region.rect())?;
     let poses = job_poses(job, &osm, &map, &proj)?;

@@ -121,10 +121,6 @@ fn near(track: &[[f64; 2]], radius: f64) -> impl Fn([f64; 2]) -> bool + '_ {
 
 /// Build the database described by `job`.
 pub fn build(job: &Job) -> Result<Summary> {
-    let t0 = Instant::now();
-    let osm_data = osm::read(&job.osm)?;
-    let read_time = t0.elapsed();
-    let t1 = Instant::now();
     // The projection and region.
     let mut positions = match &job.tiles {
         Tiles::At(p) => p.clone(),
@@ -150,6 +146,10 @@ pub fn build(job: &Job) -> Result<Summary> {
         }
     };
     region.check_memory()?;
+    let t0 = Instant::now();
+    let osm_data = osm::read_regions(&job.osm, &crate::map::render::read_regions_of(&proj, &region))?;
+    let read_time = t0.elapsed();
+    let t1 = Instant::now();
     let progress = Progress::new("render", (region.tiles_x() * region.tiles_y()) as u64);
     let (mosaic, map) = render_data(&osm_data, &proj, &region, &progress)?;
     progress.finish();

@@ -228,8 +228,11 @@ impl TileDb {
             let path = &part.path;
             let builder = parquet::open(path)?;
             let mask = ProjectionMask::columns(builder.parquet_schema(), ["building_rays"]);
-            let reader =
-                builder.with_projection(mask).with_batch_size(ROW_GROUP.max(1)).build().map_err(parquet::error(path))?;
+            let reader = builder
+                .with_projection(mask)
+                .with_batch_size(ROW_GROUP.max(1))
+                .build()
+                .map_err(parquet::error(path))?;
             let mut row = 0;
             for b in reader {
                 let b = b.map_err(parquet::arrow_error(path))?;

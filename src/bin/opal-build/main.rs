@@ -52,6 +52,37 @@ enum Command {
     /// the shares of bins with a building on both sides, on the map only and in the scan only,
     /// and the median difference and share within 1 m where both have one.
     Agreement(AgreementArgs),
+    /// Write a large PBF for tests and benchmarks: COPIES renumbered copies of a real extract,
+    /// shifted on a grid (copy 0 where the extract is), sorted (nodes, ways, relations by id).
+    Replicate(ReplicateArgs),
+}
+
+#[derive(Args)]
+struct ReplicateArgs {
+    /// The extract to copy (.osm.pbf).
+    #[arg(value_name = "IN.osm.pbf")]
+    input: PathBuf,
+    /// Copies to write.
+    #[arg(long, value_name = "N")]
+    copies: usize,
+    /// The file to write.
+    #[arg(long, value_name = "OUT.osm.pbf")]
+    out: PathBuf,
+}
+
+fn replicate(a: ReplicateArgs) -> Result<()> {
+    let r = opal::map::osm::replicate::replicate(&a.input, &a.out, a.copies)?;
+    println!(
+        "wrote {}: {} copies, {} nodes, {} ways, {} relations, {:.1} MB, {}",
+        a.out.display(),
+        a.copies,
+        r.nodes,
+        r.ways,
+        r.relations,
+        r.bytes as f64 / 1e6,
+        r.bounds
+    );
+    Ok(())
 }
 
 /// An OSM extract and the region of it a command works on.
@@ -481,6 +512,7 @@ fn main() -> ExitCode {
         Command::Shards(args) => shards(args),
         Command::Simulate(args) => simulate::simulate(*args),
         Command::Agreement(args) => agreement(args),
+        Command::Replicate(args) => replicate(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -8,6 +8,10 @@
 
 mod pbf;
 mod pbf_blob;
+mod pbf_region;
+pub mod pbf_write;
+pub mod region;
+pub mod replicate;
 pub use pbf::quiet_reader_panics;
 pub mod physical;
 mod xml;
@@ -115,12 +119,15 @@ pub struct OsmData {
     pub coords: HashMap<i64, [f64; 2]>,
     /// Elements in the file.
     pub counts: Counts,
+    /// The box of the file's data where the coordinates kept are a region's only (region reads).
+    pub file_extent: Option<GeoBox>,
 }
 
 impl OsmData {
-    /// The extent of the data: the declared bounds, or else the box of the kept coordinates.
+    /// The extent of the data: the declared bounds, or else the box of the file's nodes (region
+    /// reads) or of the kept coordinates.
     pub fn extent(&self) -> Option<GeoBox> {
-        self.bounds.or_else(|| {
+        self.bounds.or(self.file_extent).or_else(|| {
             GeoBox::around(self.coords.values().map(|c| (c[0], c[1])).chain(self.nodes.iter().map(|n| (n.lat, n.lon))))
         })
     }
@@ -169,6 +176,20 @@ pub fn read(path: &Path) -> Result<OsmData> {
     let data = match sniff(path)? {
         Format::Pbf => pbf::read(path)?,
         Format::Xml => xml::read(path)?,
+    };
+    if data.counts == Counts::default() {
+        return Err(Error::NotOsm { path: path.into(), reason: "it holds no nodes, ways or relations".into() });
+    }
+    Ok(data)
+}
+
+/// Read what `regions` need of an `.osm.pbf` or `.osm` XML file ([`region`]): the same
+/// pixels in those regions as [`read`], in memory bounded by what they hold (PBF sorted by
+/// type and id; XML, and PBF not sorted, are read whole and then cut to the regions).
+pub fn read_regions(path: &Path, regions: &region::Regions) -> Result<OsmData> {
+    let data = match sniff(path)? {
+        Format::Pbf => pbf_region::read(path, regions)?,
+        Format::Xml => region::retain(xml::read(path)?, regions),
     };
     if data.counts == Counts::default() {
         return Err(Error::NotOsm { path: path.into(), reason: "it holds no nodes, ways or relations".into() });

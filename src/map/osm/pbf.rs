@@ -11,6 +11,7 @@ use super::physical::{self, prop_kind, Physical, Prop};
 use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
 use crate::error::{Error, Result};
 use crate::map::classes::{node_class, relation_class, WayClasses};
+use crate::util::progress::Progress;
 use osmpbf::{BlobDecode, PrimitiveBlock};
 use rayon::prelude::*;
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
@@ -18,8 +19,14 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
-/// Blobs decoded together; bounds memory to about this many decompressed blocks.
-const CHUNK: usize = 64;
+/// Blobs decoded together per thread: memory holds about this many decompressed blocks per
+/// thread, enough to keep every thread busy.
+const BLOBS_PER_THREAD: usize = 2;
+
+/// Blobs decoded together.
+fn chunk_len() -> usize {
+    BLOBS_PER_THREAD * rayon::current_num_threads().max(2)
+}
 
 /// What a blob holds, learnt in the first pass.
 #[derive(Debug, Clone, Copy, Default)]
@@ -33,13 +40,18 @@ struct BlobKinds {
 const CACHE_LIMIT: u64 = 64 << 20;
 
 /// The blocks of a PBF file, decoded in parallel and handed out in file order.
-struct Blocks<'p> {
+pub(super) struct Blocks<'p> {
     path: &'p Path,
     /// The header's bbox, once the header blob has been read.
-    bounds: Option<GeoBox>,
+    pub(super) bounds: Option<GeoBox>,
     keep: bool,
     cache: Option<Vec<(usize, PrimitiveBlock)>>,
+    /// Where a streamed pass reports the MiB of the file it has read.
+    progress: Option<&'p Progress>,
 }
+
+/// A decoded block and the index of its blob in the file.
+pub(super) type Numbered<'b> = (usize, &'b PrimitiveBlock);
 
 /// One decoded blob.
 enum Decoded {
@@ -49,27 +61,51 @@ enum Decoded {
 }
 
 impl<'p> Blocks<'p> {
-    fn new(path: &'p Path) -> Result<Blocks<'p>> {
+    pub(super) fn new(path: &'p Path) -> Result<Blocks<'p>> {
         let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
-        Ok(Blocks { path, bounds: None, keep: size <= CACHE_LIMIT, cache: None })
+        Ok(Blocks { path, bounds: None, keep: size <= CACHE_LIMIT, cache: None, progress: None })
+    }
+
+    /// Blocks that are never kept between passes (a reader whose later passes read few blobs);
+    /// each pass reports the MiB it has read to `progress`.
+    pub(super) fn streamed(path: &'p Path, progress: &'p Progress) -> Blocks<'p> {
+        Blocks { path, bounds: None, keep: false, cache: None, progress: Some(progress) }
     }
 
     /// Map the blocks for which `wanted(blob_index)` holds with `f`, in parallel; results in
     /// file order.
-    fn map<T: Send>(
+    pub(super) fn map<T: Send>(
         &mut self,
         wanted: &(dyn Fn(usize) -> bool + Sync),
         f: &(dyn Fn(&PrimitiveBlock) -> T + Sync),
     ) -> Result<Vec<(usize, T)>> {
+        let mut out = Vec::new();
+        self.each_chunk(wanted, &mut |blocks| {
+            out.extend(blocks.par_iter().map(|&(i, b)| (i, f(b))).collect::<Vec<_>>());
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Hand the blocks for which `wanted(blob_index)` holds to `sink` in file order, a chunk of
+    /// up to [`chunk_len`] blocks at a time (decoded in parallel), so that what `sink` learns from
+    /// one chunk can decide how it treats the next.
+    pub(super) fn each_chunk(
+        &mut self,
+        wanted: &(dyn Fn(usize) -> bool + Sync),
+        sink: &mut dyn FnMut(&[Numbered]) -> Result<()>,
+    ) -> Result<()> {
         if let Some(cache) = &self.cache {
-            return Ok(cache.par_iter().filter(|(i, _)| wanted(*i)).map(|(i, b)| (*i, f(b))).collect());
+            let blocks: Vec<(usize, &PrimitiveBlock)> =
+                cache.iter().filter(|(i, _)| wanted(*i)).map(|(i, b)| (*i, b)).collect();
+            return blocks.chunks(chunk_len()).try_for_each(sink);
         }
         let path = self.path;
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let reader = Framing::new(BufReader::with_capacity(1 << 20, file));
-        let mut out = Vec::new();
         let mut cache = Vec::new();
-        let mut chunk = Vec::with_capacity(CHUNK);
+        let chunk_len = chunk_len();
+        let mut chunk = Vec::with_capacity(chunk_len);
         let mut index = 0usize;
         let keep = self.keep;
         let mut decode_chunk = |chunk: &mut Vec<(usize, StoredBlob)>, bounds: &mut Option<GeoBox>| -> Result<()> {
@@ -103,20 +139,25 @@ impl<'p> Blocks<'p> {
                     Decoded::Other => {}
                 }
             }
-            out.extend(blocks.par_iter().map(|(i, b)| (*i, f(b))).collect::<Vec<_>>());
+            sink(&blocks.iter().map(|(i, b)| (*i, b)).collect::<Vec<_>>())?;
             if keep {
                 cache.extend(blocks);
             }
             Ok(())
         };
         let mut bounds = self.bounds;
+        let mut reported = 0;
         for blob in reader {
             let blob = blob.map_err(|(offset, msg)| Error::Pbf { path: path.into(), offset, msg })?;
+            if let Some(p) = self.progress.filter(|_| blob.offset >> 20 > reported) {
+                p.inc((blob.offset >> 20) - reported);
+                reported = blob.offset >> 20;
+            }
             if wanted(index) {
                 chunk.push((index, blob));
             }
             index += 1;
-            if chunk.len() == CHUNK {
+            if chunk.len() == chunk_len {
                 decode_chunk(&mut chunk, &mut bounds)?;
             }
         }
@@ -128,7 +169,7 @@ impl<'p> Blocks<'p> {
         if keep {
             self.cache = Some(cache);
         }
-        Ok(out)
+        Ok(())
     }
 }
 
@@ -146,7 +187,7 @@ struct WaysAndRelations {
 
 /// The way members of a relation with their roles; `None` when a member's type is none of node,
 /// way and relation: osmpbf's member iterator panics on such a member (it unwraps the enum).
-fn way_members(rel: &osmpbf::Relation) -> Option<Vec<(i64, super::Role)>> {
+pub(super) fn way_members(rel: &osmpbf::Relation) -> Option<Vec<(i64, super::Role)>> {
     guarded(|| {
         rel.members()
             .filter(|m| m.member_type == osmpbf::RelMemberType::Way)
@@ -158,7 +199,7 @@ fn way_members(rel: &osmpbf::Relation) -> Option<Vec<(i64, super::Role)>> {
 /// `f()`, or `None` where it panics: osmpbf's iterators panic on some corrupt blocks (an enum
 /// they unwrap; delta-coded ids and coordinates that overflow, where overflow checks are on, as
 /// in the `ci` profile). [`quiet_reader_panics`] keeps the caught panic off stderr.
-fn guarded<T>(f: impl FnOnce() -> T) -> Option<T> {
+pub(super) fn guarded<T>(f: impl FnOnce() -> T) -> Option<T> {
     let outer = GUARDED.replace(true);
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
     GUARDED.set(outer);
@@ -166,7 +207,7 @@ fn guarded<T>(f: impl FnOnce() -> T) -> Option<T> {
 }
 
 /// The error of a block whose decoding panicked (see [`guarded`]).
-fn corrupt_block(path: &Path, blob: usize) -> Error {
+pub(super) fn corrupt_block(path: &Path, blob: usize) -> Error {
     Error::Invalid {
         path: path.into(),
         msg: format!(
@@ -237,7 +278,7 @@ struct Nodes {
 
 /// Degrees from nanodegrees, correctly rounded: the same double as parsing the decimal text
 /// (`47.1365000`) the XML writer prints, so PBF and XML inputs give identical coordinates.
-fn degrees(nano: i64) -> f64 {
+pub(super) fn degrees(nano: i64) -> f64 {
     nano as f64 / 1e9
 }
 
