@@ -19,6 +19,7 @@ mod locate;
 mod loss;
 #[cfg(feature = "train")]
 mod model;
+mod osm_files;
 mod osm_scale;
 mod pbf;
 mod polar;

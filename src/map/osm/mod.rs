@@ -155,6 +155,10 @@ fn sniff(path: &Path) -> Result<Format> {
     if head.is_empty() {
         return Err(Error::EmptyFile { path: path.into() });
     }
+    // gzip or bzip2: compressed XML (`.osm.gz`, `.osm.bz2`), which the XML reader inflates
+    if head.starts_with(&[0x1f, 0x8b]) || head.starts_with(b"BZh") {
+        return Ok(Format::Xml);
+    }
     let text = head.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(head);
     let first = text.iter().position(|b| !b.is_ascii_whitespace()).map(|i| text[i]);
     if first == Some(b'<') {
@@ -171,30 +175,24 @@ fn sniff(path: &Path) -> Result<Format> {
     Err(Error::NotOsm { path: path.into(), reason: "it starts with neither '<' nor a PBF OSMHeader block".into() })
 }
 
-/// Read the drawable content of an `.osm.pbf` or `.osm` XML file (detected from its content).
+/// Read the drawable content of an `.osm.pbf` or `.osm` XML file, plain or compressed
+/// (`.osm.gz`, `.osm.bz2`; detected from the content). A valid file without data gives empty
+/// data (the stages then say that the region holds nothing).
 pub fn read(path: &Path) -> Result<OsmData> {
-    let data = match sniff(path)? {
-        Format::Pbf => pbf::read(path)?,
-        Format::Xml => xml::read(path)?,
-    };
-    if data.counts == Counts::default() {
-        return Err(Error::NotOsm { path: path.into(), reason: "it holds no nodes, ways or relations".into() });
+    match sniff(path)? {
+        Format::Pbf => pbf::read(path),
+        Format::Xml => xml::read(path),
     }
-    Ok(data)
 }
 
 /// Read what `regions` need of an `.osm.pbf` or `.osm` XML file ([`region`]): the same
 /// pixels in those regions as [`read`], in memory bounded by what they hold (PBF sorted by
 /// type and id; XML, and PBF not sorted, are read whole and then cut to the regions).
 pub fn read_regions(path: &Path, regions: &region::Regions) -> Result<OsmData> {
-    let data = match sniff(path)? {
+    Ok(match sniff(path)? {
         Format::Pbf => pbf_region::read(path, regions)?,
         Format::Xml => region::retain(xml::read(path)?, regions),
-    };
-    if data.counts == Counts::default() {
-        return Err(Error::NotOsm { path: path.into(), reason: "it holds no nodes, ways or relations".into() });
-    }
-    Ok(data)
+    })
 }
 
 /// Accumulates elements as a reader streams them, with the same classification for both

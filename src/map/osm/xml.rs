@@ -1,7 +1,12 @@
-//! `.osm` XML reader (OSM API 0.6 format, as written by osmium, Overpass and JOSM), streaming.
+//! `.osm` XML reader (OSM API 0.6 format, as written by osmium, Overpass and JOSM), streaming,
+//! plain or compressed (`.osm.gz`, `.osm.bz2`: inflated as they are read, no temporary copy).
 //!
 //! XML lists every node before the ways that need it, so the reader keeps all node
 //! coordinates while it streams and prunes them to the referenced ones at the end.
+//!
+//! What it refuses, as libosmium's XML reader does (the cases of osmcode/osm-testdata): a root
+//! other than `<osm version="0.6">` (an `<osmChange>` file is edits, not an extract), elements it
+//! does not know in `<osm>` or inside an element, a member of unknown type, entity declarations.
 
 use super::{Collector, GeoBox, OsmData};
 use crate::error::{Error, Result};
@@ -9,8 +14,35 @@ use quick_xml::events::{BytesStart, Event};
 use quick_xml::Reader;
 use rustc_hash::FxHashMap as HashMap;
 use std::fs::File;
-use std::io::BufReader;
+use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
+
+/// Elements `<osm>` may hold: data, and what osmium, JOSM and Overpass write beside it.
+const TOP_LEVEL: [&[u8]; 7] = [b"node", b"way", b"relation", b"bounds", b"changeset", b"note", b"meta"];
+
+/// The file, inflated where it is gzip or bzip2 (by its first bytes; concatenated streams too).
+fn open(path: &Path) -> Result<Box<dyn BufRead>> {
+    let mut file = BufReader::with_capacity(1 << 20, File::open(path).map_err(|e| Error::io(path, e))?);
+    let head = file.fill_buf().map_err(|e| Error::io(path, e))?;
+    let inflated: Option<Box<dyn Read>> = if head.starts_with(&[0x1f, 0x8b]) {
+        Some(Box::new(flate2::bufread::MultiGzDecoder::new(file)))
+    } else if head.starts_with(b"BZh") {
+        Some(Box::new(bzip2::bufread::MultiBzDecoder::new(file)))
+    } else {
+        return Ok(Box::new(file));
+    };
+    Ok(Box::new(BufReader::with_capacity(1 << 20, inflated.expect("a decoder"))))
+}
+
+/// The children an element may have.
+fn children_of(cur: &Current) -> &'static [&'static [u8]] {
+    match cur {
+        Current::Node { .. } => &[b"tag"],
+        Current::Way { .. } => &[b"nd", b"tag"],
+        Current::Relation { .. } => &[b"member", b"tag"],
+        Current::None => &[],
+    }
+}
 
 /// The element being read, with its children so far.
 enum Current {
@@ -57,8 +89,7 @@ impl Parser<'_> {
 }
 
 pub(super) fn read(path: &Path) -> Result<OsmData> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut reader = Reader::from_reader(BufReader::with_capacity(1 << 20, file));
+    let mut reader = Reader::from_reader(open(path)?);
     reader.config_mut().trim_text(true);
     let mut p = Parser { path, offset: 0 };
     let mut col = Collector::default();
@@ -87,6 +118,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 continue;
             }
             Event::Eof => break,
+            Event::DocType(_) => return Err(p.err("a DOCTYPE declaration (OSM XML declares no entities)")),
             Event::Text(t) if depth == 0 && !t.iter().all(|b| b.is_ascii_whitespace()) => {
                 return Err(Error::NotOsm { path: path.into(), reason: "text outside the <osm> element".into() });
             }
@@ -97,15 +129,33 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
         };
         let name = e.name();
         let name = name.as_ref();
+        let shown = String::from_utf8_lossy(name).into_owned();
         if depth == 0 {
+            if name == b"osmChange" {
+                return Err(Error::NotOsm {
+                    path: path.into(),
+                    reason: "an osmChange file holds edits to apply to a map, not a map: apply it to an extract \
+                             (osmium apply-changes) and read the result"
+                        .into(),
+                });
+            }
             if name != b"osm" {
                 return Err(Error::NotOsm {
                     path: path.into(),
-                    reason: format!("the root element is <{}>, not <osm>", String::from_utf8_lossy(name)),
+                    reason: format!("the root element is <{shown}>, not <osm>"),
                 });
+            }
+            let a = p.attrs(e)?;
+            match a.iter().find(|(k, _)| k == "version").map(|(_, v)| v.as_str()) {
+                Some("0.6") => {}
+                Some(v) => return Err(p.err(format!("<osm version=\"{v}\">: this reader reads OSM XML 0.6"))),
+                None => return Err(p.err("<osm> has no 'version' attribute (OSM XML 0.6 has version=\"0.6\")")),
             }
             seen_root = true;
         } else if depth == 1 {
+            if !TOP_LEVEL.contains(&name) {
+                return Err(p.err(format!("<{shown}> in <osm>: not an OSM element")));
+            }
             let a = p.attrs(e)?;
             tags.clear();
             cur = match name {
@@ -139,6 +189,9 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 finish(&mut col, &mut coords, &mut cur, &mut tags);
             }
         } else if depth == 2 {
+            if !children_of(&cur).contains(&name) {
+                return Err(p.err(format!("<{shown}> inside an element that does not hold it")));
+            }
             match (name, &mut cur) {
                 (b"tag", Current::Node { .. } | Current::Way { .. } | Current::Relation { .. }) => {
                     let a = p.attrs(e)?;
@@ -153,12 +206,17 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 (b"member", Current::Relation { members, .. }) => {
                     let a = p.attrs(e)?;
                     let ty = p.attr(&a, "member", "type")?.to_string();
+                    if !matches!(ty.as_str(), "node" | "way" | "relation") {
+                        return Err(p.err(format!("<member type=\"{ty}\">: a member is a node, a way or a relation")));
+                    }
                     let r = p.number(&a, "member", "ref")?;
                     let role = a.iter().find(|(k, _)| k == "role").map(|(_, v)| v.clone()).unwrap_or_default();
                     members.push((ty, r, role));
                 }
                 _ => {}
             }
+        } else {
+            return Err(p.err(format!("<{shown}> nested too deep (OSM elements hold only <tag>, <nd>, <member>)")));
         }
         if !empty {
             depth += 1;
