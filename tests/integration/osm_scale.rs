@@ -130,6 +130,31 @@ fn an_unsorted_file_and_xml_keep_what_a_sorted_pbf_keeps() {
     assert_eq!(a.relations.len(), 1, "the forest around the region");
     assert_eq!(a.props.iter().map(|p| p.id).collect::<Vec<_>>(), [10], "the tree inside only");
     assert_eq!(content(&osm::read_regions(&unsorted, &regions).unwrap()), content(&a));
+    // the same elements as XML, sorted and not
+    let xml_nodes: String = nodes
+        .iter()
+        .map(|&(id, lat, lon)| {
+            let (lat, lon) = (lat as f64 / 1e7, lon as f64 / 1e7);
+            let tag = if id >= 10 { r#"<tag k="natural" v="tree"/>"# } else { "" };
+            format!("<node id=\"{id}\" lat=\"{lat:.7}\" lon=\"{lon:.7}\">{tag}</node>\n")
+        })
+        .collect();
+    let nd = |refs: &[i64]| refs.iter().map(|r| format!("<nd ref=\"{r}\"/>")).collect::<String>();
+    let xml_ways = format!(
+        "<way id=\"20\">{}<tag k=\"highway\" v=\"residential\"/></way>\n<way id=\"21\">{}<tag k=\"building\" \
+         v=\"yes\"/></way>\n<way id=\"22\">{}</way>\n",
+        nd(&[1, 2]),
+        nd(&[3, 4, 5, 3]),
+        nd(&[6, 7, 8, 9, 6])
+    );
+    let rel = r#"<relation id="30"><member type="way" ref="22" role="outer"/><tag k="type" v="multipolygon"/><tag k="landuse" v="forest"/></relation>"#;
+    for (name, body) in
+        [("sorted.osm", format!("{xml_nodes}{xml_ways}{rel}")), ("unsorted.osm", format!("{xml_ways}{xml_nodes}{rel}"))]
+    {
+        let f = dir.join(name);
+        crate::readers::write_xml(&f, &body);
+        assert_eq!(content(&osm::read_regions(&f, &regions).unwrap()), content(&a), "{name}");
+    }
     // a region the forest does not reach keeps nothing of it
     let far = osm::GeoBox { min_lat: 47.2, min_lon: 9.2, max_lat: 47.3, max_lon: 9.3 };
     let none = osm::read_regions(&sorted, &region::Regions::new(vec![far]).unwrap()).unwrap();

@@ -15,6 +15,7 @@ pub mod replicate;
 pub use pbf::quiet_reader_panics;
 pub mod physical;
 mod xml;
+mod xml_region;
 
 use crate::error::{Error, Result};
 use crate::map::classes::{node_class, relation_class, Class, Tags, WayClasses};
@@ -186,12 +187,12 @@ pub fn read(path: &Path) -> Result<OsmData> {
 }
 
 /// Read what `regions` need of an `.osm.pbf` or `.osm` XML file ([`region`]): the same
-/// pixels in those regions as [`read`], in memory bounded by what they hold (PBF sorted by
-/// type and id; XML, and PBF not sorted, are read whole and then cut to the regions).
+/// pixels in those regions as [`read`], in memory bounded by what they hold (for files sorted
+/// by type and id; others are read whole and then cut to the regions).
 pub fn read_regions(path: &Path, regions: &region::Regions) -> Result<OsmData> {
     Ok(match sniff(path)? {
         Format::Pbf => pbf_region::read(path, regions)?,
-        Format::Xml => region::retain(xml::read(path)?, regions),
+        Format::Xml => xml_region::read(path, regions)?,
     })
 }
 
@@ -203,17 +204,22 @@ struct Collector {
     data: OsmData,
 }
 
+/// What a tagged node is: a classified node drawn as one pixel, a prop of the simulated world.
+fn tagged_node(id: i64, lat: f64, lon: f64, tags: &Tags) -> (Option<PoiNode>, Option<Prop>) {
+    if tags.is_empty() {
+        return (None, None);
+    }
+    let poi = node_class(tags).map(|class| PoiNode { id, lat, lon, class });
+    let prop = prop_kind(tags).map(|kind| Prop { id, lat, lon, kind, height: physical::height(tags) });
+    (poi, prop)
+}
+
 impl Collector {
     fn node(&mut self, id: i64, lat: f64, lon: f64, tags: &Tags) {
         self.data.counts.nodes += 1;
-        if !tags.is_empty() {
-            if let Some(class) = node_class(tags) {
-                self.data.nodes.push(PoiNode { id, lat, lon, class });
-            }
-            if let Some(kind) = prop_kind(tags) {
-                self.data.props.push(Prop { id, lat, lon, kind, height: physical::height(tags) });
-            }
-        }
+        let (poi, prop) = tagged_node(id, lat, lon, tags);
+        self.data.nodes.extend(poi);
+        self.data.props.extend(prop);
     }
 
     fn way(&mut self, id: i64, refs: Vec<i64>, tags: &Tags) {

@@ -7,10 +7,10 @@
 //! keeping classified tagged nodes and the coordinates of the nodes the kept ways reference.
 
 use super::pbf_blob::{Framing, StoredBlob};
-use super::physical::{self, prop_kind, Physical, Prop};
+use super::physical::{Physical, Prop};
 use super::{Collector, GeoBox, Multipolygon, OsmData, PoiNode, Way};
 use crate::error::{Error, Result};
-use crate::map::classes::{node_class, relation_class, WayClasses};
+use crate::map::classes::{relation_class, WayClasses};
 use crate::util::progress::Progress;
 use osmpbf::{BlobDecode, PrimitiveBlock};
 use rayon::prelude::*;
@@ -346,14 +346,9 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             if needed.contains(&id) {
                 out.coords.push((id, [lat, lon]));
             }
-            if !tags.is_empty() {
-                if let Some(class) = node_class(tags) {
-                    out.pois.push(PoiNode { id, lat, lon, class });
-                }
-                if let Some(kind) = prop_kind(tags) {
-                    out.props.push(Prop { id, lat, lon, kind, height: physical::height(tags) });
-                }
-            }
+            let (poi, prop) = super::tagged_node(id, lat, lon, tags);
+            out.pois.extend(poi);
+            out.props.extend(prop);
         };
         for group in block.groups() {
             for n in group.dense_nodes() {

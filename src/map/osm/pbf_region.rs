@@ -11,11 +11,11 @@
 //! regions ([`super::region::retain`]): the same output, without the memory bound.
 
 use super::pbf::{corrupt_block, degrees, guarded, way_members, Blocks, Numbered};
-use super::physical::{self, prop_kind, Physical, Prop};
+use super::physical::{Physical, Prop};
 use super::region::{Code, Regions, Runs};
 use super::{GeoBox, Multipolygon, OsmData, PoiNode, Way};
 use crate::error::{Error, Result};
-use crate::map::classes::{node_class, relation_class, WayClasses};
+use crate::map::classes::{relation_class, WayClasses};
 use crate::util::progress::Progress;
 use osmpbf::PrimitiveBlock;
 use rayon::prelude::*;
@@ -69,14 +69,9 @@ fn block_nodes(block: &PrimitiveBlock, regions: &Regions) -> Nodes {
         out.codes.push((id, code));
         if regions.meets(code) {
             out.inside.push((id, [lat, lon]));
-            if !tags.is_empty() {
-                if let Some(class) = node_class(tags) {
-                    out.pois.push(PoiNode { id, lat, lon, class });
-                }
-                if let Some(kind) = prop_kind(tags) {
-                    out.props.push(Prop { id, lat, lon, kind, height: physical::height(tags) });
-                }
-            }
+            let (poi, prop) = super::tagged_node(id, lat, lon, tags);
+            out.pois.extend(poi);
+            out.props.extend(prop);
         }
     };
     for group in block.groups() {
@@ -263,15 +258,7 @@ pub(super) fn read(path: &Path, regions: &Regions) -> Result<OsmData> {
             s.kept_ways.extend(ways.ok_or_else(|| corrupt_block(path, i))?);
         }
     }
-    // the ways in the whole reader's order: the drawable ones, then the other member ways, by id
-    let members: HashSet<i64> = s.data.relations.iter().flat_map(|r| r.members.iter().map(|m| m.0)).collect();
-    let (mut ways, mut others): (Vec<Way>, Vec<Way>) = std::mem::take(&mut s.kept_ways)
-        .into_iter()
-        .filter(|w| w.classes.drawable() || members.contains(&w.id))
-        .partition(|w| w.classes.drawable());
-    ways.sort_by_key(|w| w.id);
-    others.sort_by_key(|w| w.id);
-    ways.extend(others);
+    let ways = super::region::in_reading_order(std::mem::take(&mut s.kept_ways), &s.data.relations);
     // pass 3: the nodes of the kept ways outside every region
     let mut outside: Vec<i64> =
         ways.iter().flat_map(|w| w.refs.iter().copied()).filter(|id| !s.coords.contains_key(id)).collect();

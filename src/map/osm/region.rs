@@ -138,6 +138,21 @@ impl Runs {
     }
 }
 
+/// The kept ways of a sorted file as the whole-file readers order them: the drawable ways,
+/// then the other member ways of `relations`, each by id (file order in a sorted file); ways
+/// that are neither are dropped.
+pub(super) fn in_reading_order(kept: Vec<super::Way>, relations: &[super::Multipolygon]) -> Vec<super::Way> {
+    let members: HashSet<i64> = relations.iter().flat_map(|r| r.members.iter().map(|m| m.0)).collect();
+    let (mut ways, mut others): (Vec<super::Way>, Vec<super::Way>) = kept
+        .into_iter()
+        .filter(|w| w.classes.drawable() || members.contains(&w.id))
+        .partition(|w| w.classes.drawable());
+    ways.sort_by_key(|w| w.id);
+    others.sort_by_key(|w| w.id);
+    ways.extend(others);
+    ways
+}
+
 /// Keep what the regions need of a file read whole (the readers that cannot read a region
 /// first: XML, an unsorted PBF), by the rules of the module.
 pub fn retain(mut data: OsmData, regions: &Regions) -> OsmData {

@@ -10,6 +10,7 @@
 
 use super::{Collector, GeoBox, OsmData};
 use crate::error::{Error, Result};
+use crate::map::classes::Tags;
 use quick_xml::events::{BytesStart, Event};
 use quick_xml::Reader;
 use rustc_hash::FxHashMap as HashMap;
@@ -88,12 +89,61 @@ impl Parser<'_> {
     }
 }
 
+/// Where the parser hands each finished element.
+pub(super) trait Sink {
+    fn node(&mut self, id: i64, lat: f64, lon: f64, tags: &Tags) -> Flow;
+    fn way(&mut self, id: i64, refs: Vec<i64>, tags: &Tags) -> Flow;
+    /// `members`: (type, ref, role).
+    fn relation(&mut self, id: i64, tags: &Tags, members: &[(String, i64, String)]) -> Flow;
+}
+
+/// Whether the parser goes on after an element.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Flow {
+    Go,
+    /// The sink has what it wants: the rest of the file is not read (nor checked).
+    Stop,
+}
+
+/// The whole file's drawable content.
+#[derive(Default)]
+struct Whole {
+    col: Collector,
+    coords: HashMap<i64, [f64; 2]>,
+}
+
+impl Sink for Whole {
+    fn node(&mut self, id: i64, lat: f64, lon: f64, tags: &Tags) -> Flow {
+        self.coords.insert(id, [lat, lon]);
+        self.col.node(id, lat, lon, tags);
+        Flow::Go
+    }
+
+    fn way(&mut self, id: i64, refs: Vec<i64>, tags: &Tags) -> Flow {
+        self.col.way(id, refs, tags);
+        Flow::Go
+    }
+
+    fn relation(&mut self, id: i64, tags: &Tags, members: &[(String, i64, String)]) -> Flow {
+        self.col.relation(id, tags, members.iter().map(|(ty, r, role)| (ty.as_str(), *r, role.as_str())));
+        Flow::Go
+    }
+}
+
 pub(super) fn read(path: &Path) -> Result<OsmData> {
+    let mut whole = Whole::default();
+    let bounds = parse(path, &mut whole)?;
+    let mut data = whole.col.finish(whole.coords);
+    data.bounds = bounds;
+    data.path = path.into();
+    Ok(data)
+}
+
+/// Stream the elements of `path` to `sink`; the file's `<bounds>`, if any.
+pub(super) fn parse(path: &Path, sink: &mut dyn Sink) -> Result<Option<GeoBox>> {
     let mut reader = Reader::from_reader(open(path)?);
     reader.config_mut().trim_text(true);
     let mut p = Parser { path, offset: 0 };
-    let mut col = Collector::default();
-    let mut coords: HashMap<i64, [f64; 2]> = HashMap::default();
     let mut bounds = None;
     let mut cur = Current::None;
     let mut tags: Vec<(String, String)> = Vec::new();
@@ -111,8 +161,8 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             Event::Empty(e) => (e, true),
             Event::End(_) => {
                 depth = depth.saturating_sub(1);
-                if depth == 1 {
-                    finish(&mut col, &mut coords, &mut cur, &mut tags);
+                if depth == 1 && finish(sink, &mut cur, &mut tags) == Flow::Stop {
+                    return Ok(bounds);
                 }
                 buf.clear();
                 continue;
@@ -185,8 +235,8 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
                 }
                 _ => Current::None,
             };
-            if empty {
-                finish(&mut col, &mut coords, &mut cur, &mut tags);
+            if empty && finish(sink, &mut cur, &mut tags) == Flow::Stop {
+                return Ok(bounds);
             }
         } else if depth == 2 {
             if !children_of(&cur).contains(&name) {
@@ -230,30 +280,18 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
         p.offset = reader.buffer_position();
         return Err(p.err("unexpected end of file: unclosed elements (truncated?)"));
     }
-    let mut data = col.finish(coords);
-    data.bounds = bounds;
-    data.path = path.into();
-    Ok(data)
+    Ok(bounds)
 }
 
-/// Hand a finished top-level element to the collector.
-fn finish(
-    col: &mut Collector,
-    coords: &mut HashMap<i64, [f64; 2]>,
-    cur: &mut Current,
-    tags: &mut Vec<(String, String)>,
-) {
+/// Hand a finished top-level element to the sink.
+fn finish(sink: &mut dyn Sink, cur: &mut Current, tags: &mut Vec<(String, String)>) -> Flow {
     let t: Vec<(&str, &str)> = tags.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
-    match std::mem::replace(cur, Current::None) {
-        Current::None => {}
-        Current::Node { id, lat, lon } => {
-            coords.insert(id, [lat, lon]);
-            col.node(id, lat, lon, &t);
-        }
-        Current::Way { id, refs } => col.way(id, refs, &t),
-        Current::Relation { id, members } => {
-            col.relation(id, &t, members.iter().map(|(ty, r, role)| (ty.as_str(), *r, role.as_str())))
-        }
-    }
+    let flow = match std::mem::replace(cur, Current::None) {
+        Current::None => Flow::Go,
+        Current::Node { id, lat, lon } => sink.node(id, lat, lon, &t),
+        Current::Way { id, refs } => sink.way(id, refs, &t),
+        Current::Relation { id, members } => sink.relation(id, &t, &members),
+    };
     tags.clear();
+    flow
 }
