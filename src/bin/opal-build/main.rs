@@ -119,7 +119,7 @@ fn agreement(args: AgreementArgs) -> Result<()> {
     let (lat, lon) = origin_of(&args.map.origin)?;
     let proj = Projection::new(lat, lon);
     let region = region_of(&args.map.bbox)?;
-    let osm = opal::map::osm::read(&args.map.osm)?;
+    let osm = opal::map::osm::read_regions(&args.map.osm, &opal::map::render::read_regions_of(&proj, &region))?;
     let map = opal::map::mapdata::MapData::build(&osm, &proj, region.rect())?;
     let footprints = opal::map::footprints::Footprints::of(&map);
     let dir = args.scans.join("sequences").join(&args.seq);
