@@ -39,8 +39,6 @@ pub fn geo_box(proj: &crate::geo::projection::Projection, rect: geo::Rect, margi
 #[derive(Debug, Clone, PartialEq)]
 pub struct Regions {
     boxes: Vec<GeoBox>,
-    /// The code of "meets no region": every region's nibble non-zero.
-    none: u64,
 }
 
 /// An outcode: 4 bits per region, `0` in a region's nibble for "inside it".
@@ -55,12 +53,7 @@ impl Regions {
         if boxes.is_empty() || boxes.len() > MAX_REGIONS {
             return None;
         }
-        Some(Regions { none: 0, boxes }.with_none())
-    }
-
-    fn with_none(mut self) -> Regions {
-        self.none = (0..self.boxes.len()).fold(0, |c, i| c | 0b1111 << (4 * i));
-        self
+        Some(Regions { boxes })
     }
 
     pub fn boxes(&self) -> &[GeoBox] {
