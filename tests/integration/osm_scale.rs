@@ -67,6 +67,23 @@ fn a_region_of_many_copies_of_an_extract_renders_and_builds_as_the_extract_itsel
     for w in &data.ways {
         assert!(w.refs.iter().all(|id| data.coords.contains_key(id)), "way {}: a node is missing", w.id);
     }
+    // one read serving two regions (Vaduz in copy 0 and in copy 4, the next row's middle copy)
+    // keeps what the two reads keep
+    let [vaduz] = regions.boxes() else { panic!("one region") };
+    // 3 x 3 copies: the span is 3 extents and 2 gaps of 0.01°, a step one extent and a gap
+    let step = |span: f64| (span + 0.01) / 3.0;
+    let (slat, slon) = (step(r.bounds.max_lat - r.bounds.min_lat), step(r.bounds.max_lon - r.bounds.min_lon));
+    let shifted = osm::GeoBox {
+        min_lat: vaduz.min_lat + slat,
+        max_lat: vaduz.max_lat + slat,
+        min_lon: vaduz.min_lon + slon,
+        max_lon: vaduz.max_lon + slon,
+    };
+    let ids = |d: &OsmData| d.ways.iter().map(|w| w.id).collect::<std::collections::BTreeSet<_>>();
+    let other = osm::read_regions(&big, &region::Regions::new(vec![shifted]).unwrap()).unwrap();
+    let both = osm::read_regions(&big, &region::Regions::new(vec![*vaduz, shifted]).unwrap()).unwrap();
+    assert!(!ids(&other).is_empty() && ids(&other).is_disjoint(&ids(&data)), "copy 4's ways are its own");
+    assert_eq!(ids(&both), ids(&data).union(&ids(&other)).copied().collect());
 }
 
 /// `data` as comparable text: ways (id, refs), relations (id, members), coordinates by id,
