@@ -154,16 +154,20 @@ fn opt_csv(v: Option<f64>) -> String {
 fn warm_start(path: &Path, cfg: &TrainConfig, device: &Device) -> Result<crate::net::model::Opal> {
     let dir = super::checkpoint::checkpoint_of(path);
     let (old, model) = super::checkpoint::load_model(&dir, device)?;
-    if old.model != cfg.model {
-        return Err(Error::Invalid {
-            path: dir.join("config.json"),
-            msg: format!(
-                "init_from: a network of another configuration ({:?}), not the requested one ({:?})",
-                old.model, cfg.model
-            ),
-        });
-    }
+    same_network(&dir, &old, cfg, "init_from: a network of another configuration")?;
     Ok(model)
+}
+
+/// Refuse a checkpoint (`dir`, of configuration `old`) whose network is not `cfg`'s; `what` says
+/// what it is then.
+fn same_network(dir: &Path, old: &TrainConfig, cfg: &TrainConfig, what: &str) -> Result<()> {
+    if old.model == cfg.model {
+        return Ok(());
+    }
+    Err(Error::Invalid {
+        path: dir.join("config.json"),
+        msg: format!("{what} ({:?}), not the requested one ({:?})", old.model, cfg.model),
+    })
 }
 
 /// The kill tests' fault-injection point: end the process at once, as a kill would, after this
@@ -219,16 +223,7 @@ pub fn train(
             path: run_dir.join("checkpoints"),
             msg: "--resume: no complete checkpoint to resume from".into(),
         })?;
-        let old = read_config(&dir)?;
-        if old.model != cfg.model {
-            return Err(Error::Invalid {
-                path: dir.join("config.json"),
-                msg: format!(
-                    "the checkpoint is of another network configuration ({:?}), not the requested one ({:?})",
-                    old.model, cfg.model
-                ),
-            });
-        }
+        same_network(&dir, &read_config(&dir)?, cfg, "the checkpoint is of another network configuration")?;
         model = model.try_load_file(dir.join("model.bpk")).map_err(record_err(&dir))?;
         opt = opt.load(dir.join("optimizer.bpk")).map_err(record_err(&dir))?;
         start_epoch = state.stats.epoch;

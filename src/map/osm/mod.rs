@@ -40,6 +40,19 @@ impl GeoBox {
         Some(GeoBox { min_lat: b.min().y, min_lon: b.min().x, max_lat: b.max().y, max_lon: b.max().x })
     }
 
+    /// `b` grown to hold the point (the point's own box when `b` is `None`).
+    pub fn including(b: Option<GeoBox>, lat: f64, lon: f64) -> GeoBox {
+        match b {
+            None => GeoBox { min_lat: lat, min_lon: lon, max_lat: lat, max_lon: lon },
+            Some(b) => GeoBox {
+                min_lat: b.min_lat.min(lat),
+                min_lon: b.min_lon.min(lon),
+                max_lat: b.max_lat.max(lat),
+                max_lon: b.max_lon.max(lon),
+            },
+        }
+    }
+
     pub fn intersects(&self, o: &GeoBox) -> bool {
         self.min_lat <= o.max_lat && o.min_lat <= self.max_lat && self.min_lon <= o.max_lon && o.min_lon <= self.max_lon
     }

@@ -276,6 +276,23 @@ struct Nodes {
     off_globe: Option<(i64, f64, f64)>,
 }
 
+/// Every node of a block (dense and plain) with its id, nanodegrees and tags, in order.
+pub(super) fn each_node(block: &PrimitiveBlock, mut f: impl FnMut(i64, i64, i64, &[(&str, &str)])) {
+    let mut tags = Vec::new();
+    for group in block.groups() {
+        for n in group.dense_nodes() {
+            tags.clear();
+            tags.extend(n.tags());
+            f(n.id(), n.nano_lat(), n.nano_lon(), &tags);
+        }
+        for n in group.nodes() {
+            tags.clear();
+            tags.extend(n.tags());
+            f(n.id(), n.nano_lat(), n.nano_lon(), &tags);
+        }
+    }
+}
+
 /// Degrees from nanodegrees, correctly rounded: the same double as parsing the decimal text
 /// (`47.1365000`) the XML writer prints, so PBF and XML inputs give identical coordinates.
 pub(super) fn degrees(nano: i64) -> f64 {
@@ -335,7 +352,6 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
     let needed: HashSet<i64> = col.data.ways.iter().flat_map(|w| w.refs.iter().copied()).collect();
     let node_pass = |block: &PrimitiveBlock| {
         let mut out = Nodes::default();
-        let mut tags = Vec::new();
         let visit = |id: i64, nlat: i64, nlon: i64, tags: &[(&str, &str)], out: &mut Nodes| {
             out.n_nodes += 1;
             let (lat, lon) = (degrees(nlat), degrees(nlon));
@@ -350,18 +366,7 @@ pub(super) fn read(path: &Path) -> Result<OsmData> {
             out.pois.extend(poi);
             out.props.extend(prop);
         };
-        for group in block.groups() {
-            for n in group.dense_nodes() {
-                tags.clear();
-                tags.extend(n.tags());
-                visit(n.id(), n.nano_lat(), n.nano_lon(), &tags, &mut out);
-            }
-            for n in group.nodes() {
-                tags.clear();
-                tags.extend(n.tags());
-                visit(n.id(), n.nano_lat(), n.nano_lon(), &tags, &mut out);
-            }
-        }
+        each_node(block, |id, lat, lon, tags| visit(id, lat, lon, tags, &mut out));
         out
     };
     let wanted = |i: usize| kinds.get(i).is_none_or(|k| k.nodes);

@@ -10,7 +10,7 @@
 //! not sorted (nodes, ways, relations, each by ascending id) is read whole and then cut to the
 //! regions ([`super::region::retain`]): the same output, without the memory bound.
 
-use super::pbf::{corrupt_block, degrees, guarded, way_members, Blocks, Numbered};
+use super::pbf::{corrupt_block, degrees, each_node, guarded, way_members, Blocks, Numbered};
 use super::physical::{Physical, Prop};
 use super::region::{Code, Regions, Runs};
 use super::{GeoBox, Multipolygon, OsmData, PoiNode, Way};
@@ -48,7 +48,6 @@ struct Nodes {
 
 fn block_nodes(block: &PrimitiveBlock, regions: &Regions) -> Nodes {
     let mut out = Nodes::default();
-    let mut tags = Vec::new();
     let visit = |id: i64, nlat: i64, nlon: i64, tags: &[(&str, &str)], out: &mut Nodes| {
         let (lat, lon) = (degrees(nlat), degrees(nlon));
         if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
@@ -56,15 +55,7 @@ fn block_nodes(block: &PrimitiveBlock, regions: &Regions) -> Nodes {
             return;
         }
         widen(&mut out.span, id);
-        out.extent = Some(match out.extent {
-            None => GeoBox { min_lat: lat, min_lon: lon, max_lat: lat, max_lon: lon },
-            Some(b) => GeoBox {
-                min_lat: b.min_lat.min(lat),
-                min_lon: b.min_lon.min(lon),
-                max_lat: b.max_lat.max(lat),
-                max_lon: b.max_lon.max(lon),
-            },
-        });
+        out.extent = Some(GeoBox::including(out.extent, lat, lon));
         let code = regions.code(lat, lon);
         out.codes.push((id, code));
         if regions.meets(code) {
@@ -74,18 +65,7 @@ fn block_nodes(block: &PrimitiveBlock, regions: &Regions) -> Nodes {
             out.props.extend(prop);
         }
     };
-    for group in block.groups() {
-        for n in group.dense_nodes() {
-            tags.clear();
-            tags.extend(n.tags());
-            visit(n.id(), n.nano_lat(), n.nano_lon(), &tags, &mut out);
-        }
-        for n in group.nodes() {
-            tags.clear();
-            tags.extend(n.tags());
-            visit(n.id(), n.nano_lat(), n.nano_lon(), &tags, &mut out);
-        }
-    }
+    each_node(block, |id, lat, lon, tags| visit(id, lat, lon, tags, &mut out));
     out
 }
 
@@ -182,9 +162,10 @@ impl Stream {
             self.data.counts.nodes += n.codes.len() as u64;
             self.unsorted |= !n.codes.iter().all(|&(id, code)| self.nodes.push(id, code));
             self.spans[i].nodes = n.span;
-            let boxes = self.data.file_extent.iter().chain(&n.extent);
-            self.data.file_extent =
-                GeoBox::around(boxes.flat_map(|b| [(b.min_lat, b.min_lon), (b.max_lat, b.max_lon)]));
+            if let Some(b) = n.extent {
+                let e = GeoBox::including(self.data.file_extent, b.min_lat, b.min_lon);
+                self.data.file_extent = Some(GeoBox::including(Some(e), b.max_lat, b.max_lon));
+            }
             self.coords.extend(n.inside);
             self.data.nodes.extend(n.pois);
             self.data.props.extend(n.props);
@@ -269,15 +250,11 @@ pub(super) fn read(path: &Path, regions: &Regions) -> Result<OsmData> {
         let wanted = |i: usize| s.spans.get(i).is_some_and(|sp| any_in(&outside, sp.nodes));
         let fetch = |b: &PrimitiveBlock| -> Vec<(i64, [f64; 2])> {
             let mut out = Vec::new();
-            for g in b.groups() {
-                let dense = g.dense_nodes().map(|n| (n.id(), n.nano_lat(), n.nano_lon()));
-                let plain = g.nodes().map(|n| (n.id(), n.nano_lat(), n.nano_lon()));
-                for (id, lat, lon) in dense.chain(plain) {
-                    if outside.binary_search(&id).is_ok() {
-                        out.push((id, [degrees(lat), degrees(lon)]));
-                    }
+            each_node(b, |id, lat, lon, _| {
+                if outside.binary_search(&id).is_ok() {
+                    out.push((id, [degrees(lat), degrees(lon)]));
                 }
-            }
+            });
             out
         };
         for (i, found) in source.map(&wanted, &|b| guarded(|| fetch(b)))? {

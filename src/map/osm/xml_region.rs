@@ -33,14 +33,7 @@ fn way_of(id: i64, refs: Vec<i64>, tags: &Tags) -> Way {
 impl Sink for Stream<'_> {
     fn node(&mut self, id: i64, lat: f64, lon: f64, tags: &Tags) -> Flow {
         self.data.counts.nodes += 1;
-        let b = GeoBox { min_lat: lat, min_lon: lon, max_lat: lat, max_lon: lon };
-        let e = self.data.file_extent.get_or_insert(b);
-        *e = GeoBox {
-            min_lat: e.min_lat.min(lat),
-            min_lon: e.min_lon.min(lon),
-            max_lat: e.max_lat.max(lat),
-            max_lon: e.max_lon.max(lon),
-        };
+        self.data.file_extent = Some(GeoBox::including(self.data.file_extent, lat, lon));
         let code = self.regions.code(lat, lon);
         if self.seen_ways || !self.nodes.push(id, code) {
             self.unsorted = true;
