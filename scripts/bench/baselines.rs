@@ -97,7 +97,7 @@ fn main() {
     let osm = opal::map::osm::read(&root().join("samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf")).unwrap();
     let proj = opal::geo::projection::Projection::new(49.0113, 8.4231);
     let region = Region::new(-400.0, -400.0, 400.0, 400.0).unwrap();
-    let map = MapData::build(&osm, &proj, region.rect()).unwrap();
+    let map = MapData::build(&osm, &proj, region.rect(), Default::default()).unwrap();
     let mosaic = Mosaic::render(&map, &region, &Progress::hidden());
     // tile centres on a 2.5 m grid with a building outline within 50 m: alternately a database
     // tile and a query, evenly spaced over them

@@ -38,6 +38,7 @@ pub fn train_db(tmp: &Path) -> PathBuf {
         tiles: Tiles::At(opal::tiledb::positions::read_csv(&traj, "00", false).unwrap()),
         origin: None,
         region: None,
+        areas: Default::default(),
         out: db.clone(),
         command_line: "bench".into(),
         abort_after_parts: None,

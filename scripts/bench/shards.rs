@@ -105,6 +105,7 @@ fn main() {
         tiles: Tiles::At(opal::tiledb::positions::read_csv(&tmp.join("one.csv"), "00", false).unwrap()),
         origin: None,
         region: None,
+        areas: Default::default(),
         out: tiny_db.clone(),
         command_line: "bench".into(),
         abort_after_parts: None,

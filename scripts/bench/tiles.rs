@@ -43,7 +43,7 @@ fn main() {
         for _ in 0..runs {
             let t = Instant::now();
             let osm = opal::map::osm::read(&shared.join(src)).unwrap();
-            let (m, _) = render_data(&osm, &proj, &region, &Progress::hidden()).unwrap();
+            let (m, _) = render_data(&osm, &proj, &region, Default::default(), &Progress::hidden()).unwrap();
             times.push(t.elapsed().as_secs_f64());
             if name == "vaduz" {
                 vaduz = Some(m);

@@ -318,11 +318,16 @@ impl WayClasses {
 }
 
 /// The class of a relation: only `type=multipolygon`, with its area label (areas → ways → nodes).
-pub fn relation_class(tags: &Tags) -> Option<Class> {
+/// `None`: not a drawable multipolygon. `Some(None)`: a multipolygon with no area label of its
+/// own, an old-style one whose outer ways carry the tags (drawn with `--areas osmium` only).
+pub fn relation_class(tags: &Tags) -> Option<Option<Class>> {
     if get(tags, "type") != Some("multipolygon") {
         return None;
     }
-    match_chain(&area_label(tags)?, &[Channel::Areas, Channel::Ways, Channel::Nodes])
+    match area_label(tags) {
+        Some(label) => match_chain(&label, &[Channel::Areas, Channel::Ways, Channel::Nodes]).map(Some),
+        None => Some(None),
+    }
 }
 
 #[cfg(test)]
@@ -389,7 +394,10 @@ mod tests {
         let w = WayClasses::of(&[("landuse", "residential"), ("barrier", "hedge")]);
         assert_eq!(w.resolve(true), None);
         assert_eq!(w.resolve(false), Some(WayKind::Line(Class { channel: Channel::Ways, index: 3 })));
-        assert_eq!(relation_class(&[("type", "multipolygon"), ("building", "yes")]), Some(Class::BUILDING));
+        assert_eq!(relation_class(&[("type", "multipolygon"), ("building", "yes")]), Some(Some(Class::BUILDING)));
         assert_eq!(relation_class(&[("type", "route"), ("building", "yes")]), None);
+        // an area label that no class matches: not drawable; no area label at all: old style
+        assert_eq!(relation_class(&[("type", "multipolygon"), ("landuse", "quarry")]), None);
+        assert_eq!(relation_class(&[("type", "multipolygon"), ("name", "x")]), Some(None));
     }
 }

@@ -215,10 +215,23 @@ mod tests {
         let ring = |pts: &[[f64; 2]]| pts.iter().map(|p| coord! { x: p[0], y: p[1] }).collect::<Vec<_>>();
         let outer = ring(&square(-20.0, -20.0, 40.0));
         let court = ring(&square(-5.0, -5.0, 10.0));
-        let building = MapArea { id: 1, relation: true, class: Class::BUILDING, outers: 1, rings: vec![outer, court] };
+        let building = MapArea {
+            id: 1,
+            relation: true,
+            class: Class::BUILDING,
+            outers: 1,
+            rings: vec![outer, court],
+            nesting: None,
+        };
         let grass = Class { channel: crate::map::classes::Channel::Areas, index: 4 };
-        let park =
-            MapArea { id: 2, relation: false, class: grass, outers: 1, rings: vec![ring(&square(-3.0, -3.0, 6.0))] };
+        let park = MapArea {
+            id: 2,
+            relation: false,
+            class: grass,
+            outers: 1,
+            rings: vec![ring(&square(-3.0, -3.0, 6.0))],
+            nesting: None,
+        };
         let map = MapData { areas: vec![building, park], ..Default::default() };
         let d = Footprints::of(&map).rays([0.0, 0.0]);
         // from the courtyard's centre: the outer wall at 20 m east, not the courtyard at 5 m

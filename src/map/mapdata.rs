@@ -16,7 +16,8 @@
 use crate::error::{Error, Result};
 use crate::geo::projection::{in_domain, Projection};
 use crate::map::classes::{Class, WayKind};
-use crate::map::osm::{OsmData, Role};
+use crate::map::multipolygon::{self, Areas};
+use crate::map::osm::{Multipolygon, OsmData, Role};
 use geo::{coord, Coord, Intersects, Rect};
 use rustc_hash::FxHashMap as HashMap;
 
@@ -38,7 +39,7 @@ pub struct MapLine {
     pub xy: Vec<Coord>,
 }
 
-/// An area: all its rings are filled together (holes by even-odd).
+/// An area: its rings filled together by even-odd (the reference), or as a polygon with holes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapArea {
     /// The id of the closed way or of the multipolygon relation (see `relation`).
@@ -49,6 +50,9 @@ pub struct MapArea {
     pub outers: usize,
     /// Outer rings first, then inner rings.
     pub rings: Vec<Vec<Coord>>,
+    /// `--areas osmium`: each ring's nesting depth (even: filled, odd: a hole), drawn by
+    /// [`crate::map::raster::fill_nested`]. `None`: all rings in one even-odd fill.
+    pub nesting: Option<Vec<u32>>,
 }
 
 /// What building the map data did.
@@ -123,6 +127,52 @@ fn try_to_glue(nodes: &[i64], other: &[i64]) -> Option<Vec<i64>> {
     Some(out)
 }
 
+/// The reference's rings of a relation: its outer members glued, then its inner ones, and how
+/// many are outer; `None` without outer members.
+fn reference_rings(rel: &Multipolygon, resolved: &HashMap<i64, Vec<i64>>) -> Option<(Vec<Vec<i64>>, usize)> {
+    let members = |role: Role| -> Vec<&[i64]> {
+        rel.members
+            .iter()
+            .filter(|m| m.1 == role)
+            .filter_map(|m| resolved.get(&m.0))
+            .filter(|r| !r.is_empty())
+            .map(|r| r.as_slice())
+            .collect()
+    };
+    let (outer, inner) = (members(Role::Outer), members(Role::Inner));
+    if outer.is_empty() {
+        return None;
+    }
+    let outer = glue(outer);
+    let outers = outer.len();
+    Some((outer.into_iter().chain(glue(inner)).collect(), outers))
+}
+
+/// OSM's rings of a relation: every member way glued, whatever its role, each ring once (which
+/// are holes, the geometry decides: [`nested_area`]).
+fn osmium_rings(rel: &Multipolygon, resolved: &HashMap<i64, Vec<i64>>) -> Vec<Vec<i64>> {
+    let ways: Vec<&[i64]> = multipolygon::ring_members(rel)
+        .iter()
+        .filter_map(|id| resolved.get(id))
+        .filter(|r| !r.is_empty())
+        .map(|r| r.as_slice())
+        .collect();
+    multipolygon::distinct_rings(glue(ways))
+}
+
+/// A relation's area with its rings in the order the geometry gives them: the filled rings (even
+/// nesting depth) first, then the holes.
+fn nested_area(id: i64, class: Class, rings: Vec<Vec<Coord>>) -> MapArea {
+    let depth = multipolygon::nesting(&rings);
+    let mut order: Vec<usize> = (0..rings.len()).collect();
+    order.sort_by_key(|&i| depth[i] % 2);
+    let outers = depth.iter().filter(|d| *d % 2 == 0).count();
+    let nesting = Some(order.iter().map(|&i| depth[i]).collect());
+    let mut rings: Vec<Option<Vec<Coord>>> = rings.into_iter().map(Some).collect();
+    let rings = order.iter().map(|&i| rings[i].take().expect("each ring once")).collect();
+    MapArea { id, relation: true, class, outers, rings, nesting }
+}
+
 /// Projects the nodes of elements and decides whether they belong to the region.
 struct Placer<'a> {
     osm: &'a OsmData,
@@ -167,8 +217,8 @@ pub fn bounding(pts: &[Coord]) -> Option<Rect> {
 
 impl MapData {
     /// Resolve, classify and project the drawable elements of `osm` that touch `region` (metres
-    /// in the frame of `proj`).
-    pub fn build(osm: &OsmData, proj: &Projection, region: Rect) -> Result<MapData> {
+    /// in the frame of `proj`), its multipolygons made into areas by `areas`' rules.
+    pub fn build(osm: &OsmData, proj: &Projection, region: Rect, areas: Areas) -> Result<MapData> {
         let placer = Placer { osm, proj, region };
         let mut map = MapData::default();
         // Resolve the references of every kept way: drop absent nodes.
@@ -183,6 +233,18 @@ impl MapData {
             }
             resolved.entry(w.id).or_insert(refs);
         }
+        // old-style multipolygons (`--areas osmium`): their class, and the outer ways they replace
+        let mut old_style: HashMap<i64, Class> = HashMap::default();
+        let mut replaced: rustc_hash::FxHashSet<i64> = Default::default();
+        if areas == Areas::Osmium {
+            let ways: HashMap<i64, &crate::map::osm::Way> = osm.ways.iter().map(|w| (w.id, w)).collect();
+            for rel in osm.relations.iter().filter(|r| r.class.is_none()) {
+                if let Some((class, outers)) = multipolygon::old_style_class(rel, &ways) {
+                    old_style.insert(rel.id, class);
+                    replaced.extend(outers);
+                }
+            }
+        }
         for w in &osm.ways {
             let refs = &resolved[&w.id];
             if refs.is_empty() {
@@ -191,6 +253,9 @@ impl MapData {
             let Some(kind) = w.classes.resolve(refs.first() == refs.last()) else {
                 continue;
             };
+            if matches!(kind, WayKind::Area(_)) && replaced.contains(&w.id) {
+                continue;
+            }
             let element = format!("way {}", w.id);
             let pts = refs.iter().map(|&r| placer.xy(r)).collect();
             let Some(xy) = placer.place(&element, refs, pts)? else {
@@ -198,29 +263,29 @@ impl MapData {
                 continue;
             };
             match kind {
-                WayKind::Area(class) => {
-                    map.areas.push(MapArea { id: w.id, relation: false, class, outers: 1, rings: vec![xy] })
-                }
+                WayKind::Area(class) => map.areas.push(MapArea {
+                    id: w.id,
+                    relation: false,
+                    class,
+                    outers: 1,
+                    rings: vec![xy],
+                    nesting: None,
+                }),
                 WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, nodes: refs.clone(), xy }),
             }
         }
         for rel in &osm.relations {
-            let members = |role: Role| -> Vec<&[i64]> {
-                rel.members
-                    .iter()
-                    .filter(|m| m.1 == role)
-                    .filter_map(|m| resolved.get(&m.0))
-                    .filter(|r| !r.is_empty())
-                    .map(|r| r.as_slice())
-                    .collect()
+            // the rings, and how many are outer where the roles say (the reference)
+            let area = match areas {
+                Areas::Reference => {
+                    rel.class.and_then(|c| reference_rings(rel, &resolved).map(|(rings, n)| (c, rings, Some(n))))
+                }
+                Areas::Osmium => rel
+                    .class
+                    .or_else(|| old_style.get(&rel.id).copied())
+                    .map(|c| (c, osmium_rings(rel, &resolved), None)),
             };
-            let (outer, inner) = (members(Role::Outer), members(Role::Inner));
-            if outer.is_empty() {
-                continue;
-            }
-            let outer = glue(outer);
-            let outers = outer.len();
-            let rings: Vec<Vec<i64>> = outer.into_iter().chain(glue(inner)).collect();
+            let Some((class, rings, outers)) = area else { continue };
             let ids: Vec<i64> = rings.iter().flatten().copied().collect();
             let pts = ids.iter().map(|&r| placer.xy(r)).collect();
             let element = format!("relation {}", rel.id);
@@ -229,7 +294,7 @@ impl MapData {
                 continue;
             };
             let mut rest = xy.as_slice();
-            let rings = rings
+            let rings: Vec<Vec<Coord>> = rings
                 .iter()
                 .map(|r| {
                     let (ring, tail) = rest.split_at(r.len());
@@ -237,7 +302,10 @@ impl MapData {
                     ring.to_vec()
                 })
                 .collect();
-            map.areas.push(MapArea { id: rel.id, relation: true, class: rel.class, outers, rings });
+            map.areas.push(match outers {
+                Some(outers) => MapArea { id: rel.id, relation: true, class, outers, rings, nesting: None },
+                None => nested_area(rel.id, class, rings),
+            });
         }
         for n in &osm.nodes {
             let [x, y] = proj.project_unchecked(n.lat, n.lon);

@@ -8,6 +8,7 @@ pub mod classes;
 pub mod footprints;
 pub mod mapdata;
 pub mod mosaic;
+pub mod multipolygon;
 pub mod osm;
 pub mod polar;
 pub mod preview;

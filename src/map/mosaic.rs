@@ -6,7 +6,7 @@ use crate::consts::{CHANNELS, MAX_EXTENT_M, PPM, REGION_MARGIN_M, TILE_BYTES, TI
 use crate::error::{Error, Result};
 use crate::map::classes::{Channel, Class};
 use crate::map::mapdata::{bounding, MapData};
-use crate::map::raster::{fill_poly, polyline, Plane};
+use crate::map::raster::{fill_nested, fill_poly, polyline, Plane};
 use crate::util::progress::Progress;
 use geo::{coord, Coord, Intersects, Rect};
 use rayon::prelude::*;
@@ -135,12 +135,17 @@ fn render_tile(map: &MapData, tile: &Region, items: &[Item]) -> Vec<u8> {
     let mut planes =
         [Plane::new(a, TILE_PX, TILE_PX), Plane::new(w, TILE_PX, TILE_PX), Plane::new(n, TILE_PX, TILE_PX)];
     let plane = |c: Class| c.channel as usize;
+    let mut scratch = Vec::new();
     for item in items {
         match *item {
             Item::Area(k) => {
                 let area = &map.areas[k];
                 let rings: Vec<Vec<[i64; 2]>> = area.rings.iter().map(|r| to_px(tile, r)).collect();
-                fill_poly(&mut planes[plane(area.class)], &rings, area.class.index);
+                let target = &mut planes[plane(area.class)];
+                match &area.nesting {
+                    None => fill_poly(target, &rings, area.class.index),
+                    Some(depth) => fill_nested(target, &rings, depth, area.class.index, &mut scratch),
+                }
                 if area.class == Class::BUILDING {
                     for r in &rings {
                         polyline(&mut planes[Channel::Ways as usize], r, Class::BUILDING_OUTLINE.index);

@@ -317,6 +317,36 @@ pub fn fill_poly(plane: &mut Plane, rings: &[Vec<[i64; 2]>], value: u8) {
     fill_edge_collection(plane, &mut edges, value);
 }
 
+/// A polygon with holes (`--areas osmium`): ring by ring in order of `depth`, a ring of even
+/// depth sets the pixels of its `fill_poly` (outline included) and one of odd depth clears
+/// them, so a hole has no rim of fill and rings of equal depth never cancel. `scratch` is
+/// working memory (resized to the plane; left zeroed).
+pub fn fill_nested(plane: &mut Plane, rings: &[Vec<[i64; 2]>], depth: &[u32], value: u8, scratch: &mut Vec<u8>) {
+    let (w, h) = (plane.width as usize, plane.height as usize);
+    scratch.resize(2 * w * h, 0);
+    let (area, ring) = scratch.split_at_mut(w * h);
+    let mut levels: Vec<u32> = depth.to_vec();
+    levels.sort_unstable();
+    levels.dedup();
+    for d in levels {
+        for (r, _) in rings.iter().zip(depth).filter(|(_, k)| **k == d) {
+            fill_poly(&mut Plane::new(ring, w, h), std::slice::from_ref(r), 1);
+        }
+        for (a, r) in area.iter_mut().zip(ring.iter_mut()) {
+            if *r != 0 {
+                *a = u8::from(d % 2 == 0);
+                *r = 0;
+            }
+        }
+    }
+    for (i, a) in area.iter_mut().enumerate() {
+        if *a != 0 {
+            plane.put((i % w) as i64, (i / w) as i64, value);
+            *a = 0;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -360,6 +390,23 @@ mod tests {
         assert_eq!(r[4], ".###..###.");
         assert_eq!(r[8], ".########.");
         assert_eq!(r[0], "..........");
+    }
+
+    #[test]
+    fn nested_fill_has_holes_without_rims_and_islands_in_them() {
+        let sq = |a: i64, b: i64| vec![[a, a], [b, a], [b, b], [a, b], [a, a]];
+        let (land, lake, island) = (sq(1, 12), sq(3, 10), sq(6, 7));
+        let mut scratch = Vec::new();
+        let a = render(14, 14, |p| fill_nested(p, &[land.clone(), lake.clone(), island], &[0, 1, 2], 4, &mut scratch));
+        let rows = rows(&a, 14);
+        assert_eq!(rows[2], ".############.");
+        // the lake's ring (row 3) is water, not a rim of land; the island is land
+        assert_eq!(rows[3], ".##........##.");
+        assert_eq!(rows[6], ".##...##...##.");
+        assert!(scratch.iter().all(|&v| v == 0), "scratch left zeroed");
+        // two equal outer rings do not cancel
+        let b = render(14, 14, |p| fill_nested(p, &[land.clone(), land.clone()], &[0, 0], 4, &mut scratch));
+        assert_eq!(b, render(14, 14, |p| fill_poly(p, &[land], 4)));
     }
 
     #[test]

@@ -5,6 +5,7 @@ use crate::error::{Error, Result};
 use crate::geo::projection::Projection;
 use crate::map::mapdata::{MapData, MapStats};
 use crate::map::mosaic::{Mosaic, Region};
+use crate::map::multipolygon::Areas;
 use crate::map::osm::{self, Counts, GeoBox, OsmData};
 use crate::util::progress::Progress;
 use std::path::Path;
@@ -31,9 +32,13 @@ pub fn region_geobox(proj: &Projection, region: &Region) -> GeoBox {
 }
 
 /// What reading must keep of a file to draw `region`: [`osm::region::READ_MARGIN_M`] around it.
+pub fn read_box(proj: &Projection, region: &Region) -> GeoBox {
+    osm::region::geo_box(proj, region.rect(), osm::region::READ_MARGIN_M)
+}
+
+/// [`read_box`] as the one region of a read.
 pub fn read_regions_of(proj: &Projection, region: &Region) -> osm::region::Regions {
-    let b = osm::region::geo_box(proj, region.rect(), osm::region::READ_MARGIN_M);
-    osm::region::Regions::new(vec![b]).expect("one region")
+    osm::region::Regions::new(vec![read_box(proj, region)]).expect("one region")
 }
 
 /// Fail unless the region overlaps the file's data (its declared bounds, or its coordinates).
@@ -54,10 +59,11 @@ pub fn render_data(
     osm: &OsmData,
     proj: &Projection,
     region: &Region,
+    areas: Areas,
     progress: &Progress,
 ) -> Result<(Mosaic, MapData)> {
     check_coverage(osm, proj, region)?;
-    let map = MapData::build(osm, proj, region.rect())?;
+    let map = MapData::build(osm, proj, region.rect(), areas)?;
     let mosaic = Mosaic::render(&map, region, progress);
     Ok((mosaic, map))
 }
@@ -67,6 +73,7 @@ pub fn render_file(
     path: &Path,
     proj: &Projection,
     region: &Region,
+    areas: Areas,
     progress: &Progress,
 ) -> Result<(Mosaic, RenderStats)> {
     region.check_memory()?;
@@ -74,7 +81,7 @@ pub fn render_file(
     let osm = osm::read_regions(path, &read_regions_of(proj, region))?;
     let read_time = t0.elapsed();
     let t1 = Instant::now();
-    let (mosaic, map) = render_data(&osm, proj, region, progress)?;
+    let (mosaic, map) = render_data(&osm, proj, region, areas, progress)?;
     let stats = RenderStats {
         read: osm.counts,
         map: map.stats,

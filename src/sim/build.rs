@@ -340,7 +340,7 @@ pub(super) mod testing {
         let osm = crate::map::osm::read(&path).unwrap();
         let proj = Projection::new(49.0113, 8.4231);
         let region = Region::new(-400.0, -400.0, 400.0, 400.0).unwrap();
-        let map = MapData::build(&osm, &proj, region.rect()).unwrap();
+        let map = MapData::build(&osm, &proj, region.rect(), Default::default()).unwrap();
         (osm, map, proj)
     }
 

@@ -40,6 +40,8 @@ pub struct Job {
     pub osm: PathBuf,
     pub origin: (f64, f64),
     pub region: Region,
+    /// How multipolygons become areas.
+    pub areas: crate::map::multipolygon::Areas,
     /// The dataset root: the sequence goes to `root/sequences/SEQ/`.
     pub root: PathBuf,
     pub seq: String,
@@ -142,7 +144,7 @@ fn setup(job: &Job, inputs: &[Input]) -> serde_json::Value {
         Poses::At { sensor_height_m, .. } => serde_json::json!({ "sensor_height_m": sensor_height_m }),
     };
     let s = &job.scan;
-    serde_json::json!({
+    let mut v = serde_json::json!({
         "inputs": inputs,
         "origin": [job.origin.0, job.origin.1],
         "region": [job.region.xmin, job.region.ymin, job.region.xmax, job.region.ymax],
@@ -154,7 +156,12 @@ fn setup(job: &Job, inputs: &[Input]) -> serde_json::Value {
             "range_noise_m": s.range_noise, "label_noise": s.label_noise,
         },
         "world": job.world,
-    })
+    });
+    // the reference's areas are the default, not recorded: earlier records stay valid
+    if job.areas == crate::map::multipolygon::Areas::Osmium {
+        v["areas"] = "osmium".into();
+    }
+    v
 }
 
 /// A frame of an earlier run, if both its files are whole: its labels.
@@ -172,7 +179,7 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
     let proj = Projection::new(job.origin.0, job.origin.1);
     let osm = crate::map::osm::read_regions(&job.osm, &crate::map::render::read_regions_of(&proj, &job.region))?;
     check_coverage(&osm, &proj, &job.region)?;
-    let map = MapData::build(&osm, &proj, job.region.rect())?;
+    let map = MapData::build(&osm, &proj, job.region.rect(), job.areas)?;
     let poses = job_poses(job, &osm, &map, &proj)?;
     let r = &job.region;
     let (world, stats) = build_world(&osm, &map, &proj, [r.xmin, r.ymin, r.xmax, r.ymax], &job.world, job.seed);

@@ -8,8 +8,9 @@ use crate::geo::utm::Zone;
 use crate::map::footprints::Footprints;
 use crate::map::mapdata::MapData;
 use crate::map::mosaic::{Mosaic, Region};
+use crate::map::multipolygon::Areas;
 use crate::map::osm::{self, OsmData};
-use crate::map::render::render_data;
+use crate::map::render::{read_box, render_data};
 use crate::map::roads::sample_roads;
 use crate::tiledb::positions::Position;
 use crate::tiledb::{self, tile_id, Kind, Provenance, TileMeta, WriteSummary};
@@ -44,6 +45,8 @@ pub struct Job {
     pub origin: Option<(f64, f64)>,
     /// Region; by default the positions' extent floored/ceiled to 100 m plus a 100 m margin.
     pub region: Option<Region>,
+    /// How multipolygons become areas.
+    pub areas: Areas,
     pub out: PathBuf,
     pub command_line: String,
     /// End the process at once, as a kill would, once this many parts are renamed into place:
@@ -119,9 +122,18 @@ fn near(track: &[[f64; 2]], radius: f64) -> impl Fn([f64; 2]) -> bool + '_ {
     }
 }
 
-/// Build the database described by `job`.
-pub fn build(job: &Job) -> Result<Summary> {
-    // The projection and region.
+/// Where a database lies: its projection, region and positions, before anything is read.
+struct Plan {
+    proj: Projection,
+    origin: (f64, f64),
+    region: Region,
+    /// The positions of `Tiles::At`, or the corridor's track; lat/lon filled in.
+    positions: Vec<Position>,
+    /// Their East/North in `proj`.
+    xy: Vec<[f64; 2]>,
+}
+
+fn plan(job: &Job) -> Result<Plan> {
     let mut positions = match &job.tiles {
         Tiles::At(p) => p.clone(),
         Tiles::Roads { corridor, .. } => corridor.as_ref().map(|c| c.0.clone()).unwrap_or_default(),
@@ -133,8 +145,7 @@ pub fn build(job: &Job) -> Result<Summary> {
         })?,
     };
     let proj = Projection::new(origin.0, origin.1);
-    let what = job.osm.clone();
-    let xy = place(&proj, &mut positions, &what)?;
+    let xy = place(&proj, &mut positions, &job.osm)?;
     let region = match job.region {
         Some(r) => r,
         None => {
@@ -146,18 +157,51 @@ pub fn build(job: &Job) -> Result<Summary> {
         }
     };
     region.check_memory()?;
-    let t0 = Instant::now();
-    let osm_data = osm::read_regions(&job.osm, &crate::map::render::read_regions_of(&proj, &region))?;
-    let read_time = t0.elapsed();
+    Ok(Plan { proj, origin, region, positions, xy })
+}
+
+/// Build the database described by `job`.
+pub fn build(job: &Job) -> Result<Summary> {
+    Ok(build_all(std::slice::from_ref(job))?.remove(0))
+}
+
+/// Build the databases of `jobs`, all from one OSM file, reading it once for every
+/// [`osm::region::MAX_REGIONS`] of them (each read keeps what their regions hold).
+pub fn build_all(jobs: &[Job]) -> Result<Vec<Summary>> {
+    if let Some(other) = jobs.iter().find(|j| j.osm != jobs[0].osm) {
+        return Err(Error::Usage(format!(
+            "one read serves databases of one OSM file, not of {} and {}",
+            jobs[0].osm.display(),
+            other.osm.display()
+        )));
+    }
+    let plans: Vec<Plan> = jobs.iter().map(plan).collect::<Result<_>>()?;
+    let osm_sha256 = crate::util::hash::sha256_file(&jobs[0].osm)?;
+    let mut out = Vec::with_capacity(jobs.len());
+    for (jobs, plans) in jobs.chunks(osm::region::MAX_REGIONS).zip(plans.chunks(osm::region::MAX_REGIONS)) {
+        let t0 = Instant::now();
+        let boxes = plans.iter().map(|p| read_box(&p.proj, &p.region)).collect();
+        let osm_data = osm::read_regions(&jobs[0].osm, &osm::region::Regions::new(boxes).expect("1 to 16 regions"))?;
+        let read_time = t0.elapsed();
+        for (job, plan) in jobs.iter().zip(plans) {
+            out.push(finish(job, plan, &osm_data, &osm_sha256, read_time)?);
+        }
+    }
+    Ok(out)
+}
+
+/// Render, crop and write one database of what was read.
+fn finish(job: &Job, plan: &Plan, osm_data: &OsmData, osm_sha256: &str, read_time: Duration) -> Result<Summary> {
+    let Plan { proj, origin, region, positions, xy } = plan;
     let t1 = Instant::now();
     let progress = Progress::new("render", (region.tiles_x() * region.tiles_y()) as u64);
-    let (mosaic, map) = render_data(&osm_data, &proj, &region, &progress)?;
+    let (mosaic, map) = render_data(osm_data, proj, region, job.areas, &progress)?;
     progress.finish();
     let (metas, samples) = match &job.tiles {
-        Tiles::At(_) => (train_tiles(job.kind, &positions, &xy, &region)?, None),
+        Tiles::At(_) => (train_tiles(job.kind, positions, xy, region)?, None),
         Tiles::Roads { seq, inset, corridor } => {
             let (metas, n) =
-                road_tiles(&osm_data, &map, &proj, &region, seq, *inset, corridor.as_ref().map(|c| (&xy[..], c.1)));
+                road_tiles(osm_data, &map, proj, region, seq, *inset, corridor.as_ref().map(|c| (&xy[..], c.1)));
             if metas.is_empty() {
                 return Err(Error::Invalid {
                     path: job.osm.clone(),
@@ -177,7 +221,7 @@ pub fn build(job: &Job) -> Result<Summary> {
         projection_origin: [origin.0, origin.1],
         region: [region.xmin, region.ymin, region.xmax, region.ymax],
         osm_file: job.osm.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-        osm_sha256: crate::util::hash::sha256_file(&job.osm)?,
+        osm_sha256: osm_sha256.to_string(),
         tool: format!("opal-rs {}", env!("CARGO_PKG_VERSION")),
         command_line: job.command_line.clone(),
     };
@@ -197,7 +241,16 @@ pub fn build(job: &Job) -> Result<Summary> {
         job.abort_after_parts,
     )?;
     progress.finish();
-    Ok(Summary { tiles: metas.len(), region, origin, write, read_time, render_time, write_time: t2.elapsed(), samples })
+    Ok(Summary {
+        tiles: metas.len(),
+        region: *region,
+        origin: *origin,
+        write,
+        read_time,
+        render_time,
+        write_time: t2.elapsed(),
+        samples,
+    })
 }
 
 /// `mosaic.png` and `preview.png` of a database, encoded.

@@ -194,7 +194,8 @@ fn tiles_at_given_east_north_positions_equal_the_golden_crops() {
     let osm = opal::map::osm::read(&crate::util::shared("real/osm/other/liechtenstein-2013-08-03.osm.pbf")).unwrap();
     let proj = opal::geo::projection::Projection::new(47.1365, 9.5215);
     let region = opal::map::mosaic::Region::new(-500.0, -500.0, 500.0, 500.0).unwrap();
-    let footprints = opal::map::footprints::Footprints::of(&MapData::build(&osm, &proj, region.rect()).unwrap());
+    let footprints =
+        opal::map::footprints::Footprints::of(&MapData::build(&osm, &proj, region.rect(), Default::default()).unwrap());
     let mut seeing = 0;
     for (row, q) in queries.iter().enumerate() {
         let (_, _, want) = crate::util::png_chw(&golden.join(q["tile_png"].as_str().unwrap()));

@@ -16,7 +16,7 @@ fn render_golden(name: &str) -> (serde_json::Value, Mosaic) {
     let b: Vec<f64> = g["bbox_enu"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     let proj = Projection::new(o[0].as_f64().unwrap(), o[1].as_f64().unwrap());
     let region = Region::new(b[0], b[1], b[2], b[3]).unwrap();
-    let (mosaic, _) = render_file(&shared(src), &proj, &region, &Progress::hidden()).unwrap();
+    let (mosaic, _) = render_file(&shared(src), &proj, &region, Default::default(), &Progress::hidden()).unwrap();
     (g, mosaic)
 }
 

@@ -2,6 +2,7 @@
 //!
 //! Tests read the project's `samples/` and the read-only reference data in `../shared/data`.
 
+mod areas;
 #[cfg(feature = "train")]
 mod baselines;
 #[cfg(feature = "train")]

@@ -185,3 +185,41 @@ fn an_unsorted_file_and_xml_keep_what_a_sorted_pbf_keeps() {
     assert!(!p.ways.is_empty());
     assert_eq!(content(&x), content(&p));
 }
+
+#[test]
+fn one_command_builds_a_database_per_trajectory_from_one_read() {
+    let dir = scratch("osm-scale-several");
+    let drive = |name: &str, pts: &[(f64, f64)]| {
+        let p = dir.join(name);
+        let rows: String = pts.iter().map(|(lat, lon)| format!("{lat},{lon}\n")).collect();
+        std::fs::write(&p, format!("lat,lon\n{rows}")).unwrap();
+        p
+    };
+    let vaduz = drive("drive_01.csv", &[(47.1365, 9.5215), (47.1370, 9.5220), (47.1375, 9.5226)]);
+    let schaan = drive("drive_02.csv", &[(47.1660, 9.5100), (47.1664, 9.5106)]);
+    let osm = liechtenstein();
+    let tiles = |extra: &[&str]| opal_build(&[&["tiles", "--osm", s(&osm)][..], extra].concat());
+    for (mode, flag) in [("train", "--trajectory"), ("db", "--around")] {
+        let out = dir.join(format!("{{seq}}_{mode}"));
+        let ran = tiles(&["--mode", mode, flag, s(&vaduz), flag, s(&schaan), "--out", s(&out)]);
+        assert!(ran.status.success(), "{}", ran.context());
+        assert!(String::from_utf8_lossy(&ran.stdout).contains("2 databases from 1 read"), "{}", ran.context());
+        // each as its own command would build it
+        for (seq, track) in [("01", &vaduz), ("02", &schaan)] {
+            let alone = dir.join(format!("alone_{seq}_{mode}"));
+            ok(tiles(&["--mode", mode, flag, s(track), "--seq", seq, "--out", s(&alone)]));
+            let together = dir.join(format!("{seq}_{mode}"));
+            let (a, b) = (tiles_of(&alone), tiles_of(&together));
+            assert!(!a.is_empty() && a == b, "{mode} {seq}: the databases differ");
+            let png = |d: &Path| std::fs::read(d.join("mosaic.png")).unwrap();
+            assert!(png(&alone) == png(&together), "{mode} {seq}: the mosaics differ");
+        }
+    }
+    // several need {seq} in --out, and distinct sequences
+    let ran =
+        tiles(&["--mode", "train", "--trajectory", s(&vaduz), "--trajectory", s(&schaan), "--out", s(&dir.join("x"))]);
+    assert!(!ran.status.success() && String::from_utf8_lossy(&ran.stderr).contains("{seq}"), "{}", ran.context());
+    let out = dir.join("{seq}_twice");
+    let ran = tiles(&["--mode", "train", "--trajectory", s(&vaduz), "--trajectory", s(&vaduz), "--out", s(&out)]);
+    assert!(!ran.status.success() && String::from_utf8_lossy(&ran.stderr).contains("01_twice"), "{}", ran.context());
+}

@@ -29,8 +29,8 @@ fn check_same(pbf: &Path, xml: &Path, origin: (f64, f64), region: Region) {
     assert!(!a.ways.is_empty() && !a.coords.is_empty());
     assert_eq!(canonical(&a), canonical(&b), "{} vs {}", pbf.display(), xml.display());
     let proj = Projection::new(origin.0, origin.1);
-    let (ma, _) = render_data(&a, &proj, &region, &Progress::hidden()).unwrap();
-    let (mb, _) = render_data(&b, &proj, &region, &Progress::hidden()).unwrap();
+    let (ma, _) = render_data(&a, &proj, &region, Default::default(), &Progress::hidden()).unwrap();
+    let (mb, _) = render_data(&b, &proj, &region, Default::default(), &Progress::hidden()).unwrap();
     assert!(ma.data.iter().any(|&v| v > 0), "the mosaic is not empty");
     assert_eq!(ma, mb, "mosaics of {} and {}", pbf.display(), xml.display());
 }
@@ -88,8 +88,14 @@ fn way_and_relation_with_the_same_id_are_both_drawn() {
     write_xml(&f, &body);
     let data = osm::read(&f).unwrap();
     let proj = Projection::new(48.0, 8.0);
-    let (m, map) =
-        render_data(&data, &proj, &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(), &Progress::hidden()).unwrap();
+    let (m, map) = render_data(
+        &data,
+        &proj,
+        &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(),
+        Default::default(),
+        &Progress::hidden(),
+    )
+    .unwrap();
     assert_eq!(map.areas.len(), 2);
     let h = m.histogram();
     assert!(h[0][1] > 0, "the relation's building is drawn");
@@ -108,8 +114,14 @@ fn absent_node_references_are_dropped_and_counted() {
     write_xml(&f, &body);
     let data = osm::read(&f).unwrap();
     let proj = Projection::new(48.0, 8.0);
-    let (m, map) =
-        render_data(&data, &proj, &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(), &Progress::hidden()).unwrap();
+    let (m, map) = render_data(
+        &data,
+        &proj,
+        &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(),
+        Default::default(),
+        &Progress::hidden(),
+    )
+    .unwrap();
     assert_eq!((map.stats.absent_refs, map.stats.ways_with_absent_refs), (1, 1));
     assert_eq!(map.lines.len(), 1);
     assert_eq!(map.lines[0].xy.len(), 3);

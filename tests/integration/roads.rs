@@ -12,7 +12,7 @@ fn road_samples_inside_the_region_match_the_golden_sampler() {
     let osm = opal::map::osm::read(&shared("real/osm/other/liechtenstein-2013-08-03.osm.pbf")).unwrap();
     let proj = Projection::new(47.1365, 9.5215);
     let region = Region::new(-500.0, -500.0, 500.0, 500.0).unwrap();
-    let map = MapData::build(&osm, &proj, region.rect()).unwrap();
+    let map = MapData::build(&osm, &proj, region.rect(), Default::default()).unwrap();
     let (lat0, lon0) = proj.unproject(0.0, 0.0);
     let samples = sample_roads(&osm, &map, Zone::of(lat0, lon0), 1.0);
     let inside = |lat: f64, lon: f64| {

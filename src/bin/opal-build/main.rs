@@ -1,18 +1,15 @@
 //! `opal-build`: build OPAL map databases from OpenStreetMap extracts.
 
 mod simulate;
+mod tiles;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use opal::geo::projection::Projection;
 use opal::map::mosaic::Region;
-use opal::map::render::render_file;
+use opal::map::multipolygon::Areas;
 use opal::shards::Layout;
-use opal::tiledb::build::{build, Job, Tiles};
 use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
-use opal::tiledb::Kind;
-use opal::util::output::{encode_planar_png, encode_rgb_png};
-use opal::util::progress::Progress;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -31,7 +28,7 @@ enum Command {
     /// With --mosaic: render a region (--origin, --bbox) to a class mosaic PNG. With --out and
     /// --mode: build a tile database (Parquet): `train` tiles at every frame of a trajectory, or
     /// the `db` test database of tiles every 1 m along roads.
-    Tiles(Box<TilesArgs>),
+    Tiles(Box<tiles::TilesArgs>),
     /// Pre-process LiDAR scans and tile databases into Parquet training shards: per-point polar
     /// grid indices, features and labels, visibility masks, and the map sampling table.
     ///
@@ -98,6 +95,11 @@ struct MapRegion {
     /// --bbox=-400,-400,400,400.
     #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX", allow_hyphen_values = true)]
     bbox: String,
+    /// How multipolygon relations become areas: `reference` (the reference's parser, for
+    /// parity) or `osmium` (OSM's rules: empty roles are outer, the geometry decides the holes,
+    /// old-style multipolygons, polygons with holes).
+    #[arg(long, value_enum, default_value = "reference")]
+    areas: Areas,
 }
 
 #[derive(Args)]
@@ -120,7 +122,7 @@ fn agreement(args: AgreementArgs) -> Result<()> {
     let proj = Projection::new(lat, lon);
     let region = region_of(&args.map.bbox)?;
     let osm = opal::map::osm::read_regions(&args.map.osm, &opal::map::render::read_regions_of(&proj, &region))?;
-    let map = opal::map::mapdata::MapData::build(&osm, &proj, region.rect())?;
+    let map = opal::map::mapdata::MapData::build(&osm, &proj, region.rect(), args.map.areas)?;
     let footprints = opal::map::footprints::Footprints::of(&map);
     let dir = args.scans.join("sequences").join(&args.seq);
     let a = opal::eval::baseline::agreement::drive_agreement(&footprints, &proj, &dir, &args.seq)?;
@@ -168,60 +170,14 @@ struct ShardsArgs {
     tiles_per_shard: usize,
 }
 
-#[derive(Args)]
-struct TilesArgs {
-    /// OSM extract: .osm.pbf or .osm XML (detected from the content).
-    #[arg(long, value_name = "FILE")]
-    osm: PathBuf,
-    /// Projection origin, degrees, e.g. 49.0137,8.4251 (default: the midpoint of the positions'
-    /// lat/lon bounding box).
-    #[arg(long, value_name = "LAT,LON", allow_hyphen_values = true)]
-    origin: Option<String>,
-    /// Region in metres East/North of the origin; each side a multiple of 100 m, e.g.
-    /// --bbox=-300,-300,300,300 (default: the positions' extent to 100 m plus a 100 m margin).
-    #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX", allow_hyphen_values = true)]
-    bbox: Option<String>,
-    /// Output: raw class mosaic as RGB PNG (R = areas, G = ways, B = nodes; value = class index).
-    #[arg(long, value_name = "OUT.png", conflicts_with = "out")]
-    mosaic: Option<PathBuf>,
-    /// Output: colour picture of the region with a legend (with --mosaic); with positions
-    /// (--trajectory and the like), the drive over it in red with a scale bar.
-    #[arg(long, value_name = "OUT.png", requires = "mosaic")]
-    preview: Option<PathBuf>,
-    /// Draw the map of a drive's --preview at 1/N of the mosaic's resolution (the legend stays).
-    #[arg(long, value_name = "N", default_value_t = 1, requires = "preview")]
-    preview_shrink: usize,
-    /// Output folder of a tile database: tiles.parquet (or tiles-NNNNN.parquet parts),
-    /// manifest.json, mosaic.png, preview.png.
-    #[arg(long, value_name = "DIR", requires = "mode")]
-    out: Option<PathBuf>,
-    /// Kind of database to build (with --out).
-    #[arg(long, value_enum, requires = "out")]
-    mode: Option<Kind>,
-    #[command(flatten)]
-    positions: PositionArgs,
-    /// Sequence name (default: the trailing digits of the positions file's name, e.g. 00).
-    #[arg(long)]
-    seq: Option<String>,
-    /// Road database: keep only samples at least M metres inside the region (50 keeps every
-    /// tile fully inside).
-    #[arg(long, value_name = "M", default_value_t = 0.0)]
-    db_inset: f64,
-    /// Road database: keep only samples near this trajectory CSV (see --margin).
-    #[arg(long, value_name = "CSV")]
-    around: Option<PathBuf>,
-    /// Corridor half-width in metres for --around.
-    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "around")]
-    margin: f64,
-}
-
 /// Where tiles (or simulated scans) are: one source of positions.
 #[derive(Args)]
 struct PositionArgs {
     /// Positions: a trajectory CSV with a header holding frame,lat_deg,lon_deg (OPAL's
     /// kitti_XX.csv), or a plain lat,lon CSV with or without a header.
+    /// `tiles --out` takes several, one database each.
     #[arg(long, value_name = "CSV", group = "source")]
-    trajectory: Option<PathBuf>,
+    trajectory: Vec<PathBuf>,
     /// Positions: KITTI odometry poses (poses/XX.txt), with --kitti-calib and --anchor.
     #[arg(long, value_name = "POSES.txt", group = "source", requires_all = ["kitti_calib", "anchor"])]
     kitti_poses: Option<PathBuf>,
@@ -271,74 +227,14 @@ fn region_of(s: &str) -> Result<Region> {
     Ok(Region::new(b[0], b[1], b[2], b[3])?)
 }
 
-/// `--mosaic`: render a region to PNG.
-fn mosaic(args: &TilesArgs, out: &std::path::Path) -> Result<()> {
-    let t0 = Instant::now();
-    let (Some(origin), Some(bbox)) = (&args.origin, &args.bbox) else {
-        bail!("--mosaic needs --origin and --bbox");
-    };
-    let (lat, lon) = origin_of(origin)?;
-    let region = region_of(bbox)?;
-    let proj = Projection::new(lat, lon);
-    let progress = Progress::new("tiles", (region.tiles_x() * region.tiles_y()) as u64);
-    let (mosaic, stats) = render_file(&args.osm, &proj, &region, &progress)?;
-    progress.finish();
-    let t_write = Instant::now();
-    // the mosaic and its preview together or neither
-    let png =
-        encode_planar_png(mosaic.width, mosaic.height, &mosaic.data).with_context(|| out.display().to_string())?;
-    let mut files: Vec<(&std::path::Path, Vec<u8>)> = vec![(out, png)];
-    let mut wrote = vec![format!("{} ({}x{})", out.display(), mosaic.width, mosaic.height)];
-    if let Some(path) = &args.preview {
-        // with positions, the drive over the map with a scale bar
-        let drive: Vec<[f64; 2]> = match read_positions(&args.positions, None)? {
-            Some((_, positions)) => positions.iter().map(|p| proj.project_unchecked(p.lat, p.lon)).collect(),
-            None => Vec::new(),
-        };
-        let (w, h, rgb) = if drive.is_empty() {
-            opal::map::preview::render(&mosaic)
-        } else {
-            opal::map::preview::render_with_drive(&mosaic, &drive, args.preview_shrink)
-        };
-        files.push((path, encode_rgb_png(w, h, &rgb).with_context(|| path.display().to_string())?));
-        wrote.push(path.display().to_string());
-    }
-    let files: Vec<(&std::path::Path, &[u8])> = files.iter().map(|(p, b)| (*p, b.as_slice())).collect();
-    opal::util::output::write_files_atomic(&files)?;
-    let hist = mosaic.histogram();
-    let px = |c: usize| hist[c].iter().skip(1).sum::<u64>();
-    let absent = if stats.map.absent_refs > 0 {
-        format!(" ({} absent node refs dropped from {} ways)", stats.map.absent_refs, stats.map.ways_with_absent_refs)
-    } else {
-        String::new()
-    };
-    println!(
-        "read {} nodes, {} ways, {} relations{absent}; drew {} areas, {} lines, {} nodes into {} tiles \
-         (pixels: areas {}, ways {}, nodes {}); wrote {} in {:.3} s (read {:.3} s, render {:.3} s, write {:.3} s)",
-        stats.read.nodes,
-        stats.read.ways,
-        stats.read.relations,
-        stats.areas,
-        stats.lines,
-        stats.nodes,
-        stats.tiles,
-        px(0),
-        px(1),
-        px(2),
-        wrote.join(", "),
-        t0.elapsed().as_secs_f64(),
-        stats.read_time.as_secs_f64(),
-        stats.render_time.as_secs_f64(),
-        t_write.elapsed().as_secs_f64(),
-    );
-    Ok(())
-}
-
 /// The positions named on the command line, if any, and the file they came from; their sequence
 /// is `seq`, else the trailing digits of the file's name.
 fn read_positions(args: &PositionArgs, seq: Option<&str>) -> Result<Option<(PathBuf, Vec<Position>)>> {
     let seq = |p: &std::path::Path| seq.map_or_else(|| seq_from_path(p), str::to_string);
-    Ok(Some(if let Some(p) = args.trajectory.as_ref().or(args.positions.as_ref()) {
+    if args.trajectory.len() > 1 {
+        bail!("--trajectory given {} times: only `tiles --out` takes several", args.trajectory.len());
+    }
+    Ok(Some(if let Some(p) = args.trajectory.first().or(args.positions.as_ref()) {
         (p.clone(), positions::read_csv(p, &seq(p), args.skip_first_row)?)
     } else if let Some(p) = &args.kitti_poses {
         let anchor = Anchor::parse(args.anchor.as_deref().unwrap_or_default())?;
@@ -349,86 +245,6 @@ fn read_positions(args: &PositionArgs, seq: Option<&str>) -> Result<Option<(Path
     } else {
         return Ok(None);
     }))
-}
-
-/// `--out`: build a tile database.
-fn database(args: &TilesArgs, out: &std::path::Path, mode: Kind) -> Result<()> {
-    let t0 = Instant::now();
-    let origin = args.origin.as_deref().map(origin_of).transpose()?;
-    let region = args.bbox.as_deref().map(region_of).transpose()?;
-    if region.is_some() && origin.is_none() {
-        bail!("--bbox needs --origin (the region is in metres from it)");
-    }
-    let positions = read_positions(&args.positions, args.seq.as_deref())?.map(|p| p.1);
-    let (kind, tiles) = match (mode, positions) {
-        (Kind::Train, None) => {
-            bail!("--mode train needs positions: --trajectory, --kitti-poses, --oxts or --positions")
-        }
-        (Kind::Train, Some(p)) => (Kind::Train, Tiles::At(p)),
-        (Kind::Db, Some(p)) => (Kind::Db, Tiles::At(p)),
-        (Kind::Db, None) => {
-            let corridor = match &args.around {
-                Some(path) => Some((positions::read_csv(path, &seq_from_path(path), false)?, args.margin)),
-                None => None,
-            };
-            let seq = args.seq.clone().unwrap_or_else(|| seq_from_path(&args.osm));
-            (Kind::Db, Tiles::Roads { seq, inset: args.db_inset, corridor })
-        }
-    };
-    let job = Job {
-        osm: args.osm.clone(),
-        kind,
-        tiles,
-        origin,
-        region,
-        out: out.to_path_buf(),
-        command_line: std::env::args_os().map(|a| a.to_string_lossy().into_owned()).collect::<Vec<_>>().join(" "),
-        // the kill tests' fault-injection point: die after N parts, as a killed run would
-        abort_after_parts: std::env::var("OPAL_ABORT_AFTER_PARTS").ok().and_then(|v| v.parse().ok()),
-    };
-    let s = build(&job)?;
-    let m = &s.write.manifest;
-    let files: Vec<&str> = m.files.iter().map(|f| f.name.as_str()).collect();
-    let samples = s.samples.map(|n| format!(" ({n} road samples, {} kept)", s.tiles)).unwrap_or_default();
-    println!(
-        "wrote {} {} tiles{samples} to {}: {} ({:.1} MB, {} B per tile), manifest.json, mosaic.png, preview.png; \
-         region {} m around {:.7},{:.7}; in {:.2} s (read {:.3} s, render + place {:.3} s, crop + write {:.3} s)",
-        s.tiles,
-        kind.name(),
-        out.display(),
-        files.join(", "),
-        s.write.bytes as f64 / 1e6,
-        s.write.bytes / s.tiles.max(1) as u64,
-        s.region,
-        s.origin.0,
-        s.origin.1,
-        t0.elapsed().as_secs_f64(),
-        s.read_time.as_secs_f64(),
-        s.render_time.as_secs_f64(),
-        s.write_time.as_secs_f64(),
-    );
-    Ok(())
-}
-
-fn tiles(args: TilesArgs) -> Result<()> {
-    use opal::util::output::{refuse_other_kind, refuse_output_over_inputs};
-    let mut inputs: Vec<&std::path::Path> = vec![&args.osm];
-    inputs.extend(args.positions.trajectory.as_deref().or(args.positions.positions.as_deref()));
-    inputs.extend(args.around.as_deref());
-    for out in [&args.mosaic, &args.out].into_iter().flatten() {
-        refuse_output_over_inputs(out, &inputs)?;
-    }
-    if let (Some(mosaic), Some(preview)) = (&args.mosaic, &args.preview) {
-        refuse_output_over_inputs(preview, &[&args.osm, mosaic])?;
-    }
-    if let Some(out) = &args.out {
-        refuse_other_kind(out, "tile database")?;
-    }
-    match (&args.mosaic, &args.out, args.mode) {
-        (Some(out), _, _) => mosaic(&args, out),
-        (None, Some(out), Some(mode)) => database(&args, out, mode),
-        _ => bail!("give --mosaic OUT.png (a region to PNG) or --out DIR --mode train|db (a tile database)"),
-    }
 }
 
 fn shards(args: ShardsArgs) -> Result<()> {
@@ -508,7 +324,7 @@ fn main() -> ExitCode {
     opal::map::osm::quiet_reader_panics();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Tiles(args) => tiles(*args),
+        Command::Tiles(args) => tiles::run(*args),
         Command::Shards(args) => shards(args),
         Command::Simulate(args) => simulate::simulate(*args),
         Command::Agreement(args) => agreement(args),

@@ -172,7 +172,8 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         let Some((file, positions)) = super::read_positions(&args.positions, Some(&args.seq))? else {
             bail!("give the poses: --drive METRES, --trajectory, --kitti-poses, --oxts or --positions");
         };
-        let headings = if args.positions.trajectory.is_some() { positions::read_headings(&file)? } else { Vec::new() };
+        let headings =
+            if !args.positions.trajectory.is_empty() { positions::read_headings(&file)? } else { Vec::new() };
         Poses::At { file, positions, headings, sensor_height_m: SENSOR_HEIGHT_M }
     };
     let mut world = WorldConfig {
@@ -210,6 +211,7 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         osm: args.map.osm,
         origin,
         region,
+        areas: args.map.areas,
         root: args.out,
         seq: args.seq,
         poses,

@@ -144,7 +144,7 @@ pub(crate) mod tests {
         let osm = crate::map::osm::read(&path).unwrap();
         let proj = crate::geo::projection::Projection::new(49.0113, 8.4231);
         let region = Region::new(-400.0, -400.0, 400.0, 400.0).unwrap();
-        let map = MapData::build(&osm, &proj, region.rect()).unwrap();
+        let map = MapData::build(&osm, &proj, region.rect(), Default::default()).unwrap();
         let mosaic = Mosaic::render(&map, &region, &crate::util::progress::Progress::hidden());
         let footprints = Footprints::of(&map);
         let mut tiles = Vec::new();

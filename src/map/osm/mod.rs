@@ -93,15 +93,18 @@ pub struct Way {
 pub enum Role {
     Outer,
     Inner,
+    /// An empty role: ignored by the reference, an outer ring for OSM (`--areas osmium`).
+    Empty,
 }
 
 /// A drawable `type=multipolygon` relation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Multipolygon {
     pub id: i64,
-    pub class: Class,
-    /// Way members with role `outer` or `inner`, in order. Members with other roles are
-    /// ignored, as in the reference.
+    /// `None` for an old-style multipolygon: no area tags of its own, its outer ways carry them.
+    pub class: Option<Class>,
+    /// Way members with role `outer`, `inner` or an empty one, in order. Members with other
+    /// roles are ignored, as in the reference.
     pub members: Vec<(i64, Role)>,
     pub physical: Physical,
 }
@@ -275,11 +278,12 @@ impl Collector {
     }
 }
 
-/// Parse a relation member role; `None` for roles the reference ignores.
+/// Parse a relation member role; `None` for roles no area rule uses.
 fn role(s: &str) -> Option<Role> {
     match s {
         "outer" => Some(Role::Outer),
         "inner" => Some(Role::Inner),
+        "" => Some(Role::Empty),
         _ => None,
     }
 }
