@@ -213,7 +213,8 @@ pub(super) fn read(path: &Path, regions: &Regions) -> Result<OsmData> {
     let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
     let progress = Progress::new("read MiB", size >> 20);
     let mut source = Blocks::streamed(path, &progress);
-    let mut s = Stream::default();
+    let n = regions.boxes().len();
+    let mut s = Stream { nodes: Runs::new(n), ways: Runs::new(n), ..Stream::default() };
     source.each_chunk(&|_| true, &mut |blocks| s.chunk(path, regions, blocks))?;
     progress.finish();
     s.data.bounds = source.bounds;

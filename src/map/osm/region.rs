@@ -84,45 +84,87 @@ impl Regions {
     }
 }
 
-/// Codes by ascending id, as runs: `starts[k]` is the first id of run `k`, of code `codes[k]`.
+/// Codes by ascending id, as runs of equal codes: each run's first id and its code.
 /// An id between two present ids reads the code of the run before it (an absent node or way:
 /// it can only make a test keep more, never less, which costs memory, not correctness).
-#[derive(Debug, Clone, Default)]
+///
+/// This is the one part of a region read that grows with the file rather than the region: on
+/// the real 2013 Liechtenstein extract the nodes' codes for Vaduz change every 12 ids (5618 runs
+/// of 65 733 nodes), so a run costs 5 bytes (the id as a 4-byte offset from its chunk's first
+/// id, the code in as few bytes as the regions need: 1 for one or two).
+#[derive(Debug, Clone)]
 pub struct Runs {
-    starts: Vec<i64>,
-    codes: Vec<Code>,
-    last: Option<i64>,
+    /// The first id of each chunk of runs and the index of its first run; a chunk starts where
+    /// an id lies more than `u32::MAX` beyond the chunk's first id.
+    chunks: Vec<(i64, usize)>,
+    /// Each run's first id less its chunk's first id.
+    offsets: Vec<u32>,
+    /// Each run's code, `width` bytes little-endian.
+    codes: Vec<u8>,
+    width: usize,
+    last: Option<(i64, Code)>,
+}
+
+impl Default for Runs {
+    /// Runs of codes of any number of regions.
+    fn default() -> Runs {
+        Runs::new(MAX_REGIONS)
+    }
 }
 
 impl Runs {
+    /// Runs of codes of `regions` regions (at most [`MAX_REGIONS`]).
+    pub fn new(regions: usize) -> Runs {
+        let width = regions.clamp(1, MAX_REGIONS).div_ceil(2);
+        Runs { chunks: Vec::new(), offsets: Vec::new(), codes: Vec::new(), width, last: None }
+    }
+
     /// Append the code of `id`; `false` if `id` does not follow the last one (an unsorted file).
     pub fn push(&mut self, id: i64, code: Code) -> bool {
-        if self.last.is_some_and(|l| id <= l) {
+        if self.last.is_some_and(|(l, _)| id <= l) {
             return false;
         }
-        self.last = Some(id);
-        if self.codes.last() != Some(&code) {
-            self.starts.push(id);
-            self.codes.push(code);
+        let same = self.last.is_some_and(|(_, c)| c == code);
+        self.last = Some((id, code));
+        if same {
+            return true;
         }
+        let base = match self.chunks.last() {
+            Some(&(base, _)) if id - base <= u32::MAX as i64 => base,
+            _ => {
+                self.chunks.push((id, self.offsets.len()));
+                id
+            }
+        };
+        self.offsets.push((id - base) as u32);
+        self.codes.extend_from_slice(&code.to_le_bytes()[..self.width]);
         true
     }
 
     /// The code of `id`; [`ALL`] before the first id.
     pub fn get(&self, id: i64) -> Code {
-        match self.starts.partition_point(|&s| s <= id) {
-            0 => ALL,
-            k => self.codes[k - 1],
+        let c = self.chunks.partition_point(|&(base, _)| base <= id);
+        if c == 0 {
+            return ALL;
         }
+        let (base, first) = self.chunks[c - 1];
+        let end = self.chunks.get(c).map_or(self.offsets.len(), |next| next.1);
+        let k = match u32::try_from(id - base) {
+            Ok(off) => first + self.offsets[first..end].partition_point(|&o| o <= off),
+            Err(_) => end,
+        };
+        let mut bytes = [0u8; 8];
+        bytes[..self.width].copy_from_slice(&self.codes[(k - 1) * self.width..k * self.width]);
+        Code::from_le_bytes(bytes)
     }
 
     /// Runs held.
     pub fn len(&self) -> usize {
-        self.starts.len()
+        self.offsets.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.starts.is_empty()
+        self.offsets.is_empty()
     }
 
     /// The AND of the codes of `ids`.
@@ -202,5 +244,36 @@ mod tests {
         assert_eq!(runs.and([3, 20]), 5);
         assert_eq!(runs.and([3, 9]), 0);
         assert!(!runs.push(20, 1) && !runs.push(2, 1), "not after the last id");
+    }
+
+    #[test]
+    fn runs_read_back_what_was_pushed_across_chunks_and_code_widths() {
+        // ids with gaps beyond u32 (new chunks), codes of one region and of sixteen
+        let mut state = 7u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state >> 33
+        };
+        for regions in [1, 3, 16] {
+            let mask = if regions == 16 { u64::MAX } else { (1u64 << (4 * regions)) - 1 };
+            let mut runs = Runs::new(regions);
+            let mut pushed = Vec::new();
+            let mut id = -5_000_000_000i64;
+            for _ in 0..3000 {
+                id += 1 + if next() % 50 == 0 { 5_000_000_000 } else { (next() % 4) as i64 };
+                let code = if next() % 3 == 0 { pushed.last().map_or(0, |p: &(i64, u64)| p.1) } else { next() & mask };
+                assert!(runs.push(id, code));
+                pushed.push((id, code));
+            }
+            assert!(runs.chunks.len() > 30 && runs.len() < pushed.len(), "{} chunks", runs.chunks.len());
+            for w in pushed.windows(2) {
+                let ((a, code), (b, _)) = (w[0], w[1]);
+                for probe in [a, a + 1, (a + b) / 2, b - 1].into_iter().filter(|&p| p < b) {
+                    assert_eq!(runs.get(probe), code, "{regions} regions, id {probe}");
+                }
+            }
+            assert_eq!(runs.get(pushed[0].0 - 1), ALL);
+            assert_eq!(runs.get(i64::MAX), pushed.last().unwrap().1);
+        }
     }
 }

@@ -114,8 +114,8 @@ impl Sink for Fetch<'_> {
 pub(super) fn read(path: &Path, regions: &Regions) -> Result<OsmData> {
     let mut s = Stream {
         regions,
-        nodes: Runs::default(),
-        ways: Runs::default(),
+        nodes: Runs::new(regions.boxes().len()),
+        ways: Runs::new(regions.boxes().len()),
         coords: HashMap::default(),
         kept_ways: Vec::new(),
         data: OsmData::default(),
