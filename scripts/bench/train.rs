@@ -106,7 +106,7 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
 }
 
 fn main() {
-    alloc::keep_freed_memory();
+    alloc::purge(alloc::Purge::Never);
     let mode = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_else(|| "step-small-2".into());
     let pairs = pairs();
     let (device, on) = opal::net::device::device_from_env().unwrap();

@@ -1,5 +1,7 @@
 //! `opal-build`: build OPAL map databases from OpenStreetMap extracts.
 
+#[path = "../common/alloc.rs"]
+mod alloc;
 mod simulate;
 mod tiles;
 
@@ -316,13 +318,17 @@ fn shards(args: ShardsArgs) -> Result<()> {
 
 /// mimalloc: it keeps the per-scan buffers of the shard build for the next scan instead of
 /// returning them to the kernel (the full KITTI 00 shard benchmark took 3.7 s with the system
-/// allocator and 1.2 s with it, most of the difference page faults).
+/// allocator and 1.2 s with it, most of the difference page faults). The commands that read a
+/// region of an OSM file return freed memory at once ([`alloc::Purge::AtOnce`]).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
     opal::map::osm::quiet_reader_panics();
     let cli = Cli::parse();
+    if matches!(cli.command, Command::Tiles(_) | Command::Simulate(_) | Command::Agreement(_)) {
+        alloc::purge(alloc::Purge::AtOnce);
+    }
     let result = match cli.command {
         Command::Tiles(args) => tiles::run(*args),
         Command::Shards(args) => shards(args),

@@ -261,12 +261,12 @@ fn run_plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
-/// mimalloc, told to keep freed memory ([`alloc::keep_freed_memory`]).
+/// mimalloc, told to keep freed memory ([`alloc::Purge::Never`]).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
-    alloc::keep_freed_memory();
+    alloc::purge(alloc::Purge::Never);
     let cli = Cli::parse();
     let result = opal::net::ops::ops_from_env().map_err(anyhow::Error::from).and_then(|_| match cli.command {
         Command::Train(a) => run_train(*a),
