@@ -97,7 +97,8 @@ pub enum Role {
     Empty,
 }
 
-/// A drawable `type=multipolygon` relation.
+/// A `type=multipolygon` relation that may be drawn: one with an area class, or an old-style one
+/// (no area tags of its own; drawn with `--areas osmium` only).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Multipolygon {
     pub id: i64,
@@ -128,7 +129,7 @@ pub struct OsmData {
     pub nodes: Vec<PoiNode>,
     /// Kept ways, in file order.
     pub ways: Vec<Way>,
-    /// Drawable multipolygons, in file order.
+    /// Multipolygons that may be drawn ([`Multipolygon`]), in file order.
     pub relations: Vec<Multipolygon>,
     /// Street furniture nodes (trees, poles, signs), in file order.
     pub props: Vec<Prop>,
