@@ -73,6 +73,14 @@ pub fn square(base: i64, dlat: f64) -> String {
         .join("\n")
 }
 
+/// The mosaic and map data of the 200 m square around (48, 8) of the file `f`.
+fn render_square(f: &Path) -> (opal::map::mosaic::Mosaic, opal::map::mapdata::MapData) {
+    let data = osm::read(f).unwrap();
+    let proj = Projection::new(48.0, 8.0);
+    let region = Region::new(-100.0, -100.0, 100.0, 100.0).unwrap();
+    render_data(&data, &proj, &region, Default::default(), &Progress::hidden()).unwrap()
+}
+
 #[test]
 fn way_and_relation_with_the_same_id_are_both_drawn() {
     let dir = scratch("same-id");
@@ -86,16 +94,7 @@ fn way_and_relation_with_the_same_id_are_both_drawn() {
         square(11, -0.0008)
     );
     write_xml(&f, &body);
-    let data = osm::read(&f).unwrap();
-    let proj = Projection::new(48.0, 8.0);
-    let (m, map) = render_data(
-        &data,
-        &proj,
-        &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(),
-        Default::default(),
-        &Progress::hidden(),
-    )
-    .unwrap();
+    let (m, map) = render_square(&f);
     assert_eq!(map.areas.len(), 2);
     let h = m.histogram();
     assert!(h[0][1] > 0, "the relation's building is drawn");
@@ -112,16 +111,7 @@ fn absent_node_references_are_dropped_and_counted() {
         square(1, 0.0)
     );
     write_xml(&f, &body);
-    let data = osm::read(&f).unwrap();
-    let proj = Projection::new(48.0, 8.0);
-    let (m, map) = render_data(
-        &data,
-        &proj,
-        &Region::new(-100.0, -100.0, 100.0, 100.0).unwrap(),
-        Default::default(),
-        &Progress::hidden(),
-    )
-    .unwrap();
+    let (m, map) = render_square(&f);
     assert_eq!((map.stats.absent_refs, map.stats.ways_with_absent_refs), (1, 1));
     assert_eq!(map.lines.len(), 1);
     assert_eq!(map.lines[0].xy.len(), 3);
