@@ -49,7 +49,7 @@ demo: build $(PYTHON)
 	@echo "== a simulated labelled drive through central Karlsruhe (KITTI layout), with previews"
 	$(BIN) simulate --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
 	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --out $(OUT)/sim --seq 00 --drive 100 \
-	  --sensor $(SAMPLES)/sensors/kitti_hdl64e_s2.csv --preview $(OUT)/sim_preview --preview-every 25
+	  --preview $(OUT)/sim_preview --preview-every 25
 	@echo "== localise the simulated drive: the shipped model (trained on simulated Liechtenstein, never on"
 	@echo "   Karlsruhe) and the baselines, against the road database within 100 m of the drive"
 	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \

@@ -44,6 +44,10 @@ pub enum Error {
     Parquet { path: PathBuf, err: parquet::errors::ParquetError },
     #[error("{}: {err}", path.display())]
     Arrow { path: PathBuf, err: arrow_schema::ArrowError },
+    /// A stage ended at a fault-injection point of the kill tests, as a killed run would stop
+    /// (the binaries exit with code 3).
+    #[error("interrupted after {0} (a fault-injection point)")]
+    Interrupted(String),
 }
 
 /// `Result` with the library's [`Error`].

@@ -40,6 +40,7 @@ pub fn train_db(tmp: &Path) -> PathBuf {
         region: None,
         areas: Default::default(),
         out: db.clone(),
+        inputs: Vec::new(),
         command_line: "bench".into(),
         abort_after_parts: None,
     })

@@ -89,6 +89,7 @@ fn main() {
     let job = |out: &Path, dbs: Vec<PathBuf>, scans: Vec<shards::ScanSource>| shards::Job {
         out: out.into(),
         tile_dbs: dbs,
+        inputs: Vec::new(),
         scans,
         layout: Some(shards::Layout::Kitti),
         labels: Labels::None,
@@ -107,6 +108,7 @@ fn main() {
         region: None,
         areas: Default::default(),
         out: tiny_db.clone(),
+        inputs: Vec::new(),
         command_line: "bench".into(),
         abort_after_parts: None,
     })

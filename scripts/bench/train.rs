@@ -44,6 +44,7 @@ fn pairs() -> Vec<Pair> {
     shards::build(&shards::Job {
         out: out.clone(),
         tile_dbs: vec![db],
+        inputs: Vec::new(),
         scans: vec![src],
         layout: Some(shards::Layout::Kitti),
         labels: Labels::None,

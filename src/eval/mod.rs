@@ -303,6 +303,8 @@ pub fn top1_hits(method: &Method, shards: &ShardSet, sets: &[String], threshold_
 /// (`metrics.json`, `recall_curve.csv`, `recall_curve.png`, `queries.csv`, `trajectory.png`).
 pub fn evaluate(job: &EvalJob, method: &Method, verbose: bool) -> Result<EvalReport> {
     let t0 = Instant::now();
+    let inputs: Vec<&std::path::Path> = std::iter::once(job.shards.as_path()).chain(job.map.as_deref()).collect();
+    let _claim = crate::util::job::claim(&crate::util::job::EVALUATION, &job.out, &inputs)?;
     let shards = ShardSet::open(&job.shards)?;
     shards.verify()?;
     let describer = Describer::new(method);

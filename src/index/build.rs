@@ -91,8 +91,8 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
         let names: Vec<String> = job.databases.iter().map(|d| d.display().to_string()).collect();
         return Err(Error::Usage(format!("the databases hold no tiles: {}", names.join(", "))));
     }
-    let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
-    crate::util::output::remove_stale_temporaries(&job.out)?;
+    let inputs: Vec<&Path> = job.databases.iter().map(|p| p.as_path()).chain([job.source]).collect();
+    let _claim = crate::util::job::claim(&crate::util::job::DESCRIPTOR_INDEX, &job.out, &inputs)?;
     let valid = job.model.valid();
     let sampler = PolarResampler::new(valid.grid(), job.device);
     let dim = tile_descriptors(&valid, &sampler, &[(&dbs[0].1.raster(0)?[..], [0; 360])]).dim;

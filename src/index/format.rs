@@ -99,6 +99,32 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     crate::util::output::read_versioned_json(&dir.join(MANIFEST), |m: &Manifest| m.schema_version, INDEX_VERSION)
 }
 
+/// Every file `index.json` lists: the descriptor parts, the compact codes and their projection,
+/// the building store, then the float32 store.
+pub fn listed_files(m: &Manifest) -> Vec<&FileEntry> {
+    let compact = m.compact.iter().flat_map(|c| [&c.codes, &c.projection]);
+    m.parts.iter().chain(compact).chain(&m.building_store).chain(&m.float_store).collect()
+}
+
+/// Check the files of the index in `dir` against `m`: each one's size, and its sha256 unless it
+/// is the float32 store and `store_sha256` is false (a store of 1 M tiles is 8 GB, read a row
+/// at a time by a search). Returns the files and bytes checked.
+pub fn verify_files(dir: &Path, m: &Manifest, store_sha256: bool) -> Result<(usize, u64)> {
+    let (mut files, mut bytes) = (0, 0);
+    for f in listed_files(m) {
+        let path = dir.join(&f.name);
+        let len = std::fs::metadata(&path).map_err(|e| Error::io(&path, e))?.len();
+        if len != f.bytes {
+            return Err(Error::Invalid { path, msg: format!("{len} bytes, {MANIFEST} says {}", f.bytes) });
+        }
+        if store_sha256 || f.name != FLOAT_STORE {
+            crate::util::hash::verify_sha256(&path, &f.sha256)?;
+        }
+        (files, bytes) = (files + 1, bytes + len);
+    }
+    Ok((files, bytes))
+}
+
 /// Write `DIR/index.json` atomically.
 pub fn write_manifest(dir: &Path, m: &Manifest) -> Result<()> {
     let json = serde_json::to_string_pretty(m).expect("serialisable") + "\n";

@@ -29,15 +29,28 @@ pub struct LocateJob<'a> {
     /// ([`crate::eval::rerank`]).
     pub rerank: Option<usize>,
     pub options: Options,
+    /// Refuse a scan with fewer points than this after the filter (its file named); below
+    /// [`SPARSE_POINTS`] a scan is located but its result says how few it had.
+    pub min_points: Option<usize>,
     pub device: &'a Device,
     pub verbose: bool,
 }
+
+/// Points (after the range and NaN filter) below which a scan sees too little for its answer
+/// to mean much: a full KITTI scan keeps about 120 000, the network samples
+/// [`crate::net::model::OpalConfig::points_per_scan`] of them when set, and a scan with a few
+/// hundred sees only its nearest surroundings.
+pub const SPARSE_POINTS: usize = 1000;
 
 /// One located scan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScanResult {
     pub seq: String,
     pub frame: i32,
+    /// Its file.
+    pub file: std::path::PathBuf,
+    /// Its points after the filter.
+    pub points: usize,
     /// Its true position, when known: `[lat, lon]`.
     pub lat_lon: Option<[f64; 2]>,
     /// The best tiles (index rows), best first, with their cosine similarities.
@@ -118,7 +131,13 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
                     let labels = labels.as_deref().zip(label_file);
                     let mut data = lidar::process(&points, labels, job.options)?;
                     data.sort_by_cell();
-                    let frame = src.frames[k].0;
+                    let (frame, file) = (src.frames[k].0, &src.frames[k].1);
+                    if let Some(min) = job.min_points.filter(|&m| data.kept.len() < m) {
+                        return Err(Error::Invalid {
+                            path: file.clone(),
+                            msg: format!("{} points after the filter, fewer than the {min} asked for", data.kept.len()),
+                        });
+                    }
                     let lat_lon = src.positions.iter().find(|p| p.frame == frame).map(|p| [p.lat, p.lon]);
                     Ok(ScanRecord::from_processed(&src.seq, frame, data, lat_lon, None))
                 })
@@ -135,8 +154,9 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
             t.preprocess += (t2 - t1).as_secs_f64();
             t.describe += (t3 - t2).as_secs_f64();
             t.search += (t4 - t3).as_secs_f64();
-            for (r, top) in records.into_iter().zip(top) {
-                out.push(ScanResult { seq: r.seq, frame: r.frame, lat_lon: r.lat_lon, top });
+            for ((r, top), &k) in records.into_iter().zip(top).zip(chunk) {
+                let (file, points) = (src.frames[k].1.clone(), r.cells.len());
+                out.push(ScanResult { seq: r.seq, frame: r.frame, file, points, lat_lon: r.lat_lon, top });
             }
             progress.inc(chunk.len() as u64);
         }

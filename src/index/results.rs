@@ -1,4 +1,5 @@
-//! The results of `locate` as a file: one row per scan and rank (`seq`, `frame`, `rank`, the
+//! The results of `locate` as a file: one row per scan and rank (`seq`, `frame`, the scan's
+//! `points` after the filter, `rank`, the
 //! tile's `tile_id`, `db`, `lat`, `lon`, `east`, `north`, the `similarity`, and where the scan's
 //! position is known `scan_lat`, `scan_lon` and `error_m`), as CSV, Parquet or GeoJSON (a point
 //! feature per row, at the tile), chosen by the file's extension and written atomically.
@@ -40,6 +41,7 @@ impl ResultFormat {
 struct Row<'a> {
     seq: &'a str,
     frame: i32,
+    points: usize,
     rank: u32,
     tile: &'a super::format::IndexTile,
     db: &'a str,
@@ -57,6 +59,7 @@ fn rows<'a>(index: &'a Index, located: &'a Located) -> Vec<Row<'a>> {
             out.push(Row {
                 seq: &s.seq,
                 frame: s.frame,
+                points: s.points,
                 rank: rank as u32 + 1,
                 tile,
                 db: &index.manifest.databases[tile.db].name,
@@ -76,14 +79,15 @@ pub fn write_results(path: &Path, index: &Index, located: &Located) -> Result<us
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v}"));
     match format {
         ResultFormat::Csv => write_atomic(path, |w| {
-            writeln!(w, "seq,frame,rank,tile_id,db,lat,lon,east,north,similarity,scan_lat,scan_lon,error_m")?;
+            writeln!(w, "seq,frame,points,rank,tile_id,db,lat,lon,east,north,similarity,scan_lat,scan_lon,error_m")?;
             for r in &rows {
                 let t = r.tile;
                 writeln!(
                     w,
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                     r.seq,
                     r.frame,
+                    r.points,
                     r.rank,
                     t.tile_id,
                     r.db,
@@ -107,7 +111,7 @@ pub fn write_results(path: &Path, index: &Index, located: &Located) -> Result<us
                         "type": "Feature",
                         "geometry": {"type": "Point", "coordinates": [r.tile.lon, r.tile.lat]},
                         "properties": {
-                            "seq": r.seq, "frame": r.frame, "rank": r.rank, "tile_id": r.tile.tile_id,
+                            "seq": r.seq, "frame": r.frame, "points": r.points, "rank": r.rank, "tile_id": r.tile.tile_id,
                             "db": r.db, "east": r.tile.east, "north": r.tile.north, "similarity": r.similarity,
                             "scan_lat": r.scan.map(|s| s[0]), "scan_lon": r.scan.map(|s| s[1]), "error_m": r.error_m,
                         }
@@ -127,6 +131,7 @@ fn write_parquet(path: &Path, rows: &[Row]) -> Result<()> {
     let schema = Arc::new(Schema::new(vec![
         f("seq", DataType::Utf8, false),
         f("frame", DataType::Int32, false),
+        f("points", DataType::UInt64, false),
         f("rank", DataType::UInt32, false),
         f("tile_id", DataType::UInt64, false),
         f("db", DataType::Utf8, false),
@@ -145,6 +150,7 @@ fn write_parquet(path: &Path, rows: &[Row]) -> Result<()> {
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.seq))),
         Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.frame))),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.points as u64))),
         Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.rank))),
         Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.tile.tile_id))),
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.db))),

@@ -38,18 +38,35 @@ pub struct Index {
     all: std::sync::OnceLock<Descriptors>,
 }
 
-impl Index {
-    /// Open a complete index: its parts' positions and its compact codes are read, every size
-    /// checked against `index.json`.
-    pub fn open(dir: &Path) -> Result<Index> {
-        let manifest = format::read_manifest(dir)?;
+/// The manifest of the complete index in `dir`.
+fn complete_manifest(dir: &Path) -> Result<Manifest> {
+    let manifest = format::read_manifest(dir)?;
+    if !manifest.complete {
         let path = dir.join(format::MANIFEST);
-        if !manifest.complete {
-            return Err(Error::Invalid { path, msg: "the index is incomplete (rerun opal-train index)".into() });
-        }
+        return Err(Error::Invalid { path, msg: "the index is incomplete (rerun opal-train index)".into() });
+    }
+    Ok(manifest)
+}
+
+/// Check every file of the complete index in `dir` against `index.json`, the float32 store's
+/// sha256 too: its tiles, and the files and bytes checked.
+pub fn verify(dir: &Path) -> Result<(usize, usize, u64)> {
+    let manifest = complete_manifest(dir)?;
+    let (files, bytes) = format::verify_files(dir, &manifest, true)?;
+    Ok((manifest.tiles, files, bytes))
+}
+
+impl Index {
+    /// Open a complete index: every file's size and, but the float32 store's, its sha256 checked
+    /// against `index.json` ([`format::verify_files`]), then its parts' positions and its compact
+    /// codes read.
+    pub fn open(dir: &Path) -> Result<Index> {
+        let manifest = complete_manifest(dir)?;
+        let path = dir.join(format::MANIFEST);
         if manifest.tiles == 0 {
             return Err(Error::Invalid { path, msg: "the index holds no tiles".into() });
         }
+        format::verify_files(dir, &manifest, false)?;
         let names: Vec<String> = manifest.databases.iter().map(|d| d.name.clone()).collect();
         let mut tiles = Vec::with_capacity(manifest.tiles);
         for p in &manifest.parts {

@@ -35,14 +35,16 @@ pub struct Job {
     pub out: PathBuf,
     pub tile_dbs: Vec<PathBuf>,
     pub scans: Vec<ScanSource>,
+    /// The files and folders the scans and their positions come from (an output over one is
+    /// refused).
+    pub inputs: Vec<PathBuf>,
     pub layout: Option<Layout>,
     pub labels: Labels,
     pub options: Options,
     pub frames_per_shard: usize,
     pub tiles_per_shard: usize,
-    /// End the process at once, with no clean-up, as a kill would, once this many shards are
-    /// written and recorded: the fault-injection point of the resume tests
-    /// (`OPAL_ABORT_AFTER_SHARDS` in `opal-build`).
+    /// Stop at once, as a kill would, once this many shards are written and recorded: the
+    /// fault-injection point of the resume tests (`OPAL_ABORT_AFTER_SHARDS` in `opal-build`).
     pub abort_after: Option<usize>,
 }
 
@@ -234,8 +236,8 @@ pub fn build(job: &Job) -> Result<Summary> {
             return Err(Error::Usage(msg));
         }
     }
-    let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
-    crate::util::output::remove_stale_temporaries(&job.out)?;
+    let inputs: Vec<&Path> = job.tile_dbs.iter().chain(&job.inputs).map(|p| p.as_path()).collect();
+    let _claim = crate::util::job::claim(&crate::util::job::SHARD_SET, &job.out, &inputs)?;
     let open = |d: &PathBuf| -> Result<(String, Arc<TileDb>)> {
         // a damaged database, or one whose rebuild was killed between its renames (new parts
         // beside the old manifest), fails its checksums here
@@ -402,10 +404,7 @@ pub fn build(job: &Job) -> Result<Summary> {
             s.shards_written
         };
         manifest_now(false, &d)?;
-        if job.abort_after.is_some_and(|n| written >= n) {
-            eprintln!("interrupted after {written} shards (OPAL_ABORT_AFTER_SHARDS)");
-            std::process::exit(3);
-        }
+        crate::util::job::abort_point(job.abort_after, written, "shards")?;
         Ok(())
     })?;
     progress.finish();

@@ -208,7 +208,7 @@ fn on_terrain_things_stand_on_the_ground_and_the_tilted_scan_lands_on_it() {
     let pose = Pose::level([x, y, 1.73], 0.6).on(t);
     assert!((pose.position[2] - t.height(x, y) - 1.73).abs() < 1e-12 && pose.tilt != [0.0, 0.0]);
     let cfg = ScanConfig { range_noise: 0.0, ..ScanConfig::default() };
-    let scan = simulate(&w, &crate::sim::sensor::kitti_for_tests(), pose, &cfg);
+    let scan = simulate(&w, &crate::sim::sensor::Sensor::kitti(), pose, &cfg);
     let tilt = super::terrain::tilt_of(pose.tilt[0], pose.tilt[1]);
     let (s, c) = pose.heading.sin_cos();
     let mut ground = 0;

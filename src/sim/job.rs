@@ -6,20 +6,24 @@
 use super::build::{build_world, WorldStats};
 use super::config::WorldConfig;
 use super::drive::{drive, poses_at, DriveConfig};
-use super::output::{calib_txt, poses_txt, trajectory_csv, write_scan};
+use super::layout::SeqFiles;
+use super::output::{calib_txt, imu_poses_txt, imu_to_velo_txt, oxts_txt, poses_txt, trajectory_csv, write_scan};
 use super::scan::{simulate, Pose, ScanConfig, SimScan};
-use super::sensor::Sensor;
+use super::sensor::{Sensor, KITTI_HDL64E_CSV};
 use crate::error::{Error, Result};
 use crate::geo::projection::Projection;
 use crate::map::mapdata::MapData;
 use crate::map::mosaic::{Mosaic, Region};
 use crate::map::render::check_coverage;
+use crate::shards::Layout;
 use crate::tiledb::positions::Position;
 use crate::util::hash::sha256_file;
+use crate::util::job::{claim_with, SIMULATED_SEQUENCE};
 use crate::util::output::{write_atomic, write_rgb_png};
 use crate::util::progress::Progress;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use sha2::Digest;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -42,18 +46,21 @@ pub struct Job {
     pub region: Region,
     /// How multipolygons become areas.
     pub areas: crate::map::multipolygon::Areas,
-    /// The dataset root: the sequence goes to `root/sequences/SEQ/`.
+    /// The dataset root: the sequence goes to `root/sequences/SEQ/` (KITTI's layout) or
+    /// `root/data_3d_raw/SEQ/` and its siblings (KITTI-360's, [`SeqFiles`]).
     pub root: PathBuf,
+    pub layout: Layout,
     pub seq: String,
     pub poses: Poses,
-    pub sensor: PathBuf,
+    /// The LiDAR's calibration CSV; `None`: the built-in KITTI HDL-64E S2 ([`Sensor::kitti`]).
+    pub sensor: Option<PathBuf>,
     pub world: WorldConfig,
     pub scan: ScanConfig,
     pub seed: u64,
     /// A preview PNG of every `preview_every`-th frame into this folder.
     pub preview: Option<(PathBuf, usize)>,
-    /// Exit the process (code 3) once the first this many frames are done, as a killed run
-    /// would stop: the tests' fault-injection point.
+    /// Stop ([`Error::Interrupted`]) once the first this many frames are done, as a killed run
+    /// would: the tests' fault-injection point.
     pub abort_after: Option<usize>,
 }
 
@@ -70,6 +77,9 @@ pub struct Summary {
     pub world_time: Duration,
     pub scan_time: Duration,
 }
+
+/// The sensor input's name in `simulation.json` when no calibration file is given.
+const BUILT_IN_SENSOR: &str = "built-in: samples/sensors/kitti_hdl64e_s2.csv";
 
 /// Frames simulated at the same time.
 const FRAMES_IN_FLIGHT: usize = 4;
@@ -157,17 +167,33 @@ fn setup(job: &Job, inputs: &[Input]) -> serde_json::Value {
         },
         "world": job.world,
     });
-    // the reference's areas are the default, not recorded: earlier records stay valid
+    // the reference's areas and KITTI's layout are the defaults, not recorded: earlier records
+    // stay valid
     if job.areas == crate::map::multipolygon::Areas::Osmium {
         v["areas"] = "osmium".into();
+    }
+    if job.layout == Layout::Kitti360 {
+        v["layout"] = "kitti360".into();
     }
     v
 }
 
-/// A frame of an earlier run, if both its files are whole: its labels.
-fn existing_frame(dir: &Path, frame: usize) -> Option<Vec<u32>> {
-    let bin = std::fs::metadata(dir.join(format!("velodyne/{frame:06}.bin"))).ok()?;
-    let labels = std::fs::read(dir.join(format!("labels/{frame:06}.label"))).ok()?;
+/// The file the poses were read from, if any.
+fn poses_file(job: &Job) -> Option<&Path> {
+    match &job.poses {
+        Poses::At { file, .. } => Some(file),
+        Poses::Drive(_) => None,
+    }
+}
+
+/// A frame of an earlier run, if both its files are whole (and its OXTS record, in KITTI-360's
+/// layout): its labels.
+fn existing_frame(files: &SeqFiles, frame: usize) -> Option<Vec<u32>> {
+    let bin = std::fs::metadata(files.scan(frame)).ok()?;
+    let labels = std::fs::read(files.label(frame)).ok()?;
+    if files.layout == Layout::Kitti360 && !files.oxts(frame).is_file() {
+        return None;
+    }
     (bin.len() == 4 * labels.len() as u64)
         .then(|| labels.chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).collect())
 }
@@ -175,7 +201,20 @@ fn existing_frame(dir: &Path, frame: usize) -> Option<Vec<u32>> {
 /// Run the simulation.
 pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
     let t0 = Instant::now();
-    let sensor = Sensor::read_csv(&job.sensor)?;
+    let files = SeqFiles::new(&job.root, job.layout, &job.seq);
+    let dir = files.home.clone();
+    let inputs: Vec<&Path> =
+        [Some(job.osm.as_path()), job.sensor.as_deref(), poses_file(job)].into_iter().flatten().collect();
+    let beside = files.others();
+    let beside: Vec<&Path> = beside.iter().map(|p| p.as_path()).collect();
+    let _claim = claim_with(&SIMULATED_SEQUENCE, &dir, &beside, &inputs)?;
+    let (sensor, sensor_input) = match &job.sensor {
+        Some(path) => (Sensor::read_csv(path)?, Input { path: path.display().to_string(), sha256: sha256_file(path)? }),
+        None => {
+            let sha256 = format!("{:x}", sha2::Sha256::digest(KITTI_HDL64E_CSV));
+            (Sensor::kitti(), Input { path: BUILT_IN_SENSOR.into(), sha256 })
+        }
+    };
     let proj = Projection::new(job.origin.0, job.origin.1);
     let osm = crate::map::osm::read_regions(&job.osm, &crate::map::render::read_regions_of(&proj, &job.region))?;
     check_coverage(&osm, &proj, &job.region)?;
@@ -186,26 +225,19 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
     let poses: Vec<Pose> = poses.into_iter().map(|p| p.on(world.terrain())).collect();
     let world_time = t0.elapsed();
 
-    let mut inputs = vec![
-        Input { path: job.osm.display().to_string(), sha256: sha256_file(&job.osm)? },
-        Input { path: job.sensor.display().to_string(), sha256: sha256_file(&job.sensor)? },
-    ];
-    if let Poses::At { file, .. } = &job.poses {
+    let mut inputs = vec![Input { path: job.osm.display().to_string(), sha256: sha256_file(&job.osm)? }, sensor_input];
+    if let Some(file) = poses_file(job) {
         inputs.push(Input { path: file.display().to_string(), sha256: sha256_file(file)? });
     }
     let setup = setup(job, &inputs);
-    let dir = job.root.join("sequences").join(&job.seq);
-    let record_path = dir.join("simulation.json");
+    let record_path = files.record();
     // frames of an earlier run count only if it had the same set-up; otherwise start afresh
     let earlier: Option<Record> =
         std::fs::read_to_string(&record_path).ok().and_then(|t| serde_json::from_str(&t).ok());
     let reuse = earlier.is_some_and(|e| e.setup == setup);
     if !reuse {
-        for sub in ["velodyne", "labels"] {
-            let d = dir.join(sub);
-            if d.exists() {
-                std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
-            }
+        for d in files.frame_dirs().iter().filter(|d| d.exists()) {
+            std::fs::remove_dir_all(d).map_err(|e| Error::io(d, e))?;
         }
     }
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
@@ -244,13 +276,16 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
                 let pose = &poses[frame];
                 let preview = job.preview.as_ref().filter(|(_, every)| frame % (*every).max(1) == 0);
                 // an earlier run's frame is read back only when it can be kept
-                let old = if reuse && preview.is_none() { existing_frame(&dir, frame) } else { None };
+                let old = if reuse && preview.is_none() { existing_frame(&files, frame) } else { None };
                 if let Some(labels) = old {
                     return Ok(FrameDone { labels, kept: true, previewed: false });
                 }
                 let cfg = ScanConfig { seed: job.seed.wrapping_add(frame as u64), ..job.scan };
                 let scan = simulate(&world, &sensor, *pose, &cfg);
-                write_scan(&dir, frame, &scan)?;
+                write_scan(&files, frame, &scan)?;
+                if job.layout == Layout::Kitti360 {
+                    write_text(&files.oxts(frame), &oxts_txt(pose, &proj))?;
+                }
                 if let (Some((pdir, _)), Some(m)) = (preview, &mosaic) {
                     write_preview(pdir, &job.seq, frame, m, pose, &scan)?;
                 }
@@ -267,16 +302,21 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
             previews += d.previewed as usize;
             bar.inc(1);
         }
-        if job.abort_after == Some(end) {
-            std::process::exit(3);
-        }
+        crate::util::job::abort_point(job.abort_after, end, "frames")?;
         start = end;
     }
     bar.finish();
-    let text = |path: PathBuf, s: String| write_atomic(&path, |w| w.write_all(s.as_bytes()));
-    text(dir.join("poses.txt"), poses_txt(&poses))?;
-    text(dir.join("calib.txt"), calib_txt())?;
-    text(dir.join(format!("kitti_{}.csv", job.seq)), trajectory_csv(&poses, &proj))?;
+    match job.layout {
+        Layout::Kitti => {
+            write_text(&files.poses.join("poses.txt"), &poses_txt(&poses))?;
+            write_text(&files.calibration.join("calib.txt"), &calib_txt())?;
+        }
+        Layout::Kitti360 => {
+            write_text(&files.poses.join("poses.txt"), &imu_poses_txt(&poses))?;
+            write_text(&files.calibration.join("calib_imu_to_velo.txt"), &imu_to_velo_txt())?;
+        }
+    }
+    write_text(&files.trajectory(), &trajectory_csv(&poses, &proj))?;
     record.complete = true;
     write_json(&record_path, &record)?;
     Ok(Summary {
@@ -289,6 +329,14 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
         world_time,
         scan_time: t_scan.elapsed(),
     })
+}
+
+/// Write `text` to `path` atomically, its folder created if missing.
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    if let Some(d) = path.parent() {
+        std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+    }
+    write_atomic(path, |w| w.write_all(text.as_bytes()))
 }
 
 fn write_json(path: &Path, record: &Record) -> Result<()> {

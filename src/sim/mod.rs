@@ -4,8 +4,8 @@
 //! ([`shapes`], with [`polygon`] for large caps) over a ground whose labels come from the map
 //! ([`ground`]) and whose heights the map lacks ([`terrain`]), indexed by a grid ([`world`]); the world built from the map ([`build`], sized
 //! by [`config`]), with what streets hold and maps lack ([`street`]) and the footprints' errors
-//! ([`discrepancy`]); where the car drives ([`drive`]); one scan ([`scan`]); the KITTI layout
-//! ([`output`]); the whole run with its record and resumption ([`job`]); pictures
+//! ([`discrepancy`]); where the car drives ([`drive`]); one scan ([`scan`]); where its files go
+//! ([`layout`]: KITTI's or KITTI-360's) and what they hold ([`output`]); the whole run with its record and resumption ([`job`]); pictures
 //! ([`preview`]) and the measures that compare scans with real ones and with the map ([`checks`]).
 
 pub mod build;
@@ -17,6 +17,7 @@ mod discrepancy_tests;
 pub mod drive;
 pub mod ground;
 pub mod job;
+pub mod layout;
 pub mod material;
 pub mod output;
 pub mod polygon;

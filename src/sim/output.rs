@@ -1,10 +1,12 @@
-//! A simulated sequence in the KITTI odometry layout, so `opal-build tiles` and `shards` take it
-//! unchanged: `velodyne/%06d.bin` (float32 x, y, z, intensity), `labels/%06d.label` (uint32:
-//! SemanticKITTI raw label | instance << 16), `poses.txt` (camera-0 poses relative to frame 0)
-//! with the `calib.txt` whose `Tr` turns the Velodyne frame into the camera's, and the
-//! trajectory CSV (`frame,lat_deg,lon_deg,alt_m,yaw_velo_rad`). Every file is written
+//! The files of a simulated sequence ([`super::layout`]), so `opal-build tiles` and `shards`
+//! take it unchanged: scans (float32 x, y, z, intensity), labels (uint32: SemanticKITTI raw
+//! label | instance << 16), the trajectory CSV (`frame,lat_deg,lon_deg,alt_m,yaw_velo_rad`);
+//! in KITTI's layout `poses.txt` (camera-0 poses relative to frame 0) with the `calib.txt`
+//! whose `Tr` turns the Velodyne frame into the camera's; in KITTI-360's an OXTS record per
+//! frame, `calib_imu_to_velo.txt` and `poses.txt` (the IMU's poses). Every file is written
 //! atomically.
 
+use super::layout::SeqFiles;
 use super::scan::{Pose, SimScan};
 use super::terrain::tilt_of;
 use crate::error::Result;
@@ -12,17 +14,20 @@ use crate::geo::projection::Projection;
 use crate::tiledb::positions::Pose as RigidPose;
 use crate::util::output::write_atomic;
 use std::io::Write;
-use std::path::Path;
 
 /// KITTI's `Tr` (Velodyne -> camera 0) as an exact axis change: camera x = -Velodyne y,
 /// camera y = -Velodyne z, camera z = Velodyne x (the real calibration adds a small offset and
 /// tilt, which a simulated sensor does not have).
 pub const TR: [[f64; 4]; 3] = [[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]];
 
-/// Write one scan as `dir/velodyne/%06d.bin` and `dir/labels/%06d.label`.
-pub fn write_scan(dir: &Path, frame: usize, scan: &SimScan) -> Result<()> {
-    let bin = dir.join("velodyne").join(format!("{frame:06}.bin"));
-    let label = dir.join("labels").join(format!("{frame:06}.label"));
+/// KITTI raw's `calib_imu_to_velo.txt` translation (`x_velo = x_imu + T`, the rotation left
+/// out): the IMU of a simulated KITTI-360 drive sits where KITTI's does, 0.81 m behind and 0.80 m
+/// below the Velodyne.
+pub const IMU_TO_VELO_T: [f64; 3] = [-0.8086759, 0.3195559, -0.7997231];
+
+/// Write one scan and its labels where `files` puts frame `frame`.
+pub fn write_scan(files: &SeqFiles, frame: usize, scan: &SimScan) -> Result<()> {
+    let (bin, label) = (files.scan(frame), files.label(frame));
     for d in [bin.parent(), label.parent()].into_iter().flatten() {
         std::fs::create_dir_all(d).map_err(|e| crate::Error::io(d, e))?;
     }
@@ -45,10 +50,7 @@ pub fn calib_txt() -> String {
 /// onto the ground, then `position`).
 pub fn poses_txt(poses: &[Pose]) -> String {
     let tr = RigidPose::from_3x4(TR.as_flattened());
-    let velo = |p: &Pose| {
-        let tilt = RigidPose { r: tilt_of(p.tilt[0], p.tilt[1]), t: p.position };
-        tilt.then(&RigidPose::from_rpy(0.0, 0.0, p.heading))
-    };
+    let velo = |p: &Pose| RigidPose { r: velo_rotation(p).r, t: p.position };
     let v0_inv = poses.first().map(|p| velo(p).inverse());
     let mut out = String::new();
     for p in poses {
@@ -56,6 +58,49 @@ pub fn poses_txt(poses: &[Pose]) -> String {
         let m = [0, 1, 2].map(|i| [cam.r[i][0], cam.r[i][1], cam.r[i][2], cam.t[i]]);
         out += &row_3x4(&m);
         out.push('\n');
+    }
+    out
+}
+
+/// The rotation of the Velodyne of `p` in the local frame: the tilt onto the ground after the
+/// turn `heading` about the vertical.
+fn velo_rotation(p: &Pose) -> RigidPose {
+    RigidPose { r: tilt_of(p.tilt[0], p.tilt[1]), t: [0.0; 3] }.then(&RigidPose::from_rpy(0.0, 0.0, p.heading))
+}
+
+/// The IMU's pose of `p`, in the local frame ([`IMU_TO_VELO_T`]: turned as the Velodyne).
+fn imu_pose(p: &Pose) -> RigidPose {
+    let r = velo_rotation(p);
+    let offset = r.then(&RigidPose { r: RigidPose::IDENTITY.r, t: IMU_TO_VELO_T }).t;
+    RigidPose { r: r.r, t: [0, 1, 2].map(|i| p.position[i] + offset[i]) }
+}
+
+/// `calib_imu_to_velo.txt` (KITTI raw's format) of [`IMU_TO_VELO_T`].
+pub fn imu_to_velo_txt() -> String {
+    let t = IMU_TO_VELO_T.map(|v| format!("{v:e}")).join(" ");
+    format!("R: 1 0 0 0 1 0 0 0 1\nT: {t}\n")
+}
+
+/// The OXTS record of `p` (30 numbers, as KITTI writes them): the IMU's latitude, longitude,
+/// altitude, roll, pitch and yaw; velocities, accelerations and the fix's quality are 0.
+pub fn oxts_txt(p: &Pose, proj: &Projection) -> String {
+    let imu = imu_pose(p);
+    let (lat, lon, alt) = proj.unproject3(imu.t[0], imu.t[1], imu.t[2]);
+    let (roll, pitch, yaw) = imu.to_rpy();
+    let mut v = vec![format!("{lat:.12}"), format!("{lon:.12}"), format!("{alt:.6}")];
+    v.extend([roll, pitch, yaw].map(|a| format!("{a:.12}")));
+    v.extend(std::iter::repeat_n("0".to_string(), 24));
+    v.join(" ") + "\n"
+}
+
+/// KITTI-360's `poses.txt`: per frame its number and the IMU's pose as a 3x4 matrix, in the
+/// region's local East-North-Up frame (KITTI-360's own world frame is a Mercator one).
+pub fn imu_poses_txt(poses: &[Pose]) -> String {
+    let mut out = String::new();
+    for (i, p) in poses.iter().enumerate() {
+        let m = imu_pose(p);
+        let m = [0, 1, 2].map(|r| [m.r[r][0], m.r[r][1], m.r[r][2], m.t[r]]);
+        out += &format!("{i} {}\n", row_3x4(&m));
     }
     out
 }
@@ -74,6 +119,7 @@ pub fn trajectory_csv(poses: &[Pose], proj: &Projection) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::shards::Layout;
     use crate::tiledb::positions::{self, Anchor};
 
     #[test]
@@ -121,11 +167,53 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("opal-sim-scan-{}", std::process::id()));
         let scan =
             SimScan { points: vec![[1.0, -2.0, 0.5, 0.0], [30.25, 4.0, -1.7, 0.0]], labels: vec![40, 10 | 7 << 16] };
-        write_scan(&dir, 12, &scan).unwrap();
-        let pts = crate::scan::lidar::read_bin(&dir.join("velodyne/000012.bin")).unwrap();
-        assert_eq!(pts, scan.points);
-        let raw = crate::scan::lidar::read_labels(&dir.join("labels/000012.label"), 2).unwrap();
-        assert_eq!(raw, vec![40, 10], "the semantic id is the low 16 bits");
+        for (layout, bin, label) in [
+            (Layout::Kitti, "sequences/05/velodyne/000012.bin", "sequences/05/labels/000012.label"),
+            (Layout::Kitti360, "data_3d_raw/05/velodyne_points/data/0000000012.bin", "labels/05/0000000012.label"),
+        ] {
+            write_scan(&SeqFiles::new(&dir, layout, "05"), 12, &scan).unwrap();
+            let pts = crate::scan::lidar::read_bin(&dir.join(bin)).unwrap();
+            assert_eq!(pts, scan.points);
+            let raw = crate::scan::lidar::read_labels(&dir.join(label), 2).unwrap();
+            assert_eq!(raw, vec![40, 10], "the semantic id is the low 16 bits");
+            // where `shards` finds them
+            let labels = crate::shards::Labels::Folder("labels".into());
+            let found = crate::shards::find_scans(&dir, layout, "05", &labels).unwrap();
+            assert_eq!((found.frames[0].1.clone(), found.labels.unwrap()[0].clone()), (dir.join(bin), dir.join(label)));
+        }
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn oxts_records_give_the_velodyne_positions_back_through_the_project_reader() {
+        let dir = std::env::temp_dir().join(format!("opal-sim-oxts-{}", std::process::id()));
+        let files = SeqFiles::new(&dir, Layout::Kitti360, "05");
+        let proj = Projection::new(49.0113, 8.4231);
+        // level, turned, and on a slope (tilted 6 % along one axis and 3 % across)
+        let poses = [
+            Pose::level([10.0, -4.0, 1.73], 0.0),
+            Pose::level([35.0, 12.0, 2.1], 2.4),
+            Pose { position: [-80.0, 40.0, 5.0], heading: -1.1, tilt: [0.06, -0.03] },
+        ];
+        std::fs::create_dir_all(files.oxts(0).parent().unwrap()).unwrap();
+        std::fs::create_dir_all(&files.calibration).unwrap();
+        for (i, p) in poses.iter().enumerate() {
+            std::fs::write(files.oxts(i), oxts_txt(p, &proj)).unwrap();
+        }
+        let calib = files.calibration.join("calib_imu_to_velo.txt");
+        std::fs::write(&calib, imu_to_velo_txt()).unwrap();
+        let got = crate::tiledb::positions::read_oxts(&dir.join("data_poses/05/oxts"), &calib, "05").unwrap();
+        assert_eq!(got.len(), 3);
+        for (g, p) in got.iter().zip(&poses) {
+            let en = proj.project(g.lat, g.lon).unwrap();
+            let d = (en[0] - p.position[0]).hypot(en[1] - p.position[1]);
+            assert!(d < 1e-3, "frame {}: {d} m off", g.frame);
+        }
+        // the IMU lies where KITTI's does: 0.81 m behind the Velodyne along its heading
+        let imu = imu_pose(&poses[1]);
+        let back = [imu.t[0] - poses[1].position[0], imu.t[1] - poses[1].position[1]];
+        let along = back[0] * poses[1].heading.cos() + back[1] * poses[1].heading.sin();
+        assert!((along - IMU_TO_VELO_T[0]).abs() < 1e-9, "{along}");
         let _ = std::fs::remove_dir_all(dir);
     }
 }

@@ -133,10 +133,13 @@ pub fn simulate(world: &World, sensor: &Sensor, pose: Pose, cfg: &ScanConfig) ->
 mod tests {
     use super::*;
     use crate::sim::ground::Ground;
+    use crate::sim::sensor::Sensor;
     use crate::sim::shapes::Shape;
     use crate::sim::world::Object;
 
-    use crate::sim::sensor::kitti_for_tests as kitti;
+    fn kitti() -> Sensor {
+        Sensor::kitti()
+    }
 
     fn exact() -> ScanConfig {
         ScanConfig { range_noise: 0.0, ..ScanConfig::default() }

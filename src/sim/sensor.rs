@@ -62,11 +62,24 @@ pub struct Sensor {
     pub lasers: Vec<Laser>,
 }
 
+/// KITTI's Velodyne HDL-64E S2 calibration (`samples/sensors/kitti_hdl64e_s2.csv`), built in:
+/// the simulator's default sensor.
+pub const KITTI_HDL64E_CSV: &str = include_str!("../../samples/sensors/kitti_hdl64e_s2.csv");
+
 impl Sensor {
     /// Read a calibration CSV (header `laser,rot_correction_deg,vert_correction_deg,...`, the
     /// columns of `../shared/data/sensors/README.md`); lasers numbered 0, 1, ... in order.
     pub fn read_csv(path: &Path) -> Result<Sensor> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Sensor::parse(&std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?, path)
+    }
+
+    /// KITTI's sensor ([`KITTI_HDL64E_CSV`]).
+    pub fn kitti() -> Sensor {
+        Sensor::parse(KITTI_HDL64E_CSV, Path::new("kitti_hdl64e_s2.csv")).expect("the built-in calibration parses")
+    }
+
+    /// A calibration CSV's `text`, read from `path` (for errors).
+    fn parse(text: &str, path: &Path) -> Result<Sensor> {
         let bad = |line: usize, msg: String| Error::Input { path: path.into(), line, msg };
         let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
         let (_, header) = lines.next().ok_or_else(|| Error::EmptyFile { path: path.into() })?;
@@ -120,19 +133,18 @@ impl Sensor {
     }
 }
 
-/// KITTI's sensor from `../shared/data`, for the simulator's tests.
-#[cfg(test)]
-pub(crate) fn kitti_for_tests() -> Sensor {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/sensors/kitti_hdl64e_s2.csv");
-    Sensor::read_csv(&path).unwrap()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn kitti() -> Sensor {
-        kitti_for_tests()
+        Sensor::kitti()
+    }
+
+    #[test]
+    fn the_built_in_calibration_is_the_shared_kitti_file() {
+        let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/sensors/kitti_hdl64e_s2.csv");
+        assert_eq!(Sensor::read_csv(&shared).unwrap(), Sensor::kitti());
     }
 
     #[test]

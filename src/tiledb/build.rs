@@ -14,6 +14,7 @@ use crate::map::render::{read_box, render_data};
 use crate::map::roads::sample_roads;
 use crate::tiledb::positions::Position;
 use crate::tiledb::{self, tile_id, Kind, Provenance, TileMeta, WriteSummary};
+use crate::util::job::{claim, Claim, TILE_DATABASE};
 use crate::util::output::{encode_planar_png, encode_rgb_png};
 use crate::util::progress::Progress;
 use std::path::{Path, PathBuf};
@@ -48,9 +49,11 @@ pub struct Job {
     /// How multipolygons become areas.
     pub areas: Areas,
     pub out: PathBuf,
+    /// The files the positions were read from (an output over one is refused).
+    pub inputs: Vec<PathBuf>,
     pub command_line: String,
-    /// End the process at once, as a kill would, once this many parts are renamed into place:
-    /// the fault-injection point of the kill tests (`OPAL_ABORT_AFTER_PARTS` in `opal-build`).
+    /// Stop at once, as a kill would, once this many parts are renamed into place: the
+    /// fault-injection point of the kill tests (`OPAL_ABORT_AFTER_PARTS` in `opal-build`).
     pub abort_after_parts: Option<usize>,
 }
 
@@ -176,6 +179,14 @@ pub fn build_all(jobs: &[Job]) -> Result<Vec<Summary>> {
         )));
     }
     let plans: Vec<Plan> = jobs.iter().map(plan).collect::<Result<_>>()?;
+    let _claims: Vec<Claim> = jobs
+        .iter()
+        .map(|j| {
+            let inputs: Vec<&Path> =
+                std::iter::once(j.osm.as_path()).chain(j.inputs.iter().map(|p| p.as_path())).collect();
+            claim(&TILE_DATABASE, &j.out, &inputs)
+        })
+        .collect::<Result<_>>()?;
     let osm_sha256 = crate::util::hash::sha256_file(&jobs[0].osm)?;
     let mut out = Vec::with_capacity(jobs.len());
     for (jobs, plans) in jobs.chunks(osm::region::MAX_REGIONS).zip(plans.chunks(osm::region::MAX_REGIONS)) {
@@ -226,7 +237,6 @@ fn finish(job: &Job, plan: &Plan, osm_data: &OsmData, osm_sha256: &str, read_tim
         command_line: job.command_line.clone(),
     };
     let progress = Progress::new("write", metas.len() as u64);
-    let _lock = crate::util::lock::FolderLock::acquire(&job.out)?;
     let write = tiledb::write(
         &job.out,
         tiledb::write::Contents {

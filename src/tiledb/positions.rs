@@ -210,6 +210,13 @@ impl Pose {
         ];
         Pose { r, t: [0.0; 3] }
     }
+
+    /// The roll, pitch and yaw of [`Pose::from_rpy`] that give this rotation (pitch within
+    /// ±90°).
+    pub fn to_rpy(&self) -> (f64, f64, f64) {
+        let r = &self.r;
+        (r[2][1].atan2(r[2][2]), (-r[2][0]).clamp(-1.0, 1.0).asin(), r[1][0].atan2(r[0][0]))
+    }
 }
 
 /// Numbers of a whitespace- or comma-separated line.
@@ -396,6 +403,14 @@ mod tests {
             "2013_05_28_drive_0009_sync_latlon_osm_pose"
         );
         assert_eq!(seq_from_path(Path::new("poses/07.txt")), "07");
+    }
+
+    #[test]
+    fn roll_pitch_and_yaw_round_trip() {
+        for (roll, pitch, yaw) in [(0.0, 0.0, 0.0), (0.03, -0.05, 2.9), (-0.4, 1.2, -3.0)] {
+            let (r, p, y) = Pose::from_rpy(roll, pitch, yaw).to_rpy();
+            assert!((r - roll).abs() < 1e-12 && (p - pitch).abs() < 1e-12 && (y - yaw).abs() < 1e-12);
+        }
     }
 
     #[test]

@@ -100,14 +100,14 @@ pub struct Contents<'a> {
     pub extras: &'a [(String, Vec<u8>)],
 }
 
-/// Write a tile database into `dir` (created if missing): the tiles cropped from the mosaic at
-/// their east/north, the extras beside them, and the manifest. Everything is staged under
-/// temporary names and renamed into place at the end, the manifest last; `abort_after` ends the
-/// process after that many parts are in place (the kill tests' fault injection).
+/// Write a tile database into `dir` (claimed by the caller, [`crate::util::job::claim`]): the
+/// tiles cropped from the mosaic at their east/north, the extras beside them, and the manifest.
+/// Everything is staged under temporary names and renamed into place at the end, the manifest
+/// last; `abort_after` stops the write ([`Error::Interrupted`]) once that many parts are in
+/// place (the kill tests' fault injection).
 pub fn write(dir: &Path, contents: Contents, progress: &Progress, abort_after: Option<usize>) -> Result<WriteSummary> {
     let Contents { kind, tiles, mosaic, footprints, prov, extras } = contents;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    crate::util::output::remove_stale_temporaries(dir)?;
     let mut ids = FxHashMap::default();
     for t in tiles {
         if let Some(other) = ids.insert(t.tile_id, t) {
@@ -165,10 +165,7 @@ pub fn write(dir: &Path, contents: Contents, progress: &Progress, abort_after: O
     let mut files = Vec::new();
     let mut bytes = 0;
     for (k, (tmp, path, rows)) in staged.iter().enumerate() {
-        if abort_after.is_some_and(|n| k >= n) {
-            eprintln!("interrupted after {k} parts (OPAL_ABORT_AFTER_PARTS)");
-            std::process::exit(3);
-        }
+        crate::util::job::abort_point(abort_after, k, "parts")?;
         let size = std::fs::metadata(tmp).map_err(|e| Error::io(tmp, e))?.len();
         let sha256 = sha256_file(tmp)?;
         std::fs::rename(tmp, path).map_err(|e| Error::io(path, e))?;

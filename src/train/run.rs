@@ -170,8 +170,8 @@ fn same_network(dir: &Path, old: &TrainConfig, cfg: &TrainConfig, what: &str) ->
     })
 }
 
-/// The kill tests' fault-injection point: end the process at once, as a kill would, after this
-/// many steps in all.
+/// The kill tests' fault-injection point: stop the run at once ([`Error::Interrupted`]), as a
+/// kill would, after this many steps in all.
 pub const ABORT_VAR: &str = "OPAL_ABORT_AFTER_STEPS";
 
 /// Train on the shard set `shards_dir` into `run_dir` on `device` (the steps run on its autodiff
@@ -187,6 +187,8 @@ pub fn train(
 ) -> Result<TrainSummary> {
     let plain = device;
     cfg.validate()?;
+    let inputs: Vec<&Path> = std::iter::once(shards_dir).chain(cfg.init_from.as_deref()).collect();
+    let _claim = crate::util::job::claim(&crate::util::job::TRAINING_RUN, run_dir, &inputs)?;
     // the parameters with their gradients and AdamW's moments, and one first-stage activation
     // of each branch per pair: a lower bound of what training takes
     let m = &cfg.model;
@@ -195,8 +197,6 @@ pub fn train(
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
     let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg, verbose)?;
-    let _lock = crate::util::lock::FolderLock::acquire(run_dir)?;
-    crate::util::output::remove_stale_temporaries(run_dir)?;
     let device = plain.clone().autodiff();
     device.seed(cfg.seed);
     let mut model = match &cfg.init_from {
@@ -304,10 +304,7 @@ pub fn train(
                 &format!("{step},{epoch},{value:.6},{lr:e},{:.3}", t_run.elapsed().as_secs_f64()),
             )?;
             progress.inc(1);
-            if abort_after.is_some_and(|n| step >= n) {
-                eprintln!("interrupted after step {step} ({ABORT_VAR})");
-                std::process::exit(3);
-            }
+            crate::util::job::abort_point(abort_after, step, "steps")?;
         }
         // validation and the epoch's checkpoint
         let valid = model.valid();

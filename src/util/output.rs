@@ -67,36 +67,6 @@ pub fn refuse_output_over_inputs(output: &Path, inputs: &[&Path]) -> Result<()> 
     Ok(())
 }
 
-/// What an existing folder holds, by the files this project writes into its folders.
-pub fn folder_kind(dir: &Path) -> Option<&'static str> {
-    if dir.join("index.json").exists() {
-        return Some("descriptor index");
-    }
-    if dir.join("epochs.csv").exists() || dir.join("checkpoints").is_dir() {
-        return Some("training run");
-    }
-    let manifest: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
-    if manifest.get("shards").is_some() {
-        Some("shard set")
-    } else if manifest.get("kind").is_some() {
-        Some("tile database")
-    } else {
-        None
-    }
-}
-
-/// Refuse an output folder that already holds something else than a `kind` (a rerun into a
-/// folder of its own kind is fine: resuming, or replacing it).
-pub fn refuse_other_kind(dir: &Path, kind: &str) -> Result<()> {
-    match folder_kind(dir) {
-        Some(k) if k != kind => Err(Error::Usage(format!(
-            "{} holds a {k}, not a {kind}: choose another output (or remove it first)",
-            dir.display()
-        ))),
-        _ => Ok(()),
-    }
-}
-
 /// Write the files of a folder all or nothing: `write` fills a staging folder beside `out`
 /// (`.NAME.tmp-PID`), whose files are then renamed into `out` (renames take no space, so a full
 /// disk fails the writing, never the moves). On any error the staging folder is removed and `out`

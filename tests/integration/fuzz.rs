@@ -235,6 +235,13 @@ fn mutated_inputs_give_results_or_clean_errors_never_panics() {
             }),
         },
         Target {
+            name: "sensor CSV",
+            original: sample("sensors/kitti_hdl64e_s2.csv"),
+            text: true,
+            path: dir.join("sensor.csv"),
+            read: Box::new(|p| opal::sim::sensor::Sensor::read_csv(p).map(drop).map_err(err)),
+        },
+        Target {
             name: "tile Parquet",
             original: db.join(&m.files[0].name),
             text: false,

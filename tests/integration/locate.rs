@@ -122,7 +122,7 @@ fn located(csv: &Path) -> Vec<Vec<(u64, f32)>> {
         if out.len() <= frame {
             out.resize(frame + 1, Vec::new());
         }
-        out[frame].push((r[3].parse().unwrap(), r[9].parse().unwrap()));
+        out[frame].push((r[4].parse().unwrap(), r[10].parse().unwrap()));
     }
     out
 }
@@ -167,7 +167,7 @@ fn locate_on_the_real_labelled_frames_gives_evals_top_k_and_recall() {
                 assert!((a.1 - b.1).abs() <= 1e-6, "{name}: scan {q}: similarity {} against {}", a.1, b.1);
             }
         }
-        let errors: Vec<f64> = csv_rows(&csv).iter().map(|r| r[12].parse().unwrap()).collect();
+        let errors: Vec<f64> = csv_rows(&csv).iter().map(|r| r[13].parse().unwrap()).collect();
         assert!(errors.iter().all(|e| e.is_finite() && *e >= 0.0 && *e < 60.0), "{errors:?}");
     }
     // re-ranked by the buildings, locate ranks as eval does
@@ -260,6 +260,84 @@ fn bad_input_to_index_and_locate_is_one_clear_error() {
     for sub in ["index", "locate"] {
         assert!(ok(opal_train(&[sub, "--help"])).contains("--out"), "{sub} --help");
     }
+}
+
+/// `path` with the byte at its middle flipped.
+fn flip_a_byte(path: &Path) {
+    let mut bytes = std::fs::read(path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xFF;
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// A copy of the files of the index folder `from` in `to`.
+fn copy_index(from: &Path, to: &Path) -> PathBuf {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+    to.to_path_buf()
+}
+
+#[test]
+fn a_scan_with_too_few_points_is_named_and_never_answered_silently() {
+    let (i, dir) = (indexed(), scratch("locate-sparse"));
+    let out = dir.join("r.csv");
+    let locate = |scan: &Path, extra: &[&str]| {
+        let args = ["locate", "--index", s(&i.index), "--model", s(tiny_run()), "--scan", s(scan), "--out", s(&out)];
+        opal_train(&[&args[..], extra].concat())
+    };
+    // an empty scan, and one of NaN and infinite points: no point is left after the filter
+    let empty = dir.join("000003.bin");
+    std::fs::write(&empty, []).unwrap();
+    let bad = dir.join("000004.bin");
+    let points = [[f32::NAN, 1.0, 0.0, 0.5], [f32::INFINITY, 0.0, 0.0, 0.5], [3.0, f32::NEG_INFINITY, 0.0, 0.5]];
+    std::fs::write(&bad, points.as_flattened().iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
+    for scan in [&empty, &bad] {
+        let name = scan.file_name().unwrap().to_str().unwrap();
+        let stderr = ok_stderr(locate(scan, &[]));
+        assert!(stderr.contains(&format!("warning: {}: 0 points after the filter", s(scan))), "{stderr}");
+        let rows = csv_rows(&out);
+        assert!(rows.len() == 5 && rows.iter().all(|r| r[2] == "0"), "{name}: the points column: {rows:?}");
+        fails_with(locate(scan, &["--min-points", "1"]), &[name, "0 points after the filter, fewer than the 1"]);
+    }
+    // a real scan: no warning, and its points in every row
+    let real = sample("kitti/sequences/00/velodyne/000000.bin");
+    let stderr = ok_stderr(locate(&real, &["--min-points", "1000"]));
+    assert!(!stderr.contains("warning"), "{stderr}");
+    let points: Vec<usize> = csv_rows(&out).iter().map(|r| r[2].parse().unwrap()).collect();
+    assert!(points.len() == 5 && points.iter().all(|&p| p == points[0] && p > 100_000), "{points:?}");
+}
+
+#[test]
+fn locate_and_verify_refuse_an_index_whose_files_differ_from_its_manifest() {
+    let (i, dir) = (indexed(), scratch("locate-verify"));
+    let scan = sample("kitti/sequences/00/velodyne/000000.bin");
+    let out = dir.join("r.csv");
+    let locate = |index: &Path| {
+        let args = ["locate", "--index", s(index), "--model", s(tiny_run()), "--scan", s(&scan), "--out", s(&out)];
+        opal_train(&[&args[..], &["-q"]].concat())
+    };
+    let verified = ok(opal_train(&["verify", s(&i.index)]));
+    let m = read_manifest(&i.index).unwrap();
+    let files = opal::index::format::listed_files(&m).len();
+    assert_eq!(files, m.parts.len() + 4, "the parts, the codes and their projection, the two stores");
+    assert!(verified.contains(&format!("{} tiles, {files} files", m.tiles)), "{verified}");
+    // a flipped byte in the compact codes, a descriptor part or the building store: both refuse
+    for name in ["compact.parquet", m.parts[0].name.as_str(), "buildings.f32", "projection.parquet"] {
+        let damaged = copy_index(&i.index, &dir.join(format!("damaged-{name}")));
+        flip_a_byte(&damaged.join(name));
+        fails_with(locate(&damaged), &[name, "checksum mismatch"]);
+        fails_with(opal_train(&["verify", s(&damaged)]), &[name, "checksum mismatch"]);
+    }
+    // the float32 store: locate checks its size only (a search reads a few rows of it), verify all
+    let store = copy_index(&i.index, &dir.join("damaged-store"));
+    flip_a_byte(&store.join("descriptors.f32"));
+    ok(locate(&store));
+    fails_with(opal_train(&["verify", s(&store)]), &["descriptors.f32", "checksum mismatch"]);
+    let f = std::fs::OpenOptions::new().write(true).open(store.join("descriptors.f32")).unwrap();
+    f.set_len(m.float_store.as_ref().unwrap().bytes - 4).unwrap();
+    fails_with(locate(&store), &["descriptors.f32", "bytes, index.json says"]);
 }
 
 #[test]

@@ -36,6 +36,11 @@ fn a_second_writer_of_a_folder_is_refused_and_a_dead_ones_lock_taken_over() {
     });
     let shards = dir.join("shards");
     refused_then_taken_over(&shards, || opal_build(&["shards", "--tiles", s(&db), "--out", s(&shards)]));
+    let (sim, ka) = (dir.join("sim"), sample("osm/ira_2011_09_26_drive_0005_sync.osm.pbf"));
+    refused_then_taken_over(&sim.join("sequences/05"), || {
+        let args = ["simulate", "--osm", s(&ka), "--origin", "49.0113,8.4231", "--bbox=-400,-400,400,400"];
+        opal_build(&[&args[..], &["--out", s(&sim), "--seq", "05", "--drive", "4", "--step", "2"]].concat())
+    });
     #[cfg(feature = "train")]
     {
         let f = crate::train::fixture();
@@ -304,8 +309,9 @@ fn a_tile_database_build_killed_in_the_middle_reruns_to_the_same_files() {
         assert_eq!(ran.status.code(), Some(3), "{}", ran.context());
         // no manifest names a mix of old and new parts: the folder is no database until a rerun
         assert!(opal::tiledb::TileDb::open(out).is_err(), "{} after a kill at {at}", out.display());
-        let stderr = ok_stderr(build(out, None));
-        assert!(stderr.contains("taking over the lock"), "{stderr}");
+        let staged = files_in(out).into_iter().filter(|n| n.contains(".tmp-")).count();
+        assert!(staged > 0, "the stopped run's staged parts are left, as a kill leaves them");
+        crate::util::ok(build(out, None));
         let got = opal::tiledb::read_manifest(out).unwrap();
         assert_eq!(got.files, want.files, "{}: names, rows, sizes, sha256", out.display());
         for f in got.files.iter().map(|f| f.name.as_str()).chain(["mosaic.png", "preview.png"]) {

@@ -190,6 +190,81 @@ fn bad_input_is_one_clear_error_and_leaves_nothing() {
     assert!(!out.exists(), "a failed run left {}", out.display());
 }
 
+/// The arguments of a drive on the Karlsruhe sample into `root` (sequence 05), `extra` last.
+fn karlsruhe_drive<'a>(osm: &'a Path, root: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let args = ["simulate", "--osm", s(osm), "--origin", KA_ORIGIN, KA_BBOX, "--out", s(root), "--seq", "05"];
+    [&args[..], extra].concat()
+}
+
+#[test]
+fn a_sequence_folder_of_scans_it_did_not_write_is_refused_and_left_as_it_was() {
+    let root = scratch("sim-over-real");
+    let velodyne = root.join("sequences/05/velodyne");
+    std::fs::create_dir_all(&velodyne).unwrap();
+    let real = sample("kitti/sequences/00/velodyne/000000.bin");
+    std::fs::copy(&real, velodyne.join("000000.bin")).unwrap();
+    fails_with(
+        simulate_karlsruhe(&root, &["--drive", "8", "--step", "2"]),
+        &["sequences/05/velodyne", "not written by a simulated sequence run", "choose another output"],
+    );
+    assert_eq!(std::fs::read(velodyne.join("000000.bin")).unwrap(), std::fs::read(&real).unwrap());
+    let left: Vec<_> = std::fs::read_dir(root.join("sequences/05")).unwrap().flatten().map(|e| e.file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("velodyne")], "nothing added beside the scans");
+}
+
+#[test]
+fn a_second_simulate_into_a_sequence_being_written_is_refused_and_the_first_completes() {
+    let root = scratch("sim-twice");
+    let osm = sample(KARLSRUHE);
+    let first = std::process::Command::new(env!("CARGO_BIN_EXE_opal-build"))
+        .args(karlsruhe_drive(&osm, &root, &["--drive", "60", "--step", "2", "--seed", "7"]))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // the first has claimed the folder once its lock is there
+    let lock = root.join("sequences/05").join(opal::util::lock::LOCK_FILE);
+    let t0 = std::time::Instant::now();
+    while !lock.exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let second = opal_build(&karlsruhe_drive(&osm, &root, &["--drive", "60", "--step", "2", "--seed", "8"]));
+    let first = first.wait_with_output().unwrap();
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    fails_with(second, &["sequences/05", "another command is writing this folder"]);
+    let rec = crate::util::json(&root.join("sequences/05/simulation.json"));
+    assert_eq!((rec["complete"].as_bool(), rec["setup"]["seed"].as_u64()), (Some(true), Some(7)));
+    let count = |sub: &str| std::fs::read_dir(root.join("sequences/05").join(sub)).unwrap().count();
+    assert_eq!((count("velodyne"), count("labels")), (31, 31), "every frame of the first run is there");
+}
+
+#[test]
+fn simulate_runs_from_any_folder_with_the_built_in_kitti_sensor() {
+    let dir = scratch("sim-anywhere");
+    let osm = sample(KARLSRUHE);
+    let drive = ["--drive", "8", "--step", "2", "--seed", "7"];
+    // from a folder with no ../shared beside it, no --sensor
+    let ran = crate::util::run_in(
+        Some(&dir),
+        env!("CARGO_BIN_EXE_opal-build"),
+        &[],
+        &karlsruhe_drive(&osm, Path::new("a"), &drive),
+    );
+    ok(ran);
+    let rec = crate::util::json(&dir.join("a/sequences/05/simulation.json"));
+    assert!(rec["setup"]["inputs"][1]["path"].as_str().unwrap().starts_with("built-in"), "{rec}");
+    // the scans are those of the calibration file it holds
+    ok(simulate_karlsruhe(&dir.join("b"), &drive[..4]));
+    let scans = |root: &str| {
+        files(&dir.join(root).join("sequences/05"))
+            .into_iter()
+            .filter(|f| f.0.ends_with(".bin") || f.0.ends_with(".label"))
+            .collect::<Vec<_>>()
+    };
+    let a = scans("a");
+    assert!(a.len() == 10 && a == scans("b"), "the built-in sensor's scans differ from the file's");
+}
+
 /// Distances from every position to its nearest tile, m (both lat/lon, in a local frame).
 fn nearest_tiles(poses: &[[f64; 2]], tiles: &[[f64; 2]]) -> Vec<f64> {
     let n = poses.len() as f64;
@@ -247,4 +322,58 @@ fn simulated_drives_lie_off_their_road_database_as_kitti_00_does() {
     ok(simulate_karlsruhe(&fixed, &["--drive", "4000", "--step", "4", "--no-distractors", "--lane-offset", "1.5"]));
     let old = within_1_and_2_m(&nearest_tiles(&lat_lon(&fixed.join("sequences/05/kitti_05.csv")), &tiles));
     assert!(old[0] < kitti[0] - 0.3, "{old:?}");
+}
+
+#[test]
+#[cfg(feature = "train")]
+fn a_kitti360_drive_goes_through_tiles_shards_eval_and_locate() {
+    use crate::util::opal_train;
+    let dir = scratch("sim-kitti360");
+    let root = dir.join("k360");
+    let summary = ok(simulate_karlsruhe(&root, &["--layout", "kitti360", "--drive", "60", "--step", "5"]));
+    assert!(summary.contains("13 frames"), "{summary}");
+    let (traj, oxts) = (root.join("data_poses/05/05.csv"), root.join("data_poses/05/oxts"));
+    let calib = root.join("calibration/calib_imu_to_velo.txt");
+    for f in ["data_3d_raw/05/velodyne_points/data/0000000012.bin", "labels/05/0000000012.label"] {
+        assert!(root.join(f).is_file(), "{f}");
+    }
+    // the OXTS records and the trajectory place every frame alike
+    let (a, b) = (
+        opal::tiledb::positions::read_oxts(&oxts, &calib, "05").unwrap(),
+        opal::tiledb::positions::read_csv(&traj, "05", false).unwrap(),
+    );
+    let proj = opal::geo::projection::Projection::new(49.0113, 8.4231);
+    assert_eq!(a.len(), 13);
+    for (p, q) in a.iter().zip(&b) {
+        let (x, y) = (proj.project(p.lat, p.lon).unwrap(), proj.project(q.lat, q.lon).unwrap());
+        assert!(p.frame == q.frame && (x[0] - y[0]).hypot(x[1] - y[1]) < 1e-3, "frame {}: {x:?} {y:?}", p.frame);
+    }
+    // a training database at the OXTS positions, a road database along the drive, the shards
+    let (ka, train, roads) = (sample(KARLSRUHE), dir.join("train_05"), dir.join("roads"));
+    let tiles = ["tiles", "--osm", s(&ka), "--origin", KA_ORIGIN, KA_BBOX];
+    let at_oxts = ["--oxts", s(&oxts), "--imu-to-velo", s(&calib), "--mode", "train", "--out", s(&train)];
+    ok(opal_build(&[&tiles[..], &at_oxts].concat()));
+    let db = ["--db-inset", "50", "--mode", "db", "--around", s(&traj), "--margin", "60", "--out", s(&roads)];
+    ok(opal_build(&[&tiles[..], &db].concat()));
+    let shards = dir.join("shards");
+    let args = ["shards", "--tiles", s(&train), "--tiles", s(&roads), "--layout", "kitti360", "--scans", s(&root)];
+    ok(opal_build(&[&args[..], &["--sequences", "05", "--trajectory", s(&traj), "--out", s(&shards)]].concat()));
+    let m = opal::shards::read_manifest(&shards).unwrap();
+    let sets: Vec<&str> = m.sets.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(sets, ["train-05", "eval-05-roads"]);
+    // Building² and the shipped model find the drive's places; locate reads the scans in place
+    let eval = dir.join("eval");
+    let args = ["eval", "--method", "building2", "--shards", s(&shards), "--set", "eval-05-roads"];
+    ok(opal_train(&[&args[..], &["--out", s(&eval), "-q"]].concat()));
+    let metrics = crate::util::json(&eval.join("metrics.json"));
+    assert_eq!(metrics["queries"].as_u64(), Some(13), "{metrics}");
+    let (model, index, located) = (sample("models/opal-small-sim-liechtenstein"), dir.join("index"), dir.join("r.csv"));
+    ok(opal_train(&["index", "--model", s(&model), "--tiles", s(&roads), "--out", s(&index), "-q"]));
+    let args = ["locate", "--index", s(&index), "--model", s(&model), "--layout", "kitti360", "--scans", s(&root)];
+    let table =
+        ok(opal_train(&[&args[..], &["--sequences", "05", "--trajectory", s(&traj), "--out", s(&located)]].concat()));
+    assert!(table.contains("top-1"), "{table}");
+    let rows = crate::train::csv_rows(&located);
+    assert_eq!(rows.len(), 13 * 5);
+    assert!(rows.iter().all(|r| r[13].parse::<f64>().unwrap() < 200.0), "every result lies near its scan");
 }

@@ -159,11 +159,23 @@ pub fn run(exe: &str, args: &[&str]) -> Ran {
 
 /// Run `exe` with `args` and the environment variables `env` added.
 pub fn run_with_env(exe: &str, env: &[(&str, &str)], args: &[&str]) -> Ran {
-    let output = std::process::Command::new(exe).envs(env.iter().copied()).args(args).output().unwrap();
+    run_in(None, exe, env, args)
+}
+
+/// Run `exe` with `args` and the environment variables `env` added, in the folder `cwd` (this
+/// one's if none).
+pub fn run_in(cwd: Option<&Path>, exe: &str, env: &[(&str, &str)], args: &[&str]) -> Ran {
+    let mut command = std::process::Command::new(exe);
+    if let Some(d) = cwd {
+        command.current_dir(d);
+    }
+    let output = command.envs(env.iter().copied()).args(args).output().unwrap();
     let out_dir = args.iter().position(|a| *a == "--out").and_then(|i| args.get(i + 1)).map(PathBuf::from);
     let name = Path::new(exe).file_name().unwrap().to_string_lossy().into_owned();
     let env: String = env.iter().map(|(k, v)| format!(" [{k}={v}]")).collect();
-    Ran { command: format!("{name} {}{env}", args.join(" ")), output, out_dir }
+    let out_dir = out_dir.map(|d| cwd.map_or(d.clone(), |c| c.join(&d)));
+    let cwd = cwd.map(|d| format!(" (in {})", d.display())).unwrap_or_default();
+    Ran { command: format!("{name} {}{env}{cwd}", args.join(" ")), output, out_dir }
 }
 
 /// Run `opal-build` with `args`.

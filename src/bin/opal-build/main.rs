@@ -2,6 +2,8 @@
 
 #[path = "../common/alloc.rs"]
 mod alloc;
+#[path = "../common/exit.rs"]
+mod exit;
 mod simulate;
 mod tiles;
 
@@ -250,11 +252,6 @@ fn read_positions(args: &PositionArgs, seq: Option<&str>) -> Result<Option<(Path
 }
 
 fn shards(args: ShardsArgs) -> Result<()> {
-    let mut inputs: Vec<&std::path::Path> = args.tiles.iter().map(|p| p.as_path()).collect();
-    inputs.extend(args.scans.as_deref());
-    inputs.extend(args.trajectory.iter().map(|p| p.as_path()));
-    opal::util::output::refuse_output_over_inputs(&args.out, &inputs)?;
-    opal::util::output::refuse_other_kind(&args.out, "shard set")?;
     use opal::shards::{find_scans, Job as ShardJob, Labels};
     let t0 = Instant::now();
     let layout = args.layout;
@@ -283,12 +280,13 @@ fn shards(args: ShardsArgs) -> Result<()> {
         out: args.out.clone(),
         tile_dbs: args.tiles.clone(),
         scans,
+        inputs: args.scans.iter().chain(&args.trajectory).cloned().collect(),
         layout: args.scans.as_ref().map(|_| layout),
         labels,
         options: opal::scan::lidar::Options { drop_moving: args.drop_moving },
         frames_per_shard: args.frames_per_shard,
         tiles_per_shard: args.tiles_per_shard,
-        // the tests' fault-injection point: die after N shards, as a killed run would
+        // the tests' fault-injection point: stop after N shards, as a killed run would
         abort_after: std::env::var("OPAL_ABORT_AFTER_SHARDS").ok().and_then(|v| v.parse().ok()),
     };
     let s = opal::shards::build(&job)?;
@@ -336,11 +334,5 @@ fn main() -> ExitCode {
         Command::Agreement(args) => agreement(args),
         Command::Replicate(args) => replicate(args),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("opal-build: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    exit::exit("opal-build", result)
 }

@@ -18,9 +18,14 @@ const SENSOR_HEIGHT_M: f64 = 1.73;
 pub struct SimulateArgs {
     #[command(flatten)]
     map: super::MapRegion,
-    /// Dataset root: the sequence is written to ROOT/sequences/SS/ (KITTI odometry layout).
+    /// Dataset root: the sequence is written to ROOT/sequences/SS/ (KITTI odometry layout), or
+    /// ROOT/data_3d_raw/SS/, ROOT/labels/SS/, ROOT/data_poses/SS/ and ROOT/calibration/
+    /// (KITTI-360).
     #[arg(long, value_name = "ROOT")]
     out: PathBuf,
+    /// The folder layout to write.
+    #[arg(long, value_enum, default_value = "kitti")]
+    layout: opal::shards::Layout,
     /// Sequence name, e.g. 00.
     #[arg(long, value_name = "SS")]
     seq: String,
@@ -54,9 +59,10 @@ pub struct SimulateArgs {
     /// Seed of the drive, the world's random parts and the sensor noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The LiDAR's calibration (one row per laser).
-    #[arg(long, value_name = "CSV", default_value = "../shared/data/sensors/kitti_hdl64e_s2.csv")]
-    sensor: PathBuf,
+    /// The LiDAR's calibration (one row per laser; default: KITTI's Velodyne HDL-64E S2, built
+    /// in).
+    #[arg(long, value_name = "CSV")]
+    sensor: Option<PathBuf>,
     /// Write a picture of every Nth frame (--preview-every) here: its points over its tile.
     #[arg(long, value_name = "DIR")]
     preview: Option<PathBuf>,
@@ -213,6 +219,7 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         region,
         areas: args.map.areas,
         root: args.out,
+        layout: args.layout,
         seq: args.seq,
         poses,
         sensor: args.sensor,
@@ -220,7 +227,7 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         scan,
         seed: args.seed,
         preview: args.preview.map(|d| (d, args.preview_every.max(1))),
-        // the tests' fault-injection point: die after N frames, as a killed run would
+        // the tests' fault-injection point: stop after N frames, as a killed run would
         abort_after: std::env::var("OPAL_ABORT_AFTER_FRAMES").ok().and_then(|v| v.parse().ok()),
     };
     let s = run(&job, |n| Progress::new("scans", n))?;

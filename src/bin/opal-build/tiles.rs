@@ -204,8 +204,10 @@ fn database_jobs(args: &TilesArgs, out: &Path, mode: Kind) -> Result<Vec<Job>> {
                 region,
                 areas: args.areas,
                 out: with_seq(out, &seq),
+                // the first input is the OSM file
+                inputs: inputs(args).into_iter().skip(1).map(|p| p.to_path_buf()).collect(),
                 command_line: command_line.clone(),
-                // the kill tests' fault-injection point: die after N parts, as a killed run would
+                // the kill tests' fault-injection point: stop after N parts, as a killed run would
                 abort_after_parts: std::env::var("OPAL_ABORT_AFTER_PARTS").ok().and_then(|v| v.parse().ok()),
             }
         })
@@ -231,10 +233,6 @@ fn with_seq(out: &Path, seq: &str) -> PathBuf {
 fn database(args: &TilesArgs, out: &Path, mode: Kind) -> Result<()> {
     let t0 = Instant::now();
     let jobs = database_jobs(args, out, mode)?;
-    for job in &jobs {
-        opal::util::output::refuse_output_over_inputs(&job.out, &inputs(args))?;
-        opal::util::output::refuse_other_kind(&job.out, "tile database")?;
-    }
     let summaries = build_all(&jobs)?;
     for (job, s) in jobs.iter().zip(&summaries) {
         let m = &s.write.manifest;

@@ -4,7 +4,7 @@ use crate::methods::{load_network, NetworkArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use opal::index::format::PART_TILES;
-use opal::index::locate::{locate, LocateJob};
+use opal::index::locate::{locate, LocateJob, SPARSE_POINTS};
 use opal::index::{build_index, Index, IndexJob, Search, CANDIDATES, COMPACT_DIMS};
 use opal::shards::{find_scans, Labels, Layout, ScanSource};
 use opal::tiledb::positions::{self, seq_from_path};
@@ -80,6 +80,10 @@ pub(crate) struct LocateArgs {
     /// Building²'s shift distance (as `eval --rerank`; the scans' labels give their buildings).
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(2..))]
     rerank: Option<u64>,
+    /// Refuse a scan with fewer points than this after the filter (by default one with fewer
+    /// than 1000 is located with a warning, and every result has its scan's `points`).
+    #[arg(long, value_name = "N")]
+    min_points: Option<usize>,
     /// Results: .csv, .parquet or .geojson, written atomically.
     #[arg(long, value_name = "RESULT")]
     out: PathBuf,
@@ -88,11 +92,20 @@ pub(crate) struct LocateArgs {
     quiet: bool,
 }
 
+#[derive(Args)]
+pub(crate) struct VerifyArgs {
+    /// Index folder (from `opal-train index`).
+    #[arg(value_name = "INDEX")]
+    index: PathBuf,
+}
+
+pub(crate) fn run_verify(a: VerifyArgs) -> Result<()> {
+    let (tiles, files, bytes) = opal::index::search::verify(&a.index)?;
+    println!("{}: {tiles} tiles, {files} files ({:.1} MB) match index.json", a.index.display(), bytes as f64 / 1e6);
+    Ok(())
+}
+
 pub(crate) fn run_index(a: IndexArgs) -> Result<()> {
-    let mut inputs: Vec<&std::path::Path> = a.tiles.iter().map(|p| p.as_path()).collect();
-    inputs.extend(a.network.model.as_deref().into_iter().chain(a.network.reference_weights.as_deref()));
-    opal::util::output::refuse_output_over_inputs(&a.out, &inputs)?;
-    opal::util::output::refuse_other_kind(&a.out, "descriptor index")?;
     let (device, on) = opal::net::device::device_from_env()?;
     anyhow::ensure!(a.compact_dims > 0 && a.part_tiles > 0, "--compact-dims and --part-tiles must be at least 1");
     let (model, source) = load_network(&a.network, &device, !a.quiet)?;
@@ -207,10 +220,19 @@ pub(crate) fn run_locate(a: LocateArgs) -> Result<()> {
         search,
         rerank: a.rerank.map(|k| k as usize),
         options: opal::scan::lidar::Options { drop_moving: a.drop_moving },
+        min_points: a.min_points,
         device: &device,
         verbose: !a.quiet,
     };
     let located = locate(&job)?;
+    for s in located.scans.iter().filter(|s| s.points < SPARSE_POINTS) {
+        eprintln!(
+            "opal-train: warning: {}: {} points after the filter (fewer than {SPARSE_POINTS}): its answer says little \
+             (--min-points refuses such scans)",
+            s.file.display(),
+            s.points
+        );
+    }
     let rows = opal::index::results::write_results(&a.out, &index, &located)?;
     match &located.recalls {
         Some(r) => print!("{}", r.table()),

@@ -13,6 +13,8 @@ use std::time::Instant;
 #[path = "../common/alloc.rs"]
 mod alloc;
 mod exchange;
+#[path = "../common/exit.rs"]
+mod exit;
 mod locate;
 mod methods;
 
@@ -45,6 +47,9 @@ enum Command {
     /// Locate scans against an index: the top-k tiles per scan, with their errors and the
     /// recall table when a trajectory gives the true positions.
     Locate(Box<locate::LocateArgs>),
+    /// Check every file of an index against its index.json: sizes and sha256, the float32
+    /// store's too (`locate` checks all but the store's sha256 each time it opens one).
+    Verify(locate::VerifyArgs),
     /// Draw the curves of finished runs or evaluations in one picture.
     ///
     /// Training runs (folders with epochs.csv) give the loss and validation curves; evaluations
@@ -209,8 +214,6 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
 }
 
 fn run_train(a: TrainArgs) -> Result<()> {
-    opal::util::output::refuse_output_over_inputs(&a.out, &[&a.shards])?;
-    opal::util::output::refuse_other_kind(&a.out, "training run")?;
     let cfg = train_config(&a)?;
     let (device, on) = opal::net::device::device_from_env()?;
     let t0 = Instant::now();
@@ -274,15 +277,10 @@ fn main() -> ExitCode {
         Command::Embed(a) => methods::run_embed(*a),
         Command::Index(a) => locate::run_index(*a),
         Command::Locate(a) => locate::run_locate(*a),
+        Command::Verify(a) => locate::run_verify(a),
         Command::Export(a) => exchange::run_export(a),
         Command::Info(a) => exchange::run_info(a),
         Command::Plot(a) => run_plot(a),
     });
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("opal-train: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    exit::exit("opal-train", result)
 }
