@@ -12,6 +12,12 @@ SAMPLES := samples
 # Python with pyarrow + numpy for the interop tests and scripts/read_*.py, from PyPI.
 VENV    := .venv
 PYTHON  := $(VENV)/bin/python
+# the demo's recurring inputs: central Karlsruhe (its extract and the region around the drive of
+# KITTI raw 2011_09_26_drive_0005) and the shipped model
+KA_OSM    := $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf
+KA_REGION := --origin 49.0113,8.4231 --bbox=-400,-400,400,400
+MODEL     := $(SAMPLES)/models/opal-small-sim-liechtenstein
+SIM_TRAJ  := $(OUT)/sim/sequences/00/kitti_00.csv
 
 .PHONY: all build demo test test-gpu vulkan bench clean
 
@@ -28,12 +34,10 @@ $(PYTHON): scripts/requirements.txt
 demo: build $(PYTHON)
 	@mkdir -p $(OUT)
 	@echo "== class mosaic of central Karlsruhe (buildings, landuse, roads)"
-	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
-	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 \
+	$(BIN) tiles --osm $(KA_OSM) $(KA_REGION) \
 	  --mosaic $(OUT)/karlsruhe_mosaic.png --preview $(OUT)/karlsruhe_preview.png
 	@echo "== road database of central Karlsruhe: a tile every 1 m along roads"
-	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
-	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --db-inset 50 \
+	$(BIN) tiles --osm $(KA_OSM) $(KA_REGION) --db-inset 50 \
 	  --out $(OUT)/karlsruhe_roads_db --mode db
 	@echo "== training tiles along the KITTI 00 trajectory (roads only)"
 	$(BIN) tiles --osm $(SAMPLES)/osm/ira_kitti_00.osm \
@@ -47,24 +51,21 @@ demo: build $(PYTHON)
 	  --scans $(SAMPLES)/kitti --sequences 00 --trajectory $(SAMPLES)/kitti/kitti_00.csv \
 	  --out $(OUT)/shards
 	@echo "== a simulated labelled drive through central Karlsruhe (KITTI layout), with previews"
-	$(BIN) simulate --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
-	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --out $(OUT)/sim --seq 00 --drive 100 \
+	$(BIN) simulate --osm $(KA_OSM) $(KA_REGION) --out $(OUT)/sim --seq 00 --drive 100 \
 	  --preview $(OUT)/sim_preview --preview-every 25
 	@echo "== localise the simulated drive: the shipped model (trained on simulated Liechtenstein, never on"
 	@echo "   Karlsruhe) and the baselines, against the road database within 100 m of the drive"
-	$(BIN) tiles --osm $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf \
-	  --origin 49.0113,8.4231 --bbox=-400,-400,400,400 --db-inset 50 --mode db \
-	  --around $(OUT)/sim/sequences/00/kitti_00.csv --margin 100 --out $(OUT)/karlsruhe_drive_db
+	$(BIN) tiles --osm $(KA_OSM) $(KA_REGION) --db-inset 50 --mode db \
+	  --around $(SIM_TRAJ) --margin 100 --out $(OUT)/karlsruhe_drive_db
 	$(BIN) shards --tiles $(OUT)/karlsruhe_drive_db --scans $(OUT)/sim --sequences 00 \
-	  --trajectory $(OUT)/sim/sequences/00/kitti_00.csv --out $(OUT)/sim_shards
-	$(TRAIN) eval --methods opal,building1,building2,building-rms,scan-context --model $(SAMPLES)/models/opal-small-sim-liechtenstein \
+	  --trajectory $(SIM_TRAJ) --out $(OUT)/sim_shards
+	$(TRAIN) eval --methods opal,building1,building2,building-rms,scan-context --model $(MODEL) \
 	  --shards $(OUT)/sim_shards --set eval-00-karlsruhe_drive_db --map $(OUT)/karlsruhe_drive_db --out $(OUT)/sim_eval
 	@echo "== the same drive located from its scan files: the database described once (an index), then every scan"
 	@echo "   against it (the same recall table as the evaluation's opal row)"
-	$(TRAIN) index --model $(SAMPLES)/models/opal-small-sim-liechtenstein --tiles $(OUT)/karlsruhe_drive_db \
-	  --out $(OUT)/karlsruhe_index
-	$(TRAIN) locate --index $(OUT)/karlsruhe_index --model $(SAMPLES)/models/opal-small-sim-liechtenstein \
-	  --scans $(OUT)/sim --sequences 00 --trajectory $(OUT)/sim/sequences/00/kitti_00.csv --out $(OUT)/sim_located.geojson
+	$(TRAIN) index --model $(MODEL) --tiles $(OUT)/karlsruhe_drive_db --out $(OUT)/karlsruhe_index
+	$(TRAIN) locate --index $(OUT)/karlsruhe_index --model $(MODEL) \
+	  --scans $(OUT)/sim --sequences 00 --trajectory $(SIM_TRAJ) --out $(OUT)/sim_located.geojson
 	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
 	rm -rf $(OUT)/run
 	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \
@@ -107,9 +108,9 @@ vulkan:
 	fi
 
 bench: build
-	scripts/bench-tiles
+	scripts/bench-tiles.py
 	scripts/bench-shards
-	scripts/bench-simulate
+	scripts/bench-simulate.py
 	scripts/bench-train
 	scripts/bench-baselines
 	scripts/bench-locate

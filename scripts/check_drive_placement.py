@@ -12,7 +12,7 @@ shares within 1 m and 2 m, which bound recall at 1 and 2 m.
   3. simulated drives: each ROOT/sequences/SS/kitti_SS.csv against its database DB_DIR.
 
 Usage: .venv/bin/python scripts/check_drive_placement.py [TRAJECTORY.csv DB_DIR ...]
-       (default: the two drives of scripts/experiment-baselines; needs the project's .venv)
+       (default: the two drives of scripts/experiment-baselines.py; needs the project's .venv)
 """
 import csv
 import json

@@ -1,4 +1,4 @@
-"""The report stage of scripts/experiment-sim: docs/results/sim-liechtenstein.md and its pictures,
+"""The report stage of scripts/experiment-sim.py: docs/results/sim-liechtenstein.md and its pictures,
 and the shipped model, from the files the other stages wrote. Every function takes the
 experiment's set-up from `sim`, the experiment-sim module."""
 import collections
@@ -110,7 +110,7 @@ def ship_model(sim, out: Path, seed: int, commit: str):
     (tmp / "README.md").write_text(
         "# opal-small-sim-liechtenstein\n\n"
         "The small OPAL configuration (120 x 90 polar grid, 16384 points per scan, ARF, visibility masks) "
-        f"trained by `scripts/experiment-sim` (seed {seed}; shipped at commit {commit}) on simulated drives through four "
+        f"trained by `scripts/experiment-sim.py` (seed {seed}; shipped at commit {commit}) on simulated drives through four "
         f"Liechtenstein towns (Schaan, Triesen, Eschen, Mauren), each training tile up to {sim.OFFSET_M:g} m off its "
         "scan's pose; the checkpoint of the highest validation top-1 on a fifth (Balzers, tiles at the poses): "
         f"epoch {state['epoch']}, step {state['step']}, validation top-1 "
@@ -159,8 +159,8 @@ def report(sim, out: Path, seed: int, epochs: int):
 
     first = next((metric(d) for _, d in rows if metric(d)), None)
     md = ["# OPAL on simulated Liechtenstein: trained in four towns, localised in Vaduz", "",
-          f"Produced by `scripts/experiment-sim` (seed {seed}, {epochs} epochs per run, commit {commit}); "
-          "regenerate with `scripts/experiment-sim --out DIR` (resumable) on a `make build`.", "", "## Set-up", "",
+          f"Produced by `scripts/experiment-sim.py` (seed {seed}, {epochs} epochs per run, commit {commit}); "
+          "regenerate with `scripts/experiment-sim.py --out DIR` (resumable) on a `make build`.", "", "## Set-up", "",
           "| sequence | town | origin | role | drive | scans |", "|---|---|---|---|---|---|"]
     for seq, name, origin, role, metres, step in sim.REGIONS:
         record = json.loads((out / f"sim/sequences/{seq}/simulation.json").read_text())

@@ -24,7 +24,7 @@ pub fn link_scans(tmp: &Path, frames: &[&str]) -> PathBuf {
 /// The linked scans (no labels) with the KITTI 00 trajectory.
 pub fn scan_source(tmp: &Path) -> ScanSource {
     let mut src = shards::find_scans(&tmp.join("kitti"), shards::Layout::Kitti, "00", &Labels::None).unwrap();
-    src.positions = opal::tiledb::positions::read_csv(&root().join("samples/kitti/kitti_00.csv"), "00", false).unwrap();
+    src.positions = opal::geo::positions::read_csv(&root().join("samples/kitti/kitti_00.csv"), "00", false).unwrap();
     src
 }
 
@@ -35,7 +35,7 @@ pub fn train_db(tmp: &Path) -> PathBuf {
     build(&Job {
         osm: root().join("samples/osm/ira_kitti_00.osm"),
         kind: Kind::Train,
-        tiles: Tiles::At(opal::tiledb::positions::read_csv(&traj, "00", false).unwrap()),
+        tiles: Tiles::At(opal::geo::positions::read_csv(&traj, "00", false).unwrap()),
         origin: None,
         region: None,
         areas: Default::default(),

@@ -15,12 +15,12 @@
 //! Best and median of `BENCH_RUNS` runs (default 5 for the stages, 20 queries for the search).
 
 use burn::prelude::*;
-use opal::eval::retrieval::{scan_descriptors, top_k, Descriptors};
 use opal::index::compact::{Coder, Codes, FIT_SAMPLE};
 use opal::index::format::{write_part, IndexTile};
 use opal::index::search::compact_top_k;
 use opal::index::store::FloatStore;
 use opal::net::model::OpalConfig;
+use opal::net::retrieval::{scan_descriptors, top_k, Descriptors};
 use opal::scan::lidar;
 use opal::shards::ScanRecord;
 use opal::util::rng::Rng;

@@ -103,7 +103,7 @@ fn main() {
     build(&Job {
         osm: root.join("samples/osm/ira_kitti_00.osm"),
         kind: Kind::Db,
-        tiles: Tiles::At(opal::tiledb::positions::read_csv(&tmp.join("one.csv"), "00", false).unwrap()),
+        tiles: Tiles::At(opal::geo::positions::read_csv(&tmp.join("one.csv"), "00", false).unwrap()),
         origin: None,
         region: None,
         areas: Default::default(),

@@ -1,4 +1,4 @@
-//! In-process timings for `scripts/bench-tiles` (run with `cargo bench --bench tiles`):
+//! In-process timings for `scripts/bench-tiles.py` (run with `cargo bench --bench tiles`):
 //! reading + rendering the two golden regions, and 1000 random crops.
 //!
 //! Needs `../shared/data` beside the checkout. Prints one line per measurement.

@@ -4,8 +4,8 @@
 //! descriptors of one network (its weights' fingerprint) on one database (its shards' checksums
 //! and the sequence filter); anything else is another file.
 
-use super::retrieval::Descriptors;
 use crate::error::{Error, Result};
+use crate::net::retrieval::Descriptors;
 use crate::shards::ShardSet;
 use sha2::{Digest, Sha256};
 use std::io::Write;

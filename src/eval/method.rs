@@ -3,11 +3,11 @@
 //! top-k database rows of every query.
 
 use super::baseline::{self, Baseline, BaselineConfig};
-use super::retrieval::{
-    scan_descriptors, tile_record_descriptors, top_k, Descriptors, SCANS_PER_BATCH, TILES_PER_BATCH,
-};
 use crate::net::batch::PolarResampler;
 use crate::net::model::Opal;
+use crate::net::retrieval::{
+    scan_descriptors, tile_record_descriptors, top_k, Descriptors, SCANS_PER_BATCH, TILES_PER_BATCH,
+};
 use crate::shards::{ScanRecord, TileRecord};
 use crate::util::progress::Progress;
 use burn::prelude::*;

@@ -1,5 +1,5 @@
 //! Evaluation (spec §10): the descriptors of a set's database tiles and query scans, from a
-//! trained network ([`retrieval`]) or a hand-crafted baseline ([`baseline`]), either as a
+//! trained network ([`crate::net::retrieval`]) or a hand-crafted baseline ([`baseline`]), either as a
 //! [`Method`]; the recalls of the retrieval ([`recall`]), the files that report them
 //! ([`report`]), several methods side by side ([`mod@compare`]) and the descriptors as Parquet
 //! ([`mod@embed`]).
@@ -13,13 +13,12 @@ pub mod method;
 pub mod recall;
 pub mod report;
 pub mod rerank;
-pub mod retrieval;
 
+pub use crate::net::retrieval::{top_k, Descriptors};
 pub use compare::compare;
 pub use embed::embed;
 pub use method::Method;
-pub use recall::{recalls, Recalls, CURVE_N, THRESHOLDS_M};
-pub use retrieval::{top_k, top_one_percent, Descriptors};
+pub use recall::{recalls, top_one_percent, Recalls, CURVE_N, THRESHOLDS_M};
 
 use crate::error::{Error, Result};
 use crate::geo::projection::Projection;

@@ -2,8 +2,6 @@
 //! recall@N curve. Distances are 2-D, in metres, in one local East-North frame for queries and
 //! tiles (float64), inclusive of the threshold.
 
-use super::retrieval::top_one_percent;
-
 /// Recall thresholds in metres.
 pub const THRESHOLDS_M: [f64; 3] = [1.0, 5.0, 10.0];
 /// The recall@N curve runs over N = 1..=CURVE_N.
@@ -29,7 +27,7 @@ pub(crate) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
-/// Recalls of `top` (from [`super::retrieval::top_k`], at least `max(25, top-1 % k)` long or the whole database)
+/// Recalls of `top` (from [`crate::net::retrieval::top_k`], at least `max(25, top-1 % k)` long or the whole database)
 /// for queries at `query_xy` and a database at `db_xy`.
 pub fn recalls(top: &[Vec<(usize, f32)>], query_xy: &[[f64; 2]], db_xy: &[[f64; 2]]) -> Recalls {
     let q = query_xy.len().max(1) as f64;
@@ -72,4 +70,9 @@ impl Recalls {
         s += &format!("{:<10}{:>9.4}{:>9.4}{:>9.4}\n", "ceiling", u[0], u[1], u[2]);
         s
     }
+}
+
+/// `k` of the top-1 % results: `max(1, ⌊0.01 N⌋)`.
+pub fn top_one_percent(n_db: usize) -> usize {
+    (n_db / 100).max(1)
 }

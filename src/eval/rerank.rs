@@ -7,7 +7,7 @@
 
 use super::baseline::building::{self, Query};
 use super::baseline::Ranked;
-use super::retrieval::Descriptors;
+use crate::net::retrieval::Descriptors;
 use rayon::prelude::*;
 
 /// `top` (each query's ranking, best first) with the first `candidates` of every ranking

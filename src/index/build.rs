@@ -14,10 +14,10 @@ use super::format::{
 };
 use super::store::FloatStore;
 use crate::error::{Error, Result};
-use crate::eval::retrieval::tile_descriptors;
 use crate::map::polar::first_invisible_ring;
 use crate::net::batch::PolarResampler;
 use crate::net::model::Opal;
+use crate::net::retrieval::tile_descriptors;
 use crate::tiledb::TileDb;
 use crate::util::hash::sha256_file;
 use crate::util::progress::Progress;

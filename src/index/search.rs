@@ -7,7 +7,7 @@ use super::compact::{Coder, Codes};
 use super::format::{self, IndexTile, Manifest, BUILDING_STORE, FLOAT_STORE};
 use super::store::{read_compact, FloatStore};
 use crate::error::{Error, Result};
-use crate::eval::retrieval::{top_k, Descriptors};
+use crate::net::retrieval::{top_k, Descriptors};
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
 

@@ -2,7 +2,7 @@
 //! sequence found on disk.
 
 use crate::error::{Error, Result};
-use crate::tiledb::positions::Position;
+use crate::geo::positions::Position;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 

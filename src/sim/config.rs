@@ -43,11 +43,11 @@ pub struct WorldConfig {
     pub unmapped_trees_per_100m: f64,
     pub unmapped_poles_per_100m: f64,
     /// Map-world discrepancy, each default checked against real KITTI 07's per-bin agreement
-    /// of building points with OSM footprints (`scripts/check-world`,
+    /// of building points with OSM footprints (`scripts/check-world.py`,
     /// `docs/results/world-vs-kitti07.md`; README, "A world that differs from its map").
     ///
     /// Mapped buildings the world lacks (demolished, or standing but not seen as buildings): 0.15,
-    /// set with the footprint offset below so that both stand-ins of `scripts/check-world` come
+    /// set with the footprint offset below so that both stand-ins of `scripts/check-world.py` come
     /// near real KITTI 07's 12 % of bins with a map building the scan does not show (Brovelli and
     /// Zamboni 2018 find OSM buildings absent from the reference, without a share for cities).
     /// Mapped trees the world lacks: 0.1 (a choice). The relative standard deviation of a
@@ -60,7 +60,7 @@ pub struct WorldConfig {
     /// 2018, Lombardy: below the 3 m tolerance of the 1:5000 reference) are measured against
     /// references whose own error is as large, so they bound the offset from above; 0.45 m is
     /// where the simulated median difference meets real KITTI 07's 0.56 m within 0.2 m on both
-    /// stand-ins (`scripts/check-world`: the Karlsruhe centre, and Triesen, as built-up as KITTI
+    /// stand-ins (`scripts/check-world.py`: the Karlsruhe centre, and Triesen, as built-up as KITTI
     /// 07). Each corner's own move (shape error; Fan et al.: outlines similar, simplified): 0.1 m.
     pub footprint_offset_m: f64,
     pub footprint_shape_m: f64,

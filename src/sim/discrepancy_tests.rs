@@ -5,8 +5,9 @@ use super::build::testing::karlsruhe_map;
 use super::build::{build_world, WorldStats};
 use super::config::WorldConfig;
 use super::material::label;
+use super::polygon::inside;
 use super::scan::{simulate, Pose, ScanConfig};
-use super::shapes::{inside, Shape};
+use super::shapes::Shape;
 use super::world::{Object, World};
 use crate::map::classes::Class;
 

@@ -11,12 +11,12 @@ use super::output::{calib_txt, imu_poses_txt, imu_to_velo_txt, oxts_txt, poses_t
 use super::scan::{simulate, Pose, ScanConfig, SimScan};
 use super::sensor::{Sensor, KITTI_HDL64E_CSV};
 use crate::error::{Error, Result};
+use crate::geo::positions::Position;
 use crate::geo::projection::Projection;
 use crate::map::mapdata::MapData;
 use crate::map::mosaic::{Mosaic, Region};
 use crate::map::render::check_coverage;
 use crate::shards::Layout;
-use crate::tiledb::positions::Position;
 use crate::util::hash::sha256_file;
 use crate::util::job::{claim_with, SIMULATED_SEQUENCE};
 use crate::util::output::{write_atomic, write_rgb_png};

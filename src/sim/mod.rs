@@ -9,6 +9,7 @@
 //! ([`preview`]) and the measures that compare scans with real ones and with the map ([`checks`]).
 
 pub mod build;
+mod builder;
 pub mod checks;
 pub mod config;
 pub mod discrepancy;

@@ -10,8 +10,8 @@ use super::layout::SeqFiles;
 use super::scan::{Pose, SimScan};
 use super::terrain::tilt_of;
 use crate::error::Result;
+use crate::geo::positions::Pose as RigidPose;
 use crate::geo::projection::Projection;
-use crate::tiledb::positions::Pose as RigidPose;
 use crate::util::output::write_atomic;
 use std::io::Write;
 
@@ -119,8 +119,8 @@ pub fn trajectory_csv(poses: &[Pose], proj: &Projection) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geo::positions::{self, Anchor};
     use crate::shards::Layout;
-    use crate::tiledb::positions::{self, Anchor};
 
     #[test]
     fn poses_calib_and_trajectory_reproduce_the_drive_through_the_project_readers() {
@@ -202,7 +202,7 @@ mod tests {
         }
         let calib = files.calibration.join("calib_imu_to_velo.txt");
         std::fs::write(&calib, imu_to_velo_txt()).unwrap();
-        let got = crate::tiledb::positions::read_oxts(&dir.join("data_poses/05/oxts"), &calib, "05").unwrap();
+        let got = crate::geo::positions::read_oxts(&dir.join("data_poses/05/oxts"), &calib, "05").unwrap();
         assert_eq!(got.len(), 3);
         for (g, p) in got.iter().zip(&poses) {
             let en = proj.project(g.lat, g.lon).unwrap();

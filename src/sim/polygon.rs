@@ -101,10 +101,23 @@ impl Polygon {
     }
 }
 
+/// Whether `p` is inside the rings by the even-odd rule (testing every edge).
+pub(super) fn inside(rings: &[Vec<[f64; 2]>], p: [f64; 2]) -> bool {
+    let mut odd = false;
+    for ring in rings {
+        for (k, a) in ring.iter().enumerate() {
+            let b = ring[(k + 1) % ring.len()];
+            if (a[1] > p[1]) != (b[1] > p[1]) && p[0] < a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) {
+                odd = !odd;
+            }
+        }
+    }
+    odd
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::shapes::inside as brute;
     use crate::util::rng::Rng;
 
     #[test]
@@ -121,13 +134,13 @@ mod tests {
         let rings = vec![outer, hole];
         let poly = Polygon::new(rings.clone());
         let mut rng = Rng::new(9);
-        let mut inside = 0;
+        let mut hits = 0;
         for _ in 0..20000 {
             let p = [rng.unit() * 240.0 - 120.0, rng.unit() * 240.0 - 120.0];
-            assert_eq!(poly.contains(p), brute(&rings, p), "{p:?}");
-            inside += poly.contains(p) as usize;
+            assert_eq!(poly.contains(p), inside(&rings, p), "{p:?}");
+            hits += poly.contains(p) as usize;
         }
-        assert!(inside > 8000, "{inside}");
+        assert!(hits > 8000, "{hits}");
         assert!(!poly.contains([0.0, 0.0]) && poly.contains([50.0, 0.0]));
     }
 }

@@ -4,7 +4,7 @@
 //! vertical (parked cars). Each returns the distance along the ray of its first hit in
 //! `(t_min, t_max]`.
 
-use super::polygon::Polygon;
+use super::polygon::{inside, Polygon};
 use std::sync::Arc;
 
 /// A ray: origin and unit direction, metres.
@@ -55,20 +55,6 @@ fn quadratic(a: f64, b: f64, c: f64, lo: f64, hi: f64) -> Option<f64> {
         std::mem::swap(&mut r0, &mut r1);
     }
     [r0, r1].into_iter().find(|&t| t > lo && t <= hi)
-}
-
-/// Whether `p` is inside the rings by the even-odd rule (testing every edge).
-pub(super) fn inside(rings: &[Vec<[f64; 2]>], p: [f64; 2]) -> bool {
-    let mut odd = false;
-    for ring in rings {
-        for (k, a) in ring.iter().enumerate() {
-            let b = ring[(k + 1) % ring.len()];
-            if (a[1] > p[1]) != (b[1] > p[1]) && p[0] < a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) {
-                odd = !odd;
-            }
-        }
-    }
-    odd
 }
 
 /// The first `t` in `(lo, hi]` where the ray meets the horizontal plane `z` inside `within`.

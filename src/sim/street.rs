@@ -3,7 +3,7 @@
 //! line streets (buildings the map lacks behind the sidewalks, fences, walls and hedges along
 //! their back edges). Each road draws from its own random streams.
 
-use super::build::{barrier_style, rng, Builder, Stream};
+use super::builder::{barrier_style, rng, Builder, Stream};
 use super::config::{urban, CAR_SIZE_M};
 use super::ground::GroundKind;
 use super::material::label;

@@ -3,6 +3,7 @@
 
 use crate::consts::{MAX_EXTENT_M, REGION_MARGIN_M, TILE_SIZE_M};
 use crate::error::{Error, Result};
+use crate::geo::positions::Position;
 use crate::geo::projection::Projection;
 use crate::geo::utm::Zone;
 use crate::map::footprints::Footprints;
@@ -12,7 +13,6 @@ use crate::map::multipolygon::Areas;
 use crate::map::osm::{self, OsmData};
 use crate::map::render::{read_box, render_data};
 use crate::map::roads::sample_roads;
-use crate::tiledb::positions::Position;
 use crate::tiledb::{self, tile_id, Kind, Provenance, TileMeta, WriteSummary};
 use crate::util::job::{claim, Claim, TILE_DATABASE};
 use crate::util::output::{encode_planar_png, encode_rgb_png};

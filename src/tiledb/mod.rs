@@ -9,7 +9,6 @@
 
 pub mod build;
 pub mod format;
-pub mod positions;
 pub mod read;
 pub mod write;
 

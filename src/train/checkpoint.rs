@@ -3,12 +3,28 @@
 //! of a run, the best one, and a network loaded from one.
 
 use super::config::TrainConfig;
-use super::run::EpochStats;
 use crate::error::{Error, Result};
 use crate::net::model::Opal;
 use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
+
+/// What one epoch measured.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpochStats {
+    pub epoch: usize,
+    /// Steps done after this epoch, in all.
+    pub step: usize,
+    pub train_loss: f64,
+    pub val_loss: Option<f64>,
+    pub val_top1: Option<f64>,
+    /// Top-1 recall @5 m on the validation road databases.
+    pub val_recall: Option<f64>,
+    pub train_top1: Option<f64>,
+    pub seconds: f64,
+    /// CPU time of the process after this epoch, s (of this invocation: a resumed run restarts it).
+    pub cpu_seconds: Option<f64>,
+}
 
 /// `state.json` of a checkpoint.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

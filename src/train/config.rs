@@ -184,13 +184,6 @@ impl TrainConfig {
         if self.select_best_by == Selection::Recall && self.val_road_sets.is_empty() {
             return Err(Error::Config("select_best_by = \"Recall\" needs val_road_sets".into()));
         }
-        if let Some(p) = self.init_from.as_ref().filter(|p| !super::checkpoint::is_own(p) && !self.model.is_reference())
-        {
-            return Err(Error::Config(format!(
-                "init_from {} holds the reference's weights: the network must have the reference's architecture",
-                p.display()
-            )));
-        }
         Ok(())
     }
 

@@ -15,6 +15,6 @@ pub mod positives;
 pub mod run;
 pub mod validation;
 
-pub use checkpoint::{checkpoint_of, load_model, CheckpointState};
+pub use checkpoint::{checkpoint_of, load_model, CheckpointState, EpochStats};
 pub use config::{Schedule, Selection, TrainConfig};
-pub use run::{train, EpochStats, TrainSummary};
+pub use run::{train, TrainSummary};

@@ -4,14 +4,15 @@
 use super::batches::epoch_batches;
 use super::checkpoint::{
     checkpoint_dir, io, latest_checkpoint, read_config, record_err, save_checkpoint, to_json, CheckpointState,
+    EpochStats,
 };
 use super::config::{Selection, TrainConfig};
 use super::positives::{training_scans, Scans, TrainScan};
 use super::validation::{batched_loss, own_tile_top1, pair_descriptors, road_recall};
 use crate::error::{Error, Result};
-use crate::eval::retrieval::Descriptors;
 use crate::net::augment::{Augmentation, Pair};
 use crate::net::batch::{scan_inputs, PolarResampler};
+use crate::net::retrieval::Descriptors;
 use crate::shards::{Set, SetKind, ShardSet};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
@@ -22,23 +23,6 @@ use rayon::prelude::*;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// What one epoch measured.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct EpochStats {
-    pub epoch: usize,
-    /// Steps done after this epoch, in all.
-    pub step: usize,
-    pub train_loss: f64,
-    pub val_loss: Option<f64>,
-    pub val_top1: Option<f64>,
-    /// Top-1 recall @5 m on the validation road databases.
-    pub val_recall: Option<f64>,
-    pub train_top1: Option<f64>,
-    pub seconds: f64,
-    /// CPU time of the process after this epoch, s (of this invocation: a resumed run restarts it).
-    pub cpu_seconds: Option<f64>,
-}
 
 /// What a training run did.
 #[derive(Debug, Clone)]
@@ -187,6 +171,12 @@ pub fn train(
 ) -> Result<TrainSummary> {
     let plain = device;
     cfg.validate()?;
+    if let Some(p) = cfg.init_from.as_ref().filter(|p| !super::checkpoint::is_own(p) && !cfg.model.is_reference()) {
+        return Err(Error::Config(format!(
+            "init_from {} holds the reference's weights: the network must have the reference's architecture",
+            p.display()
+        )));
+    }
     let inputs: Vec<&Path> = std::iter::once(shards_dir).chain(cfg.init_from.as_deref()).collect();
     let _claim = crate::util::job::claim(&crate::util::job::TRAINING_RUN, run_dir, &inputs)?;
     // the parameters with their gradients and AdamW's moments, and one first-stage activation

@@ -3,10 +3,10 @@
 
 use super::config::TrainConfig;
 use crate::error::Result;
-use crate::eval::retrieval::{self, Descriptors};
 use crate::net::augment::Pair;
 use crate::net::batch::PolarResampler;
 use crate::net::model::Opal;
+use crate::net::retrieval::{self, Descriptors};
 use crate::shards::{Set, ShardSet};
 use burn::prelude::*;
 use rayon::prelude::*;

@@ -43,7 +43,7 @@ fn map_descriptors(model: &Opal, device: &Device) -> Vec<f32> {
     let shard = &set.tile_shards("roads00")[0];
     let tiles = set.read_tile_shard(shard, "roads00").unwrap();
     let sampler = opal::net::batch::PolarResampler::new(model.grid(), device);
-    opal::eval::retrieval::tile_record_descriptors(model, &sampler, &tiles[..2]).values
+    opal::net::retrieval::tile_record_descriptors(model, &sampler, &tiles[..2]).values
 }
 
 /// Tensors by name, dtype, shape and sha256 as `scripts/read_pytorch.py` reads them.

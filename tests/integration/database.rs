@@ -226,7 +226,7 @@ fn corridor_keeps_road_samples_near_the_trajectory() {
         "db",
     ]));
     let db = TileDb::open(&dir).unwrap();
-    let track: Vec<opal::tiledb::positions::Position> = opal::tiledb::positions::read_csv(&traj, "00", false).unwrap();
+    let track: Vec<opal::geo::positions::Position> = opal::geo::positions::read_csv(&traj, "00", false).unwrap();
     let o = db.manifest.provenance.projection_origin;
     let proj = opal::geo::projection::Projection::new(o[0], o[1]);
     let xy: Vec<[f64; 2]> = track.iter().map(|p| proj.project(p.lat, p.lon).unwrap()).collect();

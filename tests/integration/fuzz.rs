@@ -227,9 +227,9 @@ fn mutated_inputs_give_results_or_clean_errors_never_panics() {
             text: true,
             path: dir.join("kitti_07.csv"),
             read: Box::new(|p| {
-                let pos = opal::tiledb::positions::read_csv(p, "07", false).map_err(err)?;
-                opal::tiledb::positions::read_headings(p).map_err(err)?;
-                let anchor = opal::tiledb::positions::Anchor::parse(p.to_str().unwrap());
+                let pos = opal::geo::positions::read_csv(p, "07", false).map_err(err)?;
+                opal::geo::positions::read_headings(p).map_err(err)?;
+                let anchor = opal::geo::positions::Anchor::parse(p.to_str().unwrap());
                 assert!(pos.iter().all(|q| q.lat.is_finite() && q.lon.is_finite()), "a position that is no number");
                 anchor.map(drop).map_err(err)
             }),

@@ -83,7 +83,7 @@ pub(crate) fn embed_matches_flex(name: &str, env: &[(&str, &str)], on: &str) {
     let (_, model) = opal::train::load_model(&tiny_run().join("best"), &device).unwrap();
     let set = opal::shards::ShardSet::open(&f.shards).unwrap();
     let scans: Vec<_> = (0..3).map(|k| set.scan("00", k).unwrap()).collect();
-    let flex = opal::eval::retrieval::scan_descriptors(&model.valid(), &scans, 0, &device);
+    let flex = opal::net::retrieval::scan_descriptors(&model.valid(), &scans, 0, &device);
     let v = read_with_pyarrow(&file);
     let first: Vec<f64> = v["first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
     let max = first.iter().zip(flex.row(0)).map(|(a, &b)| (a - b as f64).abs()).fold(0.0, f64::max);

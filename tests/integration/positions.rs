@@ -1,7 +1,7 @@
 //! Positions from KITTI poses, OXTS folders and CSVs.
 
 use crate::util::{sample, scratch, shared};
-use opal::tiledb::positions::{read_csv, read_kitti_poses, read_oxts, Anchor};
+use opal::geo::positions::{read_csv, read_kitti_poses, read_oxts, Anchor};
 
 /// KITTI calib.txt of odometry seq 00-02 (the `Tr` line is from the KITTI devkit, as quoted in
 /// `../shared/data/real/README.md`).
@@ -55,9 +55,9 @@ fn a_byte_order_mark_hides_no_column() {
     let bom = dir.join("kitti_00.csv");
     std::fs::write(&bom, [&b"\xef\xbb\xbf"[..], &std::fs::read(&csv).unwrap()].concat()).unwrap();
     assert_eq!(read_csv(&bom, "00", false).unwrap(), read_csv(&csv, "00", false).unwrap());
-    let headings = opal::tiledb::positions::read_headings(&bom).unwrap();
+    let headings = opal::geo::positions::read_headings(&bom).unwrap();
     assert!(!headings.is_empty());
-    assert_eq!(headings, opal::tiledb::positions::read_headings(&csv).unwrap());
+    assert_eq!(headings, opal::geo::positions::read_headings(&csv).unwrap());
     // a header that names no known column is an error, with or without a BOM
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "\u{feff}x,y\n48.98,8.39\n").unwrap();

@@ -108,7 +108,7 @@ fn the_lidar_visibility_of_a_simulated_drive_agrees_with_the_map_through_the_pip
     let args = ["shards", "--tiles", s(&db), "--scans", s(&root), "--sequences", "05", "--trajectory", s(&traj)];
     ok(opal_build(&[&args[..], &["--out", s(&shards)]].concat()));
     let set = opal::shards::ShardSet::open(&shards).unwrap();
-    let headings = opal::tiledb::positions::read_headings(&traj).unwrap();
+    let headings = opal::geo::positions::read_headings(&traj).unwrap();
     let (mut shares, mut turned) = (Vec::new(), Vec::new());
     for frame in set.frames("05") {
         let scan = set.scan("05", frame).unwrap();
@@ -289,7 +289,7 @@ fn within_1_and_2_m(d: &[f64]) -> [f64; 2] {
 }
 
 fn lat_lon(path: &Path) -> Vec<[f64; 2]> {
-    opal::tiledb::positions::read_csv(path, "00", false).unwrap().iter().map(|p| [p.lat, p.lon]).collect()
+    opal::geo::positions::read_csv(path, "00", false).unwrap().iter().map(|p| [p.lat, p.lon]).collect()
 }
 
 #[test]
@@ -339,8 +339,8 @@ fn a_kitti360_drive_goes_through_tiles_shards_eval_and_locate() {
     }
     // the OXTS records and the trajectory place every frame alike
     let (a, b) = (
-        opal::tiledb::positions::read_oxts(&oxts, &calib, "05").unwrap(),
-        opal::tiledb::positions::read_csv(&traj, "05", false).unwrap(),
+        opal::geo::positions::read_oxts(&oxts, &calib, "05").unwrap(),
+        opal::geo::positions::read_csv(&traj, "05", false).unwrap(),
     );
     let proj = opal::geo::projection::Projection::new(49.0113, 8.4231);
     assert_eq!(a.len(), 13);

@@ -1,4 +1,4 @@
-//! The town extracts of the simulated dataset (`samples/towns`, `scripts/build-dataset`): each is
+//! The town extracts of the simulated dataset (`samples/towns`, `scripts/build-dataset.py`): each is
 //! the file its README describes (size and sha256), an OSM PBF the reader takes whole, with
 //! roads to drive on and buildings to see.
 

@@ -295,7 +295,7 @@ fn eval_writes_recalls_consistent_with_its_per_query_table() {
         db.manifest.provenance.projection_origin[0],
         db.manifest.provenance.projection_origin[1],
     );
-    let traj = opal::tiledb::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
+    let traj = opal::geo::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
     let tiles: Vec<[f64; 2]> = db.metas().iter().map(|t| proj.project_unchecked(t.lat, t.lon)).collect();
     for (thr, name) in [(1.0, "1m"), (5.0, "5m"), (10.0, "10m")] {
         let near = traj[..3]
@@ -372,7 +372,7 @@ fn embed_writes_the_descriptors_that_pyarrow_reads() {
     let (_, model) = opal::train::load_model(&tiny_run().join("best"), &device).unwrap();
     let shards = ShardSet::open(&f.shards).unwrap();
     let scans: Vec<_> = (0..3).map(|k| shards.scan("00", k).unwrap()).collect();
-    let ours = opal::eval::retrieval::scan_descriptors(&model.valid(), &scans, 0, &device);
+    let ours = opal::net::retrieval::scan_descriptors(&model.valid(), &scans, 0, &device);
     let first: Vec<f64> = v["first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
     assert_eq!(first.len(), ours.dim);
     assert!(first.iter().zip(ours.row(0)).all(|(a, &b)| (a - b as f64).abs() < 1e-6), "pyarrow's row 0 is scan 0");
@@ -561,7 +561,7 @@ fn road_positives_are_the_database_tiles_within_the_radius_and_validation_measur
     let set = shards.set("eval-00-roads00").unwrap().clone();
     // every scan's candidates are exactly the road tiles within the radius, nearest first
     let db = opal::tiledb::TileDb::open(&f.road_db).unwrap();
-    let traj = opal::tiledb::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
+    let traj = opal::geo::positions::read_csv(&sample("kitti/kitti_00.csv"), "00", false).unwrap();
     let places = shards.tile_places("roads00").unwrap();
     assert_eq!(places.len(), db.len());
     for radius in [5.0, 12.0] {

@@ -9,11 +9,11 @@ mod tiles;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
+use opal::geo::positions::{self, seq_from_path, Anchor, Position};
 use opal::geo::projection::Projection;
 use opal::map::mosaic::Region;
 use opal::map::multipolygon::Areas;
 use opal::shards::Layout;
-use opal::tiledb::positions::{self, seq_from_path, Anchor, Position};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;

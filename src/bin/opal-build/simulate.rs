@@ -2,11 +2,11 @@
 
 use anyhow::{bail, Result};
 use clap::Args;
+use opal::geo::positions;
 use opal::sim::config::WorldConfig;
 use opal::sim::drive::{DriveConfig, Lateral, KITTI_LATERAL};
 use opal::sim::job::{run, Job, Poses};
 use opal::sim::scan::ScanConfig;
-use opal::tiledb::positions;
 use opal::util::progress::Progress;
 use std::path::PathBuf;
 use std::time::Instant;

@@ -4,11 +4,11 @@
 use super::{origin_of, read_positions, region_of, PositionArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use opal::geo::positions::{self, seq_from_path};
 use opal::geo::projection::Projection;
 use opal::map::multipolygon::Areas;
 use opal::map::render::render_file;
 use opal::tiledb::build::{build_all, Job, Tiles};
-use opal::tiledb::positions::{self, seq_from_path};
 use opal::tiledb::Kind;
 use opal::util::output::{encode_planar_png, encode_rgb_png};
 use opal::util::progress::Progress;

@@ -3,11 +3,11 @@
 use crate::methods::{load_network, NetworkArgs};
 use anyhow::{Context, Result};
 use clap::Args;
+use opal::geo::positions::{self, seq_from_path};
 use opal::index::format::PART_TILES;
 use opal::index::locate::{locate, LocateJob, SPARSE_POINTS};
 use opal::index::{build_index, Index, IndexJob, Search, CANDIDATES, COMPACT_DIMS};
 use opal::shards::{find_scans, Labels, Layout, ScanSource};
-use opal::tiledb::positions::{self, seq_from_path};
 use std::path::PathBuf;
 use std::time::Instant;
 

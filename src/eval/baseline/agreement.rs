@@ -9,10 +9,10 @@
 use super::building::{lidar, EMPTY};
 use crate::consts::BUILDING_RAYS;
 use crate::error::Result;
+use crate::geo::positions::{read_csv, read_headings};
 use crate::geo::projection::Projection;
 use crate::map::footprints::Footprints;
 use crate::scan::lidar::{process, read_bin, read_labels};
-use crate::tiledb::positions::{read_csv, read_headings};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::Path;

@@ -13,7 +13,7 @@ pub mod building;
 pub mod rms;
 pub mod scan_context;
 
-use super::retrieval::Descriptors;
+use crate::net::retrieval::Descriptors;
 use crate::shards::{ScanRecord, TileRecord};
 use crate::util::progress::Progress;
 use building::EMPTY;

@@ -1,9 +1,10 @@
 //! The network's hyper-parameters ([`OpalConfig`]): the reference configuration by default, the
 //! small CPU configuration, their validation and a randomly initialised network.
 
+use super::encoder::VOXEL_FEATURES;
 use super::encoder::{BevEncoder, ENCODER_WIDTHS};
 use super::head::{Aggregator, Arf, Head};
-use super::lidar_branch::{LidarInput, VOXEL_FEATURES};
+use super::lidar_branch::LidarInput;
 use super::map_branch::{MapEmbedding, EMBEDDING_DIM};
 use super::Opal;
 use crate::error::{Error, Result};

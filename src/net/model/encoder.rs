@@ -2,7 +2,6 @@
 //! padded along the radius and circular along the angle, with BatchNorm + LeakyReLU, and
 //! 2x2 max-pooling between the stages.
 
-use super::lidar_branch::VOXEL_FEATURES;
 use super::map_branch::EMBEDDING_DIM;
 use super::reference::Binder;
 use crate::error::Result;
@@ -16,6 +15,9 @@ use burn::prelude::*;
 
 /// Slope of the encoder's LeakyReLU (PyTorch's default).
 pub const LEAKY_SLOPE: f64 = 0.01;
+/// Channels of the LiDAR BEV the encoder reads: the voxel features the point net's output is
+/// compressed to (`fea_compre`).
+pub const VOXEL_FEATURES: usize = 32;
 /// Channel widths of the BEV encoder: `inc` then `down1`..`down4`.
 pub const ENCODER_WIDTHS: [usize; 5] = [32, 64, 128, 256, 512];
 

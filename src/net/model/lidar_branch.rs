@@ -2,7 +2,7 @@
 //! embedding of their labels, the per-point MLP, the max over each voxel's points, the
 //! compression to 32 channels and the scatter into the dense polar grid.
 
-use super::encoder::bn_mode;
+use super::encoder::{bn_mode, VOXEL_FEATURES};
 use super::map_branch::EMBEDDING_DIM;
 use super::reference::Binder;
 use crate::error::Result;
@@ -19,9 +19,8 @@ use burn::tensor::IndexingUpdateOp;
 pub const SEMANTIC_ROWS: usize = 32;
 /// Width of the point features fed to the PointNet: 8 geometric + 16 semantic.
 pub const POINT_FEATURES: usize = 24;
-/// PointNet output width (`out_pt_fea_dim`) and compressed voxel width (`fea_compre`).
+/// PointNet output width (`out_pt_fea_dim`).
 pub const POINT_OUT: usize = 64;
-pub const VOXEL_FEATURES: usize = 32;
 
 /// The per-point MLP of the LiDAR branch (`PPmodel`): BN1d(24) -> Linear(24, 32) -> BN -> ReLU
 /// -> Linear(32, 64) -> BN -> ReLU -> Linear(64, 64).

@@ -13,11 +13,11 @@ pub mod map_branch;
 pub mod reference;
 
 pub use config::OpalConfig;
-pub use encoder::{BevEncoder, Conv3x3, ConvBn, DoubleConv, ENCODER_WIDTHS, LEAKY_SLOPE};
+pub use encoder::{BevEncoder, Conv3x3, ConvBn, DoubleConv, ENCODER_WIDTHS, LEAKY_SLOPE, VOXEL_FEATURES};
 pub use head::{
     l2_normalise, sine_position_embedding, Aggregator, Arf, Head, ARF_DIM, ARF_HEADS, RADIAL_PROPOSALS, ROW_DIM,
 };
-pub use lidar_branch::{LidarInput, PointNet, POINT_FEATURES, POINT_OUT, SEMANTIC_ROWS, VOXEL_FEATURES};
+pub use lidar_branch::{LidarInput, PointNet, POINT_FEATURES, POINT_OUT, SEMANTIC_ROWS};
 pub use map_branch::{map_bev_input, MapEmbedding, EMBEDDING_DIM};
 
 use crate::consts::{POLAR_RINGS, POLAR_SECTORS};

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """How much recall the compact index loses against exact search, on a real evaluation set (issue 17).
 
-The simulated Liechtenstein experiment's test set (scripts/experiment-sim): its main model, the
+The simulated Liechtenstein experiment's test set (scripts/experiment-sim.py): its main model, the
 Vaduz road database (8787 tiles) and the 1001 scans of the Vaduz drive with their trajectory.
   1. `opal-train index` of the road database (compact codes of the default 256 axes), and a copy
      of it re-coded with 64 axes (its descriptor parts kept, only the codes fitted anew);
@@ -10,8 +10,8 @@ Vaduz road database (8787 tiles) and the 1001 scans of the Vaduz drive with thei
   3. the recall tables side by side, against `opal-train eval`'s own figures for the same model
      and set (eval/opal/metrics.json), in docs/results/locate-vaduz.md.
 
-Usage: scripts/check-locate [--experiment out/experiment-sim] [--out out/check-locate]
-       (needs a finished scripts/experiment-sim and a `make build`; about 20 minutes here)
+Usage: scripts/check-locate.py [--experiment out/experiment-sim] [--out out/check-locate]
+       (needs a finished scripts/experiment-sim.py and a `make build`; about 20 minutes here)
 """
 import argparse
 import json
@@ -90,7 +90,7 @@ def main():
     lines = [
         "# Compact index against exact search: the Vaduz test set",
         "",
-        "Written by `scripts/check-locate` (issue 17). Model: the main run of `scripts/experiment-sim`",
+        "Written by `scripts/check-locate.py` (issue 17). Model: the main run of `scripts/experiment-sim.py`",
         f"(`{model.relative_to(ROOT) if model.is_relative_to(ROOT) else model}`, {index_json['model']['descriptor_dim']}-D descriptors);",
         f"database: the Vaduz road database ({index_json['tiles']} tiles); queries: the 1001 scans of the",
         "simulated Vaduz drive, located by `opal-train locate` straight from their `.bin` and `.label` files.",

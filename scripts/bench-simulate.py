@@ -10,7 +10,7 @@ cores and RUNS times on one (RAYON_NUM_THREADS=1), from the command's own summar
 Best and median of the runs. Target (issue 12): 25 scans/s on 2 cores, world building < 1 s
 for Vaduz.
 
-Usage: scripts/bench-simulate [RUNS] [DRIVE]    (default 5 runs, 100 m; needs ../shared/data)
+Usage: scripts/bench-simulate.py [RUNS] [DRIVE]    (default 5 runs, 100 m; needs ../shared/data)
 """
 import re
 import statistics

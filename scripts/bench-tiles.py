@@ -15,7 +15,7 @@
 3. A road database the size of KITTI 00's (~8800 tiles: Vaduz, 50 m inset) from the PBF to Parquet:
    wall time, peak memory, size on disk.
 
-Usage: scripts/bench-tiles [RUNS]    (default 10; needs ../shared/data beside the checkout)
+Usage: scripts/bench-tiles.py [RUNS]    (default 10; needs ../shared/data beside the checkout)
 """
 import os
 import re

@@ -26,7 +26,7 @@ Stages (each skipped when its output is complete, so a rerun resumes where it st
 Every stage's wall time and peak memory go to OUT/stages.json. Every number of the report comes
 from the files this script writes.
 
-Usage: scripts/experiment-sim [--out DIR] [--seed N] [--epochs N] [--stage data|train|eval|report|reproduce]
+Usage: scripts/experiment-sim.py [--out DIR] [--seed N] [--epochs N] [--stage data|train|eval|report|reproduce]
                              [--run opal|no-visibility|gap|aap|poses ...]
        (default out/experiment-sim, seed 1, 2 epochs, every stage in turn; needs ../shared/data and
        a `make build`)

@@ -2,7 +2,7 @@
 """Every form of the hand-crafted baselines side by side (issue 27): Building¹ and Building² as
 their authors define them, this project's exhaustive building-rms, each with the map side cast
 from the footprints (vector) and from the raster, and Scan Context published and binary, on the
-Vaduz test drive of scripts/experiment-sim (the same simulation: seed 11, a scan every 1 m), the
+Vaduz test drive of scripts/experiment-sim.py (the same simulation: seed 11, a scan every 1 m), the
 same drive without map-world discrepancy (issue 28), and on the demo's simulated Karlsruhe drive
 (make demo's), with the time per scan.
 
@@ -15,7 +15,7 @@ Stages (each skipped when its output is complete, so a rerun resumes where it st
 Every stage's wall time and peak memory go to OUT/stages.json; every number of the report comes
 from the files this script writes.
 
-Usage: scripts/experiment-baselines [--out DIR] [--stage data|eval|report]
+Usage: scripts/experiment-baselines.py [--out DIR] [--stage data|eval|report]
        (default out/experiment-baselines, every stage in turn; needs ../shared/data and a
        `make build`)
 """
@@ -38,7 +38,7 @@ KARLSRUHE = ROOT / "samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf"
 # (name, what, OSM file, origin, bbox, sequence, simulate's drive flags, the road database's
 # flags beyond --osm/--origin/--bbox/--out)
 DRIVES = [
-    ("vaduz", "the Vaduz test drive of scripts/experiment-sim (1000 m, a scan every 1 m)", LIECHTENSTEIN,
+    ("vaduz", "the Vaduz test drive of scripts/experiment-sim.py (1000 m, a scan every 1 m)", LIECHTENSTEIN,
      "47.1365,9.5215", "-500,-500,500,500", "10", ["--drive", 1000, "--step", 1, "--seed", 11],
      ["--db-inset", 50]),
     ("vaduz-exact", "the same Vaduz drive in a world without map-world discrepancy (--no-discrepancy)", LIECHTENSTEIN,
@@ -95,7 +95,7 @@ def evaluate(out: Path, st: Stages):
 
 def report(out: Path):
     md = ["# The hand-crafted baselines, every form", "",
-          "Produced by `scripts/experiment-baselines` (regenerate with `scripts/experiment-baselines --out DIR` on a "
+          "Produced by `scripts/experiment-baselines.py` (regenerate with `scripts/experiment-baselines.py --out DIR` on a "
           "`make build`; resumable). Building¹ and Building² are Cho et al.'s (RA-L 2022) as the authors define them; "
           "building-rms is this project's exhaustive variant; the map side of the Building descriptor is cast from the "
           "footprint polygons at each tile's position (vector, the default) or taken from the tile's raster (raster). "

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 29: a model trained on the towns of scripts/build-dataset, validated and chosen on the
+"""Issue 29: a model trained on the towns of scripts/build-dataset.py, validated and chosen on the
 validation towns only, and compared with the hand-crafted baselines on the test towns fixed
 before any training (Vaduz, the Karlsruhe centre, Kotka's three districts).
 
@@ -17,9 +17,9 @@ training resumes from its last epoch checkpoint):
   report   docs/results/towns.md: per-town and pooled tables with 95 % block-bootstrap
            intervals, the ceilings, the learning curves, time and peak memory per stage
 
-Usage: scripts/experiment-towns [--dataset DIR] [--out DIR] [--seed N] [--epochs N]
+Usage: scripts/experiment-towns.py [--dataset DIR] [--out DIR] [--seed N] [--epochs N]
                                 [--stage train|rerank|eval|report]
-       (defaults out/dataset, out/towns, seed 1, 6 epochs; needs scripts/build-dataset's
+       (defaults out/dataset, out/towns, seed 1, 6 epochs; needs scripts/build-dataset.py's
        output and a `make build`)
 """
 import argparse
@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PROFILE = os.environ.get("PROFILE", "ci")
 TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 SHIPPED = ROOT / "samples/models/opal-small-sim-liechtenstein"
-# the towns of scripts/build-dataset: (sequence, name, role)
+# the towns of scripts/build-dataset.py: (sequence, name, role)
 TOWNS = [("01", "schaan", "train"), ("02", "triesen", "train"), ("03", "bayreuth-north-d", "train"),
          ("04", "bayreuth-north-e", "train"), ("05", "balzers", "val"), ("06", "moscow-c", "train"),
          ("07", "kotka-c", "test"), ("08", "schellenberg", "train"), ("09", "planken", "train"),
@@ -231,7 +231,7 @@ def report(a):
                  f"committed, 4.7 MB, rebuilt by this script with `--name {a.init_from}`), then {a.epochs} epochs from "
                  f"lr {a.lr:g} on a {a.schedule} schedule with a fresh AdamW state; steps count from 0 again.")
     md = ["# Issue 29: the learned model against the baselines in towns it never saw", "",
-          f"Produced by `scripts/experiment-towns {flags}` on `scripts/build-dataset`'s output "
+          f"Produced by `scripts/experiment-towns.py {flags}` on `scripts/build-dataset.py`'s output "
           "(regenerate both on a `make build`; resumable). Training: the small configuration on the 16 training towns, "
           "each scan's positive a road-database tile within 5 m drawn anew every epoch, batches of 16 made of "
           "neighbourhoods of 4 scans 10-50 m apart; the checkpoint of the best top-1 recall @5 m on the validation "

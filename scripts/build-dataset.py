@@ -20,7 +20,7 @@ Stages (each skipped when its output is complete, so a rerun resumes where it st
 
 Every stage's wall time and peak memory go to OUT/stages.json and into the report.
 
-Usage: scripts/build-dataset [--out DIR] [--stage data|report] [--only NAME ...]
+Usage: scripts/build-dataset.py [--out DIR] [--stage data|report] [--only NAME ...]
        (default out/dataset; needs ../shared/data and a `make build`)
 """
 import argparse
@@ -163,7 +163,7 @@ def report(out: Path):
                     f"{w['buildings_left_out']} left out) | {w['parked_cars']} | {100 * (a['both'] + a['map_only']):.1f} % | "
                     f"{100 * a['both']:.1f} % | {median} |")
     md = ["# The simulated dataset: many places", "",
-          "Produced by `scripts/build-dataset` (resumable; `--out DIR`). Every town a square of 800 m around its "
+          "Produced by `scripts/build-dataset.py` (resumable; `--out DIR`). Every town a square of 800 m around its "
           f"origin, a drive of {DRIVE_M} m with a scan every {STEP_M} m (seed {SEED} + sequence) with `opal-build "
           "simulate`'s defaults: drives placed as KITTI's are, a world that differs from its map. Kind by how built-up "
           f"the drive is (the share of bins with a map building): a dense centre from {100 * DENSE:.0f} %, a village "

@@ -15,7 +15,7 @@ Stages (each skipped when its output is complete, so a rerun resumes where it st
   data    the simulations
   report  the agreement of each; docs/results/world-vs-kitti07.md
 
-Usage: scripts/check-world [--out DIR] [--stage data|report] [-- SIMULATE FLAGS...]
+Usage: scripts/check-world.py [--out DIR] [--stage data|report] [-- SIMULATE FLAGS...]
        (default out/check-world; flags after -- go to every simulation, e.g. to try other
        discrepancy settings in another --out; needs a `make build`)
 """
@@ -37,7 +37,7 @@ PLACES = [
     ("karlsruhe", "the Karlsruhe centre around KITTI raw drive 0005 (1500 m, a scan every 5 m, seed 7)",
      ROOT / "samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf", "49.0113,8.4231", "-400,-400,400,400",
      ["--drive", 1500, "--step", 5, "--seed", 7]),
-    ("triesen", "Triesen, the drive of scripts/build-dataset (800 m, a scan every 4 m, seed 102): of the dataset's "
+    ("triesen", "Triesen, the drive of scripts/build-dataset.py (800 m, a scan every 4 m, seed 102): of the dataset's "
      "towns, the one whose map is as built-up along its drive as KITTI 07's (docs/results/dataset.md)", LI,
      "47.1060,9.5270", "-400,-400,400,400", ["--drive", 800, "--step", 4, "--seed", 102]),
 ]
@@ -100,7 +100,7 @@ def place_report(out: Path, st: Stages, place, what, osm, origin, bbox) -> list:
 
 def report(out: Path, st: Stages, extra: list):
     md = ["# The simulated world against real LiDAR, bin by bin", "",
-          "Produced by `scripts/check-world` (resumable; `--out DIR`). Real KITTI 07 as issue 28 quotes it; this "
+          "Produced by `scripts/check-world.py` (resumable; `--out DIR`). Real KITTI 07 as issue 28 quotes it; this "
           "repository lacks the OSM buildings along KITTI 07, so the simulated side is a drive through places that have "
           "them" + (f" (simulate flags {' '.join(map(str, extra))})" if extra else "") + ". Per scan at its "
           "true pose: its Building descriptor (1° wedges of the building points, turned by the heading) against the "

@@ -107,8 +107,3 @@ pub fn top_k(queries: &Descriptors, db: &Descriptors, k: usize, device: &Device)
     }
     out
 }
-
-/// `k` of the top-1 % results: `max(1, ⌊0.01 N⌋)`.
-pub fn top_one_percent(n_db: usize) -> usize {
-    (n_db / 100).max(1)
-}

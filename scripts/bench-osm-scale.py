@@ -10,7 +10,7 @@ accepts: opal's peak memory against its own at 1x (at most 1.5x), and its time a
 osmium's on the same file (at most 1.2x). osmium-tool is installed with apt-get when absent.
 The table goes to stdout and to docs/results/osm-scale.md.
 
-Usage: scripts/bench-osm-scale [RUNS]   (default 5; PROFILE=ci uses target/ci, default release;
+Usage: scripts/bench-osm-scale.py [RUNS]   (default 5; PROFILE=ci uses target/ci, default release;
        the copies are kept in out/osm-scale and reused)
 """
 import math
@@ -95,7 +95,7 @@ def main():
             rows.append((n, size, tool, min(walls), statistics.median(walls), max(r for _, r in xs)))
     base_rss = next(r[5] for r in rows if r[0] == 1 and r[2] == "opal")
     lines = ["# Reading a region of a large OSM file", "",
-             f"Produced by `scripts/bench-osm-scale {runs}` ({PROFILE} build, {os.cpu_count()} cores): "
+             f"Produced by `scripts/bench-osm-scale.py {runs}` ({PROFILE} build, {os.cpu_count()} cores): "
              "`opal-build tiles --mosaic` of Vaduz's 1 km square (read, render, PNG) against `osmium extract -b` "
              f"of the same box with the reader's 200 m margin ({box()}), from the same file; {runs} runs each, "
              "back to back.", "",
