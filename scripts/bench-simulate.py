@@ -19,7 +19,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from common import ROOT
+
 SHARED = ROOT.parent / "shared" / "data"
 CASES = [
     ("karlsruhe (samples, 800 m x 800 m)", ROOT / "samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf",

@@ -26,7 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from common import ROOT
+
 SHARED = ROOT.parent / "shared" / "data"
 CASES = [
     # name, input, origin, bbox, reference from_bbox seconds (min, median)

@@ -25,15 +25,11 @@ Usage: scripts/build-dataset.py [--out DIR] [--stage data|report] [--only NAME .
 """
 import argparse
 import json
-import os
 import shutil
 from pathlib import Path
 
-from common import Stages
+from common import BUILD, ROOT, Stages
 
-ROOT = Path(__file__).resolve().parent.parent
-PROFILE = os.environ.get("PROFILE", "ci")
-BUILD = ROOT / f"target/{PROFILE}/opal-build"
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 SHARED = ROOT.parent / "shared/data/real/osm"
 TOWNS_DIR = ROOT / "samples/towns"

@@ -12,14 +12,13 @@ Usage: .venv/bin/python scripts/calibrate_lateral.py [--out DIR]  (needs a `make
 """
 import argparse
 import itertools
-import os
 import subprocess
 from pathlib import Path
 
 import check_drive_placement as placement
 
-ROOT = Path(__file__).resolve().parent.parent
-BUILD = ROOT / f"target/{os.environ.get('PROFILE', 'ci')}/opal-build"
+from common import BUILD, ROOT
+
 OSM = ROOT / "samples/osm/ira_kitti_00.osm"
 ORIGIN, BBOX = "48.9814,8.3961", "-900,-900,900,900"
 MEANS = [0.7, 0.9, 1.1]

@@ -15,16 +15,14 @@ Usage: scripts/check-locate.py [--experiment out/experiment-sim] [--out out/chec
 """
 import argparse
 import json
-import os
 import re
 import shutil
 import subprocess
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-PROFILE = os.environ.get("PROFILE", "ci")
-TRAIN = ROOT / f"target/{PROFILE}/opal-train"
+from common import ROOT, TRAIN
+
 ROWS = ["top-1", "top-5", "top-1 %"]
 
 

@@ -21,14 +21,10 @@ Usage: scripts/check-world.py [--out DIR] [--stage data|report] [-- SIMULATE FLA
 """
 import argparse
 import json
-import os
 from pathlib import Path
 
-from common import Stages
+from common import BUILD, ROOT, Stages
 
-ROOT = Path(__file__).resolve().parent.parent
-PROFILE = os.environ.get("PROFILE", "ci")
-BUILD = ROOT / f"target/{PROFILE}/opal-build"
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 SEQ = "07"
 LI = ROOT.parent / "shared/data/real/osm/other/liechtenstein-2013-08-03.osm.pbf"

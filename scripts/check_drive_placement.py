@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-ROOT = Path(__file__).resolve().parent.parent
+from common import ROOT
+
 REFERENCE = ROOT.parent / "shared/data/opal-reference"
 EXPERIMENT = ROOT / "out/experiment-baselines"
 # mean Earth radius (m): lat/lon to local metres, far below a centimetre over a few km

@@ -1,10 +1,17 @@
-"""Helpers the experiment scripts share."""
+"""What the scripts share: the checkout's paths, the binaries, and the stage log."""
 import json
+import os
 import re
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+# the checkout, and the binaries of the cargo profile the scripts run (PROFILE, default `ci`)
+ROOT = Path(__file__).resolve().parent.parent
+PROFILE = os.environ.get("PROFILE", "ci")
+BUILD = ROOT / f"target/{PROFILE}/opal-build"
+TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 
 
 class Stages:

@@ -21,16 +21,11 @@ Usage: scripts/experiment-baselines.py [--out DIR] [--stage data|eval|report]
 """
 import argparse
 import json
-import os
 import subprocess
 from pathlib import Path
 
-from common import Stages
+from common import BUILD, ROOT, TRAIN, Stages
 
-ROOT = Path(__file__).resolve().parent.parent
-PROFILE = os.environ.get("PROFILE", "ci")
-BUILD = ROOT / f"target/{PROFILE}/opal-build"
-TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 LIECHTENSTEIN = ROOT.parent / "shared/data/real/osm/other/liechtenstein-2013-08-03.osm.pbf"
 KARLSRUHE = ROOT / "samples/osm/ira_2011_09_26_drive_0005_sync.osm.pbf"

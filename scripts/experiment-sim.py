@@ -36,20 +36,15 @@ import csv
 import hashlib
 import json
 import math
-import os
 import random
 import shutil
 import sys
 
 import experiment_sim_report
-from common import Stages
+from common import BUILD, ROOT, TRAIN, Stages
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
 PBF = ROOT.parent / "shared/data/real/osm/other/liechtenstein-2013-08-03.osm.pbf"
-PROFILE = os.environ.get("PROFILE", "ci")
-BUILD = ROOT / f"target/{PROFILE}/opal-build"
-TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 BBOX = "-500,-500,500,500"
 

@@ -25,18 +25,14 @@ Usage: scripts/experiment-towns.py [--dataset DIR] [--out DIR] [--seed N] [--epo
 import argparse
 import csv
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 
-from common import Stages
+from common import ROOT, TRAIN, Stages
 
-ROOT = Path(__file__).resolve().parent.parent
-PROFILE = os.environ.get("PROFILE", "ci")
-TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 SHIPPED = ROOT / "samples/models/opal-small-sim-liechtenstein"
 # the towns of scripts/build-dataset.py: (sequence, name, role)
 TOWNS = [("01", "schaan", "train"), ("02", "triesen", "train"), ("03", "bayreuth-north-d", "train"),

@@ -12,7 +12,8 @@ import statistics
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from common import ROOT
+
 DEFAULT = ROOT.parent / "shared/data/opal-reference/kitti_trajectories"
 BASE_M = 20.0
 

@@ -197,7 +197,7 @@ fn query_xy(
         .map(|((l, _), f)| {
             l.map(|l| proj.project_unchecked(l[0], l[1])).ok_or_else(|| Error::Invalid {
                 path: shards.into(),
-                msg: format!("seq {seq} frame {f}: the scan has no position (build the shards with --trajectory)"),
+                msg: format!("seq {seq} frame {f}: the scan has no position (build the shards with its trajectory)"),
             })
         })
         .collect()

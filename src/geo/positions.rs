@@ -266,13 +266,13 @@ impl Anchor {
         if !path.exists() {
             let v: Vec<f64> =
                 spec.split(',').map(|p| p.trim().parse::<f64>()).collect::<std::result::Result<_, _>>().map_err(
-                    |_| Error::Usage(format!("--anchor {spec:?}: neither a file nor LAT,LON,ALT,YAW[,PITCH,ROLL]")),
+                    |_| Error::Usage(format!("the anchor {spec:?} is neither a file nor LAT,LON,ALT,YAW[,PITCH,ROLL]")),
                 )?;
             if !(4..=6).contains(&v.len()) {
-                return Err(Error::Usage(format!("--anchor {spec:?}: expected LAT,LON,ALT,YAW[,PITCH,ROLL]")));
+                return Err(Error::Usage(format!("the anchor {spec:?}: expected LAT,LON,ALT,YAW[,PITCH,ROLL]")));
             }
             if !(v.iter().all(|x| x.is_finite()) && v[0].abs() <= 90.0 && v[1].abs() <= 180.0) {
-                return Err(Error::Usage(format!("--anchor {spec:?}: not a finite latitude, longitude and angles")));
+                return Err(Error::Usage(format!("the anchor {spec:?}: not a finite latitude, longitude and angles")));
             }
             let g = |i: usize| v.get(i).copied().unwrap_or(0.0);
             return Ok(Anchor { lat: v[0], lon: v[1], alt: v[2], rotation: Pose::from_rpy(g(5), g(4), v[3]) });

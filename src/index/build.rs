@@ -114,7 +114,7 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
             return Err(Error::Invalid {
                 path: job.out.join(format::MANIFEST),
                 msg: format!(
-                    "an index of another network ({}, sha256 {}) is here; remove it or choose another --out",
+                    "an index of another network ({}, sha256 {}) is here; remove it or choose another output",
                     m.model.source, m.model.sha256
                 ),
             });

@@ -10,7 +10,7 @@ use crate::eval::recall::{dist, recalls, top_one_percent, Recalls, CURVE_N};
 use crate::geo::projection::Projection;
 use crate::net::model::Opal;
 use crate::net::retrieval::{scan_descriptors, SCANS_PER_BATCH};
-use crate::scan::lidar::{self, Options};
+use crate::scan::lidar::Options;
 use crate::shards::{ScanRecord, ScanSource};
 use crate::util::progress::Progress;
 use burn::prelude::*;
@@ -92,21 +92,11 @@ pub fn check_model(index: &Index, model: &Opal) -> Result<()> {
     Ok(())
 }
 
-/// A scan's points and raw labels (when it has a label file).
-type RawScan = (Vec<[f32; 4]>, Option<Vec<u16>>);
-
-/// The points and raw labels of scan `k` of `src`.
-fn read_scan(src: &ScanSource, k: usize) -> Result<RawScan> {
-    let points = lidar::read_bin(&src.frames[k].1)?;
-    let labels = src.labels.as_ref().map(|l| lidar::read_labels(&l[k], points.len())).transpose()?;
-    Ok((points, labels))
-}
-
 /// Locate every scan of `job`.
 pub fn locate(job: &LocateJob) -> Result<Located> {
     check_model(job.index, job.model)?;
     if job.top_k == 0 {
-        return Err(Error::Usage("--top-k must be at least 1".into()));
+        return Err(Error::Usage("at least 1 result per scan is needed".into()));
     }
     let total: usize = job.scans.iter().map(|s| s.frames.len()).sum();
     let truth = job.scans.iter().all(|s| s.frames.iter().all(|f| s.positions.iter().any(|p| p.frame == f.0)));
@@ -121,16 +111,13 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
         let ks: Vec<usize> = (0..src.frames.len()).collect();
         for chunk in ks.chunks(SCANS_PER_BATCH) {
             let t0 = Instant::now();
-            let raw: Vec<_> = chunk.par_iter().map(|&k| read_scan(src, k)).collect::<Result<_>>()?;
+            let raw: Vec<_> = chunk.par_iter().map(|&k| src.read(k)).collect::<Result<_>>()?;
             let t1 = Instant::now();
             let records: Vec<ScanRecord> = chunk
                 .par_iter()
                 .zip(raw)
-                .map(|(&k, (points, labels))| {
-                    let label_file = src.labels.as_ref().map(|l| l[k].as_path());
-                    let labels = labels.as_deref().zip(label_file);
-                    let mut data = lidar::process(&points, labels, job.options)?;
-                    data.sort_by_cell();
+                .map(|(&k, raw)| {
+                    let data = src.preprocess(k, &raw, job.options)?;
                     let (frame, file) = (src.frames[k].0, &src.frames[k].1);
                     if let Some(min) = job.min_points.filter(|&m| data.kept.len() < m) {
                         return Err(Error::Invalid {

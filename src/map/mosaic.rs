@@ -59,7 +59,7 @@ impl Region {
         crate::util::memory::check(
             &format!("the region {self} ({} x {} px)", self.width_px(), self.height_px()),
             bytes,
-            "render it in pieces: several smaller --bbox regions (each a multiple of 100 m), one database each",
+            "render it in pieces: several smaller regions (each a multiple of 100 m), one database each",
         )
     }
 

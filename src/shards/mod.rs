@@ -17,7 +17,7 @@ pub mod write;
 
 pub use manifest::{read_manifest, Config, Manifest, Set, SetKind, ShardEntry, ShardKind, SCHEMA_VERSION};
 pub use read::{ScanRecord, ShardSet, TileLoc, TilePlace, TileRecord};
-pub use sources::{find_scans, Labels, Layout, ScanSource};
+pub use sources::{find_scans, Labels, Layout, RawScan, ScanSource};
 pub use write::{build, Job, Summary};
 
 /// Frames per scan shard, and per row group (one frame, so a reader decodes only the scan it

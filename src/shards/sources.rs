@@ -3,6 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::geo::positions::Position;
+use crate::scan::lidar::{self, Options, Processed};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -40,6 +41,30 @@ pub struct ScanSource {
     pub headings: Vec<(i32, f64)>,
 }
 
+/// A scan's points and raw labels as its files hold them (labels when the source has them).
+pub struct RawScan {
+    pub points: Vec<[f32; 4]>,
+    pub labels: Option<Vec<u16>>,
+}
+
+impl ScanSource {
+    /// Read frame `k`'s scan and labels.
+    pub fn read(&self, k: usize) -> Result<RawScan> {
+        let points = lidar::read_bin(&self.frames[k].1)?;
+        let labels = self.labels.as_ref().map(|l| lidar::read_labels(&l[k], points.len())).transpose()?;
+        Ok(RawScan { points, labels })
+    }
+
+    /// Frame `k` (read as `raw`) pre-processed as the shards store it and `locate` describes it:
+    /// the reference loader's pre-processing, the points sorted by polar cell.
+    pub fn preprocess(&self, k: usize, raw: &RawScan, options: Options) -> Result<Processed> {
+        let labels = raw.labels.as_deref().zip(self.labels.as_ref().map(|l| l[k].as_path()));
+        let mut data = lidar::process(&raw.points, labels, options)?;
+        data.sort_by_cell();
+        Ok(data)
+    }
+}
+
 /// Find the scans of `seq` under `root`.
 pub fn find_scans(root: &Path, layout: Layout, seq: &str, labels: &Labels) -> Result<ScanSource> {
     let (dir, width) = match layout {
@@ -68,7 +93,7 @@ pub fn find_scans(root: &Path, layout: Layout, seq: &str, labels: &Labels) -> Re
             if let Some(missing) = files.iter().find(|f| !f.exists()) {
                 return Err(Error::Invalid {
                     path: missing.clone(),
-                    msg: "the scan has no label file (use --labels none to train without labels)".into(),
+                    msg: "the scan has no label file (give no labels to train without them)".into(),
                 });
             }
             Some(files)

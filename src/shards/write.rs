@@ -85,14 +85,8 @@ struct Frame {
 
 /// Pre-process one frame, its points sorted by polar cell.
 fn frame(src: &ScanSource, k: usize, options: Options, proj: Option<&Projection>) -> Result<Frame> {
-    let (f, path) = &src.frames[k];
-    let points = lidar::read_bin(path)?;
-    let raw = match &src.labels {
-        Some(l) => Some((lidar::read_labels(&l[k], points.len())?, l[k].clone())),
-        None => None,
-    };
-    let mut data = lidar::process(&points, raw.as_ref().map(|(r, p)| (r.as_slice(), p.as_path())), options)?;
-    data.sort_by_cell();
+    let f = &src.frames[k].0;
+    let data = src.preprocess(k, &src.read(k)?, options)?;
     let position = src.positions.iter().find(|p| p.frame == *f).map(|p| {
         let en = proj.map(|pr| pr.project_unchecked(p.lat, p.lon)).unwrap_or([f64::NAN; 2]);
         ([p.lat, p.lon], en)
@@ -214,52 +208,47 @@ enum Work<'a> {
     Table,
 }
 
-/// Build (or resume) the shard set of `job`.
-pub fn build(job: &Job) -> Result<Summary> {
-    let name_of = |d: &Path| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "db".into());
-    // a database given twice would double its tiles; two folders of one name would share shard
-    // and set names
-    for (i, d) in job.tile_dbs.iter().enumerate() {
+/// A shard of the plan: its file name, the key of what it is made from, and its work.
+struct Unit<'a> {
+    name: String,
+    inputs: String,
+    work: Work<'a>,
+}
+
+/// The folder name of a tile database: its shards' and sets' name.
+fn db_name(d: &Path) -> String {
+    d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "db".into())
+}
+
+/// Refuse a database given twice (it would double its tiles) and two folders of one name (they
+/// would share shard and set names).
+fn refuse_duplicate_databases(dbs: &[PathBuf]) -> Result<()> {
+    for (i, d) in dbs.iter().enumerate() {
         let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-        if let Some(j) = (0..i).find(|&j| name_of(&job.tile_dbs[j]) == name_of(d)) {
-            let msg = if canon(&job.tile_dbs[j]) == canon(d) {
+        if let Some(j) = (0..i).find(|&j| db_name(&dbs[j]) == db_name(d)) {
+            let msg = if canon(&dbs[j]) == canon(d) {
                 format!("the tile database {} is given twice", d.display())
             } else {
                 format!(
                     "two tile databases are named {:?} ({} and {}): shards and sets are named by the folder's name; \
                      rename one",
-                    name_of(d),
-                    job.tile_dbs[j].display(),
+                    db_name(d),
+                    dbs[j].display(),
                     d.display()
                 )
             };
             return Err(Error::Usage(msg));
         }
     }
-    let inputs: Vec<&Path> = job.tile_dbs.iter().chain(&job.inputs).map(|p| p.as_path()).collect();
-    let _claim = crate::util::job::claim(&crate::util::job::SHARD_SET, &job.out, &inputs)?;
-    let open = |d: &PathBuf| -> Result<(String, Arc<TileDb>)> {
-        // a damaged database, or one whose rebuild was killed between its renames (new parts
-        // beside the old manifest), fails its checksums here
-        let db = TileDb::open(d)?;
-        db.verify()?;
-        Ok((name_of(d), Arc::new(db)))
-    };
-    let dbs: Vec<(String, Arc<TileDb>)> = job.tile_dbs.iter().map(open).collect::<Result<_>>()?;
-    let config = Config {
-        layout: job.layout,
-        labels: job.labels.clone(),
-        drop_moving: job.options.drop_moving,
-        tile_dbs: dbs.iter().map(|d| d.0.clone()).collect(),
-        sequences: job.scans.iter().map(|s| s.seq.clone()).collect(),
-        lidar_grid: LIDAR_GRID,
-        polar_grid: [POLAR_RINGS, POLAR_SECTORS],
-        tool: format!("opal-rs {}", env!("CARGO_PKG_VERSION")),
-    };
-    // sets: pairs with the train database of the same sequence, eval with road databases
+    Ok(())
+}
+
+/// The sets: pairs of the scans with the train database of their sequence, evaluation sets of
+/// the scans against every road database.
+fn sets_of(job: &Job, dbs: &[(String, Arc<TileDb>)]) -> Vec<Set> {
     let mut sets = Vec::new();
     for s in &job.scans {
-        for (name, db) in &dbs {
+        for (name, db) in dbs {
             let seq_of_db = db.metas().first().map(|m| m.seq.clone()).unwrap_or_default();
             match db.manifest.kind {
                 Kind::Train if seq_of_db == s.seq => sets.push(Set {
@@ -278,9 +267,14 @@ pub fn build(job: &Job) -> Result<Summary> {
             }
         }
     }
-    // the work, in manifest order
-    let mut work: Vec<(String, String, Work)> =
-        vec![("polar_table.parquet".into(), inputs_key(&config, "table", &[]), Work::Table)];
+    sets
+}
+
+/// The shards to produce, in manifest order: the sampling table, the scans' shards of every
+/// sequence, then the tiles' shards of every database.
+fn plan<'a>(job: &'a Job, config: &Config, dbs: &[(String, Arc<TileDb>)]) -> Vec<Unit<'a>> {
+    let mut units =
+        vec![Unit { name: "polar_table.parquet".into(), inputs: inputs_key(config, "table", &[]), work: Work::Table }];
     for s in &job.scans {
         // east/north in the projection of this sequence's paired database, else the first one
         let proj_db = dbs
@@ -299,33 +293,61 @@ pub fn build(job: &Job) -> Result<Summary> {
                 files.extend(l[range.clone()].iter().map(|p| p.as_path()));
             }
             let extra = format!("scans {} {positions} {:?}", s.seq, proj.map(|p| p.origin()));
-            work.push((
-                format!("scans-{}-{k:05}.parquet", s.seq),
-                inputs_key(&config, &extra, &files),
-                Work::Scans { src: s, range, proj },
-            ));
+            units.push(Unit {
+                name: format!("scans-{}-{k:05}.parquet", s.seq),
+                inputs: inputs_key(config, &extra, &files),
+                work: Work::Scans { src: s, range, proj },
+            });
         }
     }
-    for (name, db) in &dbs {
+    for (name, db) in dbs {
         let per = job.tiles_per_shard.max(1);
         let sha: Vec<String> = db.manifest.files.iter().map(|f| f.sha256.clone()).collect();
         for (k, start) in (0..db.len()).step_by(per).enumerate() {
             let range = start..(start + per).min(db.len());
             let extra = format!("tiles {name} {sha:?} {range:?}");
-            work.push((
-                format!("tiles-{name}-{k:05}.parquet"),
-                inputs_key(&config, &extra, &[]),
-                Work::Tiles { db: db.clone(), name: name.clone(), range },
-            ));
+            units.push(Unit {
+                name: format!("tiles-{name}-{k:05}.parquet"),
+                inputs: inputs_key(config, &extra, &[]),
+                work: Work::Tiles { db: db.clone(), name: name.clone(), range },
+            });
         }
     }
+    units
+}
+
+/// Build (or resume) the shard set of `job`.
+pub fn build(job: &Job) -> Result<Summary> {
+    refuse_duplicate_databases(&job.tile_dbs)?;
+    let inputs: Vec<&Path> = job.tile_dbs.iter().chain(&job.inputs).map(|p| p.as_path()).collect();
+    let _claim = crate::util::job::claim(&crate::util::job::SHARD_SET, &job.out, &inputs)?;
+    let open = |d: &PathBuf| -> Result<(String, Arc<TileDb>)> {
+        // a damaged database, or one whose rebuild was killed between its renames (new parts
+        // beside the old manifest), fails its checksums here
+        let db = TileDb::open(d)?;
+        db.verify()?;
+        Ok((db_name(d), Arc::new(db)))
+    };
+    let dbs: Vec<(String, Arc<TileDb>)> = job.tile_dbs.iter().map(open).collect::<Result<_>>()?;
+    let config = Config {
+        layout: job.layout,
+        labels: job.labels.clone(),
+        drop_moving: job.options.drop_moving,
+        tile_dbs: dbs.iter().map(|d| d.0.clone()).collect(),
+        sequences: job.scans.iter().map(|s| s.seq.clone()).collect(),
+        lidar_grid: LIDAR_GRID,
+        polar_grid: [POLAR_RINGS, POLAR_SECTORS],
+        tool: format!("opal-rs {}", env!("CARGO_PKG_VERSION")),
+    };
+    let sets = sets_of(job, &dbs);
+    let units = plan(job, &config, &dbs);
     // what an earlier run left that is still valid
     let old: Vec<ShardEntry> = read_manifest(&job.out).map(|m| m.shards).unwrap_or_default();
-    let keep = |name: &str, key: &str| -> Option<ShardEntry> {
-        let e = old.iter().find(|e| e.name == name && e.inputs == key)?;
-        (sha256_file(&job.out.join(name)).ok()? == e.sha256).then(|| e.clone())
+    let keep = |u: &Unit| -> Option<ShardEntry> {
+        let e = old.iter().find(|e| e.name == u.name && e.inputs == u.inputs)?;
+        (sha256_file(&job.out.join(&u.name)).ok()? == e.sha256).then(|| e.clone())
     };
-    let done: Mutex<Vec<Option<ShardEntry>>> = Mutex::new(work.iter().map(|(n, k, _)| keep(n, k)).collect());
+    let done: Mutex<Vec<Option<ShardEntry>>> = Mutex::new(units.iter().map(keep).collect());
     let kept = done.lock().unwrap().iter().filter(|e| e.is_some()).count();
     let manifest_now = |complete: bool, done: &[Option<ShardEntry>]| -> Result<()> {
         let m = Manifest {
@@ -342,60 +364,9 @@ pub fn build(job: &Job) -> Result<Summary> {
     let total_frames: usize = job.scans.iter().map(|s| s.frames.len()).sum();
     let progress = Progress::new("shards", (total_frames + dbs.iter().map(|d| d.1.len()).sum::<usize>()) as u64);
     let summary = Mutex::new(Summary { shards_kept: kept, ..Default::default() });
-    let todo: Vec<usize> = (0..work.len()).filter(|&i| done.lock().unwrap()[i].is_none()).collect();
+    let todo: Vec<usize> = (0..units.len()).filter(|&i| done.lock().unwrap()[i].is_none()).collect();
     todo.par_iter().with_max_len(1).try_for_each(|&i| -> Result<()> {
-        let (name, key, w) = &work[i];
-        let path = job.out.join(name);
-        let (kind, rows, (bytes, sha256)) = match w {
-            Work::Table => {
-                let written = write_parquet(&path, table_schema(), std::iter::once(Ok(table_batch())))?;
-                (ShardKind::Table, POLAR_RINGS * POLAR_SECTORS, written)
-            }
-            Work::Scans { src, range, proj } => {
-                let frames: Vec<usize> = range.clone().collect();
-                let stats = Mutex::new((0usize, 0usize, 0usize));
-                // frames are pre-processed in parallel, a few row groups ahead of the writer
-                let ahead = FRAMES_PER_GROUP * rayon::current_num_threads().max(1) * 2;
-                let batches = frames.chunks(ahead).flat_map(|chunk| {
-                    let fr: Result<Vec<Frame>> =
-                        chunk.par_iter().map(|&k| frame(src, k, job.options, proj.as_ref())).collect();
-                    let groups: Vec<Result<RecordBatch>> = match fr {
-                        Err(e) => vec![Err(e)],
-                        Ok(fr) => {
-                            let mut s = stats.lock().unwrap();
-                            for f in &fr {
-                                s.0 += f.data.kept.len();
-                                s.1 += f.data.non_finite;
-                                s.2 += f.data.moving;
-                            }
-                            progress.inc(fr.len() as u64);
-                            fr.chunks(FRAMES_PER_GROUP).map(|g| Ok(scan_batch(&src.seq, g))).collect()
-                        }
-                    };
-                    groups
-                });
-                let written = write_parquet(&path, scan_schema(), batches)?;
-                let (p, nf, mv) = *stats.lock().unwrap();
-                let mut s = summary.lock().unwrap();
-                s.frames += frames.len();
-                s.points += p;
-                s.dropped_non_finite += nf;
-                s.dropped_moving += mv;
-                (ShardKind::Scan, frames.len(), written)
-            }
-            Work::Tiles { db, name: dbname, range } => {
-                let rows: Vec<usize> = range.clone().collect();
-                let batches = rows.chunks(TILES_PER_GROUP).map(|chunk| {
-                    let tiles = db.read_range(chunk[0]..chunk[chunk.len() - 1] + 1)?;
-                    progress.inc(tiles.len() as u64);
-                    Ok(tile_batch(dbname, &tiles))
-                });
-                let written = write_parquet(&path, tile_schema(), batches)?;
-                summary.lock().unwrap().tiles += rows.len();
-                (ShardKind::Tile, rows.len(), written)
-            }
-        };
-        let entry = ShardEntry { name: name.clone(), kind, rows, bytes, sha256, inputs: key.clone() };
+        let entry = write_unit(job, &units[i], &progress, &summary)?;
         let mut d = done.lock().unwrap();
         d[i] = Some(entry);
         let written = {
@@ -410,14 +381,67 @@ pub fn build(job: &Job) -> Result<Summary> {
     progress.finish();
     let d = done.into_inner().unwrap();
     // shards of an earlier run that this one does not produce
-    for e in &old {
-        if !work.iter().any(|(n, _, _)| n == &e.name) {
-            let _ = std::fs::remove_file(job.out.join(&e.name));
-        }
+    for e in old.iter().filter(|e| !units.iter().any(|u| u.name == e.name)) {
+        let _ = std::fs::remove_file(job.out.join(&e.name));
     }
     manifest_now(true, &d)?;
     let mut s = summary.into_inner().unwrap();
     s.bytes = d.iter().flatten().map(|e| e.bytes).sum();
     s.sets = sets.len();
     Ok(s)
+}
+
+/// Write the shard of `unit`, counting what it holds into `summary`: its manifest entry.
+fn write_unit(job: &Job, unit: &Unit, progress: &Progress, summary: &Mutex<Summary>) -> Result<ShardEntry> {
+    let path = job.out.join(&unit.name);
+    let (kind, rows, (bytes, sha256)) = match &unit.work {
+        Work::Table => {
+            let written = write_parquet(&path, table_schema(), std::iter::once(Ok(table_batch())))?;
+            (ShardKind::Table, POLAR_RINGS * POLAR_SECTORS, written)
+        }
+        Work::Scans { src, range, proj } => {
+            let frames: Vec<usize> = range.clone().collect();
+            let stats = Mutex::new((0usize, 0usize, 0usize));
+            // frames are pre-processed in parallel, a few row groups ahead of the writer
+            let ahead = FRAMES_PER_GROUP * rayon::current_num_threads().max(1) * 2;
+            let batches = frames.chunks(ahead).flat_map(|chunk| {
+                let fr: Result<Vec<Frame>> =
+                    chunk.par_iter().map(|&k| frame(src, k, job.options, proj.as_ref())).collect();
+                let groups: Vec<Result<RecordBatch>> = match fr {
+                    Err(e) => vec![Err(e)],
+                    Ok(fr) => {
+                        let mut s = stats.lock().unwrap();
+                        for f in &fr {
+                            s.0 += f.data.kept.len();
+                            s.1 += f.data.non_finite;
+                            s.2 += f.data.moving;
+                        }
+                        progress.inc(fr.len() as u64);
+                        fr.chunks(FRAMES_PER_GROUP).map(|g| Ok(scan_batch(&src.seq, g))).collect()
+                    }
+                };
+                groups
+            });
+            let written = write_parquet(&path, scan_schema(), batches)?;
+            let (p, nf, mv) = *stats.lock().unwrap();
+            let mut s = summary.lock().unwrap();
+            s.frames += frames.len();
+            s.points += p;
+            s.dropped_non_finite += nf;
+            s.dropped_moving += mv;
+            (ShardKind::Scan, frames.len(), written)
+        }
+        Work::Tiles { db, name: dbname, range } => {
+            let rows: Vec<usize> = range.clone().collect();
+            let batches = rows.chunks(TILES_PER_GROUP).map(|chunk| {
+                let tiles = db.read_range(chunk[0]..chunk[chunk.len() - 1] + 1)?;
+                progress.inc(tiles.len() as u64);
+                Ok(tile_batch(dbname, &tiles))
+            });
+            let written = write_parquet(&path, tile_schema(), batches)?;
+            summary.lock().unwrap().tiles += rows.len();
+            (ShardKind::Tile, rows.len(), written)
+        }
+    };
+    Ok(ShardEntry { name: unit.name.clone(), kind, rows, bytes, sha256, inputs: unit.inputs.clone() })
 }

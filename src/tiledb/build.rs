@@ -144,7 +144,9 @@ fn plan(job: &Job) -> Result<Plan> {
     let origin = match job.origin {
         Some(o) => o,
         None => Projection::from_points(latlons(&positions)).map(|p| p.origin()).ok_or_else(|| {
-            Error::Usage("give --origin (and --bbox), or positions with lat/lon to derive them from".into())
+            Error::Usage(
+                "give a projection origin (and a region), or positions with lat/lon to derive them from".into(),
+            )
         })?,
     };
     let proj = Projection::new(origin.0, origin.1);

@@ -39,7 +39,17 @@ impl Kind {
     }
 }
 
-/// One tile's position and identity (everything but the raster).
+/// One tile's position and identity (everything but the raster), as a tile database's row
+/// holds it.
+///
+/// A tile has three row types, one per file that stores it, each with the fields its file holds:
+/// this one (with the database's `kind`), [`crate::shards::TileRecord`] (a shard's row: with
+/// the raster, the visibility and the building rays the network and the baselines read) and
+/// `index::format::IndexTile` (a descriptor part's row: with the index's database number
+/// instead of the kind). One shared type would carry fields a stage neither stores nor reads
+/// back (a shard holds no kind, an index part no raster), so the identity fields (`tile_id`,
+/// `seq`, `frame`, `lat`, `lon`, East/North) are the same in the three by name and meaning,
+/// and each stage copies them from the one before.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TileMeta {
     pub tile_id: u64,

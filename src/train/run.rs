@@ -12,12 +12,13 @@ use super::validation::{batched_loss, own_tile_top1, pair_descriptors, road_reca
 use crate::error::{Error, Result};
 use crate::net::augment::{Augmentation, Pair};
 use crate::net::batch::{scan_inputs, PolarResampler};
+use crate::net::model::Opal;
 use crate::net::retrieval::Descriptors;
 use crate::shards::{Set, SetKind, ShardSet};
 use crate::util::progress::Progress;
 use crate::util::rng::Rng;
 use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rayon::prelude::*;
 use std::io::Write;
@@ -169,7 +170,6 @@ pub fn train(
     device: &Device,
     verbose: bool,
 ) -> Result<TrainSummary> {
-    let plain = device;
     cfg.validate()?;
     if let Some(p) = cfg.init_from.as_ref().filter(|p| !super::checkpoint::is_own(p) && !cfg.model.is_reference()) {
         return Err(Error::Config(format!(
@@ -186,59 +186,31 @@ pub fn train(
     m.check_memory(16, activations, "training the network")?;
     let shards = ShardSet::open(shards_dir)?;
     shards.verify()?;
-    let Sets { train: sets, pairs, val } = resolve_sets(&shards, cfg, verbose)?;
-    let device = plain.clone().autodiff();
-    device.seed(cfg.seed);
-    let mut model = match &cfg.init_from {
-        Some(path) if !resume && super::checkpoint::is_own(path) => warm_start(path, cfg, &device)?,
-        Some(path) if !resume => {
-            let net = crate::net::exchange::import_reference(path, &device)?.model;
-            crate::net::model::Opal {
-                points_per_scan: cfg.model.points_per_scan,
-                max_points_per_voxel: cfg.model.max_points_per_voxel,
-                ..net
-            }
-        }
-        _ => cfg.model.init(&device)?,
-    };
-    let mut opt = AdamWConfig::new()
+    let sets = resolve_sets(&shards, cfg, verbose)?;
+    let autodiff = device.clone().autodiff();
+    autodiff.seed(cfg.seed);
+    let mut model = initial_model(cfg, resume, &autodiff)?;
+    let mut opt: ModuleOptimizer = AdamWConfig::new()
         .with_epsilon(1e-8)
         .with_weight_decay(cfg.weight_decay as f32)
         .with_grad_clipping(cfg.grad_clip_norm.map(|n| GradientClippingConfig::Norm(n as f32)))
         .init();
-    let (mut start_epoch, mut step, mut best) = (0usize, 0usize, None::<(usize, f64)>);
-    let (metrics, epochs_csv) = (run_dir.join("metrics.csv"), run_dir.join("epochs.csv"));
-    if resume {
-        let (dir, state) = latest_checkpoint(run_dir).ok_or_else(|| Error::Invalid {
-            path: run_dir.join("checkpoints"),
-            msg: "--resume: no complete checkpoint to resume from".into(),
-        })?;
-        same_network(&dir, &read_config(&dir)?, cfg, "the checkpoint is of another network configuration")?;
-        model = model.try_load_file(dir.join("model.bpk")).map_err(record_err(&dir))?;
-        opt = opt.load(dir.join("optimizer.bpk")).map_err(record_err(&dir))?;
-        start_epoch = state.stats.epoch;
-        step = state.stats.step;
-        best = state.best;
-        truncate_log(&metrics, step)?;
-        truncate_log(&epochs_csv, start_epoch)?;
-        if verbose {
-            eprintln!("resuming after epoch {start_epoch} (step {step}) from {}", dir.display());
-        }
-    } else if latest_checkpoint(run_dir).is_some() {
-        return Err(Error::Invalid {
-            path: run_dir.into(),
-            msg: "the folder already holds a run: continue it with --resume, or train into another folder".into(),
-        });
-    } else {
-        for f in [&metrics, &epochs_csv] {
-            let _ = std::fs::remove_file(f);
-        }
-    }
+    let run = Run {
+        cfg,
+        run_dir,
+        shards: &shards,
+        sets: &sets,
+        plain: device,
+        sampler: PolarResampler::new(model.grid(), &autodiff),
+        device: autodiff,
+        metrics: run_dir.join("metrics.csv"),
+        epochs_csv: run_dir.join("epochs.csv"),
+        verbose,
+    };
+    let (Start { epoch: start_epoch, mut step, mut best }, resumed) = run.start(model, opt, resume)?;
+    (model, opt) = resumed;
     std::fs::write(run_dir.join("config.json"), to_json(cfg)).map_err(io(run_dir))?;
-    let per_epoch =
-        if cfg.drop_last { pairs.len() / cfg.batch_size } else { pairs.len().div_ceil(cfg.batch_size) }.max(1);
-    let total = cfg.max_steps.map_or(per_epoch * cfg.epochs, |m| m.min(per_epoch * cfg.epochs));
-    let sampler = PolarResampler::new(model.grid(), &device);
+    let total = run.total_steps();
     let abort_after: Option<usize> = std::env::var(ABORT_VAR).ok().and_then(|v| v.parse().ok());
     let progress = if verbose { Progress::new("train", (total - step.min(total)) as u64) } else { Progress::hidden() };
     let (mut summary_epochs, mut losses) = (Vec::new(), Vec::new());
@@ -248,71 +220,199 @@ pub fn train(
             break;
         }
         let t0 = Instant::now();
-        let batches = epoch_batches(&pairs, cfg, epoch);
         let mut epoch_losses = Vec::new();
-        for (b, batch) in batches.iter().enumerate() {
+        for (b, batch) in epoch_batches(&sets.pairs, cfg, epoch).iter().enumerate() {
             if step >= total {
                 break;
             }
-            let batch_pairs: Vec<Pair> = batch
-                .par_iter()
-                .enumerate()
-                .map(|(i, &k)| {
-                    let p = pairs[k].load(&shards, &sets, cfg.seed, epoch, k)?;
-                    let stream = ((epoch as u64) << 40) ^ ((b as u64) << 16) ^ i as u64;
-                    let a = if cfg.augment {
-                        Augmentation::draw(&mut Rng::derive(cfg.seed, stream))
-                    } else {
-                        Augmentation::NONE
-                    };
-                    Ok(p.augment(a))
-                })
-                .collect::<Result<_>>()?;
             let lr = cfg.lr_at(epoch - 1, step, total);
-            let rasters: Vec<&[u8]> = batch_pairs.iter().map(|p| &p.raster[..]).collect();
-            let rings: Vec<[u16; 360]> = batch_pairs.iter().map(|p| p.first_ring).collect();
-            let scans = scan_inputs(batch_pairs.iter().map(|p| &p.scan));
-            let osm = model.map_descriptors(&sampler, &rasters, &rings);
-            let pc = model.lidar_descriptors(&scans, Rng::derive(cfg.seed, !(step as u64)).next_u64(), &device);
-            let loss = cfg.loss.forward(osm, pc);
-            let value = loss.clone().into_scalar::<f32>() as f64;
+            let value;
+            (model, value) = run.step(model, &mut opt, StepAt { epoch, batch: b, step }, batch, lr)?;
             step += 1;
-            if !value.is_finite() {
-                return Err(Error::Training(format!(
-                    "step {step} (epoch {epoch}, batch {}): the loss is {value}; stopping (try a lower lr or \
-                     --grad-clip-norm)",
-                    b + 1
-                )));
-            }
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = opt.step(lr, model, grads);
             epoch_losses.push(value);
             losses.push(value);
-            append(
-                &metrics,
-                "step,epoch,loss,lr,seconds",
-                &format!("{step},{epoch},{value:.6},{lr:e},{:.3}", t_run.elapsed().as_secs_f64()),
-            )?;
+            let line = format!("{step},{epoch},{value:.6},{lr:e},{:.3}", t_run.elapsed().as_secs_f64());
+            append(&run.metrics, "step,epoch,loss,lr,seconds", &line)?;
             progress.inc(1);
             crate::util::job::abort_point(abort_after, step, "steps")?;
         }
-        // validation and the epoch's checkpoint
+        let done = EpochDone { epoch, step, losses: &epoch_losses, seconds: t0.elapsed().as_secs_f64() };
+        summary_epochs.push(run.finish_epoch(&model, &opt, done, &mut best, &progress)?);
+    }
+    progress.finish();
+    Ok(TrainSummary { epochs: summary_epochs, losses, best, pairs: sets.pairs.len(), run_dir: run_dir.into() })
+}
+
+/// The network a run starts from: a warm start from a run of this project or the reference's
+/// weights (`init_from`, unless resuming: the checkpoint's weights replace them), or new.
+fn initial_model(cfg: &TrainConfig, resume: bool, device: &Device) -> Result<Opal> {
+    Ok(match &cfg.init_from {
+        Some(path) if !resume && super::checkpoint::is_own(path) => warm_start(path, cfg, device)?,
+        Some(path) if !resume => {
+            let net = crate::net::exchange::import_reference(path, device)?.model;
+            Opal {
+                points_per_scan: cfg.model.points_per_scan,
+                max_points_per_voxel: cfg.model.max_points_per_voxel,
+                ..net
+            }
+        }
+        _ => cfg.model.init(device)?,
+    })
+}
+
+/// What every step and epoch of a run reads.
+struct Run<'a> {
+    cfg: &'a TrainConfig,
+    run_dir: &'a Path,
+    shards: &'a ShardSet,
+    sets: &'a Sets,
+    /// The device without autodiff (validation), and with it (the steps).
+    plain: &'a Device,
+    device: Device,
+    sampler: PolarResampler,
+    /// The per-step and per-epoch logs.
+    metrics: PathBuf,
+    epochs_csv: PathBuf,
+    verbose: bool,
+}
+
+/// Where a run starts: after `epoch` epochs and `step` steps, with the best epoch so far and
+/// its selection metric.
+struct Start {
+    epoch: usize,
+    step: usize,
+    best: Option<(usize, f64)>,
+}
+
+/// Which step: its epoch (from 1), its batch in the epoch and the steps done before it.
+#[derive(Clone, Copy)]
+struct StepAt {
+    epoch: usize,
+    batch: usize,
+    step: usize,
+}
+
+/// An epoch whose steps are done: the steps done in all after it, its losses and its time.
+struct EpochDone<'a> {
+    epoch: usize,
+    step: usize,
+    losses: &'a [f64],
+    seconds: f64,
+}
+
+impl Run<'_> {
+    /// The steps of the run: whole epochs of batches, or `max_steps`.
+    fn total_steps(&self) -> usize {
+        let (n, batch) = (self.sets.pairs.len(), self.cfg.batch_size);
+        let per_epoch = if self.cfg.drop_last { n / batch } else { n.div_ceil(batch) }.max(1);
+        self.cfg.max_steps.map_or(per_epoch * self.cfg.epochs, |m| m.min(per_epoch * self.cfg.epochs))
+    }
+
+    /// Resume from the latest checkpoint (its weights and optimizer state replacing `model`'s
+    /// and `opt`'s, the logs cut back to it), or start afresh in a folder that holds no run.
+    fn start(&self, model: Opal, opt: ModuleOptimizer, resume: bool) -> Result<(Start, (Opal, ModuleOptimizer))> {
+        let run_dir = self.run_dir;
+        if !resume {
+            if latest_checkpoint(run_dir).is_some() {
+                return Err(Error::Invalid {
+                    path: run_dir.into(),
+                    msg: "the folder already holds a run: resume it, or train into another folder".into(),
+                });
+            }
+            for f in [&self.metrics, &self.epochs_csv] {
+                let _ = std::fs::remove_file(f);
+            }
+            return Ok((Start { epoch: 0, step: 0, best: None }, (model, opt)));
+        }
+        let (dir, state) = latest_checkpoint(run_dir).ok_or_else(|| Error::Invalid {
+            path: run_dir.join("checkpoints"),
+            msg: "no complete checkpoint to resume from".into(),
+        })?;
+        same_network(&dir, &read_config(&dir)?, self.cfg, "the checkpoint is of another network configuration")?;
+        let model = model.try_load_file(dir.join("model.bpk")).map_err(record_err(&dir))?;
+        let opt = opt.load(dir.join("optimizer.bpk")).map_err(record_err(&dir))?;
+        let start = Start { epoch: state.stats.epoch, step: state.stats.step, best: state.best };
+        truncate_log(&self.metrics, start.step)?;
+        truncate_log(&self.epochs_csv, start.epoch)?;
+        if self.verbose {
+            eprintln!("resuming after epoch {} (step {}) from {}", start.epoch, start.step, dir.display());
+        }
+        Ok((start, (model, opt)))
+    }
+
+    /// One AdamW step on the pairs `batch` (indices into the training scans), augmented as the
+    /// seed says: the model after it and the step's loss.
+    fn step(
+        &self,
+        model: Opal,
+        opt: &mut ModuleOptimizer,
+        at: StepAt,
+        batch: &[usize],
+        lr: f64,
+    ) -> Result<(Opal, f64)> {
+        let (cfg, pairs) = (self.cfg, &self.sets.pairs);
+        let batch_pairs: Vec<Pair> = batch
+            .par_iter()
+            .enumerate()
+            .map(|(i, &k)| {
+                let p = pairs[k].load(self.shards, &self.sets.train, cfg.seed, at.epoch, k)?;
+                let stream = ((at.epoch as u64) << 40) ^ ((at.batch as u64) << 16) ^ i as u64;
+                let a = if cfg.augment {
+                    Augmentation::draw(&mut Rng::derive(cfg.seed, stream))
+                } else {
+                    Augmentation::NONE
+                };
+                Ok(p.augment(a))
+            })
+            .collect::<Result<_>>()?;
+        let rasters: Vec<&[u8]> = batch_pairs.iter().map(|p| &p.raster[..]).collect();
+        let rings: Vec<[u16; 360]> = batch_pairs.iter().map(|p| p.first_ring).collect();
+        let scans = scan_inputs(batch_pairs.iter().map(|p| &p.scan));
+        let osm = model.map_descriptors(&self.sampler, &rasters, &rings);
+        let seed = Rng::derive(cfg.seed, !(at.step as u64)).next_u64();
+        let pc = model.lidar_descriptors(&scans, seed, &self.device);
+        let loss = cfg.loss.forward(osm, pc);
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !value.is_finite() {
+            return Err(Error::Training(format!(
+                "step {} (epoch {}, batch {}): the loss is {value}; stopping (try a lower lr or a gradient clip)",
+                at.step + 1,
+                at.epoch,
+                at.batch + 1
+            )));
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        Ok((opt.step(lr, model, grads), value))
+    }
+
+    /// The end of an epoch: its validation, its checkpoint (and the best one's, when it is the
+    /// best by the selection metric), its row of `epochs.csv` and the curves' picture.
+    fn finish_epoch(
+        &self,
+        model: &Opal,
+        opt: &ModuleOptimizer,
+        done: EpochDone,
+        best: &mut Option<(usize, f64)>,
+        progress: &Progress,
+    ) -> Result<EpochStats> {
+        let (cfg, run_dir, plain, EpochDone { epoch, step, losses, seconds }) =
+            (self.cfg, self.run_dir, self.plain, done);
         let valid = model.valid();
-        let (val_loss, val_top1) = match &val {
+        let (val_loss, val_top1) = match &self.sets.val {
             Some((s, frames)) => {
-                let (t, sc) = pair_descriptors(&valid, &shards, s, frames, plain)?;
+                let (t, sc) = pair_descriptors(&valid, self.shards, s, frames, plain)?;
                 (batched_loss(cfg, &t, &sc, plain), Some(own_tile_top1(&t, &sc, plain)))
             }
             None => (None, None),
         };
         let val_recall = (!cfg.val_road_sets.is_empty())
-            .then(|| road_recall(&valid, &shards, &cfg.val_road_sets, plain))
+            .then(|| road_recall(&valid, self.shards, &cfg.val_road_sets, plain))
             .transpose()?;
         let train_top1 = if cfg.train_top1 {
             let (mut t, mut sc) = (Descriptors::new(), Descriptors::new());
-            for (i, s) in sets.iter().enumerate().filter(|(_, s)| s.kind == SetKind::Pairs) {
-                let frames: Vec<i32> = pairs.iter().filter(|p| p.set == i).map(|p| p.frame).collect();
-                let (a, b) = pair_descriptors(&valid, &shards, s, &frames, plain)?;
+            for (i, s) in self.sets.train.iter().enumerate().filter(|(_, s)| s.kind == SetKind::Pairs) {
+                let frames: Vec<i32> = self.sets.pairs.iter().filter(|p| p.set == i).map(|p| p.frame).collect();
+                let (a, b) = pair_descriptors(&valid, self.shards, s, &frames, plain)?;
                 t.append(a);
                 sc.append(b);
             }
@@ -320,8 +420,7 @@ pub fn train(
         } else {
             None
         };
-        let train_loss = epoch_losses.iter().sum::<f64>() / epoch_losses.len().max(1) as f64;
-        let seconds = t0.elapsed().as_secs_f64();
+        let train_loss = losses.iter().sum::<f64>() / losses.len().max(1) as f64;
         let cpu_seconds = crate::util::cpu::cpu_seconds();
         let stats =
             EpochStats { epoch, step, train_loss, val_loss, val_top1, val_recall, train_top1, seconds, cpu_seconds };
@@ -329,23 +428,23 @@ pub fn train(
             (Selection::Loss, Some(l), _, _) => Some(l),
             (Selection::Top1, _, Some(t), _) => Some(-t),
             (Selection::Recall, _, _, Some(r)) => Some(-r),
-            _ if val.is_none() && val_recall.is_none() => Some(train_loss),
+            _ if self.sets.val.is_none() && val_recall.is_none() => Some(train_loss),
             _ => None,
         };
         let improved = metric.is_some_and(|m| best.is_none_or(|(_, b)| m < b));
         if improved {
-            best = metric.map(|m| (epoch, m));
+            *best = metric.map(|m| (epoch, m));
         }
-        let state = CheckpointState { stats: stats.clone(), best };
-        save_checkpoint(&checkpoint_dir(run_dir, epoch), cfg, &model, Some(&opt), &state)?;
+        let state = CheckpointState { stats: stats.clone(), best: *best };
+        save_checkpoint(&checkpoint_dir(run_dir, epoch), cfg, model, Some(opt), &state)?;
         if cfg.keep_checkpoints > 0 && epoch > cfg.keep_checkpoints {
             let _ = std::fs::remove_dir_all(checkpoint_dir(run_dir, epoch - cfg.keep_checkpoints));
         }
         if improved {
-            save_checkpoint(&run_dir.join("best"), cfg, &model, None, &state)?;
+            save_checkpoint(&run_dir.join("best"), cfg, model, None, &state)?;
         }
         append(
-            &epochs_csv,
+            &self.epochs_csv,
             "epoch,step,train_loss,val_loss,val_top1,val_recall,train_top1,seconds,cpu_seconds",
             &format!(
                 "{epoch},{step},{train_loss:.6},{},{},{},{},{:.3},{}",
@@ -358,12 +457,12 @@ pub fn train(
             ),
         )?;
         super::curves::write_picture(&[super::curves::read(run_dir, "")?], &run_dir.join("training.png"))?;
-        if verbose {
+        if self.verbose {
             progress.suspend(|| {
                 eprintln!(
                     "epoch {epoch}/{}: {} steps, train loss {train_loss:.4}{}{}{}{}, {:.1} s{}",
                     cfg.epochs,
-                    epoch_losses.len(),
+                    losses.len(),
                     val_loss.map(|v| format!(", val loss {v:.4}")).unwrap_or_default(),
                     val_top1.map(|v| format!(", val top-1 {:.1} %", v * 100.0)).unwrap_or_default(),
                     val_recall.map(|v| format!(", val recall@5m {:.1} %", v * 100.0)).unwrap_or_default(),
@@ -373,8 +472,6 @@ pub fn train(
                 )
             });
         }
-        summary_epochs.push(stats);
+        Ok(stats)
     }
-    progress.finish();
-    Ok(TrainSummary { epochs: summary_epochs, losses, best, pairs: pairs.len(), run_dir: run_dir.into() })
 }

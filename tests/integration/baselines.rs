@@ -3,7 +3,8 @@
 //! drive where the LiDAR and the map share one world, and on bad input. Measured figures are
 //! printed as `check:` lines.
 
-use crate::train::{csv_rows, fixture, read_with_pyarrow, tiny_run};
+use crate::evaluate::read_with_pyarrow;
+use crate::train::{csv_rows, fixture, tiny_run};
 use crate::util::{fails_with, json, ok, opal_build, opal_train, sample, scratch};
 use std::path::Path;
 

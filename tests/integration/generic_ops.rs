@@ -2,7 +2,8 @@
 //! instead of this project's `flex` operations (`with_generic_ops`, the library side of
 //! `OPAL_OPS=generic`), held to the same reference fixtures as the `flex` path.
 
-use crate::train::{fixture, read_with_pyarrow, small, tiny_run};
+use crate::evaluate::read_with_pyarrow;
+use crate::train::{fixture, small, tiny_run};
 use crate::util::{fails_with, ok, run_with_env, scratch};
 use burn::prelude::{Device, Module};
 use opal::net::ops::with_generic_ops;

@@ -9,6 +9,8 @@ mod baselines;
 mod checkpoints;
 mod cli;
 mod database;
+#[cfg(feature = "train")]
+mod evaluate;
 mod fuzz;
 #[cfg(feature = "train")]
 mod generic_ops;

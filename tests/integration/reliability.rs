@@ -139,7 +139,7 @@ fn a_region_larger_than_the_memory_is_refused_up_front_with_its_estimate() {
     let args = ["tiles", "--osm", s(&ka), "--origin", "49.0113,8.4231", "--bbox=-25000,-25000,25000,25000"];
     let t0 = std::time::Instant::now();
     let ran = opal_build(&[&args[..], &["--mosaic", s(&png)]].concat());
-    fails_with(ran, &["100000 x 100000 px", "needs about 90.0 GB", "smaller --bbox regions"]);
+    fails_with(ran, &["100000 x 100000 px", "needs about 90.0 GB", "smaller regions"]);
     assert!(t0.elapsed().as_secs_f64() < 10.0, "refused before any work");
     // a cap below what a small region needs (1 km: 6 MB at its peak), through OPAL_MAX_MEMORY
     let small =

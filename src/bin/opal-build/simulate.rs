@@ -1,139 +1,17 @@
 //! `opal-build simulate`: its arguments and their translation into a `sim::job::Job`.
 
+use crate::args::{origin_of, read_positions, region_of, SimulateArgs};
 use anyhow::{bail, Result};
-use clap::Args;
 use opal::geo::positions;
 use opal::sim::config::WorldConfig;
-use opal::sim::drive::{DriveConfig, Lateral, KITTI_LATERAL};
+use opal::sim::drive::{DriveConfig, Lateral};
 use opal::sim::job::{run, Job, Poses};
 use opal::sim::scan::ScanConfig;
 use opal::util::progress::Progress;
-use std::path::PathBuf;
 use std::time::Instant;
 
 /// KITTI's sensor height above the ground, m.
 const SENSOR_HEIGHT_M: f64 = 1.73;
-
-#[derive(Args)]
-pub struct SimulateArgs {
-    #[command(flatten)]
-    map: super::MapRegion,
-    /// Dataset root: the sequence is written to ROOT/sequences/SS/ (KITTI odometry layout), or
-    /// ROOT/data_3d_raw/SS/, ROOT/labels/SS/, ROOT/data_poses/SS/ and ROOT/calibration/
-    /// (KITTI-360).
-    #[arg(long, value_name = "ROOT")]
-    out: PathBuf,
-    /// The folder layout to write.
-    #[arg(long, value_enum, default_value = "kitti")]
-    layout: opal::shards::Layout,
-    /// Sequence name, e.g. 00.
-    #[arg(long, value_name = "SS")]
-    seq: String,
-    /// Poses: a seeded drive of this many metres through the road graph, on the right lane.
-    #[arg(long, value_name = "METRES", group = "source")]
-    drive: Option<f64>,
-    /// Metres between the poses of --drive.
-    #[arg(long, value_name = "M", default_value_t = 1.0, requires = "drive")]
-    step: f64,
-    /// A fixed offset of the car right of the road's centre line, m (default: the car wanders
-    /// across its road as KITTI's does, --lateral-*).
-    #[arg(long, value_name = "M", requires = "drive")]
-    lane_offset: Option<f64>,
-    /// The car's mean offset right of the centre line, m (default: calibrated to KITTI 00's
-    /// distances to its road database, scripts/calibrate_lateral.py).
-    #[arg(long, value_name = "M", default_value_t = KITTI_LATERAL.mean_m, conflicts_with = "lane_offset")]
-    lateral_mean: f64,
-    /// The offset's standard deviation, m (default: calibrated to KITTI 00 likewise).
-    #[arg(long, value_name = "M", default_value_t = KITTI_LATERAL.sd_m, conflicts_with = "lane_offset")]
-    lateral_sd: f64,
-    /// The offset's correlation length along the drive, m.
-    #[arg(long, value_name = "M", default_value_t = KITTI_LATERAL.correlation_m, conflicts_with = "lane_offset")]
-    lateral_correlation: f64,
-    /// The drive stays this far inside the region's edges, m (the road database's inset).
-    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "drive")]
-    inset: f64,
-    /// The other sources of poses (one of these or --drive); headings from a trajectory's yaw
-    /// where it has one, else from the direction of travel.
-    #[command(flatten)]
-    positions: super::PositionArgs,
-    /// Seed of the drive, the world's random parts and the sensor noise.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// The LiDAR's calibration (one row per laser; default: KITTI's Velodyne HDL-64E S2, built
-    /// in).
-    #[arg(long, value_name = "CSV")]
-    sensor: Option<PathBuf>,
-    /// Write a picture of every Nth frame (--preview-every) here: its points over its tile.
-    #[arg(long, value_name = "DIR")]
-    preview: Option<PathBuf>,
-    #[arg(long, value_name = "N", default_value_t = 10, requires = "preview")]
-    preview_every: usize,
-    /// Head angle between firings, degrees.
-    #[arg(long, value_name = "DEG", default_value_t = 0.18)]
-    azimuth_step: f64,
-    /// Largest range, m.
-    #[arg(long, value_name = "M", default_value_t = 120.0)]
-    max_range: f64,
-    /// Standard deviation of the range noise, m.
-    #[arg(long, value_name = "M", default_value_t = 0.02)]
-    range_noise: f64,
-    /// Share of points relabelled as a semantic segmenter confuses them (0..1).
-    #[arg(long, value_name = "SHARE", default_value_t = 0.0)]
-    label_noise: f64,
-    /// No parked cars, unmapped objects or discrepancy: the world is the map.
-    #[arg(long)]
-    no_distractors: bool,
-    /// Parked cars per 100 m of each side of residential, tertiary and secondary roads.
-    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().parked_cars_per_100m)]
-    parked_cars: f64,
-    /// Unmapped trees per 100 m of each side of urban roads.
-    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().unmapped_trees_per_100m)]
-    unmapped_trees: f64,
-    /// Unmapped poles per 100 m of each side of urban roads.
-    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().unmapped_poles_per_100m)]
-    unmapped_poles: f64,
-    /// Share of mapped buildings left out of the world.
-    #[arg(long, value_name = "SHARE", default_value_t = WorldConfig::default().drop_buildings)]
-    drop_buildings: f64,
-    /// Share of mapped trees left out of the world.
-    #[arg(long, value_name = "SHARE", default_value_t = WorldConfig::default().drop_trees)]
-    drop_trees: f64,
-    /// Relative standard deviation of building heights.
-    #[arg(long, value_name = "SD", default_value_t = WorldConfig::default().height_jitter)]
-    height_jitter: f64,
-    /// Standard deviation per axis of a building's shift from its mapped footprint, m.
-    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().footprint_offset_m)]
-    footprint_offset: f64,
-    /// Standard deviation of each footprint corner's own move (shape error), m.
-    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().footprint_shape_m)]
-    footprint_shape: f64,
-    /// Buildings the map lacks, per 100 m of each side of urban roads.
-    #[arg(long, value_name = "N", default_value_t = WorldConfig::default().unmapped_buildings_per_100m)]
-    unmapped_buildings: f64,
-    /// Share of urban road sides lined by a fence, wall or hedge the map lacks (0..1).
-    #[arg(long, value_name = "SHARE", default_value_t = WorldConfig::default().unmapped_barriers)]
-    unmapped_barriers: f64,
-    /// Root mean square grade of the terrain the map has no heights for (0.01: 1 %).
-    #[arg(long, value_name = "SHARE", default_value_t = WorldConfig::default().terrain_grade)]
-    terrain_grade: f64,
-    /// Wavelength of the terrain's waves, m.
-    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().terrain_wavelength_m)]
-    terrain_wavelength: f64,
-    /// No map-world discrepancy (buildings and trees where and as mapped, none the map lacks,
-    /// flat ground);
-    /// parked cars and unmapped trees and poles stay.
-    #[arg(long)]
-    no_discrepancy: bool,
-    /// Height of a building without height tags, m.
-    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().building_m)]
-    building_height: f64,
-    /// Height of a storey, m.
-    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().storey_m)]
-    storey: f64,
-    /// Width of a lane, m.
-    #[arg(long, value_name = "M", default_value_t = WorldConfig::default().lane_m)]
-    lane_width: f64,
-}
 
 fn share(v: f64, what: &str) -> Result<f64> {
     if !(0.0..=1.0).contains(&v) {
@@ -159,8 +37,8 @@ fn at_least(v: f64, lo: f64, what: &str) -> Result<f64> {
 
 pub fn simulate(args: SimulateArgs) -> Result<()> {
     let t0 = Instant::now();
-    let origin = super::origin_of(&args.map.origin)?;
-    let region = super::region_of(&args.map.bbox)?;
+    let origin = origin_of(&args.map.origin)?;
+    let region = region_of(&args.map.bbox)?;
     let poses = if let Some(length) = args.drive {
         Poses::Drive(DriveConfig {
             length_m: positive(length, "--drive")?,
@@ -175,7 +53,7 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
             sensor_height_m: SENSOR_HEIGHT_M,
         })
     } else {
-        let Some((file, positions)) = super::read_positions(&args.positions, Some(&args.seq))? else {
+        let Some((file, positions)) = read_positions(&args.positions, Some(&args.seq))? else {
             bail!("give the poses: --drive METRES, --trajectory, --kitti-poses, --oxts or --positions");
         };
         let headings =

@@ -1,12 +1,10 @@
 //! `opal-build tiles`: its arguments, the mosaic of a region, and tile databases (one, or one
 //! per trajectory from one read of the extract).
 
-use super::{origin_of, read_positions, region_of, PositionArgs};
+use crate::args::{origin_of, read_positions, region_of, TilesArgs};
 use anyhow::{bail, Context, Result};
-use clap::Args;
 use opal::geo::positions::{self, seq_from_path};
 use opal::geo::projection::Projection;
-use opal::map::multipolygon::Areas;
 use opal::map::render::render_file;
 use opal::tiledb::build::{build_all, Job, Tiles};
 use opal::tiledb::Kind;
@@ -17,61 +15,6 @@ use std::time::Instant;
 
 /// What `--out` holds where several databases are built, replaced by each one's sequence.
 const SEQ: &str = "{seq}";
-
-#[derive(Args)]
-pub struct TilesArgs {
-    /// OSM extract: .osm.pbf or .osm XML (detected from the content).
-    #[arg(long, value_name = "FILE")]
-    osm: PathBuf,
-    /// Projection origin, degrees, e.g. 49.0137,8.4251 (default: the midpoint of the positions'
-    /// lat/lon bounding box).
-    #[arg(long, value_name = "LAT,LON", allow_hyphen_values = true)]
-    origin: Option<String>,
-    /// Region in metres East/North of the origin; each side a multiple of 100 m, e.g.
-    /// --bbox=-300,-300,300,300 (default: the positions' extent to 100 m plus a 100 m margin).
-    #[arg(long, value_name = "XMIN,YMIN,XMAX,YMAX", allow_hyphen_values = true)]
-    bbox: Option<String>,
-    /// Output: raw class mosaic as RGB PNG (R = areas, G = ways, B = nodes; value = class index).
-    #[arg(long, value_name = "OUT.png", conflicts_with = "out")]
-    mosaic: Option<PathBuf>,
-    /// Output: colour picture of the region with a legend (with --mosaic); with positions
-    /// (--trajectory and the like), the drive over it in red with a scale bar.
-    #[arg(long, value_name = "OUT.png", requires = "mosaic")]
-    preview: Option<PathBuf>,
-    /// Draw the map of a drive's --preview at 1/N of the mosaic's resolution (the legend stays).
-    #[arg(long, value_name = "N", default_value_t = 1, requires = "preview")]
-    preview_shrink: usize,
-    /// Output folder of a tile database: tiles.parquet (or tiles-NNNNN.parquet parts),
-    /// manifest.json, mosaic.png, preview.png. With several --trajectory or --around, one
-    /// database each, all from one read of --osm: DIR must hold `{seq}`, which each one's
-    /// sequence replaces (e.g. --out dbs/{seq}_train).
-    #[arg(long, value_name = "DIR", requires = "mode")]
-    out: Option<PathBuf>,
-    /// Kind of database to build (with --out).
-    #[arg(long, value_enum, requires = "out")]
-    mode: Option<Kind>,
-    #[command(flatten)]
-    positions: PositionArgs,
-    /// Sequence name (default: the trailing digits of the positions file's name, e.g. 00).
-    #[arg(long)]
-    seq: Option<String>,
-    /// Road database: keep only samples at least M metres inside the region (50 keeps every
-    /// tile fully inside).
-    #[arg(long, value_name = "M", default_value_t = 0.0)]
-    db_inset: f64,
-    /// Road database: keep only samples near this trajectory CSV (see --margin); repeat for a
-    /// database per trajectory (see --out).
-    #[arg(long, value_name = "CSV")]
-    around: Vec<PathBuf>,
-    /// Corridor half-width in metres for --around.
-    #[arg(long, value_name = "M", default_value_t = 50.0, requires = "around")]
-    margin: f64,
-    /// How multipolygon relations become areas: `reference` (the reference's parser, for
-    /// parity) or `osmium` (OSM's rules: empty roles are outer, the geometry decides the holes,
-    /// old-style multipolygons, polygons with holes).
-    #[arg(long, value_enum, default_value = "reference")]
-    areas: Areas,
-}
 
 /// `--mosaic`: render a region to PNG.
 fn mosaic(args: &TilesArgs, out: &Path) -> Result<()> {

@@ -1,39 +1,15 @@
 //! Networks from files and folders, and the commands `export` and `info`.
 
-use crate::methods::NetworkArgs;
+use crate::args::{ExportArgs, InfoArgs};
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::prelude::Device;
-use clap::Args;
 use opal::net::exchange::{self, Names};
 use opal::net::model::{Opal, OpalConfig};
 use opal::net::weights::pytorch::{self, Record};
 use opal::net::weights::{self, Format};
 use opal::train::{checkpoint_of, load_model, CheckpointState};
 use std::path::{Path, PathBuf};
-
-#[derive(Args)]
-pub(crate) struct ExportArgs {
-    #[command(flatten)]
-    network: NetworkArgs,
-    /// File format.
-    #[arg(long, value_enum)]
-    format: Format,
-    /// Output file (.safetensors, or .pth / .pth.tar / .pt), written atomically.
-    #[arg(long, value_name = "FILE")]
-    out: PathBuf,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
-}
-
-#[derive(Args)]
-pub(crate) struct InfoArgs {
-    /// A PyTorch checkpoint, a .safetensors file, a folder of safetensors shards, a checkpoint
-    /// folder or a run folder.
-    #[arg(value_name = "FILE_OR_RUN")]
-    path: PathBuf,
-}
 
 /// The network of `--model`: a checkpoint or run folder, or a file exported under own names;
 /// with its configuration, the path it came from and its checkpoint's state if it has one.

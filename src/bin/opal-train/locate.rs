@@ -1,103 +1,14 @@
 //! The commands `index` (describe tile databases once) and `locate` (new scans against an index).
 
-use crate::methods::{load_network, NetworkArgs};
+use crate::args::{IndexArgs, LocateArgs, VerifyArgs};
+use crate::methods::load_network;
 use anyhow::{Context, Result};
-use clap::Args;
 use opal::geo::positions::{self, seq_from_path};
-use opal::index::format::PART_TILES;
 use opal::index::locate::{locate, LocateJob, SPARSE_POINTS};
-use opal::index::{build_index, Index, IndexJob, Search, CANDIDATES, COMPACT_DIMS};
-use opal::shards::{find_scans, Labels, Layout, ScanSource};
+use opal::index::{build_index, Index, IndexJob, Search};
+use opal::shards::{find_scans, Labels, ScanSource};
 use std::path::PathBuf;
 use std::time::Instant;
-
-#[derive(Args)]
-pub(crate) struct IndexArgs {
-    #[command(flatten)]
-    network: NetworkArgs,
-    /// Tile database folders (from `opal-build tiles`); repeat for several.
-    #[arg(long = "tiles", value_name = "DB_DIR", required = true)]
-    tiles: Vec<PathBuf>,
-    /// Index folder: index.json, descriptors-NNNNN.parquet, descriptors.f32, compact.parquet,
-    /// projection.parquet. An interrupted build resumes from its finished parts.
-    #[arg(long, value_name = "INDEX")]
-    out: PathBuf,
-    /// Axes of the compact codes (int8 each, at most 512; the descriptor's size keeps every
-    /// coordinate).
-    #[arg(long, value_name = "N", default_value_t = COMPACT_DIMS)]
-    compact_dims: usize,
-    /// Tiles per descriptor part (the unit a resumed build keeps).
-    #[arg(long, value_name = "N", default_value_t = PART_TILES)]
-    part_tiles: usize,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
-}
-
-#[derive(Args)]
-pub(crate) struct LocateArgs {
-    /// Index folder (from `opal-train index`).
-    #[arg(long, value_name = "INDEX")]
-    index: PathBuf,
-    #[command(flatten)]
-    network: NetworkArgs,
-    /// Root of the scans (KITTI: ROOT/sequences/SS/velodyne; KITTI-360: ROOT/data_3d_raw/SEQ/...).
-    #[arg(long, value_name = "ROOT", requires = "sequences", conflicts_with = "scan")]
-    scans: Option<PathBuf>,
-    /// Folder layout of --scans.
-    #[arg(long, value_enum, default_value = "kitti")]
-    layout: Layout,
-    /// Sequences to locate, comma-separated.
-    #[arg(long, value_name = "SEQS", value_delimiter = ',')]
-    sequences: Vec<String>,
-    /// Only these frames of each sequence: A..B, both included.
-    #[arg(long, value_name = "A..B")]
-    frames: Option<String>,
-    /// One scan file (KITTI .bin) instead of --scans; its frame is the number in its name.
-    #[arg(long, value_name = "FILE.bin")]
-    scan: Option<PathBuf>,
-    /// With --scans: the label folder name beside velodyne/ or `none`; with --scan: its
-    /// .label file (none by default).
-    #[arg(long, value_name = "FOLDER|FILE|none")]
-    labels: Option<String>,
-    /// Drop the moving-object classes first (a network trained on shards built so).
-    #[arg(long)]
-    drop_moving: bool,
-    /// Trajectory CSVs with the scans' true positions (matched to sequences by the file name's
-    /// trailing digits): adds each result's error and prints the recall table.
-    #[arg(long, value_name = "CSV")]
-    trajectory: Vec<PathBuf>,
-    /// Results per scan.
-    #[arg(long, value_name = "K", default_value_t = 5)]
-    top_k: usize,
-    /// Rank with every float32 descriptor instead of the compact codes and re-ranking.
-    #[arg(long)]
-    exact: bool,
-    /// Candidates the compact codes pass to the float32 re-ranking.
-    #[arg(long, value_name = "N", default_value_t = CANDIDATES, conflicts_with = "exact")]
-    candidates: usize,
-    /// Re-rank the network's first K candidates by the sum of their rank and their rank by
-    /// Building²'s shift distance (as `eval --rerank`; the scans' labels give their buildings).
-    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(2..))]
-    rerank: Option<u64>,
-    /// Refuse a scan with fewer points than this after the filter (by default one with fewer
-    /// than 1000 is located with a warning, and every result has its scan's `points`).
-    #[arg(long, value_name = "N")]
-    min_points: Option<usize>,
-    /// Results: .csv, .parquet or .geojson, written atomically.
-    #[arg(long, value_name = "RESULT")]
-    out: PathBuf,
-    /// Print the recall table only.
-    #[arg(long, short)]
-    quiet: bool,
-}
-
-#[derive(Args)]
-pub(crate) struct VerifyArgs {
-    /// Index folder (from `opal-train index`).
-    #[arg(value_name = "INDEX")]
-    index: PathBuf,
-}
 
 pub(crate) fn run_verify(a: VerifyArgs) -> Result<()> {
     let (tiles, files, bytes) = opal::index::search::verify(&a.index)?;

@@ -2,168 +2,22 @@
 //! locate scans against a descriptor index of tile databases.
 
 use anyhow::{Context, Result};
-use clap::{Args, Parser, Subcommand};
-use methods::{EmbedArgs, EvalArgs};
-use opal::net::model::{Aggregator, OpalConfig};
-use opal::train::{train, Schedule, Selection, TrainConfig};
+use args::{Cli, Command, PlotArgs, TrainArgs};
+use clap::Parser;
+use opal::net::model::OpalConfig;
+use opal::train::{train, TrainConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
 #[path = "../common/alloc.rs"]
 mod alloc;
+mod args;
 mod exchange;
 #[path = "../common/exit.rs"]
 mod exit;
 mod locate;
 mod methods;
-
-#[derive(Parser)]
-#[command(name = "opal-train", version, about = "Train and evaluate the OPAL network on Parquet shards")]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Train on a shard set: `pairs` sets (each scan with its tile) or `eval` sets (each scan with a
-    /// road-database tile near it); circle loss, AdamW, a checkpoint per epoch.
-    ///
-    /// The configuration is the reference's unless --config (a TOML file, every key optional)
-    /// or the flags below change it; flags override the file.
-    Train(Box<TrainArgs>),
-    /// Evaluate a checkpoint or a baseline on a set: Recall@1/5/10 m of the top-1, top-5 and
-    /// top-1 % results, their upper bounds, the recall@N curve, a per-query table and pictures.
-    ///
-    /// --methods evaluates several on the set, each into OUT/METHOD/, and writes one table
-    /// (OUT/comparison.csv) and one picture of their recall curves (OUT/comparison.png).
-    Eval(Box<EvalArgs>),
-    /// Write a method's descriptors of a set's scans and tiles to a Parquet file.
-    Embed(Box<EmbedArgs>),
-    /// Describe every tile of one or more tile databases once: a descriptor index to locate
-    /// scans against (positions, float32 descriptors, compact int8 codes).
-    Index(Box<locate::IndexArgs>),
-    /// Locate scans against an index: the top-k tiles per scan, with their errors and the
-    /// recall table when a trajectory gives the true positions.
-    Locate(Box<locate::LocateArgs>),
-    /// Check every file of an index against its index.json: sizes and sha256, the float32
-    /// store's too (`locate` checks all but the store's sha256 each time it opens one).
-    Verify(locate::VerifyArgs),
-    /// Draw the curves of finished runs or evaluations in one picture.
-    ///
-    /// Training runs (folders with epochs.csv) give the loss and validation curves; evaluations
-    /// (folders with metrics.json, of one set) give the recall@N curves at 1, 5 and 10 m.
-    Plot(PlotArgs),
-    /// Write a trained network as a safetensors file or a PyTorch checkpoint.
-    ///
-    /// A network of the reference's architecture is written under the reference's state-dict
-    /// names and layouts (its dead modules absent: load it with `load_state_dict(strict=False)`);
-    /// any other under this project's names, with NAME.config.json beside the file (`--model FILE`
-    /// reads both back).
-    Export(exchange::ExportArgs),
-    /// What a checkpoint file, a weights folder, a checkpoint folder or a run folder holds.
-    Info(exchange::InfoArgs),
-}
-
-#[derive(Args)]
-struct PlotArgs {
-    /// Run or evaluation folders, all of one kind, each labelled with its folder's name or LABEL.
-    #[arg(required = true, value_name = "[LABEL=]DIR")]
-    dirs: Vec<String>,
-    /// Output picture (PNG).
-    #[arg(long, value_name = "FILE.png")]
-    out: PathBuf,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
-}
-
-#[derive(Args)]
-struct TrainArgs {
-    /// Shard set folder (from `opal-build shards`).
-    #[arg(long, value_name = "DIR")]
-    shards: PathBuf,
-    /// Training configuration (TOML; see the README for the keys).
-    #[arg(long, value_name = "FILE.toml")]
-    config: Option<PathBuf>,
-    /// Run folder: config.json, metrics.csv, epochs.csv, checkpoints/, best/.
-    #[arg(long, value_name = "RUN_DIR")]
-    out: PathBuf,
-    /// Continue from the run folder's latest checkpoint (same network configuration).
-    #[arg(long)]
-    resume: bool,
-    /// Start from given weights instead of a random initialisation: a run or checkpoint folder
-    /// of this project (same network; fresh optimiser, step 0), or the reference's weights (a
-    /// PyTorch checkpoint, a .safetensors file or a folder of shards; the reference configuration).
-    #[arg(long, value_name = "PATH")]
-    init_from: Option<PathBuf>,
-    /// The small network configuration (120 x 90 grid, 16384 points per scan, widths 16-128, 512-D descriptor).
-    #[arg(long)]
-    small: bool,
-    /// Epochs (default 50).
-    #[arg(long, value_name = "N")]
-    epochs: Option<usize>,
-    /// Pairs per batch; the other pairs of a batch are each pair's negatives (default 16).
-    #[arg(long, value_name = "N")]
-    batch_size: Option<usize>,
-    /// Stop after this many steps in all.
-    #[arg(long, value_name = "N")]
-    max_steps: Option<usize>,
-    /// AdamW learning rate (default 1e-3).
-    #[arg(long, value_name = "LR")]
-    lr: Option<f64>,
-    /// AdamW weight decay (default 0.01, the reference's effective value).
-    #[arg(long, value_name = "WD")]
-    weight_decay: Option<f64>,
-    /// Learning-rate schedule (default constant, as the reference effectively trains).
-    #[arg(long, value_enum)]
-    schedule: Option<Schedule>,
-    /// Clip gradients to this global L2 norm.
-    #[arg(long, value_name = "NORM")]
-    grad_clip_norm: Option<f64>,
-    /// Seed of the initialisation, the shuffling and the augmentations (default 42).
-    #[arg(long, value_name = "N")]
-    seed: Option<u64>,
-    /// Train without the random yaw / rot90 / flip augmentations.
-    #[arg(long)]
-    no_augment: bool,
-    /// Sets to train on (default: every `pairs` set but the validation set); an `eval` set draws
-    /// each scan's positive from its road database; repeat for several.
-    #[arg(long = "train-set", value_name = "NAME")]
-    train_sets: Vec<String>,
-    /// A `pairs` set to validate on after every epoch (picks the best checkpoint).
-    #[arg(long, value_name = "NAME")]
-    val_set: Option<String>,
-    /// An `eval` set (a validation town against its road database) whose top-1 recall @5 m is
-    /// measured after every epoch; repeat for several.
-    #[arg(long = "val-road-set", value_name = "NAME")]
-    val_road_sets: Vec<String>,
-    /// The validation metric that picks the best checkpoint (default loss).
-    #[arg(long, value_enum)]
-    select_best_by: Option<Selection>,
-    /// Road-database positives of `eval` training sets: tiles up to this far from the scan, m (default 5).
-    #[arg(long, value_name = "M")]
-    positive_radius: Option<f64>,
-    /// Scans of one drive 10-50 m apart per neighbourhood of a batch, as hard negatives (default 1: none).
-    #[arg(long, value_name = "N")]
-    neighbours: Option<usize>,
-    /// Also measure the train-set top-1 retrieval every epoch.
-    #[arg(long)]
-    train_top1: bool,
-    /// The descriptor head (ARF in the reference).
-    #[arg(long, value_enum)]
-    aggregator: Option<Aggregator>,
-    /// Points kept per scan, at random (0: all).
-    #[arg(long, value_name = "N")]
-    points_per_scan: Option<usize>,
-    /// Leave the visibility masks out of the network input.
-    #[arg(long)]
-    no_visibility: bool,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
-}
 
 fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     let mut cfg = match &a.config {

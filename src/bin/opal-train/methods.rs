@@ -1,34 +1,14 @@
-//! The methods' arguments and the commands that run them: `eval` and `embed`.
+//! The methods (the network or a baseline) from their arguments, and the commands that run them:
+//! `eval` and `embed`.
 
+use crate::args::{BaselineArgs, EmbedArgs, EvalArgs, MapName, MethodName, NetworkArgs};
 use anyhow::Result;
 use burn::prelude::Device;
-use clap::Args;
 use opal::eval::baseline::{Baseline, BaselineConfig, BuildingMap};
 use opal::eval::{compare, embed, evaluate, EvalJob, Method};
 use opal::net::model::Opal;
 use std::path::PathBuf;
 use std::time::Instant;
-
-/// A place-recognition method.
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum MethodName {
-    /// The network (needs --model).
-    Opal,
-    /// Building¹ (Cho et al., RA-L 2022): every tile ranked by the L1 distance of the keys,
-    /// the counts of ceil(d / 5 m) over the non-empty 1° bins.
-    Building1,
-    /// Building² (Cho et al.): the key's 200 nearest tiles re-ranked by the smallest L1
-    /// difference of the 360 distances over the circular shifts.
-    Building2,
-    /// This project's variant: every tile ranked by the smallest RMS difference over the
-    /// shifts, on the bins valid in both.
-    BuildingRms,
-    /// Scan Context (Kim and Kim, IROS 2018) as published: 20 rings x 60 sectors over 80 m,
-    /// heights, ring key, 10 candidates re-ranked over all column shifts.
-    ScanContext,
-    /// Scan Context over a tile's 50 m with binary cells, every reported rank re-ranked.
-    ScanContextBinary,
-}
 
 impl MethodName {
     fn baseline(self) -> Option<Baseline> {
@@ -41,42 +21,6 @@ impl MethodName {
             MethodName::ScanContextBinary => Some(Baseline::ScanContextBinary),
         }
     }
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum MapName {
-    /// Rays cast from the footprint polygons at the tile's exact position (stored in the
-    /// database).
-    Vector,
-    /// OPAL's building visibility rays through the tile's raster, from the crop centre.
-    Raster,
-}
-
-/// The baselines' parameters (defaults: the authors'; the README's section on the baselines).
-#[derive(Args)]
-#[command(next_help_heading = "Baselines")]
-struct BaselineArgs {
-    /// Building: where the map side of the descriptor comes from.
-    #[arg(long, value_enum, default_value_t = MapName::Vector)]
-    building_map: MapName,
-    /// Building: slices of 5 m in the key.
-    #[arg(long, value_name = "N", default_value_t = 10)]
-    key_slices: usize,
-    /// Building² and Scan Context: candidates the first stage passes to the second (default:
-    /// the authors', 200 for Building² and 10 for Scan Context; scan-context-binary: as many
-    /// as the metrics read, max(25, top-1 % k)).
-    #[arg(long, value_name = "N")]
-    candidates: Option<usize>,
-    /// Scan Context: rings.
-    #[arg(long, value_name = "N", default_value_t = 20)]
-    sc_rings: usize,
-    /// Scan Context: sectors.
-    #[arg(long, value_name = "N", default_value_t = 60)]
-    sc_sectors: usize,
-    /// Scan Context: radius of the outer ring, m (default: 80 m, the authors'; 50 m, a tile's
-    /// reach, for scan-context-binary).
-    #[arg(long, value_name = "M")]
-    sc_range: Option<f32>,
 }
 
 impl BaselineArgs {
@@ -105,83 +49,6 @@ impl BaselineArgs {
             sc_range: self.sc_range,
         })
     }
-}
-
-#[derive(Args)]
-pub(crate) struct EvalArgs {
-    /// The method to evaluate.
-    #[arg(long, value_enum, default_value_t = MethodName::Opal, conflicts_with = "methods")]
-    method: MethodName,
-    /// Several methods, comma-separated (for example opal,building1,building2,building-rms,scan-context).
-    #[arg(long, value_enum, value_delimiter = ',', value_name = "M,M,...")]
-    methods: Vec<MethodName>,
-    #[command(flatten)]
-    network: NetworkArgs,
-    /// Shard set folder (from `opal-build shards`).
-    #[arg(long, value_name = "DIR")]
-    shards: PathBuf,
-    /// The set to evaluate (an `eval` set: scans + road database; or a `pairs` set).
-    #[arg(long, value_name = "NAME")]
-    set: String,
-    /// Output folder: metrics.json, recall_curve.csv/png, queries.csv, trajectory.png.
-    #[arg(long, value_name = "EVAL_DIR")]
-    out: PathBuf,
-    /// Rotate every query scan by a random yaw drawn from this seed (OPAL-Rot).
-    #[arg(long, value_name = "SEED")]
-    rotate_queries: Option<u64>,
-    /// Tile database folder whose preview.png is the background of trajectory.png.
-    #[arg(long, value_name = "DB_DIR")]
-    map: Option<PathBuf>,
-    /// Re-rank the network's first K candidates by the sum of their rank and their rank by
-    /// Building²'s shift distance (opal only; the baselines rank as their authors do).
-    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(2..))]
-    rerank: Option<u64>,
-    /// Keep the network's database descriptors in this folder and reuse them when the same
-    /// network meets the same database again (another drive, OPAL-Rot, --rerank).
-    #[arg(long, value_name = "DIR")]
-    descriptor_cache: Option<PathBuf>,
-    #[command(flatten)]
-    baselines: BaselineArgs,
-    /// Print the recall table only.
-    #[arg(long, short)]
-    quiet: bool,
-}
-
-#[derive(Args)]
-pub(crate) struct EmbedArgs {
-    /// The method whose descriptors to write.
-    #[arg(long, value_enum, default_value_t = MethodName::Opal)]
-    method: MethodName,
-    #[command(flatten)]
-    network: NetworkArgs,
-    /// Shard set folder (from `opal-build shards`).
-    #[arg(long, value_name = "DIR")]
-    shards: PathBuf,
-    /// The set whose scans and tiles to describe.
-    #[arg(long, value_name = "NAME")]
-    set: String,
-    /// Output Parquet file (schemas/descriptors.json), written atomically.
-    #[arg(long, value_name = "FILE.parquet")]
-    out: PathBuf,
-    #[command(flatten)]
-    baselines: BaselineArgs,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
-}
-
-/// Where the opal method's network comes from.
-#[derive(Args)]
-pub(crate) struct NetworkArgs {
-    /// For opal: a checkpoint folder (run/checkpoints/epoch-NNNN or run/best), a run folder (its
-    /// best), or a file of `opal-train export` under this project's names (NAME.config.json beside it).
-    #[arg(long, value_name = "CKPT", conflicts_with = "reference_weights")]
-    pub(crate) model: Option<PathBuf>,
-    /// For opal: the reference's weights in its configuration: a PyTorch checkpoint (.pth,
-    /// .pth.tar, .pt), a .safetensors file, or a folder of safetensors shards with their
-    /// *.safetensors.index.json.
-    #[arg(long, value_name = "PATH")]
-    pub(crate) reference_weights: Option<PathBuf>,
 }
 
 /// The network of `--model` (or `--reference-weights`) with the path it came from, when the
