@@ -66,11 +66,11 @@ fn model_config(model: &Opal) -> serde_json::Value {
     })
 }
 
-/// Build (or resume) the index of `job`.
-pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
-    let sha = crate::net::exchange::fingerprint(job.model)?;
+/// The tile databases of an index, verified against their manifests, with their entries; an
+/// error for two of one name or none with a tile.
+fn open_databases(dirs: &[PathBuf]) -> Result<Vec<(Database, TileDb)>> {
     let mut dbs = Vec::new();
-    for dir in &job.databases {
+    for dir in dirs {
         let db = TileDb::open(dir)?;
         db.verify()?;
         let name = format::file_name(dir);
@@ -86,11 +86,34 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
         };
         dbs.push((entry, db));
     }
-    let total: usize = dbs.iter().map(|d| d.1.len()).sum();
-    if total == 0 {
-        let names: Vec<String> = job.databases.iter().map(|d| d.display().to_string()).collect();
+    if dbs.iter().all(|d| d.1.is_empty()) {
+        let names: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
         return Err(Error::Usage(format!("the databases hold no tiles: {}", names.join(", "))));
     }
+    Ok(dbs)
+}
+
+/// The parts an earlier run of the same network on the same databases left in `out` (none when
+/// the databases differ); an error when `out` holds an index of another network.
+fn reusable_parts(out: &Path, sha: &str, databases: &[Database]) -> Result<Vec<FileEntry>> {
+    let Ok(m) = format::read_manifest(out) else { return Ok(Vec::new()) };
+    if m.model.sha256 != sha {
+        return Err(Error::Invalid {
+            path: out.join(format::MANIFEST),
+            msg: format!(
+                "an index of another network ({}, sha256 {}) is here; remove it or choose another output",
+                m.model.source, m.model.sha256
+            ),
+        });
+    }
+    Ok(if m.databases == databases { m.parts } else { Vec::new() })
+}
+
+/// Build (or resume) the index of `job`.
+pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
+    let sha = crate::net::exchange::fingerprint(job.model)?;
+    let dbs = open_databases(&job.databases)?;
+    let total: usize = dbs.iter().map(|d| d.1.len()).sum();
     let inputs: Vec<&Path> = job.databases.iter().map(|p| p.as_path()).chain([job.source]).collect();
     let _claim = crate::util::job::claim(&crate::util::job::DESCRIPTOR_INDEX, &job.out, &inputs)?;
     let valid = job.model.valid();
@@ -107,20 +130,7 @@ pub fn build_index(job: &IndexJob) -> Result<IndexSummary> {
         config: model_config(job.model),
     };
     let databases: Vec<Database> = dbs.iter().map(|d| d.0.clone()).collect();
-    // what an earlier run of the same network on the same databases left
-    let earlier = format::read_manifest(&job.out).ok();
-    if let Some(m) = &earlier {
-        if m.model.sha256 != sha {
-            return Err(Error::Invalid {
-                path: job.out.join(format::MANIFEST),
-                msg: format!(
-                    "an index of another network ({}, sha256 {}) is here; remove it or choose another output",
-                    m.model.source, m.model.sha256
-                ),
-            });
-        }
-    }
-    let reusable = earlier.filter(|m| m.databases == databases).map(|m| m.parts).unwrap_or_default();
+    let reusable = reusable_parts(&job.out, &sha, &databases)?;
     // the parts: PART_TILES rows of one database each
     let mut plan: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
     for (k, (_, db)) in dbs.iter().enumerate() {

@@ -198,23 +198,28 @@ fn existing_frame(files: &SeqFiles, frame: usize) -> Option<Vec<u32>> {
         .then(|| labels.chunks_exact(4).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes"))).collect())
 }
 
-/// Run the simulation.
-pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
-    let t0 = Instant::now();
-    let files = SeqFiles::new(&job.root, job.layout, &job.seq);
-    let dir = files.home.clone();
-    let inputs: Vec<&Path> =
-        [Some(job.osm.as_path()), job.sensor.as_deref(), poses_file(job)].into_iter().flatten().collect();
-    let beside = files.others();
-    let beside: Vec<&Path> = beside.iter().map(|p| p.as_path()).collect();
-    let _claim = claim_with(&SIMULATED_SEQUENCE, &dir, &beside, &inputs)?;
-    let (sensor, sensor_input) = match &job.sensor {
+/// The sensor of the job and its input record: the calibration file's, or the built-in one's.
+fn sensor_of(job: &Job) -> Result<(Sensor, Input)> {
+    Ok(match &job.sensor {
         Some(path) => (Sensor::read_csv(path)?, Input { path: path.display().to_string(), sha256: sha256_file(path)? }),
         None => {
             let sha256 = format!("{:x}", sha2::Sha256::digest(KITTI_HDL64E_CSV));
             (Sensor::kitti(), Input { path: BUILT_IN_SENSOR.into(), sha256 })
         }
-    };
+    })
+}
+
+/// What the frames are cast in: the region's map and world, and the poses on its terrain.
+struct Scene {
+    proj: Projection,
+    map: MapData,
+    world: super::world::World,
+    stats: WorldStats,
+    poses: Vec<Pose>,
+}
+
+/// Read the region of the map, build its world and place the poses on it.
+fn scene(job: &Job) -> Result<Scene> {
     let proj = Projection::new(job.origin.0, job.origin.1);
     let osm = crate::map::osm::read_regions(&job.osm, &crate::map::render::read_regions_of(&proj, &job.region))?;
     check_coverage(&osm, &proj, &job.region)?;
@@ -223,47 +228,80 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
     let r = &job.region;
     let (world, stats) = build_world(&osm, &map, &proj, [r.xmin, r.ymin, r.xmax, r.ymax], &job.world, job.seed);
     let poses: Vec<Pose> = poses.into_iter().map(|p| p.on(world.terrain())).collect();
-    let world_time = t0.elapsed();
+    Ok(Scene { proj, map, world, stats, poses })
+}
 
-    let mut inputs = vec![Input { path: job.osm.display().to_string(), sha256: sha256_file(&job.osm)? }, sensor_input];
-    if let Some(file) = poses_file(job) {
-        inputs.push(Input { path: file.display().to_string(), sha256: sha256_file(file)? });
-    }
-    let setup = setup(job, &inputs);
-    let record_path = files.record();
-    // frames of an earlier run count only if it had the same set-up; otherwise start afresh
+/// The record of this run, written with `complete: false` before any frame, and whether the
+/// frames of an earlier run with the same set-up can be kept (otherwise they are removed).
+fn start_record(files: &SeqFiles, setup: serde_json::Value, scene: &Scene) -> Result<(Record, bool)> {
     let earlier: Option<Record> =
-        std::fs::read_to_string(&record_path).ok().and_then(|t| serde_json::from_str(&t).ok());
+        std::fs::read_to_string(files.record()).ok().and_then(|t| serde_json::from_str(&t).ok());
     let reuse = earlier.is_some_and(|e| e.setup == setup);
     if !reuse {
         for d in files.frame_dirs().iter().filter(|d| d.exists()) {
             std::fs::remove_dir_all(d).map_err(|e| Error::io(d, e))?;
         }
     }
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-    let mut record = Record {
+    std::fs::create_dir_all(&files.home).map_err(|e| Error::io(&files.home, e))?;
+    let record = Record {
         tool: format!("opal-build {}", env!("CARGO_PKG_VERSION")),
         complete: false,
         setup,
-        frames: poses.len(),
+        frames: scene.poses.len(),
         points: 0,
         points_per_label: BTreeMap::new(),
-        world: Some(stats),
+        world: Some(scene.stats),
     };
-    write_json(&record_path, &record)?;
+    write_json(&files.record(), &record)?;
+    Ok((record, reuse))
+}
 
+/// The files of the whole drive, once its frames are written: the poses in the layout's form,
+/// its calibration and the trajectory CSV.
+fn write_drive(job: &Job, files: &SeqFiles, scene: &Scene) -> Result<()> {
+    let poses = &scene.poses;
+    match job.layout {
+        Layout::Kitti => {
+            write_text(&files.poses.join("poses.txt"), &poses_txt(poses))?;
+            write_text(&files.calibration.join("calib.txt"), &calib_txt())?;
+        }
+        Layout::Kitti360 => {
+            write_text(&files.poses.join("poses.txt"), &imu_poses_txt(poses))?;
+            write_text(&files.calibration.join("calib_imu_to_velo.txt"), &imu_to_velo_txt())?;
+        }
+    }
+    write_text(&files.trajectory(), &trajectory_csv(poses, &scene.proj))
+}
+
+/// Run the simulation.
+pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
+    let t0 = Instant::now();
+    let files = SeqFiles::new(&job.root, job.layout, &job.seq);
+    let inputs: Vec<&Path> =
+        [Some(job.osm.as_path()), job.sensor.as_deref(), poses_file(job)].into_iter().flatten().collect();
+    let beside = files.others();
+    let beside: Vec<&Path> = beside.iter().map(|p| p.as_path()).collect();
+    let _claim = claim_with(&SIMULATED_SEQUENCE, &files.home, &beside, &inputs)?;
+    let (sensor, sensor_input) = sensor_of(job)?;
+    let scene = scene(job)?;
+    let world_time = t0.elapsed();
+
+    let mut inputs = vec![Input { path: job.osm.display().to_string(), sha256: sha256_file(&job.osm)? }, sensor_input];
+    if let Some(file) = poses_file(job) {
+        inputs.push(Input { path: file.display().to_string(), sha256: sha256_file(file)? });
+    }
+    let (mut record, reuse) = start_record(&files, setup(job, &inputs), &scene)?;
     let mosaic = match &job.preview {
         Some((pdir, _)) => {
             std::fs::create_dir_all(pdir).map_err(|e| Error::io(pdir, e))?;
-            Some(Mosaic::render(&map, &job.region, &Progress::hidden()))
+            Some(Mosaic::render(&scene.map, &job.region, &Progress::hidden()))
         }
         None => None,
     };
     let t_scan = Instant::now();
-    let bar = progress(poses.len() as u64);
-    let (mut kept, mut previews) = (0, 0);
-    let n = poses.len();
-    let mut start = 0;
+    let n = scene.poses.len();
+    let bar = progress(n as u64);
+    let (mut kept, mut previews, mut start) = (0, 0, 0);
     while start < n {
         // a few frames at once: a scan is parallel over its firings, but writing it is not
         let mut end = (start + FRAMES_IN_FLIGHT).min(n);
@@ -273,7 +311,7 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
         let done: Vec<Result<FrameDone>> = (start..end)
             .into_par_iter()
             .map(|frame| {
-                let pose = &poses[frame];
+                let pose = &scene.poses[frame];
                 let preview = job.preview.as_ref().filter(|(_, every)| frame % (*every).max(1) == 0);
                 // an earlier run's frame is read back only when it can be kept
                 let old = if reuse && preview.is_none() { existing_frame(&files, frame) } else { None };
@@ -281,10 +319,10 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
                     return Ok(FrameDone { labels, kept: true, previewed: false });
                 }
                 let cfg = ScanConfig { seed: job.seed.wrapping_add(frame as u64), ..job.scan };
-                let scan = simulate(&world, &sensor, *pose, &cfg);
+                let scan = simulate(&scene.world, &sensor, *pose, &cfg);
                 write_scan(&files, frame, &scan)?;
                 if job.layout == Layout::Kitti360 {
-                    write_text(&files.oxts(frame), &oxts_txt(pose, &proj))?;
+                    write_text(&files.oxts(frame), &oxts_txt(pose, &scene.proj))?;
                 }
                 if let (Some((pdir, _)), Some(m)) = (preview, &mosaic) {
                     write_preview(pdir, &job.seq, frame, m, pose, &scan)?;
@@ -306,25 +344,15 @@ pub fn run(job: &Job, progress: impl Fn(u64) -> Progress) -> Result<Summary> {
         start = end;
     }
     bar.finish();
-    match job.layout {
-        Layout::Kitti => {
-            write_text(&files.poses.join("poses.txt"), &poses_txt(&poses))?;
-            write_text(&files.calibration.join("calib.txt"), &calib_txt())?;
-        }
-        Layout::Kitti360 => {
-            write_text(&files.poses.join("poses.txt"), &imu_poses_txt(&poses))?;
-            write_text(&files.calibration.join("calib_imu_to_velo.txt"), &imu_to_velo_txt())?;
-        }
-    }
-    write_text(&files.trajectory(), &trajectory_csv(&poses, &proj))?;
+    write_drive(job, &files, &scene)?;
     record.complete = true;
-    write_json(&record_path, &record)?;
+    write_json(&files.record(), &record)?;
     Ok(Summary {
-        dir,
-        frames: poses.len(),
+        dir: files.home.clone(),
+        frames: n,
         kept,
         points: record.points,
-        world: stats,
+        world: scene.stats,
         previews,
         world_time,
         scan_time: t_scan.elapsed(),

@@ -3,6 +3,7 @@
 use crate::args::{origin_of, read_positions, region_of, SimulateArgs};
 use anyhow::{bail, Result};
 use opal::geo::positions;
+use opal::shards::Layout;
 use opal::sim::config::WorldConfig;
 use opal::sim::drive::{DriveConfig, Lateral};
 use opal::sim::job::{run, Job, Poses};
@@ -35,12 +36,10 @@ fn at_least(v: f64, lo: f64, what: &str) -> Result<f64> {
     Ok(v)
 }
 
-pub fn simulate(args: SimulateArgs) -> Result<()> {
-    let t0 = Instant::now();
-    let origin = origin_of(&args.map.origin)?;
-    let region = region_of(&args.map.bbox)?;
-    let poses = if let Some(length) = args.drive {
-        Poses::Drive(DriveConfig {
+/// The poses of the arguments: a seeded drive, or the positions of a file.
+fn poses_of(args: &SimulateArgs) -> Result<Poses> {
+    if let Some(length) = args.drive {
+        return Ok(Poses::Drive(DriveConfig {
             length_m: positive(length, "--drive")?,
             step_m: positive(args.step, "--step")?,
             lane_offset_m: args.lane_offset,
@@ -51,16 +50,18 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
             },
             inset_m: args.inset,
             sensor_height_m: SENSOR_HEIGHT_M,
-        })
-    } else {
-        let Some((file, positions)) = read_positions(&args.positions, Some(&args.seq))? else {
-            bail!("give the poses: --drive METRES, --trajectory, --kitti-poses, --oxts or --positions");
-        };
-        let headings =
-            if !args.positions.trajectory.is_empty() { positions::read_headings(&file)? } else { Vec::new() };
-        Poses::At { file, positions, headings, sensor_height_m: SENSOR_HEIGHT_M }
+        }));
+    }
+    let Some((file, positions)) = read_positions(&args.positions, Some(&args.seq))? else {
+        bail!("give the poses: --drive METRES, --trajectory, --kitti-poses, --oxts or --positions");
     };
-    let mut world = WorldConfig {
+    let headings = if !args.positions.trajectory.is_empty() { positions::read_headings(&file)? } else { Vec::new() };
+    Ok(Poses::At { file, positions, headings, sensor_height_m: SENSOR_HEIGHT_M })
+}
+
+/// The world's configuration of the arguments.
+fn world_of(args: &SimulateArgs) -> Result<WorldConfig> {
+    let world = WorldConfig {
         parked_cars_per_100m: args.parked_cars,
         unmapped_trees_per_100m: args.unmapped_trees,
         unmapped_poles_per_100m: args.unmapped_poles,
@@ -78,12 +79,12 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         lane_m: positive(args.lane_width, "--lane-width")?,
         ..WorldConfig::default()
     };
-    if args.no_distractors {
-        world = world.without_distractors();
-    }
-    if args.no_discrepancy {
-        world = world.without_discrepancy();
-    }
+    let world = if args.no_distractors { world.without_distractors() } else { world };
+    Ok(if args.no_discrepancy { world.without_discrepancy() } else { world })
+}
+
+pub fn simulate(args: SimulateArgs) -> Result<()> {
+    let t0 = Instant::now();
     let scan = ScanConfig {
         azimuth_step: positive(args.azimuth_step, "--azimuth-step")?.to_radians(),
         max_range: positive(args.max_range, "--max-range")?,
@@ -92,16 +93,16 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         seed: args.seed,
     };
     let job = Job {
+        origin: origin_of(&args.map.origin)?,
+        region: region_of(&args.map.bbox)?,
+        poses: poses_of(&args)?,
+        world: world_of(&args)?,
         osm: args.map.osm,
-        origin,
-        region,
         areas: args.map.areas,
         root: args.out,
         layout: args.layout,
         seq: args.seq,
-        poses,
         sensor: args.sensor,
-        world,
         scan,
         seed: args.seed,
         preview: args.preview.map(|d| (d, args.preview_every.max(1))),
@@ -111,17 +112,24 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
     let s = run(&job, |n| Progress::new("scans", n))?;
     let w = &s.world;
     let previews = if s.previews > 0 { format!(", {} previews", s.previews) } else { String::new() };
+    let files = match job.layout {
+        Layout::Kitti => format!("velodyne/, labels/, poses.txt, calib.txt, kitti_{}.csv", job.seq),
+        Layout::Kitti360 => format!(
+            "velodyne_points/data/, ../../labels/{0}/, ../../data_poses/{0}/ (oxts/, poses.txt, {0}.csv), \
+             ../../calibration/calib_imu_to_velo.txt",
+            job.seq
+        ),
+    };
     println!(
-        "wrote {} frames ({} kept from an earlier run) to {}: {} points ({:.0} per scan), velodyne/, labels/, \
-         poses.txt, calib.txt, kitti_{}.csv, simulation.json{previews}; world of {} objects ({} buildings, {} trees \
-         + {} unmapped, {} poles + {} unmapped, {} signs, {} parked cars, {} barrier segments, {} canopies) built in \
-         {:.2} s; scans in {:.2} s ({:.1} scans/s); total {:.2} s",
+        "wrote {} frames ({} kept from an earlier run) to {}: {} points ({:.0} per scan), {files}, \
+         simulation.json{previews}; world of {} objects ({} buildings, {} trees + {} unmapped, {} poles + {} \
+         unmapped, {} signs, {} parked cars, {} barrier segments, {} canopies) built in {:.2} s; scans in {:.2} s \
+         ({:.1} scans/s); total {:.2} s",
         s.frames,
         s.kept,
         s.dir.display(),
         s.points,
         s.points as f64 / s.frames.max(1) as f64,
-        job.seq,
         w.objects,
         w.buildings,
         w.trees,
