@@ -8,6 +8,7 @@
 //!
 //! What the stage then writes it writes under temporary names and renames into place, its
 //! manifest last; a resumed run keeps what its manifest lists with the same inputs and sha256.
+//! A command that writes one file instead of a folder claims it with [`claim_file`].
 //! The fault-injection points of the kill tests end the stage with [`Error::Interrupted`].
 
 use crate::error::{Error, Result};
@@ -138,6 +139,14 @@ pub fn claim_with(kind: &Kind, out: &Path, beside: &[&Path], inputs: &[&Path]) -
 
 /// Names that no run writes before its record.
 const NOTHING: fn(&str) -> bool = |_| false;
+
+/// Claim the output file `out` of a command reading `inputs` (`tiles --mosaic`, `embed`,
+/// `locate`): refused when it is one of them or lies inside an input folder. The caller writes
+/// it atomically ([`crate::util::output::write_atomic`]), so a failed command leaves no part of
+/// it.
+pub fn claim_file(out: &Path, inputs: &[&Path]) -> Result<()> {
+    refuse_output_over_inputs(out, inputs)
+}
 
 /// An entry of `dir` (not hidden: locks and temporaries are) that `owns` does not claim.
 fn foreign_entry(dir: &Path, owns: fn(&str) -> bool) -> Option<String> {

@@ -221,12 +221,12 @@ fn inputs(args: &TilesArgs) -> Vec<&Path> {
 
 /// `opal-build tiles`.
 pub fn run(args: TilesArgs) -> Result<()> {
-    use opal::util::output::refuse_output_over_inputs;
+    use opal::util::job::claim_file;
     if let Some(mosaic) = &args.mosaic {
-        refuse_output_over_inputs(mosaic, &inputs(&args))?;
+        claim_file(mosaic, &inputs(&args))?;
     }
     if let (Some(mosaic), Some(preview)) = (&args.mosaic, &args.preview) {
-        refuse_output_over_inputs(preview, &[&args.osm, mosaic])?;
+        claim_file(preview, &[&args.osm, mosaic])?;
     }
     match (&args.mosaic, &args.out, args.mode) {
         (Some(out), _, _) => mosaic(&args, out),

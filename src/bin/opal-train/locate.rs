@@ -117,7 +117,7 @@ pub(crate) fn run_locate(a: LocateArgs) -> Result<()> {
     let mut inputs: Vec<&std::path::Path> = vec![&a.index];
     inputs.extend(a.scans.as_deref().into_iter().chain(a.scan.as_deref()));
     inputs.extend(a.network.model.as_deref().into_iter().chain(a.network.reference_weights.as_deref()));
-    opal::util::output::refuse_output_over_inputs(&a.out, &inputs)?;
+    opal::util::job::claim_file(&a.out, &inputs)?;
     let scans = sources(&a)?;
     let t0 = Instant::now();
     let index = Index::open(&a.index)?;

@@ -90,7 +90,7 @@ fn method<'a>(
 fn refuse_over_inputs(out: &std::path::Path, shards: &std::path::Path, network: &NetworkArgs) -> Result<()> {
     let mut inputs = vec![shards];
     inputs.extend(network.model.as_deref().into_iter().chain(network.reference_weights.as_deref()));
-    Ok(opal::util::output::refuse_output_over_inputs(out, &inputs)?)
+    Ok(opal::util::job::claim_file(out, &inputs)?)
 }
 
 pub(crate) fn run_eval(a: EvalArgs) -> Result<()> {
