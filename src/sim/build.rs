@@ -50,6 +50,34 @@ pub fn build_world(
         terrain: Terrain::new(cfg.terrain_grade, cfg.terrain_wavelength_m, seed),
         stats: WorldStats::default(),
     };
+    add_areas(&mut b, map, &way_phys, &rel_phys);
+    // roads: carriageway, parking strip and sidewalks on the ground, first, so that the
+    // placement of cars and street furniture below can see them
+    let roads = add_lines(&mut b, map, &way_phys);
+    add_props(&mut b, osm, proj, extent);
+    for r in &roads {
+        super::street::street_side(&mut b, r.id, &r.xy, &r.phys, r.width, r.strip, r.walk);
+    }
+    b.stats.objects = b.objects.len();
+    let world = World::new(b.objects, b.ground, extent, cfg.grid_cell_m).with_terrain(b.terrain);
+    (world, b.stats)
+}
+
+/// A road of the map as its ground was laid: what its street side is placed along.
+struct Road {
+    id: i64,
+    xy: Vec<[f64; 2]>,
+    phys: Physical,
+    /// The carriageway's width, the parking strip's and the sidewalks', m.
+    width: f64,
+    strip: f64,
+    walk: f64,
+}
+
+/// The map's areas: buildings (some left out, their heights jittered and footprints displaced
+/// as the configuration says), canopies of forests, and the ground kind of the rest.
+fn add_areas(b: &mut Builder, map: &MapData, way_phys: &HashMap<i64, Physical>, rel_phys: &HashMap<i64, Physical>) {
+    let (cfg, seed) = (b.cfg, b.seed);
     for area in &map.areas {
         let phys = if area.relation { rel_phys.get(&area.id) } else { way_phys.get(&area.id) };
         let phys = phys.copied().unwrap_or_default();
@@ -92,8 +120,12 @@ pub fn build_world(
             b.stats.canopies += 1;
         }
     }
-    // roads: carriageway, parking strip and sidewalks on the ground, first, so that the
-    // placement of cars and street furniture below can see them
+}
+
+/// The map's lines: roads (carriageway, parking strips and sidewalks on the ground), paths,
+/// barriers and tree rows. Returns the roads.
+fn add_lines(b: &mut Builder, map: &MapData, way_phys: &HashMap<i64, Physical>) -> Vec<Road> {
+    let cfg = b.cfg;
     let mut roads = Vec::new();
     for line in &map.lines {
         let xy: Vec<[f64; 2]> = line.xy.iter().map(|c| [c.x, c.y]).collect();
@@ -128,7 +160,7 @@ pub fn build_world(
                 for p in &xy {
                     b.ground.fill(&[disc(*p, w / 2.0)], GroundKind::Road);
                 }
-                roads.push((line.id, xy, phys, w, strip, walk));
+                roads.push(Road { id: line.id, xy, phys, width: w, strip, walk });
             }
             "path" | "cycleway" => {
                 let w = phys.width.map(f64::from).unwrap_or(cfg.path_m);
@@ -149,20 +181,25 @@ pub fn build_world(
                     for k in 0..=n {
                         let f = if n == 0 { 0.5 } else { k as f64 / n as f64 };
                         let at = [s[0][0] + f * (s[1][0] - s[0][0]), s[0][1] + f * (s[1][1] - s[0][1])];
-                        mapped_tree(&mut b, line.id * 4096 + k as i64, at, None);
+                        mapped_tree(b, line.id * 4096 + k as i64, at, None);
                     }
                 }
             }
             _ => {}
         }
     }
+    roads
+}
+
+/// The map's point features inside `extent`: trees, poles and signs.
+fn add_props(b: &mut Builder, osm: &OsmData, proj: &Projection, extent: [f64; 4]) {
     for p in &osm.props {
         let [x, y] = proj.project_unchecked(p.lat, p.lon);
         if x < extent[0] || y < extent[1] || x > extent[2] || y > extent[3] {
             continue;
         }
         match p.kind {
-            PropKind::Tree => mapped_tree(&mut b, p.id, [x, y], p.height),
+            PropKind::Tree => mapped_tree(b, p.id, [x, y], p.height),
             PropKind::Pole => {
                 b.pole([x, y], p.height);
                 b.stats.poles += 1;
@@ -173,12 +210,6 @@ pub fn build_world(
             }
         }
     }
-    for (id, xy, phys, w, strip, walk) in &roads {
-        super::street::street_side(&mut b, *id, xy, phys, *w, *strip, *walk);
-    }
-    b.stats.objects = b.objects.len();
-    let world = World::new(b.objects, b.ground, extent, cfg.grid_cell_m).with_terrain(b.terrain);
-    (world, b.stats)
 }
 
 fn mapped_tree(b: &mut Builder, id: i64, at: [f64; 2], height: Option<f32>) {
