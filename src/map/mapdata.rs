@@ -221,31 +221,39 @@ impl MapData {
     pub fn build(osm: &OsmData, proj: &Projection, region: Rect, areas: Areas) -> Result<MapData> {
         let placer = Placer { osm, proj, region };
         let mut map = MapData::default();
-        // Resolve the references of every kept way: drop absent nodes.
+        let resolved = map.resolve_refs(osm);
+        let (old_style, replaced) = old_style_multipolygons(osm, areas);
+        map.add_ways(&placer, &resolved, &replaced)?;
+        map.add_relations(&placer, &resolved, &old_style, areas)?;
+        map.add_nodes(&placer)?;
+        Ok(map)
+    }
+
+    /// The references of every way to nodes the data holds (absent ones dropped and counted).
+    fn resolve_refs(&mut self, osm: &OsmData) -> HashMap<i64, Vec<i64>> {
         let mut resolved: HashMap<i64, Vec<i64>> =
             HashMap::with_capacity_and_hasher(osm.ways.len(), Default::default());
         for w in &osm.ways {
             let refs: Vec<i64> = w.refs.iter().copied().filter(|r| osm.coords.contains_key(r)).collect();
             let absent = (w.refs.len() - refs.len()) as u64;
             if absent > 0 {
-                map.stats.absent_refs += absent;
-                map.stats.ways_with_absent_refs += 1;
+                self.stats.absent_refs += absent;
+                self.stats.ways_with_absent_refs += 1;
             }
             resolved.entry(w.id).or_insert(refs);
         }
-        // old-style multipolygons (`--areas osmium`): their class, and the outer ways they replace
-        let mut old_style: HashMap<i64, Class> = HashMap::default();
-        let mut replaced: rustc_hash::FxHashSet<i64> = Default::default();
-        if areas == Areas::Osmium {
-            let ways: HashMap<i64, &crate::map::osm::Way> = osm.ways.iter().map(|w| (w.id, w)).collect();
-            for rel in osm.relations.iter().filter(|r| r.class.is_none()) {
-                if let Some((class, outers)) = multipolygon::old_style_class(rel, &ways) {
-                    old_style.insert(rel.id, class);
-                    replaced.extend(outers);
-                }
-            }
-        }
-        for w in &osm.ways {
+        resolved
+    }
+
+    /// The ways that touch the region: areas (but the outer ways an old-style multipolygon
+    /// replaces) and lines.
+    fn add_ways(
+        &mut self,
+        placer: &Placer,
+        resolved: &HashMap<i64, Vec<i64>>,
+        replaced: &rustc_hash::FxHashSet<i64>,
+    ) -> Result<()> {
+        for w in &placer.osm.ways {
             let refs = &resolved[&w.id];
             if refs.is_empty() {
                 continue;
@@ -259,11 +267,11 @@ impl MapData {
             let element = format!("way {}", w.id);
             let pts = refs.iter().map(|&r| placer.xy(r)).collect();
             let Some(xy) = placer.place(&element, refs, pts)? else {
-                map.stats.outside_region += 1;
+                self.stats.outside_region += 1;
                 continue;
             };
             match kind {
-                WayKind::Area(class) => map.areas.push(MapArea {
+                WayKind::Area(class) => self.areas.push(MapArea {
                     id: w.id,
                     relation: false,
                     class,
@@ -271,26 +279,37 @@ impl MapData {
                     rings: vec![xy],
                     nesting: None,
                 }),
-                WayKind::Line(class) => map.lines.push(MapLine { id: w.id, class, nodes: refs.clone(), xy }),
+                WayKind::Line(class) => self.lines.push(MapLine { id: w.id, class, nodes: refs.clone(), xy }),
             }
         }
-        for rel in &osm.relations {
+        Ok(())
+    }
+
+    /// The multipolygon relations that touch the region, their rings by `areas`' rules.
+    fn add_relations(
+        &mut self,
+        placer: &Placer,
+        resolved: &HashMap<i64, Vec<i64>>,
+        old_style: &HashMap<i64, Class>,
+        areas: Areas,
+    ) -> Result<()> {
+        for rel in &placer.osm.relations {
             // the rings, and how many are outer where the roles say (the reference)
             let area = match areas {
                 Areas::Reference => {
-                    rel.class.and_then(|c| reference_rings(rel, &resolved).map(|(rings, n)| (c, rings, Some(n))))
+                    rel.class.and_then(|c| reference_rings(rel, resolved).map(|(rings, n)| (c, rings, Some(n))))
                 }
                 Areas::Osmium => rel
                     .class
                     .or_else(|| old_style.get(&rel.id).copied())
-                    .map(|c| (c, osmium_rings(rel, &resolved), None)),
+                    .map(|c| (c, osmium_rings(rel, resolved), None)),
             };
             let Some((class, rings, outers)) = area else { continue };
             let ids: Vec<i64> = rings.iter().flatten().copied().collect();
             let pts = ids.iter().map(|&r| placer.xy(r)).collect();
             let element = format!("relation {}", rel.id);
             let Some(xy) = placer.place(&element, &ids, pts)? else {
-                map.stats.outside_region += 1;
+                self.stats.outside_region += 1;
                 continue;
             };
             let mut rest = xy.as_slice();
@@ -302,15 +321,21 @@ impl MapData {
                     ring.to_vec()
                 })
                 .collect();
-            map.areas.push(match outers {
+            self.areas.push(match outers {
                 Some(outers) => MapArea { id: rel.id, relation: true, class, outers, rings, nesting: None },
                 None => nested_area(rel.id, class, rings),
             });
         }
+        Ok(())
+    }
+
+    /// The point features inside the region; a node outside the projection's domain is an error.
+    fn add_nodes(&mut self, placer: &Placer) -> Result<()> {
+        let (osm, proj) = (placer.osm, placer.proj);
         for n in &osm.nodes {
             let [x, y] = proj.project_unchecked(n.lat, n.lon);
-            if !region.intersects(&coord! { x: x, y: y }) {
-                map.stats.outside_region += 1;
+            if !placer.region.intersects(&coord! { x: x, y: y }) {
+                self.stats.outside_region += 1;
                 continue;
             }
             if !in_domain(x, y) {
@@ -322,10 +347,27 @@ impl MapData {
                     cause,
                 });
             }
-            map.nodes.push(MapNode { id: n.id, class: n.class, xy: coord! { x: x, y: y } });
+            self.nodes.push(MapNode { id: n.id, class: n.class, xy: coord! { x: x, y: y } });
         }
-        Ok(map)
+        Ok(())
     }
+}
+
+/// The old-style multipolygons (no area tags on the relation; with `--areas osmium` only): their
+/// class from their outer ways, and those ways, which they replace.
+fn old_style_multipolygons(osm: &OsmData, areas: Areas) -> (HashMap<i64, Class>, rustc_hash::FxHashSet<i64>) {
+    let mut old_style: HashMap<i64, Class> = HashMap::default();
+    let mut replaced: rustc_hash::FxHashSet<i64> = Default::default();
+    if areas == Areas::Osmium {
+        let ways: HashMap<i64, &crate::map::osm::Way> = osm.ways.iter().map(|w| (w.id, w)).collect();
+        for rel in osm.relations.iter().filter(|r| r.class.is_none()) {
+            if let Some((class, outers)) = multipolygon::old_style_class(rel, &ways) {
+                old_style.insert(rel.id, class);
+                replaced.extend(outers);
+            }
+        }
+    }
+    (old_style, replaced)
 }
 
 #[cfg(test)]
