@@ -87,6 +87,93 @@ impl Parser<'_> {
         let v = self.attr(attrs, elem, key)?;
         v.parse().map_err(|_| self.err(format!("<{elem}> attribute {key}=\"{v}\" is not a number")))
     }
+
+    /// The root element: `<osm version="0.6">`, or an error saying what the file is instead.
+    fn root(&self, e: &BytesStart) -> Result<()> {
+        let name = e.name();
+        if name.as_ref() == b"osmChange" {
+            return Err(Error::NotOsm {
+                path: self.path.into(),
+                reason: "an osmChange file holds edits to apply to a map, not a map: apply it to an extract \
+                         (osmium apply-changes) and read the result"
+                    .into(),
+            });
+        }
+        if name.as_ref() != b"osm" {
+            let shown = String::from_utf8_lossy(name.as_ref()).into_owned();
+            return Err(Error::NotOsm {
+                path: self.path.into(),
+                reason: format!("the root element is <{shown}>, not <osm>"),
+            });
+        }
+        let a = self.attrs(e)?;
+        match a.iter().find(|(k, _)| k == "version").map(|(_, v)| v.as_str()) {
+            Some("0.6") => Ok(()),
+            Some(v) => Err(self.err(format!("<osm version=\"{v}\">: this reader reads OSM XML 0.6"))),
+            None => Err(self.err("<osm> has no 'version' attribute (OSM XML 0.6 has version=\"0.6\")")),
+        }
+    }
+
+    /// A top-level element of `<osm>` as it starts: the element it begins (`<bounds>` sets
+    /// `bounds` and begins none).
+    fn top_level(&self, e: &BytesStart, bounds: &mut Option<GeoBox>) -> Result<Current> {
+        let a = self.attrs(e)?;
+        Ok(match e.name().as_ref() {
+            b"node" => {
+                let id = self.number(&a, "node", "id")?;
+                let (lat, lon): (f64, f64) = (self.number(&a, "node", "lat")?, self.number(&a, "node", "lon")?);
+                // NaN fails both comparisons
+                if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
+                    return Err(Error::Element {
+                        path: self.path.into(),
+                        element: format!("node {id}"),
+                        msg: format!("({lat:?}, {lon:?}) is not a latitude/longitude"),
+                    });
+                }
+                Current::Node { id, lat, lon }
+            }
+            b"way" => Current::Way { id: self.number(&a, "way", "id")?, refs: Vec::new() },
+            b"relation" => Current::Relation { id: self.number(&a, "relation", "id")?, members: Vec::new() },
+            b"bounds" => {
+                *bounds = Some(GeoBox {
+                    min_lat: self.number(&a, "bounds", "minlat")?,
+                    min_lon: self.number(&a, "bounds", "minlon")?,
+                    max_lat: self.number(&a, "bounds", "maxlat")?,
+                    max_lon: self.number(&a, "bounds", "maxlon")?,
+                });
+                Current::None
+            }
+            _ => Current::None,
+        })
+    }
+
+    /// A child of the current element: a tag, a way's node reference or a relation's member.
+    fn child(&self, e: &BytesStart, cur: &mut Current, tags: &mut Vec<(String, String)>) -> Result<()> {
+        match (e.name().as_ref(), cur) {
+            (b"tag", Current::Node { .. } | Current::Way { .. } | Current::Relation { .. }) => {
+                let a = self.attrs(e)?;
+                let k = self.attr(&a, "tag", "k")?.to_string();
+                let v = self.attr(&a, "tag", "v")?.to_string();
+                tags.push((k, v));
+            }
+            (b"nd", Current::Way { refs, .. }) => {
+                let a = self.attrs(e)?;
+                refs.push(self.number(&a, "nd", "ref")?);
+            }
+            (b"member", Current::Relation { members, .. }) => {
+                let a = self.attrs(e)?;
+                let ty = self.attr(&a, "member", "type")?.to_string();
+                if !matches!(ty.as_str(), "node" | "way" | "relation") {
+                    return Err(self.err(format!("<member type=\"{ty}\">: a member is a node, a way or a relation")));
+                }
+                let r = self.number(&a, "member", "ref")?;
+                let role = a.iter().find(|(k, _)| k == "role").map(|(_, v)| v.clone()).unwrap_or_default();
+                members.push((ty, r, role));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
 }
 
 /// Where the parser hands each finished element.
@@ -181,60 +268,14 @@ pub(super) fn parse(path: &Path, sink: &mut dyn Sink) -> Result<Option<GeoBox>> 
         let name = name.as_ref();
         let shown = String::from_utf8_lossy(name).into_owned();
         if depth == 0 {
-            if name == b"osmChange" {
-                return Err(Error::NotOsm {
-                    path: path.into(),
-                    reason: "an osmChange file holds edits to apply to a map, not a map: apply it to an extract \
-                             (osmium apply-changes) and read the result"
-                        .into(),
-                });
-            }
-            if name != b"osm" {
-                return Err(Error::NotOsm {
-                    path: path.into(),
-                    reason: format!("the root element is <{shown}>, not <osm>"),
-                });
-            }
-            let a = p.attrs(e)?;
-            match a.iter().find(|(k, _)| k == "version").map(|(_, v)| v.as_str()) {
-                Some("0.6") => {}
-                Some(v) => return Err(p.err(format!("<osm version=\"{v}\">: this reader reads OSM XML 0.6"))),
-                None => return Err(p.err("<osm> has no 'version' attribute (OSM XML 0.6 has version=\"0.6\")")),
-            }
+            p.root(e)?;
             seen_root = true;
         } else if depth == 1 {
             if !TOP_LEVEL.contains(&name) {
                 return Err(p.err(format!("<{shown}> in <osm>: not an OSM element")));
             }
-            let a = p.attrs(e)?;
             tags.clear();
-            cur = match name {
-                b"node" => {
-                    let id = p.number(&a, "node", "id")?;
-                    let (lat, lon): (f64, f64) = (p.number(&a, "node", "lat")?, p.number(&a, "node", "lon")?);
-                    // NaN fails both comparisons
-                    if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
-                        return Err(Error::Element {
-                            path: path.into(),
-                            element: format!("node {id}"),
-                            msg: format!("({lat:?}, {lon:?}) is not a latitude/longitude"),
-                        });
-                    }
-                    Current::Node { id, lat, lon }
-                }
-                b"way" => Current::Way { id: p.number(&a, "way", "id")?, refs: Vec::new() },
-                b"relation" => Current::Relation { id: p.number(&a, "relation", "id")?, members: Vec::new() },
-                b"bounds" => {
-                    bounds = Some(GeoBox {
-                        min_lat: p.number(&a, "bounds", "minlat")?,
-                        min_lon: p.number(&a, "bounds", "minlon")?,
-                        max_lat: p.number(&a, "bounds", "maxlat")?,
-                        max_lon: p.number(&a, "bounds", "maxlon")?,
-                    });
-                    Current::None
-                }
-                _ => Current::None,
-            };
+            cur = p.top_level(e, &mut bounds)?;
             if empty && finish(sink, &mut cur, &mut tags) == Flow::Stop {
                 return Ok(bounds);
             }
@@ -242,29 +283,7 @@ pub(super) fn parse(path: &Path, sink: &mut dyn Sink) -> Result<Option<GeoBox>> 
             if !children_of(&cur).contains(&name) {
                 return Err(p.err(format!("<{shown}> inside an element that does not hold it")));
             }
-            match (name, &mut cur) {
-                (b"tag", Current::Node { .. } | Current::Way { .. } | Current::Relation { .. }) => {
-                    let a = p.attrs(e)?;
-                    let k = p.attr(&a, "tag", "k")?.to_string();
-                    let v = p.attr(&a, "tag", "v")?.to_string();
-                    tags.push((k, v));
-                }
-                (b"nd", Current::Way { refs, .. }) => {
-                    let a = p.attrs(e)?;
-                    refs.push(p.number(&a, "nd", "ref")?);
-                }
-                (b"member", Current::Relation { members, .. }) => {
-                    let a = p.attrs(e)?;
-                    let ty = p.attr(&a, "member", "type")?.to_string();
-                    if !matches!(ty.as_str(), "node" | "way" | "relation") {
-                        return Err(p.err(format!("<member type=\"{ty}\">: a member is a node, a way or a relation")));
-                    }
-                    let r = p.number(&a, "member", "ref")?;
-                    let role = a.iter().find(|(k, _)| k == "role").map(|(_, v)| v.clone()).unwrap_or_default();
-                    members.push((ty, r, role));
-                }
-                _ => {}
-            }
+            p.child(e, &mut cur, &mut tags)?;
         } else {
             return Err(p.err(format!("<{shown}> nested too deep (OSM elements hold only <tag>, <nd>, <member>)")));
         }
