@@ -22,7 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from common import ROOT, write_atomic
+
 SHARED = ROOT.parent / "shared" / "data"
 SOURCE = SHARED / "real/osm/other/liechtenstein-2013-08-03.osm.pbf"
 PROFILE = os.environ.get("PROFILE", "release")
@@ -125,9 +126,7 @@ def main():
     text = "\n".join(lines) + "\n"
     print(text)
     path = ROOT / "docs/results/osm-scale.md"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    write_atomic(path, text)
 
 
 if __name__ == "__main__":

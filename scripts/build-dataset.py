@@ -28,7 +28,7 @@ import json
 import shutil
 from pathlib import Path
 
-from common import BUILD, ROOT, Stages
+from common import BUILD, ROOT, Stages, write_atomic
 
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 SHARED = ROOT.parent / "shared/data/real/osm"
@@ -194,9 +194,7 @@ def report(out: Path):
     md += ["", f"In all {total / 60:.1f} min of stages; the largest peak {max(v['peak_rss_mib'] for v in stages.values())} "
            "MiB.", ""]
     path = ROOT / "docs/results/dataset.md"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(md) + "\n")
-    tmp.replace(path)
+    write_atomic(path, "\n".join(md) + "\n")
     print(f"wrote {path}: {len(TOWNS)} towns, {len(countries)} countries, {scans} scans")
 
 

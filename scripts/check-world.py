@@ -23,7 +23,7 @@ import argparse
 import json
 from pathlib import Path
 
-from common import BUILD, ROOT, Stages
+from common import BUILD, ROOT, Stages, write_atomic
 
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 SEQ = "07"
@@ -110,9 +110,7 @@ def report(out: Path, st: Stages, extra: list):
     md += ["## Time and peak memory per stage", "", "| stage | wall time | peak RSS |", "|---|---|---|"]
     md += [f"| {k} | {v['seconds']} s | {v['peak_rss_mib']} MiB |" for k, v in stages.items()]
     path = ROOT / "docs/results/world-vs-kitti07.md"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(md) + "\n")
-    tmp.replace(path)
+    write_atomic(path, "\n".join(md) + "\n")
     print("\n".join(l for l in md if l.startswith("|") and "stage" not in l or l.startswith("Bins")))
     print(f"wrote {path}")
 

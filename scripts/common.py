@@ -14,6 +14,13 @@ BUILD = ROOT / f"target/{PROFILE}/opal-build"
 TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 
 
+def write_atomic(path: Path, text: str):
+    """Write `text` to `path` through a temporary beside it, so no half-written report is left."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 class Stages:
     """Wall time and peak memory per command, kept in OUT/stages.json."""
 

@@ -24,7 +24,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from common import BUILD, ROOT, TRAIN, Stages
+from common import BUILD, ROOT, TRAIN, Stages, write_atomic
 
 SENSOR = ROOT / "samples/sensors/kitti_hdl64e_s2.csv"
 LIECHTENSTEIN = ROOT.parent / "shared/data/real/osm/other/liechtenstein-2013-08-03.osm.pbf"
@@ -134,9 +134,7 @@ def report(out: Path):
     md += ["## Time and peak memory per stage", "", "| stage | wall time | peak RSS |", "|---|---|---|"]
     md += [f"| {k} | {v['seconds']} s | {v['peak_rss_mib']} MiB |" for k, v in stages.items()]
     path = ROOT / "docs/results/baselines.md"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(md) + "\n")
-    tmp.replace(path)
+    write_atomic(path, "\n".join(md) + "\n")
     print(f"wrote {path}")
 
 

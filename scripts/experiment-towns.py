@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ROOT, TRAIN, Stages
+from common import ROOT, TRAIN, Stages, write_atomic
 
 SHIPPED = ROOT / "samples/models/opal-small-sim-liechtenstein"
 # the towns of scripts/build-dataset.py: (sequence, name, role)
@@ -302,9 +302,7 @@ def report(a):
     ours = [(n, v) for n, v in stages.items() if a.name in n.split() or "shared" in n.split()]
     md += [f"| {n} | {v['seconds']} s | {v['peak_rss_mib']} MiB |" for n, v in ours]
     path = a.report
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(md) + "\n")
-    tmp.replace(path)
+    write_atomic(path, "\n".join(md) + "\n")
     print(f"wrote {path}")
 
 
