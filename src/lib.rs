@@ -11,7 +11,8 @@
 //! [`net`] is the network in Burn (model, backend ops, batches, loss); [`eval`] computes
 //! descriptors, retrieval and recall; [`train`] trains the network with checkpoints (these three
 //! need the default `train` feature, which brings Burn; `opal-build` needs none of them); [`index`]
-//! describes a map once and locates new scans against it. [`util`]
+//! describes a map once and locates new scans against it; [`track`] follows a whole drive
+//! along the index's road graph. [`util`]
 //! holds the plumbing every stage shares, [`consts`] the reference's constants and [`error`] the
 //! library's error type.
 
@@ -55,6 +56,10 @@ pub mod train;
 // Descriptor indexes of tile databases, and scans located against them.
 #[cfg(feature = "train")]
 pub mod index;
+
+// Drives tracked on the map: a Bayes filter over the road graph of an index.
+#[cfg(feature = "train")]
+pub mod track;
 
 // Shared plumbing.
 pub mod util;

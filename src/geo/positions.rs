@@ -319,9 +319,24 @@ impl Anchor {
 /// the Velodyne pose of frame i relative to frame 0 is `Tr^-1 P0^-1 Pi Tr`, turned and placed
 /// by the anchor.
 pub fn read_kitti_poses(poses: &Path, calib: &Path, anchor: &Anchor, seq: &str) -> Result<Vec<Position>> {
+    let enu = Projection::with_alt(anchor.lat, anchor.lon, anchor.alt);
+    let velo = read_kitti_velo_poses(poses, calib)?;
+    Ok(velo
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let t = anchor.rotation.then(v).t;
+            let (lat, lon, _) = enu.unproject3(t[0], t[1], t[2]);
+            Position { seq: seq.into(), frame: i as i32, lat, lon, east_north: None }
+        })
+        .collect())
+}
+
+/// The Velodyne poses of KITTI odometry poses relative to frame 0's (`Tr^-1 P0^-1 Pi Tr`), one
+/// per frame.
+pub fn read_kitti_velo_poses(poses: &Path, calib: &Path) -> Result<Vec<Pose>> {
     let tr = read_kitti_calib(calib)?;
     let text = read_text(poses)?;
-    let enu = Projection::with_alt(anchor.lat, anchor.lon, anchor.alt);
     let mut p0_inv = None;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
@@ -331,10 +346,7 @@ pub fn read_kitti_poses(poses: &Path, calib: &Path, anchor: &Anchor, seq: &str) 
         }
         let p = Pose::from_3x4(&v);
         let p0_inv = *p0_inv.get_or_insert_with(|| p.inverse());
-        let velo = tr.inverse().then(&p0_inv).then(&p).then(&tr);
-        let t = anchor.rotation.then(&velo).t;
-        let (lat, lon, _) = enu.unproject3(t[0], t[1], t[2]);
-        out.push(Position { seq: seq.into(), frame: out.len() as i32, lat, lon, east_north: None });
+        out.push(tr.inverse().then(&p0_inv).then(&p).then(&tr));
     }
     if out.is_empty() {
         return Err(input(poses, 1, "no poses"));
@@ -365,6 +377,25 @@ fn read_imu_to_velo(path: &Path) -> Result<Pose> {
 /// `DIR`): the Velodyne origin of each frame from the IMU's lat, lon, alt, roll, pitch, yaw.
 pub fn read_oxts(dir: &Path, imu_to_velo: &Path, seq: &str) -> Result<Vec<Position>> {
     let velo_in_imu = read_imu_to_velo(imu_to_velo)?.inverse().t;
+    oxts_records(dir)?
+        .into_iter()
+        .map(|(frame, v)| {
+            let r = Pose::from_rpy(v[3], v[4], v[5]);
+            let d = r.then(&Pose { r: Pose::IDENTITY.r, t: velo_in_imu }).t;
+            let (lat, lon, _) = Projection::with_alt(v[0], v[1], v[2]).unproject3(d[0], d[1], d[2]);
+            Ok(Position { seq: seq.into(), frame, lat, lon, east_north: None })
+        })
+        .collect()
+}
+
+/// The IMU's yaw (radians counter-clockwise from East) of each record of an OXTS folder, by
+/// frame: with [`read_oxts`], the drive's planar poses.
+pub fn read_oxts_yaws(dir: &Path) -> Result<Vec<(i32, f64)>> {
+    Ok(oxts_records(dir)?.into_iter().map(|(frame, v)| (frame, v[5])).collect())
+}
+
+/// Each record of an OXTS folder (its first line's numbers, at least 6), by frame.
+fn oxts_records(dir: &Path) -> Result<Vec<(i32, Vec<f64>)>> {
     let data = if dir.join("data").is_dir() { dir.join("data") } else { dir.to_path_buf() };
     let mut files: Vec<(i32, std::path::PathBuf)> = std::fs::read_dir(&data)
         .map_err(|e| Error::io(&data, e))?
@@ -376,19 +407,17 @@ pub fn read_oxts(dir: &Path, imu_to_velo: &Path, seq: &str) -> Result<Vec<Positi
     if files.is_empty() {
         return Err(invalid(&data, "no OXTS files NNNNNNNNNN.txt"));
     }
-    let mut out = Vec::with_capacity(files.len());
-    for (frame, path) in files {
-        let text = read_text(&path)?;
-        let v = numbers(&path, 1, text.lines().next().unwrap_or(""))?;
-        if v.len() < 6 {
-            return Err(input(&path, 1, "an OXTS record starts with lat lon alt roll pitch yaw"));
-        }
-        let r = Pose::from_rpy(v[3], v[4], v[5]);
-        let d = r.then(&Pose { r: Pose::IDENTITY.r, t: velo_in_imu }).t;
-        let (lat, lon, _) = Projection::with_alt(v[0], v[1], v[2]).unproject3(d[0], d[1], d[2]);
-        out.push(Position { seq: seq.into(), frame, lat, lon, east_north: None });
-    }
-    Ok(out)
+    files
+        .into_iter()
+        .map(|(frame, path)| {
+            let text = read_text(&path)?;
+            let v = numbers(&path, 1, text.lines().next().unwrap_or(""))?;
+            if v.len() < 6 {
+                return Err(input(&path, 1, "an OXTS record starts with lat lon alt roll pitch yaw"));
+            }
+            Ok((frame, v))
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -5,7 +5,6 @@
 use crate::consts::PPM;
 use crate::map::classes::Channel;
 use crate::map::mosaic::Mosaic;
-use crate::util::plot::scale_bar_length;
 use crate::util::plot::Canvas;
 
 const BACKGROUND: [u8; 3] = [245, 245, 240];
@@ -60,14 +59,7 @@ pub fn render_with_drive(mosaic: &Mosaic, drive: &[[f64; 2]], shrink: usize) -> 
         cv.dot(px(first), 6.0, DRIVE);
     }
     // the scale bar: a round length of about a fifth of the width, with its label above it
-    let metres = scale_bar_length(r.xmax - r.xmin);
-    let (x0, y0) = (12.0, small.height as f64 - 14.0);
-    let x1 = x0 + metres * ppm;
-    cv.line((x0, y0), (x1, y0), [0, 0, 0], 3);
-    for x in [x0, x1] {
-        cv.line((x, y0 - 6.0), (x, y0 + 2.0), [0, 0, 0], 2);
-    }
-    cv.text(x0 as usize, (y0 - 18.0) as usize, &format!("{metres} m"));
+    cv.scale_bar((12.0, small.height as f64 - 14.0), r.xmax - r.xmin, ppm);
     (cv.width, cv.height, cv.rgb)
 }
 

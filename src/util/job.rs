@@ -66,9 +66,13 @@ pub const SIMULATED_SEQUENCE: Kind =
 /// `opal-train eval --out`: its files are renamed into place together.
 pub const EVALUATION: Kind = Kind { name: "evaluation", is: |d| d.join("metrics.json").is_file(), owns: NOTHING };
 
-/// Every kind, in the order a folder is recognised.
-const KINDS: [&Kind; 6] =
-    [&DESCRIPTOR_INDEX, &TRAINING_RUN, &SHARD_SET, &TILE_DATABASE, &SIMULATED_SEQUENCE, &EVALUATION];
+/// `opal-train track --out`: its files are renamed into place together.
+pub const TRACK: Kind = Kind { name: "track", is: |d| d.join("track.csv").is_file(), owns: NOTHING };
+
+/// Every kind, in the order a folder is recognised (a track before an evaluation: both write
+/// a metrics.json).
+const KINDS: [&Kind; 7] =
+    [&DESCRIPTOR_INDEX, &TRAINING_RUN, &SHARD_SET, &TILE_DATABASE, &SIMULATED_SEQUENCE, &TRACK, &EVALUATION];
 
 /// What an existing folder holds, by the files this project writes into its folders.
 pub fn folder_kind(dir: &Path) -> Option<&'static Kind> {

@@ -87,6 +87,40 @@ impl Canvas {
     }
 }
 
+impl Canvas {
+    /// A scale bar of a round length about a fifth of `span_m` metres, at `ppm` pixels per
+    /// metre, its left end at (x0, y0), with its label above it.
+    pub fn scale_bar(&mut self, (x0, y0): (f64, f64), span_m: f64, ppm: f64) {
+        let metres = scale_bar_length(span_m);
+        let x1 = x0 + metres * ppm;
+        self.line((x0, y0), (x1, y0), [0, 0, 0], 3);
+        for x in [x0, x1] {
+            self.line((x, y0 - 6.0), (x, y0 + 2.0), [0, 0, 0], 2);
+        }
+        self.text(x0 as usize, (y0 - 18.0).max(0.0) as usize, &format!("{metres} m"));
+    }
+
+    /// The part `width` x `height` from (x0, y0) (clipped to the canvas).
+    pub fn crop(&self, x0: usize, y0: usize, width: usize, height: usize) -> Canvas {
+        let (x0, y0) = (x0.min(self.width), y0.min(self.height));
+        let (w, h) = (width.min(self.width - x0), height.min(self.height - y0));
+        let mut rgb = Vec::with_capacity(3 * w * h);
+        for y in y0..y0 + h {
+            rgb.extend_from_slice(&self.rgb[3 * (y * self.width + x0)..3 * (y * self.width + x0 + w)]);
+        }
+        Canvas { width: w, height: h, rgb }
+    }
+
+    /// A filled rectangle.
+    pub fn fill(&mut self, x0: usize, y0: usize, width: usize, height: usize, c: [u8; 3]) {
+        for y in y0..y0 + height {
+            for x in x0..x0 + width {
+                self.set(x, y, c);
+            }
+        }
+    }
+}
+
 /// A round length for a scale bar of about `span / 5` (1, 2 or 5 times a power of ten).
 pub fn scale_bar_length(span: f64) -> f64 {
     let target = (span / 5.0).max(1e-9);

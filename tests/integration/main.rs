@@ -37,6 +37,8 @@ mod shipped;
 mod simulate;
 #[cfg(feature = "train")]
 mod towns;
+#[cfg(feature = "train")]
+mod track;
 mod train;
 mod util;
 #[cfg(feature = "train")]

@@ -38,6 +38,12 @@ pub(crate) enum Command {
     /// Locate scans against an index: the top-k tiles per scan, with their errors and the
     /// recall table when a trajectory gives the true positions.
     Locate(Box<LocateArgs>),
+    /// Track a whole drive on the map: a Bayes filter over the index's road graph, moved by the
+    /// odometry (poses, OXTS, or scan-to-scan registration) and weighed by every scan's scores.
+    ///
+    /// Writes OUT/track.csv, track.geojson, metrics.json and track.png; with a trajectory, the
+    /// tracked and single-scan errors and the figures (within 5 / 10 m, first fix, recovery).
+    Track(Box<TrackArgs>),
     /// Check every file of an index against its index.json: sizes and sha256, the float32
     /// store's too (`locate` checks all but the store's sha256 each time it opens one).
     Verify(VerifyArgs),
@@ -399,4 +405,89 @@ pub(crate) struct VerifyArgs {
     /// Index folder (from `opal-train index`).
     #[arg(value_name = "INDEX")]
     pub(crate) index: PathBuf,
+}
+
+#[derive(Args)]
+pub(crate) struct TrackArgs {
+    /// Index folder (from `opal-train index` over a road database).
+    #[arg(long, value_name = "INDEX")]
+    pub(crate) index: PathBuf,
+    /// How each scan is scored: the network (--model or --reference-weights) or a baseline
+    /// against the index's tiles.
+    #[arg(long, value_enum, default_value = "opal")]
+    pub(crate) method: MethodName,
+    #[command(flatten)]
+    pub(crate) network: NetworkArgs,
+    /// Root of the scans (KITTI: ROOT/sequences/SS/velodyne; KITTI-360: ROOT/data_3d_raw/SEQ/...).
+    #[arg(long, value_name = "ROOT")]
+    pub(crate) scans: PathBuf,
+    /// Folder layout of --scans.
+    #[arg(long, value_enum, default_value = "kitti")]
+    pub(crate) layout: Layout,
+    /// The sequence to track.
+    #[arg(long, value_name = "SS")]
+    pub(crate) sequences: String,
+    /// Only these frames: A..B, both included.
+    #[arg(long, value_name = "A..B")]
+    pub(crate) frames: Option<String>,
+    /// The label folder name beside velodyne/, or `none` (the baselines need labels).
+    #[arg(long, value_name = "FOLDER|none")]
+    pub(crate) labels: Option<String>,
+    /// Drop the moving-object classes first (a network trained on shards built so).
+    #[arg(long)]
+    pub(crate) drop_moving: bool,
+    /// Odometry from KITTI poses (with --calib); without poses or --oxts, from the scans.
+    #[arg(long, value_name = "POSES.txt", requires = "calib", conflicts_with = "oxts")]
+    pub(crate) poses: Option<PathBuf>,
+    /// The KITTI calib.txt of --poses.
+    #[arg(long, value_name = "calib.txt")]
+    pub(crate) calib: Option<PathBuf>,
+    /// Odometry from an OXTS folder (with --imu-to-velo).
+    #[arg(long, value_name = "DIR", requires = "imu_to_velo")]
+    pub(crate) oxts: Option<PathBuf>,
+    /// The calib_imu_to_velo.txt of --oxts.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) imu_to_velo: Option<PathBuf>,
+    /// Register the scans for the odometry even with --poses or --oxts (they then measure its
+    /// drift, in metrics.json).
+    #[arg(long)]
+    pub(crate) scan_odometry: bool,
+    /// Add a systematic odometry error: distances scaled by 1 + SCALE, the heading turning
+    /// DEG degrees per 100 m (e.g. 0.02:1).
+    #[arg(long, value_name = "SCALE:DEG_PER_100M")]
+    pub(crate) odometry_noise: Option<String>,
+    /// Trajectory CSV with the true positions (and headings): errors and figures only, never
+    /// given to the filter.
+    #[arg(long, value_name = "CSV")]
+    pub(crate) trajectory: Option<PathBuf>,
+    /// From FRAME on, the scans of OFFSET frames later, without telling the filter (its
+    /// recovery is measured).
+    #[arg(long, value_name = "FRAME:OFFSET")]
+    pub(crate) kidnap: Option<String>,
+    /// The likelihood's temperature, in the scores' unit (fit it on a validation drive with
+    /// --fit-temperature; by default a quarter of the drive's median spread of scores).
+    #[arg(long, value_name = "T", conflicts_with = "fit_temperature")]
+    pub(crate) temperature: Option<f64>,
+    /// Fit the temperature on this drive's trajectory (for validation drives) and use it.
+    #[arg(long, requires = "trajectory")]
+    pub(crate) fit_temperature: bool,
+    /// Particles of the filter.
+    #[arg(long, value_name = "N", default_value_t = opal::track::filter::PARTICLES)]
+    pub(crate) particles: usize,
+    /// Seed of the filter.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Rank with every float32 descriptor instead of the compact codes and re-ranking.
+    #[arg(long)]
+    pub(crate) exact: bool,
+    /// Candidates the compact codes pass to the float32 re-ranking (at least the 200 tiles the
+    /// filter weighs).
+    #[arg(long, value_name = "N", default_value_t = 400, conflicts_with = "exact")]
+    pub(crate) candidates: usize,
+    /// Output folder: track.csv, track.geojson, metrics.json, track.png.
+    #[arg(long, value_name = "DIR")]
+    pub(crate) out: PathBuf,
+    /// Print the figures only.
+    #[arg(long, short)]
+    pub(crate) quiet: bool,
 }

@@ -50,7 +50,7 @@ pub(crate) fn run_index(a: IndexArgs) -> Result<()> {
 }
 
 /// Frames `A..B` (both included).
-fn frame_range(s: &str) -> Result<std::ops::RangeInclusive<i32>> {
+pub(crate) fn frame_range(s: &str) -> Result<std::ops::RangeInclusive<i32>> {
     let (a, b) = s.split_once("..").with_context(|| format!("--frames {s}: expected A..B"))?;
     let n = |v: &str| v.trim().parse::<i32>().with_context(|| format!("--frames {s}: {v:?} is not a frame number"));
     let (a, b) = (n(a)?, n(b)?);

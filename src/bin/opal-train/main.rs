@@ -18,6 +18,7 @@ mod exchange;
 mod exit;
 mod locate;
 mod methods;
+mod track;
 
 fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     let mut cfg = match &a.config {
@@ -132,6 +133,7 @@ fn main() -> ExitCode {
         Command::Index(a) => locate::run_index(*a),
         Command::Locate(a) => locate::run_locate(*a),
         Command::Verify(a) => locate::run_verify(a),
+        Command::Track(a) => track::run_track(*a),
         Command::Export(a) => exchange::run_export(a),
         Command::Info(a) => exchange::run_info(a),
         Command::Plot(a) => run_plot(a),

@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 impl MethodName {
-    fn baseline(self) -> Option<Baseline> {
+    pub(crate) fn baseline(self) -> Option<Baseline> {
         match self {
             MethodName::Opal => None,
             MethodName::Building1 => Some(Baseline::Building1),

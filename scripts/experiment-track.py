@@ -1,0 +1,178 @@
+#!/usr/bin/env python3
+"""Issue 31: whole drives tracked with `opal-train track` on the towns of scripts/build-dataset.py.
+
+Each method's likelihood temperature is fitted on the validation towns' drives (Balzers,
+Aberdeen; `--fit-temperature`, the poses as odometry) and their geometric mean is used on the
+test town's drive (Vaduz), never fitted there. On Vaduz every method is run with the poses, with
+the poses plus a stated drift (2 % long, 1° per 100 m), with odometry from the scans (the poses
+then measure its drift), and with the scans and a kidnap (from frame 100 the scans of 40 frames
+later, 160 m on). Methods: OPAL with the issue-29 model (out/towns/run-ft3) and with the shipped
+model, Building² and Scan Context.
+
+Stages (each skipped when its output is complete, so a rerun resumes):
+  index    OUT/index/MODEL-TOWN: `opal-train index` of each town's road database
+  fit      OUT/fit/METHOD-TOWN: the validation drives, temperature fitted
+  test     OUT/test/METHOD-VARIANT: the Vaduz drive
+  report   docs/results/track.md
+
+Usage: scripts/experiment-track.py [--dataset DIR] [--out DIR] [--stage index|fit|test|report]
+       (defaults out/dataset, out/track; needs scripts/build-dataset.py's output,
+       scripts/experiment-towns.py's run ft3 and a `make build`)
+"""
+import argparse
+import json
+import math
+from pathlib import Path
+
+from common import ROOT, TRAIN, Stages, write_atomic
+
+MODELS = {"ft3": ROOT / "out/towns/run-ft3", "shipped": ROOT / "samples/models/opal-small-sim-liechtenstein"}
+# method: (the index's model, the arguments that pick the method)
+METHODS = {
+    "opal-ft3": ("ft3", ["--model", MODELS["ft3"]]),
+    "opal-shipped": ("shipped", ["--model", MODELS["shipped"]]),
+    "building2": ("ft3", ["--method", "building2"]),
+    "scan-context": ("ft3", ["--method", "scan-context"]),
+}
+VALIDATION = [("05", "balzers"), ("20", "aberdeen")]
+TEST = ("10", "vaduz")
+DRIFT = "0.02:1"
+KIDNAP = "100:40"
+VARIANTS = {
+    "poses": ["poses"],
+    "poses+drift": ["poses", "--odometry-noise", DRIFT],
+    "scans": ["poses", "--scan-odometry"],
+    "scans+kidnap": ["poses", "--scan-odometry", "--kidnap", KIDNAP],
+}
+
+
+def done(folder: Path) -> bool:
+    return (folder / "metrics.json").exists()
+
+
+def track_cmd(ds: Path, index: Path, method: str, seq: str, out: Path, extra: list) -> list:
+    s = ds / f"sim/sequences/{seq}"
+    odo = []
+    for e in extra:
+        odo += ["--poses", s / "poses.txt", "--calib", s / "calib.txt"] if e == "poses" else [e]
+    return [TRAIN, "track", "--index", index, *METHODS[method][1], "--scans", ds / "sim", "--sequences", seq,
+            "--trajectory", s / f"kitti_{seq}.csv", *odo, "--out", out, "-q"]
+
+
+def index(ds: Path, out: Path, st: Stages):
+    for model in sorted({m for m, _ in METHODS.values()}):
+        for _, town in VALIDATION + [TEST]:
+            folder = out / f"index/{model}-{town}"
+            if not (folder / "index.json").exists():
+                st.run(f"index {model} {town}", [TRAIN, "index", "--model", MODELS[model], "--tiles",
+                                                 ds / f"tiles/{town}_roads", "--out", folder, "-q"],
+                       out / f"logs/index-{model}-{town}.txt")
+
+
+def fit(ds: Path, out: Path, st: Stages):
+    for method, (model, _) in METHODS.items():
+        for seq, town in VALIDATION:
+            folder = out / f"fit/{method}-{town}"
+            if not done(folder):
+                cmd = track_cmd(ds, out / f"index/{model}-{town}", method, seq, folder, ["poses", "--fit-temperature"])
+                st.run(f"fit {method} {town}", cmd, out / f"logs/fit-{method}-{town}.txt")
+
+
+def temperature(out: Path, method: str) -> float:
+    """The geometric mean of the temperatures fitted on the validation drives."""
+    ts = [json.loads((out / f"fit/{method}-{town}/metrics.json").read_text())["temperature"]["value"]
+          for _, town in VALIDATION]
+    return math.exp(sum(math.log(t) for t in ts) / len(ts))
+
+
+def test(ds: Path, out: Path, st: Stages):
+    seq, town = TEST
+    for method, (model, _) in METHODS.items():
+        t = temperature(out, method)
+        for variant, extra in VARIANTS.items():
+            folder = out / f"test/{method}-{variant}"
+            if not done(folder):
+                cmd = track_cmd(ds, out / f"index/{model}-{town}", method, seq, folder, extra + ["--temperature", f"{t:.6g}"])
+                st.run(f"test {method} {variant}", cmd, out / f"logs/test-{method}-{variant}.txt")
+
+
+def pct(v):
+    return "–" if v is None else f"{100 * v:.1f} %"
+
+
+def metres(v):
+    return "never" if v is None else f"{v:.0f} m"
+
+
+def report(out: Path, path: Path):
+    stages = json.loads((out / "stages.json").read_text())
+    lines = [
+        "# Whole drives tracked on the map (issue 31)",
+        "",
+        "Written by `scripts/experiment-track.py` from its runs in `out/track/`. The drives are the",
+        "simulated ones of `scripts/build-dataset.py` (800 m, a scan every 4 m, 201 frames); the map is",
+        "each town's road database (a tile every metre of road, 800 m square). The filter: 2000 particles",
+        "on the road graph of the index's tiles, the top 200 tiles of every frame weighing them",
+        "(`src/track/filter.rs`).",
+        "",
+        "## Temperatures, fitted on the validation drives only",
+        "",
+        "| method | " + " | ".join(t for _, t in VALIDATION) + " | used on Vaduz (geometric mean) |",
+        "|---|" + "---|" * (len(VALIDATION) + 1),
+    ]
+    for method in METHODS:
+        fits = [json.loads((out / f"fit/{method}-{town}/metrics.json").read_text()) for _, town in VALIDATION]
+        cells = [f"{f['temperature']['value']:.4g} ({pct(f['metrics']['within_5m'])} within 5 m)" for f in fits]
+        lines.append(f"| {method} | " + " | ".join(cells) + f" | {temperature(out, method):.4g} |")
+    lines += [
+        "",
+        "## Vaduz (test), frames 0-200",
+        "",
+        f"Variants: `poses` (the simulated poses as odometry), `poses+drift` (plus {DRIFT}: 2 % long and 1°",
+        f"per 100 m), `scans` (scan-to-scan ICP, the poses only measuring its drift), `scans+kidnap`",
+        f"(`--kidnap {KIDNAP}`: from frame 100 the scans of 40 frames later, unseen by the filter).",
+        "Single: each frame's top-1 tile alone. After fix: from the first frame after which the track",
+        "stays within 10 m for 50 m of driving. Filter: milliseconds per frame (median; the descriptor,",
+        "the search and the odometry not included).",
+        "",
+        "| method | variant | single within 5 m | tracked within 5 m | within 5 m after fix | first fix after | recovered after kidnap | odometry drift per 100 m | filter ms/frame |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for method in METHODS:
+        for variant in VARIANTS:
+            m = json.loads((out / f"test/{method}-{variant}/metrics.json").read_text())
+            k, d = m["metrics"], m["odometry"]["drift"]
+            kid = "–" if k["kidnap"] is None else metres(k["kidnap"]["recovered_after_m"])
+            drift = f"{d['metres_per_100m']:.1f} m, {d['degrees_per_100m']:.1f}°" if d and variant == "scans" else "–"
+            lines.append(f"| {method} | {variant} | {pct(k['single_within_5m'])} | {pct(k['within_5m'])} | "
+                         f"{pct(k['after_fix_within_5m'])} | {metres(k['first_fix_m'])} | {kid} | {drift} | "
+                         f"{m['filter_per_frame_ms']['median']:.2f} |")
+    lines += ["", "## Time per run", "", "| run | seconds | peak MiB |", "|---|---|---|"]
+    lines += [f"| {name} | {v['seconds']} | {v['peak_rss_mib']} |" for name, v in stages.items()]
+    write_atomic(path, "\n".join(lines) + "\n")
+    print(f"wrote {path}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
+    ap.add_argument("--out", type=Path, default=ROOT / "out/track")
+    ap.add_argument("--stage", choices=["index", "fit", "test", "report"])
+    ap.add_argument("--report", type=Path, default=ROOT / "docs/results/track.md")
+    a = ap.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    st = Stages(a.out)
+    stages = [a.stage] if a.stage else ["index", "fit", "test", "report"]
+    for s in stages:
+        if s == "index":
+            index(a.dataset, a.out, st)
+        elif s == "fit":
+            fit(a.dataset, a.out, st)
+        elif s == "test":
+            test(a.dataset, a.out, st)
+        else:
+            report(a.out, a.report)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,458 @@
+//! Odometry from the scans alone: each scan registered to the one before by point-to-plane ICP
+//! on voxel grids, coarse to fine ([`LEVELS_M`]). At each level the previous scan is a plane
+//! per voxel (the centroid and normal of all its points there, where they are flat), the scan
+//! one point per voxel; each Gauss-Newton step pairs every point with the nearest plane in the
+//! 3 x 3 x 3 voxels around it and minimises the Huber-weighted point-to-plane distances.
+
+use crate::geo::positions::Pose;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// Voxel edges of the levels, coarse to fine (metres). The coarsest pairs points up to about
+/// one and a half voxels apart, so a first guess may be 4-5 m off.
+pub const LEVELS_M: [f64; 3] = [4.0, 2.0, 1.0];
+/// Points used: beyond the vehicle's own body, within the range the scan resolves surfaces.
+pub const MIN_RANGE_M: f64 = 3.0;
+pub const MAX_RANGE_M: f64 = 60.0;
+/// Gauss-Newton steps per level at most.
+const ITERATIONS: usize = 25;
+/// Huber's threshold, in voxels.
+const HUBER: f64 = 0.15;
+/// The guess fits well when its energy is under this share of every point at the cap.
+const GOOD_FIT: f64 = 0.3;
+/// Coarse fits refined through the finer levels, the best fine fit kept (more than one costs
+/// as many times the time and, on the simulated drives, found no better turns).
+const REFINED: usize = 1;
+/// Headings, evenly spread, the coarsest level also starts from.
+pub const TURNS: usize = 8;
+/// The prior's weight per pair, against a point-to-plane distance squared (m²): a pose one
+/// metre (or radian) off its guess costs what a thousandth of a metre per pair does.
+const PRIOR: f64 = 1e-5;
+/// Pairs a registration needs at the finest level to count.
+pub const MIN_PAIRS: usize = 100;
+/// The finest level's point-to-plane RMS (in voxels) above which a registration fails.
+const MAX_RMS: f64 = 0.3;
+
+type V3 = [f64; 3];
+
+fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: V3, b: V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: V3, b: V3) -> V3 {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+fn apply(t: &Pose, p: V3) -> V3 {
+    [0, 1, 2].map(|i| t.r[i][0] * p[0] + t.r[i][1] * p[1] + t.r[i][2] * p[2] + t.t[i])
+}
+
+type Key = (i32, i32, i32);
+
+fn key(p: V3, voxel: f64) -> Key {
+    ((p[0] / voxel).floor() as i32, (p[1] / voxel).floor() as i32, (p[2] / voxel).floor() as i32)
+}
+
+fn around(k: Key) -> impl Iterator<Item = Key> {
+    (0..27).map(move |i| (k.0 + i % 3 - 1, k.1 + i / 3 % 3 - 1, k.2 + i / 9 - 1))
+}
+
+/// One point per voxel of `points` within the range: the first in the scan's order (as
+/// KISS-ICP keeps), in voxel order.
+pub fn voxel_points(points: &[[f32; 4]], voxel: f64) -> Vec<V3> {
+    let mut first: HashMap<Key, V3> = HashMap::new();
+    for q in in_range(points) {
+        first.entry(key(q, voxel)).or_insert(q);
+    }
+    let mut v: Vec<(Key, V3)> = first.into_iter().collect();
+    v.sort_by_key(|e| e.0);
+    v.into_iter().map(|e| e.1).collect()
+}
+
+/// A previous scan at one level: a plane per voxel, by voxel.
+pub struct Target {
+    voxel: f64,
+    planes: HashMap<Key, (V3, V3)>,
+}
+
+/// Points a voxel needs for its plane.
+const PLANE_POINTS: u32 = 5;
+
+impl Target {
+    /// The planes of `points` (x, y, z, intensity) within the range in voxels of edge `voxel`:
+    /// each voxel's centroid and the normal of its points, where it holds enough of them and
+    /// they are flat.
+    pub fn new(points: &[[f32; 4]], voxel: f64) -> Target {
+        let mut moments: HashMap<Key, (u32, V3, [[f64; 3]; 3])> = HashMap::new();
+        for q in in_range(points) {
+            let e = moments.entry(key(q, voxel)).or_insert((0, [0.0; 3], [[0.0; 3]; 3]));
+            e.0 += 1;
+            for i in 0..3 {
+                e.1[i] += q[i];
+                for j in 0..3 {
+                    e.2[i][j] += q[i] * q[j];
+                }
+            }
+        }
+        let planes = moments
+            .into_iter()
+            .filter(|(_, m)| m.0 >= PLANE_POINTS)
+            .filter_map(|(k, (n, sum, outer))| {
+                let n = n as f64;
+                let mean = sum.map(|c| c / n);
+                let cov = [0, 1, 2].map(|i| [0, 1, 2].map(|j| outer[i][j] / n - mean[i] * mean[j]));
+                plane_normal(cov).map(|normal| (k, (mean, normal)))
+            })
+            .collect();
+        Target { voxel, planes }
+    }
+
+    /// The plane whose centroid is nearest `p` within one and a half voxels.
+    fn nearest(&self, p: V3) -> Option<(V3, V3)> {
+        let reach = 1.5 * self.voxel;
+        around(key(p, self.voxel))
+            .filter_map(|k| self.planes.get(&k).copied())
+            .map(|(q, n)| (q, n, dot(sub(q, p), sub(q, p))))
+            .filter(|e| e.2 <= reach * reach)
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .map(|(q, n, _)| (q, n))
+    }
+}
+
+/// The points of a scan (x, y, z, intensity) within the range, as f64.
+fn in_range(points: &[[f32; 4]]) -> impl Iterator<Item = V3> + '_ {
+    points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).filter(|q| {
+        let r = q[0].hypot(q[1]);
+        (MIN_RANGE_M..=MAX_RANGE_M).contains(&r) && q[2].is_finite()
+    })
+}
+
+/// The unit normal of a covariance's plane (its least eigenvector), if the points are flat
+/// enough (the least eigenvalue under a third of the middle one).
+fn plane_normal(c: [[f64; 3]; 3]) -> Option<V3> {
+    let (vals, vecs) = jacobi_eigen(c);
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| vals[a].total_cmp(&vals[b]));
+    (vals[order[0]] < vals[order[1]] / 3.0).then(|| [vecs[0][order[0]], vecs[1][order[0]], vecs[2][order[0]]])
+}
+
+/// Eigenvalues and eigenvectors (columns) of a symmetric 3 x 3 matrix, by Jacobi rotations.
+fn jacobi_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
+    let mut v = Pose::IDENTITY.r;
+    for _ in 0..30 {
+        let (mut p, mut q) = (0, 1);
+        for (i, j) in [(0, 2), (1, 2)] {
+            if a[i][j].abs() > a[p][q].abs() {
+                (p, q) = (i, j);
+            }
+        }
+        if a[p][q].abs() < 1e-15 {
+            break;
+        }
+        let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+        let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+        let t = if theta == 0.0 { 1.0 } else { t };
+        let (c, s) = (1.0 / (t * t + 1.0).sqrt(), t / (t * t + 1.0).sqrt());
+        for row in &mut a {
+            let (akp, akq) = (row[p], row[q]);
+            row[p] = c * akp - s * akq;
+            row[q] = s * akp + c * akq;
+        }
+        let (rp, rq) = (a[p], a[q]);
+        a[p] = [0, 1, 2].map(|k| c * rp[k] - s * rq[k]);
+        a[q] = [0, 1, 2].map(|k| s * rp[k] + c * rq[k]);
+        for row in &mut v {
+            let (vp, vq) = (row[p], row[q]);
+            row[p] = c * vp - s * vq;
+            row[q] = s * vp + c * vq;
+        }
+    }
+    ([a[0][0], a[1][1], a[2][2]], v)
+}
+
+/// The rotation of the rotation vector `w` (Rodrigues).
+fn rotation(w: V3) -> [[f64; 3]; 3] {
+    let th = dot(w, w).sqrt();
+    if th < 1e-12 {
+        return Pose::IDENTITY.r;
+    }
+    let k = w.map(|c| c / th);
+    let (s, c) = th.sin_cos();
+    let kx = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]];
+    let mut r = Pose::IDENTITY.r;
+    for i in 0..3 {
+        for j in 0..3 {
+            let kk: f64 = (0..3).map(|m| kx[i][m] * kx[m][j]).sum();
+            r[i][j] += s * kx[i][j] + (1.0 - c) * kk;
+        }
+    }
+    r
+}
+
+/// `x` with `h x = g` (6 x 6, Gaussian elimination with partial pivoting); `None` if singular.
+fn solve6(mut h: [[f64; 6]; 6], mut g: [f64; 6]) -> Option<[f64; 6]> {
+    for col in 0..6 {
+        let piv = (col..6).max_by(|&a, &b| h[a][col].abs().total_cmp(&h[b][col].abs()))?;
+        if h[piv][col].abs() < 1e-12 {
+            return None;
+        }
+        h.swap(col, piv);
+        g.swap(col, piv);
+        let (pivot, gp) = (h[col], g[col]);
+        for (row, gr) in h.iter_mut().zip(g.iter_mut()).skip(col + 1) {
+            let f = row[col] / pivot[col];
+            for (x, p) in row.iter_mut().zip(pivot).skip(col) {
+                *x -= f * p;
+            }
+            *gr -= f * gp;
+        }
+    }
+    let mut x = [0.0; 6];
+    for r in (0..6).rev() {
+        x[r] = (g[r] - (r + 1..6).map(|c| h[r][c] * x[c]).sum::<f64>()) / h[r][r];
+    }
+    Some(x)
+}
+
+/// Points per parallel chunk of a Gauss-Newton step.
+const CHUNK: usize = 512;
+
+/// The normal equations of a Gauss-Newton step, summed over pairs.
+#[derive(Default)]
+struct Normal {
+    h: [[f64; 6]; 6],
+    g: [f64; 6],
+    n: usize,
+    sq: f64,
+}
+
+impl Normal {
+    /// The pair of `q` (a scan point where the pose puts it) and `m` (the reference's, with its
+    /// normal), Huber-weighted beyond `huber`.
+    fn add(&mut self, q: V3, m: V3, normal: V3, huber: f64) {
+        let r = dot(normal, sub(q, m));
+        let w = if r.abs() <= huber { 1.0 } else { huber / r.abs() };
+        let c = cross(q, normal);
+        let j = [c[0], c[1], c[2], normal[0], normal[1], normal[2]];
+        for a in 0..6 {
+            for b in 0..6 {
+                self.h[a][b] += w * j[a] * j[b];
+            }
+            self.g[a] -= w * j[a] * r;
+        }
+        self.n += 1;
+        self.sq += r * r;
+    }
+
+    fn merge(mut self, o: Normal) -> Normal {
+        for a in 0..6 {
+            for b in 0..6 {
+                self.h[a][b] += o.h[a][b];
+            }
+            self.g[a] += o.g[a];
+        }
+        self.n += o.n;
+        self.sq += o.sq;
+        self
+    }
+}
+
+/// How far `t` is from `guess`, to first order: the rotation vector and the translation of
+/// `t guess^-1`.
+fn deviation(t: &Pose, guess: &Pose) -> [f64; 6] {
+    let d = t.then(&guess.inverse());
+    let r = d.r;
+    [(r[2][1] - r[1][2]) / 2.0, (r[0][2] - r[2][0]) / 2.0, (r[1][0] - r[0][1]) / 2.0, d.t[0], d.t[1], d.t[2]]
+}
+
+/// One level's registration of `source` to `target` from `guess`: the pose and the final pairs
+/// and point-to-plane RMS (metres). A weak prior ([`PRIOR`] per pair) holds the pose to the
+/// guess along what the scans cannot tell (along a street with no walls across it, all of the
+/// horizontal motion), and costs nothing where they can.
+fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, f64) {
+    let mut t = guess;
+    let huber = HUBER * target.voxel;
+    let (mut pairs, mut rms) = (0, f64::INFINITY);
+    for _ in 0..ITERATIONS {
+        let Normal { mut h, mut g, n, sq } = source
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let mut acc = Normal::default();
+                for &p in chunk {
+                    let q = apply(&t, p);
+                    if let Some((m, normal)) = target.nearest(q) {
+                        acc.add(q, m, normal, huber);
+                    }
+                }
+                acc
+            })
+            .reduce(Normal::default, Normal::merge);
+        (pairs, rms) = (n, (sq / n.max(1) as f64).sqrt());
+        if n < 6 {
+            break;
+        }
+        let lambda = PRIOR * n as f64;
+        let dev = deviation(&t, &guess);
+        for a in 0..6 {
+            h[a][a] += lambda;
+            g[a] -= lambda * dev[a];
+        }
+        let Some(d) = solve6(h, g) else {
+            break;
+        };
+        let step = Pose { r: rotation([d[0], d[1], d[2]]), t: [d[3], d[4], d[5]] };
+        t = step.then(&t);
+        if dot([d[0], d[1], d[2]], [d[0], d[1], d[2]]).sqrt() < 1e-5 && dot([d[3], d[4], d[5]], [d[3], d[4], d[5]]).sqrt() < 1e-4 {
+            break;
+        }
+    }
+    (t, pairs, rms)
+}
+
+/// A scan prepared for registration, as the scan registered and as the reference of the next:
+/// at every level its sampled points and its planes.
+pub struct Prepared {
+    samples: Vec<Vec<V3>>,
+    planes: Vec<Target>,
+}
+
+impl Prepared {
+    pub fn new(points: &[[f32; 4]]) -> Prepared {
+        Prepared {
+            samples: LEVELS_M.iter().map(|&v| voxel_points(points, v)).collect(),
+            planes: LEVELS_M.iter().map(|&v| Target::new(points, v)).collect(),
+        }
+    }
+}
+
+/// How badly `t` fits `source` to `target`: each point's squared point-to-plane distance,
+/// capped at two Huber thresholds, and a point with no plane within reach counts the cap.
+fn energy(source: &[V3], target: &Target, t: &Pose) -> f64 {
+    let cap = (2.0 * HUBER * target.voxel).powi(2);
+    source
+        .par_iter()
+        .map(|&p| {
+            let q = apply(t, p);
+            target.nearest(q).map_or(cap, |(m, n)| dot(n, sub(q, m)).powi(2).min(cap))
+        })
+        .sum()
+}
+
+/// The pose of `scan` in `reference`'s frame (a point `p` of the scan is at `T p` in the
+/// reference's), from the last motion `guess` and from straight on at its speed; `None` when the finest level pairs fewer than [`MIN_PAIRS`] points or fits them
+/// badly (an empty or featureless scan). Where the guess fits badly ([`GOOD_FIT`]) the coarsest
+/// level also starts from standing still turned by each of [`TURNS`] headings (a simulated drive turns at a junction, or U-turns, in
+/// one frame), and the best fit goes on to the finer levels.
+pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose) -> Option<Pose> {
+    let (src, tgt) = (&scan.samples[0], &reference.planes[0]);
+    let fit = |g: Pose| {
+        let t = register_level(src, tgt, g).0;
+        (energy(src, tgt, &t), t)
+    };
+    // the last motion, and straight on at its speed
+    let straight = Pose { r: Pose::IDENTITY.r, t: [guess.t[0].hypot(guess.t[1]), 0.0, 0.0] };
+    let mut starts: Vec<(f64, Pose)> = [guess, straight].map(fit).into();
+    starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // one of them fits well unless the vehicle turned sharply or stopped: then also the turned
+    // starts, and the best few coarse fits refined, the best fine fit kept
+    if starts[0].0 > GOOD_FIT * (2.0 * HUBER * tgt.voxel).powi(2) * src.len() as f64 {
+        let turned = (0..TURNS).map(|k| Pose::from_rpy(0.0, 0.0, k as f64 * 2.0 * std::f64::consts::PI / TURNS as f64));
+        starts.extend(turned.map(fit));
+        starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    let finest = LEVELS_M.len() - 1;
+    let refined = starts.iter().take(REFINED).map(|&(_, t)| {
+        let (mut t, mut pairs, mut rms) = (t, 0, f64::INFINITY);
+        for (src, tgt) in scan.samples.iter().zip(&reference.planes).skip(1) {
+            (t, pairs, rms) = register_level(src, tgt, t);
+        }
+        (energy(&scan.samples[finest], &reference.planes[finest], &t), t, pairs, rms)
+    });
+    let (_, t, pairs, rms) = refined.min_by(|a, b| a.0.total_cmp(&b.0)).expect("at least one start");
+    (pairs >= MIN_PAIRS && rms <= MAX_RMS * LEVELS_M[LEVELS_M.len() - 1]).then_some(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A street scene seen from `pose`: ground, two house fronts along the street with recesses
+    /// and their side walls, and a wall across its end, sampled every 0.2 m, in the sensor's frame.
+    fn scene_from(pose: &Pose) -> Vec<[f32; 4]> {
+        let mut world = Vec::new();
+        let mut add = |p: V3| world.push(p);
+        for i in 0..300 {
+            for j in 0..100 {
+                let (x, y) = (-20.0 + i as f64 * 0.2, -10.0 + j as f64 * 0.2);
+                add([x, y, -1.7]);
+            }
+        }
+        for i in 0..300 {
+            for k in 0..40 {
+                let (x, z) = (-20.0 + i as f64 * 0.2, -1.7 + k as f64 * 0.2);
+                // fronts with a recess every 10 m, so the street is not the same all along
+                let recess = if (i / 50) % 2 == 0 { 0.0 } else { 1.5 };
+                add([x, 10.0 + recess, z]);
+                add([x, -10.0 - recess, z]);
+            }
+        }
+        for j in 0..100 {
+            for k in 0..40 {
+                add([40.0, -10.0 + j as f64 * 0.2, -1.7 + k as f64 * 0.2]);
+            }
+        }
+        // the recesses' side walls, across the street
+        for r in 1..8 {
+            for j in 0..8 {
+                for k in 0..40 {
+                    let (x, y, z) = (-20.0 + 10.0 * r as f64, 10.0 + j as f64 * 0.2, -1.7 + k as f64 * 0.2);
+                    add([x, y, z]);
+                    add([x, -y, z]);
+                }
+            }
+        }
+        let inv = pose.inverse();
+        world.into_iter().map(|p| apply(&inv, p)).map(|p| [p[0] as f32, p[1] as f32, p[2] as f32, 0.0]).collect()
+    }
+
+    #[test]
+    fn a_known_motion_is_recovered() {
+        let a = Pose::IDENTITY;
+        let mut b = crate::geo::positions::Pose::from_rpy(0.01, -0.005, 0.08);
+        b.t = [3.2, 0.4, 0.02];
+        let reference = Prepared::new(&scene_from(&a));
+        let found = register(&Prepared::new(&scene_from(&b)), &reference, Pose::IDENTITY).expect("registered");
+        for i in 0..3 {
+            assert!((found.t[i] - b.t[i]).abs() < 0.05, "{:?} against {:?}", found.t, b.t);
+        }
+        let yaw = found.r[1][0].atan2(found.r[0][0]);
+        assert!((yaw - 0.08).abs() < 0.005, "{yaw}");
+    }
+
+    #[test]
+    fn an_empty_scan_does_not_register() {
+        let reference = Prepared::new(&scene_from(&Pose::IDENTITY));
+        assert!(register(&Prepared::new(&[]), &reference, Pose::IDENTITY).is_none());
+        let far: Vec<[f32; 4]> = vec![[f32::NAN, 0.0, 0.0, 0.0], [200.0, 0.0, 0.0, 0.0]];
+        assert!(register(&Prepared::new(&far), &reference, Pose::IDENTITY).is_none());
+    }
+
+    #[test]
+    fn normals_of_a_plane_and_eigen_pairs() {
+        // points on the plane z = 0.3 x: normal along (-0.3, 0, 1)
+        let pts: Vec<[f32; 4]> =
+            (0..400).map(|i| [10.0 + (i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 0.3 * (10.0 + (i % 20) as f32 * 0.05), 0.0]).collect();
+        let t = Target::new(&pts, 4.0);
+        assert_eq!(t.planes.len(), 1);
+        let (_, n) = *t.planes.values().next().unwrap();
+        let e = [-0.3, 0.0, 1.0].map(|c: f64| c / 1.09f64.sqrt());
+        assert!(dot(n, e).abs() > 1.0 - 1e-6, "{n:?}");
+        // a line has no plane
+        let line: Vec<[f32; 4]> = (0..40).map(|i| [10.0 + i as f32 * 0.05, 0.0, 0.0, 0.0]).collect();
+        assert!(Target::new(&line, 4.0).planes.is_empty());
+    }
+}
