@@ -66,6 +66,11 @@ demo: build $(PYTHON)
 	$(TRAIN) index --model $(MODEL) --tiles $(OUT)/karlsruhe_drive_db --out $(OUT)/karlsruhe_index
 	$(TRAIN) locate --index $(OUT)/karlsruhe_index --model $(MODEL) \
 	  --scans $(OUT)/sim --sequences 00 --trajectory $(SIM_TRAJ) --out $(OUT)/sim_located.geojson
+	@echo "== the same drive tracked: a filter over the index's road graph, moved by the simulated poses and"
+	@echo "   weighed by every scan's scores (single-scan and tracked figures side by side; picture track.png)"
+	$(TRAIN) track --index $(OUT)/karlsruhe_index --model $(MODEL) --scans $(OUT)/sim --sequences 00 \
+	  --poses $(OUT)/sim/sequences/00/poses.txt --calib $(OUT)/sim/sequences/00/calib.txt \
+	  --trajectory $(SIM_TRAJ) --out $(OUT)/track
 	@echo "== learning check: the small network overfits the 3 labelled pairs (loss, train top-1 per epoch)"
 	rm -rf $(OUT)/run
 	$(TRAIN) train --shards $(OUT)/shards --small --points-per-scan 8192 --batch-size 3 --epochs 70 \
@@ -114,6 +119,7 @@ bench: build
 	scripts/bench-train
 	scripts/bench-baselines
 	scripts/bench-locate
+	scripts/bench-track
 
 clean:
 	rm -rf $(OUT) target/test-scratch $(VENV)
