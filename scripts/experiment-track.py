@@ -117,12 +117,17 @@ def report(out: Path, path: Path):
         "",
         "## Temperatures, fitted on the validation drives only",
         "",
+        "Each as a multiple of its drive's median spread of scores (best minus 200th), the unit the",
+        "fit's grid and `track`'s default temperature (1 x spread) are in.",
+        "",
         "| method | " + " | ".join(t for _, t in VALIDATION) + " | used on Vaduz (geometric mean) |",
         "|---|" + "---|" * (len(VALIDATION) + 1),
     ]
     for method in METHODS:
         fits = [json.loads((out / f"fit/{method}-{town}/metrics.json").read_text()) for _, town in VALIDATION]
-        cells = [f"{f['temperature']['value']:.4g} ({pct(f['metrics']['within_5m'])} within 5 m)" for f in fits]
+        # the grid's 17th temperature is the median spread itself
+        cells = [f"{f['temperature']['value']:.4g} = {f['temperature']['value'] / f['temperature']['fit']['tried'][16][0]:.2f} x "
+                 f"spread ({pct(f['metrics']['within_5m'])} within 5 m)" for f in fits]
         lines.append(f"| {method} | " + " | ".join(cells) + f" | {temperature(out, method):.4g} |")
     lines += [
         "",

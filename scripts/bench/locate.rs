@@ -29,23 +29,16 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+#[path = "measure.rs"]
+mod measure;
+use measure::{peak_rss_mib, stats};
+
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 const DIM: usize = 2048;
 /// Rows generated, coded and written at a time.
 const CHUNK: usize = 16384;
-
-fn peak_rss_mib() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let kb = status.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok());
-    kb.unwrap_or(0.0) / 1024.0
-}
-
-fn stats(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (v[0], v[v.len() / 2])
-}
 
 fn ms((best, median): (f64, f64)) -> String {
     format!("best {:8.2} ms, median {:8.2} ms", best * 1e3, median * 1e3)

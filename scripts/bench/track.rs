@@ -21,19 +21,12 @@ use opal::util::rng::Rng;
 use std::path::PathBuf;
 use std::time::Instant;
 
+#[path = "measure.rs"]
+mod measure;
+use measure::{peak_rss_mib, stats};
+
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-fn peak_rss_mib() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let kb = status.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok());
-    kb.unwrap_or(0.0) / 1024.0
-}
-
-fn stats(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (v[0], v[v.len() / 2])
-}
 
 /// Road tiles of a grid of `streets` x `streets` streets 100 m apart, 1 m apart along them.
 fn grid(streets: usize) -> Vec<[f64; 2]> {
@@ -55,7 +48,7 @@ fn drive(frames: usize, span: f64) -> Vec<Planar> {
     for i in 1..frames {
         let (dx, dy) = (p.yaw.cos().round(), p.yaw.sin().round());
         let (nx, ny) = (p.x + 4.0 * dx, p.y + 4.0 * dy);
-        if (!(0.0..=span).contains(&nx) || !(0.0..=span).contains(&ny)) || (i % 75 == 0 && nx % 100.0 == 0.0 && ny % 100.0 == 0.0) {
+        if (!(0.0..=span).contains(&nx) || !(0.0..=span).contains(&ny)) || (i.is_multiple_of(75) && nx % 100.0 == 0.0 && ny % 100.0 == 0.0) {
             p.yaw += if rng.unit() < 0.5 { std::f64::consts::FRAC_PI_2 } else { -std::f64::consts::FRAC_PI_2 };
             let (dx, dy) = (p.yaw.cos().round(), p.yaw.sin().round());
             if !(0.0..=span).contains(&(p.x + 4.0 * dx)) || !(0.0..=span).contains(&(p.y + 4.0 * dy)) {
@@ -73,7 +66,7 @@ fn drive(frames: usize, span: f64) -> Vec<Planar> {
 /// on every fifth frame as many around a wrong place.
 fn scores(graph: &RoadGraph, row_of_node: &[usize], truth: Planar, frame: usize, rng: &mut Rng) -> Vec<(usize, f32)> {
     let mut peaks = vec![[truth.x, truth.y]];
-    if frame % 5 == 0 {
+    if frame.is_multiple_of(5) {
         peaks.push([truth.x + 300.0, truth.y]);
     }
     let mut top = Vec::with_capacity(200);

@@ -55,6 +55,17 @@ impl ScanSource {
         Ok(RawScan { points, labels })
     }
 
+    /// Keep only the frames (and their label files) whose number `keep` accepts.
+    pub fn retain_frames(&mut self, keep: impl Fn(i32) -> bool) {
+        let kept: Vec<bool> = self.frames.iter().map(|f| keep(f.0)).collect();
+        let mut k = kept.iter();
+        self.frames.retain(|_| *k.next().unwrap());
+        if let Some(l) = &mut self.labels {
+            let mut k = kept.iter();
+            l.retain(|_| *k.next().unwrap());
+        }
+    }
+
     /// Frame `k` (read as `raw`) pre-processed as the shards store it and `locate` describes it:
     /// the reference loader's pre-processing, the points sorted by polar cell.
     pub fn preprocess(&self, k: usize, raw: &RawScan, options: Options) -> Result<Processed> {

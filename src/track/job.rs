@@ -28,8 +28,10 @@ pub const TOP_K: usize = 200;
 /// Frames read and described at a time.
 const FRAMES_PER_BATCH: usize = 8;
 /// The temperature when none is given: this share of the drive's median spread of scores (the
-/// best minus the K-th); fitting it on a validation drive ([`fit_temperature`]) does better.
-pub const DEFAULT_TEMPERATURE_SHARE: f64 = 0.25;
+/// best minus the K-th). The temperatures fitted on the validation drives of
+/// `docs/results/track.md` lie between 0.75 and 4.2 times it for every method that localises
+/// there; fitting it on a validation drive of one's own (`--fit-temperature`) does better.
+pub const DEFAULT_TEMPERATURE_SHARE: f64 = 1.0;
 
 /// How each frame's scan is scored against the index's tiles.
 pub enum Scorer<'a> {

@@ -1,5 +1,5 @@
 //! `track.png`: the map around the drive (the road database's preview, or its road tiles where
-//! the preview is missing), the true drive as a black line, each frame's single-scan top-1 as a
+//! the preview is missing), the true drive as a purple line, each frame's single-scan top-1 as a
 //! small dot and its tracked position as a large one, both coloured by their error (green within
 //! 5 m, orange within 10 m, red beyond; blue without a trajectory), a key and a scale bar.
 
@@ -17,6 +17,7 @@ const MIDDLE: [u8; 3] = [240, 150, 20];
 const FAR: [u8; 3] = [210, 30, 30];
 const UNKNOWN: [u8; 3] = [40, 90, 220];
 const ROAD: [u8; 3] = [190, 190, 190];
+const TRUTH: [u8; 3] = [150, 0, 170];
 
 fn colour(error: Option<f64>) -> [u8; 3] {
     match error {
@@ -76,7 +77,7 @@ pub fn draw(rows: &[TrackRow], background: Option<Background>, roads: &[[f64; 2]
     }
     let truth: Vec<[f64; 2]> = rows.iter().filter_map(|r| r.truth_xy).collect();
     for w in truth.windows(2) {
-        cv.line(px(w[0]), px(w[1]), [0, 0, 0], 2);
+        cv.line(px(w[0]), px(w[1]), TRUTH, 3);
     }
     for r in rows {
         if let Some(p) = r.single_xy {
@@ -98,7 +99,7 @@ pub fn draw(rows: &[TrackRow], background: Option<Background>, roads: &[[f64; 2]
 /// What the marks mean, top left on white.
 fn key(cv: &mut Canvas) {
     let lines = [
-        (None, "black line: true drive"),
+        (None, "purple line: true drive"),
         (Some(4.5), "large dot: tracked position"),
         (Some(2.0), "small dot: single-scan top-1"),
         (None, "green <= 5 m, orange <= 10 m,"),
@@ -152,6 +153,6 @@ mod tests {
         assert_eq!(at([0.0, 40.0]), FAR);
         assert_eq!(at([101.0, 0.0]), NEAR);
         // the true drive between the two frames
-        assert_eq!(at([60.0, 0.0]), [0, 0, 0]);
+        assert_eq!(at([60.0, 0.0]), TRUTH);
     }
 }

@@ -465,7 +465,7 @@ pub(crate) struct TrackArgs {
     #[arg(long, value_name = "FRAME:OFFSET")]
     pub(crate) kidnap: Option<String>,
     /// The likelihood's temperature, in the scores' unit (fit it on a validation drive with
-    /// --fit-temperature; by default a quarter of the drive's median spread of scores).
+    /// --fit-temperature; by default the drive's median spread of scores, best to 200th).
     #[arg(long, value_name = "T", conflicts_with = "fit_temperature")]
     pub(crate) temperature: Option<f64>,
     /// Fit the temperature on this drive's trajectory (for validation drives) and use it.

@@ -80,13 +80,7 @@ fn sources(a: &LocateArgs) -> Result<Vec<ScanSource>> {
         for seq in &a.sequences {
             let mut src = find_scans(root, a.layout, seq, &labels)?;
             if let Some(r) = &range {
-                let keep: Vec<bool> = src.frames.iter().map(|f| r.contains(&f.0)).collect();
-                let mut k = keep.iter();
-                src.frames.retain(|_| *k.next().unwrap());
-                if let Some(l) = &mut src.labels {
-                    let mut k = keep.iter();
-                    l.retain(|_| *k.next().unwrap());
-                }
+                src.retain_frames(|f| r.contains(&f));
                 anyhow::ensure!(
                     !src.frames.is_empty(),
                     "sequence {seq}: no scans in --frames {}",

@@ -28,13 +28,7 @@ fn source(a: &TrackArgs) -> Result<ScanSource> {
     };
     let mut src = find_scans(&a.scans, a.layout, &a.sequences, &labels)?;
     if let Some(r) = a.frames.as_deref().map(frame_range).transpose()? {
-        let keep: Vec<bool> = src.frames.iter().map(|f| r.contains(&f.0)).collect();
-        let mut k = keep.iter();
-        src.frames.retain(|_| *k.next().unwrap());
-        if let Some(l) = &mut src.labels {
-            let mut k = keep.iter();
-            l.retain(|_| *k.next().unwrap());
-        }
+        src.retain_frames(|f| r.contains(&f));
         anyhow::ensure!(src.frames.len() >= 2, "sequence {}: fewer than two scans in --frames", a.sequences);
     }
     if let Some(t) = &a.trajectory {
