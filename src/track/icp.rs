@@ -19,12 +19,12 @@ const ITERATIONS: usize = 25;
 /// Huber's threshold, in voxels.
 const HUBER: f64 = 0.15;
 /// The guess fits well when its energy is under this share of every point at the cap.
-const GOOD_FIT: f64 = 0.3;
+const GOOD_FIT: f64 = 0.05;
 /// Coarse fits refined through the finer levels, the best fine fit kept (more than one costs
 /// as many times the time and, on the simulated drives, found no better turns).
 const REFINED: usize = 1;
 /// Headings, evenly spread, the coarsest level also starts from.
-pub const TURNS: usize = 8;
+pub const TURNS: usize = 12;
 /// The prior's weight per pair, against a point-to-plane distance squared (m²): a pose one
 /// metre (or radian) off its guess costs what a thousandth of a metre per pair does.
 const PRIOR: f64 = 1e-5;
