@@ -12,10 +12,9 @@
 //!
 //! Best and median per frame over `BENCH_RUNS` drives (default 3).
 
-use opal::geo::positions::Pose;
 use opal::track::filter::{Filter, FilterConfig};
 use opal::track::graph::RoadGraph;
-use opal::track::icp::{register, Prepared};
+use opal::track::icp::{Odometer, Prepared};
 use opal::track::motion::{Motion, Planar};
 use opal::util::rng::Rng;
 use std::path::PathBuf;
@@ -132,13 +131,13 @@ fn main() {
         let t = Instant::now();
         let mut last = Prepared::new(&scans[0]);
         prep.push(t.elapsed().as_secs_f64());
-        let mut guess = Pose::IDENTITY;
+        let mut odometer = Odometer::default();
         for s in &scans[1..] {
             let t = Instant::now();
             let next = Prepared::new(s);
             prep.push(t.elapsed().as_secs_f64());
             let t = Instant::now();
-            guess = register(&next, &last, guess).unwrap_or(guess);
+            std::hint::black_box(odometer.next(&next, &last));
             reg.push(t.elapsed().as_secs_f64());
             last = next;
         }

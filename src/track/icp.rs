@@ -18,11 +18,10 @@ pub const MAX_RANGE_M: f64 = 60.0;
 const ITERATIONS: usize = 25;
 /// Huber's threshold, in voxels.
 const HUBER: f64 = 0.15;
-/// The guess fits well when its energy is under this share of every point at the cap.
-const GOOD_FIT: f64 = 0.05;
-/// Coarse fits refined through the finer levels, the best fine fit kept (more than one costs
-/// as many times the time and, on the simulated drives, found no better turns).
-const REFINED: usize = 1;
+/// The guess fits well unless its coarse energy is this many times the drive's typical one.
+const WORSE_THAN_TYPICAL: f64 = 2.0;
+/// How fast the typical energy follows the registrations.
+const TYPICAL_FOLLOWS: f64 = 0.2;
 /// Headings, evenly spread, the coarsest level also starts from.
 pub const TURNS: usize = 12;
 /// The prior's weight per pair, against a point-to-plane distance squared (m²): a pose one
@@ -31,7 +30,7 @@ const PRIOR: f64 = 1e-5;
 /// Pairs a registration needs at the finest level to count.
 pub const MIN_PAIRS: usize = 100;
 /// The finest level's point-to-plane RMS (in voxels) above which a registration fails.
-const MAX_RMS: f64 = 0.3;
+const MAX_RMS: f64 = 0.5;
 
 type V3 = [f64; 3];
 
@@ -343,37 +342,61 @@ fn energy(source: &[V3], target: &Target, t: &Pose) -> f64 {
 }
 
 /// The pose of `scan` in `reference`'s frame (a point `p` of the scan is at `T p` in the
-/// reference's), from the last motion `guess` and from straight on at its speed; `None` when the finest level pairs fewer than [`MIN_PAIRS`] points or fits them
-/// badly (an empty or featureless scan). Where the guess fits badly ([`GOOD_FIT`]) the coarsest
-/// level also starts from standing still turned by each of [`TURNS`] headings (a simulated drive turns at a junction, or U-turns, in
-/// one frame), and the best fit goes on to the finer levels.
-pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose) -> Option<Pose> {
+/// reference's), from the last motion `guess` and from straight on at its speed, with the
+/// coarsest level's energy per point; `None` when the finest level pairs fewer than
+/// [`MIN_PAIRS`] points or fits them badly (an empty or featureless scan). Where neither fits
+/// as well as `typical` allows ([`WORSE_THAN_TYPICAL`]; always when there is no typical yet)
+/// the coarsest level also starts from standing still turned by each of [`TURNS`] headings (a
+/// simulated drive turns at a junction, or U-turns, in one frame); the best coarse fit goes on
+/// to the finer levels.
+pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose, typical: Option<f64>) -> Option<(Pose, f64)> {
     let (src, tgt) = (&scan.samples[0], &reference.planes[0]);
+    let per_point = |e: f64| e / src.len().max(1) as f64;
     let fit = |g: Pose| {
         let t = register_level(src, tgt, g).0;
-        (energy(src, tgt, &t), t)
+        (per_point(energy(src, tgt, &t)), t)
     };
-    // the last motion, and straight on at its speed
+    let best = |v: Vec<(f64, Pose)>| v.into_iter().min_by(|a, b| a.0.total_cmp(&b.0)).expect("at least one start");
     let straight = Pose { r: Pose::IDENTITY.r, t: [guess.t[0].hypot(guess.t[1]), 0.0, 0.0] };
-    let mut starts: Vec<(f64, Pose)> = [guess, straight].map(fit).into();
-    starts.sort_by(|a, b| a.0.total_cmp(&b.0));
-    // one of them fits well unless the vehicle turned sharply or stopped: then also the turned
-    // starts, and the best few coarse fits refined, the best fine fit kept
-    if starts[0].0 > GOOD_FIT * (2.0 * HUBER * tgt.voxel).powi(2) * src.len() as f64 {
+    let mut coarse = best(vec![fit(guess), fit(straight)]);
+    if typical.is_none_or(|t| coarse.0 > WORSE_THAN_TYPICAL * t) {
         let turned = (0..TURNS).map(|k| Pose::from_rpy(0.0, 0.0, k as f64 * 2.0 * std::f64::consts::PI / TURNS as f64));
-        starts.extend(turned.map(fit));
-        starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        coarse = best(turned.map(fit).chain([coarse]).collect());
     }
-    let finest = LEVELS_M.len() - 1;
-    let refined = starts.iter().take(REFINED).map(|&(_, t)| {
-        let (mut t, mut pairs, mut rms) = (t, 0, f64::INFINITY);
-        for (src, tgt) in scan.samples.iter().zip(&reference.planes).skip(1) {
-            (t, pairs, rms) = register_level(src, tgt, t);
-        }
-        (energy(&scan.samples[finest], &reference.planes[finest], &t), t, pairs, rms)
-    });
-    let (_, t, pairs, rms) = refined.min_by(|a, b| a.0.total_cmp(&b.0)).expect("at least one start");
-    (pairs >= MIN_PAIRS && rms <= MAX_RMS * LEVELS_M[LEVELS_M.len() - 1]).then_some(t)
+    let (mut t, mut pairs, mut rms) = (coarse.1, 0, f64::INFINITY);
+    for (src, tgt) in scan.samples.iter().zip(&reference.planes).skip(1) {
+        (t, pairs, rms) = register_level(src, tgt, t);
+    }
+    (pairs >= MIN_PAIRS && rms <= MAX_RMS * LEVELS_M[LEVELS_M.len() - 1]).then_some((t, coarse.0))
+}
+
+/// Scan-to-scan odometry along a drive: the last motion (the next registration's guess) and
+/// how well the drive's registrations typically fit (a running mean of their coarse energy).
+#[derive(Debug, Clone)]
+pub struct Odometer {
+    last: Pose,
+    typical: Option<f64>,
+}
+
+impl Default for Odometer {
+    fn default() -> Odometer {
+        Odometer { last: Pose::IDENTITY, typical: None }
+    }
+}
+
+impl Odometer {
+    /// The pose of `scan` in `reference`'s frame ([`register`]); `None` when the registration
+    /// fails (then [`Odometer::last`] is still the last motion found).
+    pub fn next(&mut self, scan: &Prepared, reference: &Prepared) -> Option<Pose> {
+        let (pose, e) = register(scan, reference, self.last, self.typical)?;
+        self.typical = Some(self.typical.map_or(e, |t| t + TYPICAL_FOLLOWS * (e - t)));
+        self.last = pose;
+        Some(pose)
+    }
+
+    pub fn last(&self) -> Pose {
+        self.last
+    }
 }
 
 #[cfg(test)]
@@ -425,7 +448,7 @@ mod tests {
         let mut b = crate::geo::positions::Pose::from_rpy(0.01, -0.005, 0.08);
         b.t = [3.2, 0.4, 0.02];
         let reference = Prepared::new(&scene_from(&a));
-        let found = register(&Prepared::new(&scene_from(&b)), &reference, Pose::IDENTITY).expect("registered");
+        let found = register(&Prepared::new(&scene_from(&b)), &reference, Pose::IDENTITY, None).expect("registered").0;
         for i in 0..3 {
             assert!((found.t[i] - b.t[i]).abs() < 0.05, "{:?} against {:?}", found.t, b.t);
         }
@@ -436,9 +459,9 @@ mod tests {
     #[test]
     fn an_empty_scan_does_not_register() {
         let reference = Prepared::new(&scene_from(&Pose::IDENTITY));
-        assert!(register(&Prepared::new(&[]), &reference, Pose::IDENTITY).is_none());
+        assert!(register(&Prepared::new(&[]), &reference, Pose::IDENTITY, None).is_none());
         let far: Vec<[f32; 4]> = vec![[f32::NAN, 0.0, 0.0, 0.0], [200.0, 0.0, 0.0, 0.0]];
-        assert!(register(&Prepared::new(&far), &reference, Pose::IDENTITY).is_none());
+        assert!(register(&Prepared::new(&far), &reference, Pose::IDENTITY, None).is_none());
     }
 
     #[test]

@@ -10,7 +10,6 @@ use super::metrics::TrackMetrics;
 use super::motion::{drift, Drift, DriftStats, Motion, Planar};
 use crate::error::{Error, Result};
 use crate::eval::baseline::{self, Baseline, BaselineConfig};
-use crate::geo::positions::Pose;
 use crate::geo::projection::Projection;
 use crate::index::locate::{check_model, index_projection, SPARSE_POINTS};
 use crate::index::{Index, Search};
@@ -289,7 +288,7 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
     let src = job.source;
     let progress = if job.verbose { Progress::new("frames", used.len() as u64) } else { Progress::hidden() };
     let mut out: Vec<Frame> = Vec::with_capacity(used.len());
-    let (mut reference, mut last): (Option<icp::Prepared>, Pose) = (None, Pose::IDENTITY);
+    let (mut reference, mut odometer): (Option<icp::Prepared>, icp::Odometer) = (None, Default::default());
     for (c, chunk) in used.chunks(FRAMES_PER_BATCH).enumerate() {
         let t0 = Instant::now();
         let raw: Vec<_> = chunk.par_iter().map(|&k| src.read(k)).collect::<Result<_>>()?;
@@ -324,14 +323,11 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
                     (Motion::between(p[a], p[b]), false)
                 }
                 (Odometry::Scans, Some(prep)) => {
-                    let found = reference.as_ref().and_then(|r| icp::register(&prep, r, last));
+                    let found = reference.as_ref().and_then(|r| odometer.next(&prep, r));
                     reference = Some(prep);
                     match found {
-                        Some(pose) => {
-                            last = pose;
-                            (Motion::of_transform(&pose), false)
-                        }
-                        None => (Motion::of_transform(&last), true),
+                        Some(pose) => (Motion::of_transform(&pose), false),
+                        None => (Motion::of_transform(&odometer.last()), true),
                     }
                 }
                 (Odometry::Scans, None) => unreachable!("scans are prepared for scan odometry"),

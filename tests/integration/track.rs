@@ -5,8 +5,8 @@
 use crate::positions::CALIB_00;
 use crate::train::csv_rows;
 use crate::util::{fails_with, json, ok, opal_build, opal_train, sample, scratch, shared};
-use opal::geo::positions::{read_kitti_velo_poses, Pose};
-use opal::track::icp::{register, Prepared};
+use opal::geo::positions::read_kitti_velo_poses;
+use opal::track::icp::{Odometer, Prepared};
 use opal::track::motion::Motion;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -24,17 +24,16 @@ fn scan_odometry_follows_the_real_kitti_00_frames_as_their_poses_do() {
         let path = shared(&format!("real/kitti_odometry/seq00/velodyne/{f:06}.bin"));
         Prepared::new(&opal::scan::lidar::read_bin(&path).unwrap())
     };
-    let mut last = Pose::IDENTITY;
+    let mut odometer = Odometer::default();
     for f in 0..5 {
         let truth = poses[f].inverse().then(&poses[f + 1]);
-        let found = register(&scan(f + 1), &scan(f), last).expect("registered");
+        let found = odometer.next(&scan(f + 1), &scan(f)).expect("registered");
         let (m, t) = (Motion::of_transform(&found), Motion::of_transform(&truth));
         eprintln!("check: KITTI 00 frame {f}->{}: {:.3} m, {:.3}° (poses {:.3} m, {:.3}°)", f + 1, m.metres, m.turn.to_degrees(), t.metres, t.turn.to_degrees());
         // the car moves about 0.86 m a frame here by the poses; the sweeps themselves (not
         // corrected for the motion during a sweep) fit best about 0.15 m shorter
         assert!((m.metres - t.metres).abs() < 0.2, "frame {f}: {m:?} against {t:?}");
         assert!((m.turn - t.turn).abs().to_degrees() < 0.2, "frame {f}: {m:?} against {t:?}");
-        last = found;
     }
 }
 
