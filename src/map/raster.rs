@@ -247,48 +247,57 @@ fn fill_edge_collection(plane: &mut Plane, edges: &mut Vec<PolyEdge>, value: u8)
             }
             if draw {
                 if !clipline {
-                    let (a, b) = (edges[keep_prelast].x, edges[prelast].x);
-                    let (x1, x2) = if a > b { (b >> XY_SHIFT, a >> XY_SHIFT) } else { (a >> XY_SHIFT, b >> XY_SHIFT) };
-                    if x1 < w && x2 >= 0 {
-                        let (x1, x2) = (x1.max(0), x2.min(w - 1));
-                        for x in x1..=x2 {
-                            plane.put(x, y, value);
-                        }
-                    }
+                    draw_span(plane, edges[keep_prelast].x, edges[prelast].x, y, value);
                 }
                 edges[keep_prelast].x += edges[keep_prelast].dx;
                 edges[prelast].x += edges[prelast].dx;
             }
             draw = !draw;
         }
-        // keep the active list sorted by x (bubble sort, as OpenCV does)
-        let mut keep_prelast = NIL;
-        loop {
-            let mut prelast = head;
-            let mut last = edges[head].next;
-            let mut last_exchange = NIL;
-            while last != keep_prelast && last != NIL && edges[last].next != NIL {
-                let te = edges[last].next;
-                if edges[last].x > edges[te].x {
-                    edges[prelast].next = te;
-                    edges[last].next = edges[te].next;
-                    edges[te].next = last;
-                    prelast = te;
-                    last_exchange = prelast;
-                } else {
-                    prelast = last;
-                    last = te;
-                }
-            }
-            if last_exchange == NIL {
-                break;
-            }
-            keep_prelast = last_exchange;
-            if keep_prelast == edges[head].next || keep_prelast == head {
-                break;
+        sort_active_by_x(edges, head);
+        y += 1;
+    }
+}
+
+/// Fill row `y` between the fixed-point x positions `a` and `b` (either order), clipped to the
+/// plane.
+fn draw_span(plane: &mut Plane, a: i64, b: i64, y: i64, value: u8) {
+    let (x1, x2) = if a > b { (b >> XY_SHIFT, a >> XY_SHIFT) } else { (a >> XY_SHIFT, b >> XY_SHIFT) };
+    if x1 < plane.width && x2 >= 0 {
+        for x in x1.max(0)..=x2.min(plane.width - 1) {
+            plane.put(x, y, value);
+        }
+    }
+}
+
+/// Keep the active edge list (linked from `head`) sorted by x: OpenCV's bubble sort, which
+/// stops at the last exchange of the pass before.
+fn sort_active_by_x(edges: &mut [PolyEdge], head: usize) {
+    let mut keep_prelast = NIL;
+    loop {
+        let mut prelast = head;
+        let mut last = edges[head].next;
+        let mut last_exchange = NIL;
+        while last != keep_prelast && last != NIL && edges[last].next != NIL {
+            let te = edges[last].next;
+            if edges[last].x > edges[te].x {
+                edges[prelast].next = te;
+                edges[last].next = edges[te].next;
+                edges[te].next = last;
+                prelast = te;
+                last_exchange = prelast;
+            } else {
+                prelast = last;
+                last = te;
             }
         }
-        y += 1;
+        if last_exchange == NIL {
+            break;
+        }
+        keep_prelast = last_exchange;
+        if keep_prelast == edges[head].next || keep_prelast == head {
+            break;
+        }
     }
 }
 

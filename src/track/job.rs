@@ -179,15 +179,7 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
                 .map(|&k| truth.xy[k])
                 .collect::<Option<_>>()
                 .ok_or_else(|| Error::Usage("fitting the temperature needs every frame's true position (a trajectory)".into()))?;
-            let tried = temperature_grid(unit)
-                .into_iter()
-                .map(|temp| {
-                    let est = follow(temp, &mut TrackTimings::default());
-                    let near = est.iter().zip(&truth_at).filter(|(e, p)| e.is_some_and(|e| dist(e.xy, **p) <= 5.0)).count();
-                    [temp, near as f64 / est.len() as f64]
-                })
-                .collect();
-            best_of(tried)
+            fit_by_filter(unit, &truth_at, |temp| follow(temp, &mut TrackTimings::default()))
         }
         _ => None,
     };
@@ -197,6 +189,45 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
         _ => unit * DEFAULT_TEMPERATURE_SHARE,
     };
     let estimates = follow(temperature, &mut t);
+    let rows = rows_of(job.source, &frames, estimates, &used, &truth, &db_xy, &proj);
+    let metrics = metrics_of(&rows, &used, jump, &truth, job.kidnap);
+    let motions: Vec<Motion> = frames.iter().skip(1).map(|f| f.motion).collect();
+    let drift = match (job.drift_against.as_ref().or(truth.planar.as_ref()), jump) {
+        (Some(p), None) => drift(&motions, p),
+        _ => None,
+    };
+    Ok(Tracked { rows, metrics, temperature, fit, drift, graph_nodes: graph.len(), timings: t })
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// The temperature of the grid around `unit` under which `run` (the filter over the drive)
+/// keeps the most frames within 5 m of `truth`.
+fn fit_by_filter(unit: f64, truth: &[[f64; 2]], run: impl Fn(f64) -> Vec<Option<Estimate>>) -> Option<Fit> {
+    let tried = temperature_grid(unit)
+        .into_iter()
+        .map(|temp| {
+            let est = run(temp);
+            let near = est.iter().zip(truth).filter(|(e, p)| e.is_some_and(|e| dist(e.xy, **p) <= 5.0)).count();
+            [temp, near as f64 / est.len() as f64]
+        })
+        .collect();
+    best_of(tried)
+}
+
+/// A row per step of the drive: its estimate, the single-scan top-1 and, with the truth, both
+/// errors (infinite where there is no estimate).
+fn rows_of(
+    source: &ScanSource,
+    frames: &[Frame],
+    estimates: Vec<Option<Estimate>>,
+    used: &[usize],
+    truth: &Truths,
+    db_xy: &[[f64; 2]],
+    proj: &Projection,
+) -> Vec<TrackRow> {
     let mut rows = Vec::with_capacity(frames.len());
     for (i, (f, est)) in frames.iter().zip(estimates).enumerate() {
         let k = used[i];
@@ -205,8 +236,8 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
         let err = |p: Option<[f64; 2]>| truth_xy.zip(p).map(|(a, b)| dist(a, b));
         let xy = est.map(|e| e.xy);
         rows.push(TrackRow {
-            frame: job.source.frames[i].0,
-            scan_frame: job.source.frames[k].0,
+            frame: source.frames[i].0,
+            scan_frame: source.frames[k].0,
             points: f.points,
             xy,
             lat_lon: xy.map(|p| proj.unproject(p[0], p[1])).map(|(a, b)| [a, b]),
@@ -219,29 +250,30 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
             odometry_fallback: f.fallback,
         });
     }
-    let metrics = rows.iter().all(|r| r.truth_xy.is_some()).then(|| {
+    rows
+}
+
+/// The drive's figures, when every row has its true position. The metres driven count the
+/// kidnap's jump as the step the drive made there.
+fn metrics_of(
+    rows: &[TrackRow],
+    used: &[usize],
+    jump: Option<usize>,
+    truth: &Truths,
+    kidnap: Option<(i32, usize)>,
+) -> Option<TrackMetrics> {
+    rows.iter().all(|r| r.truth_xy.is_some()).then(|| {
         let mut driven = vec![0.0];
         for i in 1..rows.len() {
-            // the kidnap's jump counts as the step the drive made there
             let (a, b) = if Some(i) == jump { (i - 1, i) } else { (used[i - 1], used[i]) };
             let (p, q) = (truth.xy[a].unwrap(), truth.xy[b].unwrap());
-            driven.push(driven[i - 1] + (p[0] - q[0]).hypot(p[1] - q[1]));
+            driven.push(driven[i - 1] + dist(p, q));
         }
         let frames: Vec<i32> = rows.iter().map(|r| r.frame).collect();
         let e: Vec<f64> = rows.iter().map(|r| r.error_m.unwrap()).collect();
         let s: Vec<f64> = rows.iter().map(|r| r.single_error_m.unwrap()).collect();
-        TrackMetrics::of(&frames, &e, &s, &driven, jump.zip(job.kidnap.map(|k| k.1)))
-    });
-    let motions: Vec<Motion> = frames.iter().skip(1).map(|f| f.motion).collect();
-    let drift = match (job.drift_against.as_ref().or(truth.planar.as_ref()), jump) {
-        (Some(p), None) => drift(&motions, p),
-        _ => None,
-    };
-    Ok(Tracked { rows, metrics, temperature, fit, drift, graph_nodes: graph.len(), timings: t })
-}
-
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
+        TrackMetrics::of(&frames, &e, &s, &driven, jump.zip(kidnap.map(|k| k.1)))
+    })
 }
 
 /// The filter run over `frames`: each frame's estimate; the time per frame added to `t`. A scan
