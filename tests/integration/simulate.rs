@@ -1,5 +1,6 @@
 //! `opal-build simulate`: simulated scans against real KITTI scans and against the map through
-//! the project's own pipeline, determinism, resumption and bad input. The measured figures are
+//! the project's own pipeline, determinism, resumption and bad input; a KITTI-360 drive through
+//! tiles, shards, eval, locate and track. The measured figures are
 //! printed as `check:` lines (`scripts/check-simulate` collects them).
 
 use crate::util::{fails_with, ok, opal_build, read_le, sample, scratch, shared};
@@ -376,4 +377,13 @@ fn a_kitti360_drive_goes_through_tiles_shards_eval_and_locate() {
     let rows = crate::train::csv_rows(&located);
     assert_eq!(rows.len(), 13 * 5);
     assert!(rows.iter().all(|r| r[13].parse::<f64>().unwrap() < 200.0), "every result lies near its scan");
+    // and tracked with the OXTS records as odometry
+    let tracked = dir.join("track");
+    let args = ["track", "--index", s(&index), "--model", s(&model), "--layout", "kitti360", "--scans", s(&root)];
+    let odo = ["--sequences", "05", "--oxts", s(&oxts), "--imu-to-velo", s(&calib), "--trajectory", s(&traj)];
+    let table = ok(opal_train(&[&args[..], &odo, &["--out", s(&tracked)]].concat()));
+    assert!(table.contains("frames within 5 m"), "{table}");
+    let m = crate::util::json(&tracked.join("metrics.json"));
+    assert_eq!((m["frames"].as_u64(), m["setup"]["odometry"].as_str()), (Some(13), Some("oxts")), "{m}");
+    assert_eq!(crate::train::csv_rows(&tracked.join("track.csv")).len(), 13);
 }
