@@ -8,9 +8,11 @@
 //! Parquet tile database; [`scan`] reads LiDAR scans and pre-processes them like the reference's
 //! loader; [`sim`] simulates labelled KITTI-like drives through a 3-D world built from the map,
 //! in the layout [`scan`] reads; [`shards`] joins scans and tiles into the training shards and reads them back;
-//! [`net`] is the network in Burn (model, backend ops, batches, loss); [`eval`] computes
-//! descriptors, retrieval and recall; [`train`] trains the network with checkpoints (these three
-//! need the default `train` feature, which brings Burn; `opal-build` needs none of them); [`index`]
+//! [`net`] is the network in Burn (model, backend ops, batches, loss, descriptors and top-k);
+//! [`baseline`] holds the hand-crafted methods; [`ranking`] ranks a set's database for its
+//! queries by a method and computes the recalls, [`eval`] reports them; [`train`] trains the
+//! network with checkpoints (these need the default `train` feature, which brings Burn;
+//! `opal-build` needs none of them); [`index`]
 //! describes a map once and locates new scans against it; [`track`] follows a whole drive
 //! along the index's road graph. [`util`]
 //! holds the plumbing every stage shares, [`consts`] the reference's constants and [`error`] the
@@ -45,7 +47,15 @@ pub mod shards;
 #[cfg(feature = "train")]
 pub mod net;
 
-// Descriptors, retrieval, recall.
+// The hand-crafted baselines (Building¹/², Scan Context) and the geometric re-ranking.
+#[cfg(feature = "train")]
+pub mod baseline;
+
+// A set's database ranked for its queries by a method, and the recalls.
+#[cfg(feature = "train")]
+pub mod ranking;
+
+// Evaluation reports.
 #[cfg(feature = "train")]
 pub mod eval;
 

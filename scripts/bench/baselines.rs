@@ -10,8 +10,8 @@
 //! does not depend on where the descriptors came from, only on how many see buildings (a
 //! descriptor without any is skipped), so all of them do here.
 
-use opal::eval::baseline::{rank, Baseline, BaselineConfig};
-use opal::eval::Descriptors;
+use opal::baseline::{rank, Baseline, BaselineConfig};
+use opal::net::retrieval::Descriptors;
 use opal::map::mapdata::MapData;
 use opal::map::mosaic::{Mosaic, Region};
 use opal::map::polar::first_invisible_ring;

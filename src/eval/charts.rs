@@ -1,7 +1,7 @@
 //! The pictures of evaluations: recall@N curves (`recall_curve.png`, `comparison.png`) and the
 //! queries over the map with their top-1 results (`trajectory.png`).
 
-use super::recall::CURVE_N;
+use crate::ranking::CURVE_N;
 use super::QueryResult;
 use crate::error::Result;
 use crate::util::chart::{self, font, Area, Drawn};

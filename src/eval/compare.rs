@@ -4,8 +4,8 @@
 //! [`plot_evaluations`] draws the same picture from finished evaluation folders.
 
 use super::charts::{recall_panel, Curve};
-use super::recall::{CURVE_N, THRESHOLDS_M};
-use super::{evaluate, EvalJob, EvalReport, Method};
+use crate::ranking::{Method, CURVE_N, THRESHOLDS_M};
+use super::{evaluate, EvalJob, EvalReport};
 use crate::error::{Error, Result};
 use crate::util::chart::{self, font, PALETTE};
 use crate::util::output::write_atomic;

@@ -1,7 +1,7 @@
 //! Descriptors of a set's scans and tiles to Parquet, for use outside this tool.
 
-use super::method::{Describer, Method};
-use super::{database, queries, set_members, shard_rows, Members};
+use crate::ranking::method::{Describer, Method};
+use crate::ranking::{database, queries, set_members, shard_rows, Members, ScanPosition};
 use crate::error::{Error, Result};
 use crate::shards::{ShardSet, TileRecord};
 use crate::util::output::write_atomic;
@@ -59,7 +59,7 @@ pub fn embed(method: &Method, shards_dir: &Path, set: &str, out: &Path, verbose:
     let ids =
         UInt64Array::from_iter(std::iter::repeat_n(None, frames.len()).chain(tiles.iter().map(|t| Some(t.tile_id))));
     // positions: the scans' (when known), then the tiles'
-    let coordinate = |scan: &dyn Fn(&super::ScanPosition) -> Option<f64>, tile: &dyn Fn(&TileRecord) -> f64| {
+    let coordinate = |scan: &dyn Fn(&ScanPosition) -> Option<f64>, tile: &dyn Fn(&TileRecord) -> f64| {
         let v: Vec<Option<f64>> = positions.iter().map(scan).chain(tiles.iter().map(|t| Some(tile(t)))).collect();
         Arc::new(Float64Array::from(v)) as ArrayRef
     };

@@ -2,8 +2,8 @@
 //! `trajectory.png` (the queries over the map, coloured by their top-1 distance).
 
 use super::charts::{recall_panel, write_trajectory, Curve, MapPicture};
-use super::recall::THRESHOLDS_M;
-use super::{EvalJob, EvalReport, Method};
+use crate::ranking::{Method, THRESHOLDS_M};
+use super::{EvalJob, EvalReport};
 use crate::error::Result;
 use crate::shards::TileRecord;
 use crate::util::chart::{self, PALETTE};

@@ -6,7 +6,7 @@
 use super::format::IndexTile;
 use super::search::{Index, Search};
 use crate::error::{Error, Result};
-use crate::eval::recall::{dist, recalls, top_one_percent, Recalls, CURVE_N};
+use crate::ranking::recall::{dist, recalls, top_one_percent, Recalls, CURVE_N};
 use crate::geo::projection::Projection;
 use crate::net::model::Opal;
 use crate::net::retrieval::{scan_descriptors, SCANS_PER_BATCH};
@@ -26,7 +26,7 @@ pub struct LocateJob<'a> {
     pub top_k: usize,
     pub search: Search,
     /// Re-rank the first this many candidates with Building²'s shift search
-    /// ([`crate::eval::rerank`]).
+    /// ([`crate::baseline::rerank`]).
     pub rerank: Option<usize>,
     pub options: Options,
     /// Refuse a scan with fewer points than this after the filter (its file named); below
@@ -103,7 +103,7 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
     // the recall table reads the top-1 % and the curve's 25
     let k = if truth { job.top_k.max(CURVE_N).max(top_one_percent(job.index.len())) } else { job.top_k };
     let k = k.max(job.rerank.unwrap_or(0));
-    let buildings = crate::eval::baseline::BaselineConfig::default();
+    let buildings = crate::baseline::BaselineConfig::default();
     let valid = job.model.valid();
     let progress = if job.verbose { Progress::new("scans", total as u64) } else { Progress::hidden() };
     let (mut out, mut t) = (Vec::with_capacity(total), Timings::default());
@@ -167,7 +167,7 @@ pub fn locate(job: &LocateJob) -> Result<Located> {
 /// index's building ranges of those tiles.
 fn rerank_by_buildings(
     index: &Index,
-    cfg: &crate::eval::baseline::BaselineConfig,
+    cfg: &crate::baseline::BaselineConfig,
     scans: &[ScanRecord],
     top: &[Vec<(usize, f32)>],
     candidates: usize,
@@ -181,8 +181,8 @@ fn rerank_by_buildings(
         let i = rows.binary_search(&row).expect("every candidate's rays are read");
         &rays[i * n..(i + 1) * n]
     };
-    let desc = cfg.scans(crate::eval::baseline::Baseline::Building2, scans);
-    Ok(crate::eval::rerank::rerank(top, &desc, of, candidates))
+    let desc = cfg.scans(crate::baseline::Baseline::Building2, scans);
+    Ok(crate::baseline::rerank::rerank(top, &desc, of, candidates))
 }
 
 /// One East-North frame for every tile of an index and the scans: the first database's

@@ -14,9 +14,9 @@ pub fn temperature_grid(unit: f64) -> Vec<f64> {
 
 /// The median spread (best minus worst finite score) of the frames' top-K lists: the scores'
 /// natural unit (cosine similarity for OPAL, metres or counts for the baselines).
-pub fn median_spread(tops: &[Vec<(usize, f32)>]) -> Option<f64> {
+pub fn median_spread<'a>(tops: impl IntoIterator<Item = &'a [(usize, f32)]>) -> Option<f64> {
     let mut v: Vec<f64> = tops
-        .iter()
+        .into_iter()
         .filter_map(|t| {
             let finite = t.iter().map(|s| s.1 as f64).filter(|s| s.is_finite());
             let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |a, s| (a.0.min(s), a.1.max(s)));
@@ -55,7 +55,7 @@ mod tests {
         let fit = best_of(vec![[0.1, 0.5], [0.2, 0.9], [0.05, 0.9], [0.4, 0.7]]).unwrap();
         assert_eq!((fit.temperature, fit.within_5m), (0.05, 0.9));
         assert!(best_of(Vec::new()).is_none());
-        let tops = vec![vec![(0, 0.9), (1, 0.5)], vec![(0, 0.8), (1, 0.7), (2, f32::NEG_INFINITY)], vec![(0, 1.0), (1, 0.8)]];
-        assert!((median_spread(&tops).unwrap() - 0.2).abs() < 1e-6);
+        let tops = [vec![(0, 0.9), (1, 0.5)], vec![(0, 0.8), (1, 0.7), (2, f32::NEG_INFINITY)], vec![(0, 1.0), (1, 0.8)]];
+        assert!((median_spread(tops.iter().map(Vec::as_slice)).unwrap() - 0.2).abs() < 1e-6);
     }
 }

@@ -75,7 +75,8 @@ struct NodeScores {
     by_node: HashMap<u32, f64>,
     /// Every other node's.
     floor: f64,
-    /// The scored nodes and their likelihoods, to draw new particles from.
+    /// The scored nodes and their likelihoods summed up to each (a cumulative distribution, to
+    /// draw new particles from by bisection).
     draws: Vec<(u32, f64)>,
 }
 
@@ -106,6 +107,11 @@ impl NodeScores {
         }
         let mut draws: Vec<(u32, f64)> = direct.into_iter().map(|(n, ll)| (n, ll.exp())).collect();
         draws.sort_by_key(|d| d.0);
+        let mut acc = 0.0;
+        for d in &mut draws {
+            acc += d.1;
+            d.1 = acc;
+        }
         Some(NodeScores { by_node, floor: (worst - best) / t, draws })
     }
 
@@ -210,17 +216,9 @@ impl<'g> Filter<'g> {
 
     /// A particle at one of the scored nodes (drawn by likelihood), leaving on one of its roads.
     fn draw_new(&mut self, s: &NodeScores) -> Particle {
-        let total: f64 = s.draws.iter().map(|d| d.1).sum();
-        let mut u = self.rng.unit() * total;
-        let node = s
-            .draws
-            .iter()
-            .find(|d| {
-                u -= d.1;
-                u < 0.0
-            })
-            .unwrap_or(&s.draws[s.draws.len() - 1])
-            .0;
+        let total = s.draws[s.draws.len() - 1].1;
+        let u = self.rng.unit() * total;
+        let node = s.draws[s.draws.partition_point(|d| d.1 <= u).min(s.draws.len() - 1)].0;
         let ways: Vec<f64> = self.graph.bearings(node).collect();
         let heading = if ways.is_empty() {
             (self.rng.unit() * 2.0 - 1.0) * PI

@@ -9,7 +9,7 @@ use super::icp;
 use super::metrics::TrackMetrics;
 use super::motion::{drift, Drift, DriftStats, Motion, Planar};
 use crate::error::{Error, Result};
-use crate::eval::baseline::{self, Baseline, BaselineConfig};
+use crate::baseline::{self, Baseline, BaselineConfig};
 use crate::geo::projection::Projection;
 use crate::index::locate::{check_model, index_projection, SPARSE_POINTS};
 use crate::index::{Index, Search};
@@ -166,8 +166,7 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
     t.graph = t0.elapsed().as_secs_f64();
     let truth = truths(job.source, &proj);
     let frames = score_and_move(job, &used, jump, &mut t)?;
-    let tops: Vec<Vec<(usize, f32)>> = frames.iter().map(|f| f.top.clone()).collect();
-    let unit = median_spread(&tops).unwrap_or(1.0);
+    let unit = median_spread(frames.iter().map(|f| f.top.as_slice())).unwrap_or(1.0);
     let follow = |temperature: f64, t: &mut TrackTimings| {
         let cfg = FilterConfig { particles: job.particles, ..FilterConfig::new(temperature, job.seed) };
         follow(&graph, &frames, cfg, t)
@@ -321,6 +320,10 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
     let progress = if job.verbose { Progress::new("frames", used.len() as u64) } else { Progress::hidden() };
     let mut out: Vec<Frame> = Vec::with_capacity(used.len());
     let (mut reference, mut odometer): (Option<icp::Prepared>, icp::Odometer) = (None, Default::default());
+    let valid = match &job.scorer {
+        Scorer::Opal { model, .. } => Some(model.valid()),
+        Scorer::Baseline { .. } => None,
+    };
     for (c, chunk) in used.chunks(FRAMES_PER_BATCH).enumerate() {
         let t0 = Instant::now();
         let raw: Vec<_> = chunk.par_iter().map(|&k| src.read(k)).collect::<Result<_>>()?;
@@ -334,7 +337,7 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
             })
             .collect::<Result<_>>()?;
         let t2 = Instant::now();
-        let tops = score(job, &records, t)?;
+        let tops = score(job, valid.as_ref(), &records, t)?;
         t.preprocess += (t2 - t1).as_secs_f64();
         t.read += (t1 - t0).as_secs_f64();
         let t3 = Instant::now();
@@ -374,19 +377,20 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
     Ok(out)
 }
 
-/// The top-K of each scan.
-fn score(job: &TrackJob, records: &[ScanRecord], t: &mut TrackTimings) -> Result<Vec<Vec<(usize, f32)>>> {
-    match &job.scorer {
-        Scorer::Opal { model, search, device } => {
+/// The top-K of each scan; `valid` is the OPAL scorer's validation snapshot, taken once a drive.
+fn score(job: &TrackJob, valid: Option<&Opal>, records: &[ScanRecord], t: &mut TrackTimings) -> Result<Vec<Vec<(usize, f32)>>> {
+    match (&job.scorer, valid) {
+        (Scorer::Opal { search, device, .. }, Some(model)) => {
             let t0 = Instant::now();
-            let desc = scan_descriptors(&model.valid(), records, 0, device);
+            let desc = scan_descriptors(model, records, 0, device);
             let t1 = Instant::now();
             let top = job.index.search(&desc, TOP_K, *search, device)?;
             t.describe += (t1 - t0).as_secs_f64();
             t.search += t1.elapsed().as_secs_f64();
             Ok(top)
         }
-        Scorer::Baseline { method, cfg, db } => {
+        (Scorer::Opal { .. }, None) => unreachable!("the OPAL scorer's snapshot is taken before the frames"),
+        (Scorer::Baseline { method, cfg, db }, _) => {
             let t0 = Instant::now();
             let q = cfg.scans(*method, records);
             let t1 = Instant::now();

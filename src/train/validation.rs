@@ -42,8 +42,8 @@ pub fn pair_descriptors(
 /// over their queries.
 pub fn road_recall(model: &Opal, shards: &ShardSet, sets: &[String], device: &Device) -> Result<f64> {
     let source = std::path::PathBuf::from("(training)");
-    let method = crate::eval::Method::Opal { model, source: &source, device };
-    let (hits, total) = crate::eval::top1_hits(&method, shards, sets, crate::eval::THRESHOLDS_M[1])?;
+    let method = crate::ranking::Method::Opal { model, source: &source, device };
+    let (hits, total) = crate::ranking::top1_hits(&method, shards, sets, crate::ranking::THRESHOLDS_M[1])?;
     Ok(hits as f64 / total.max(1) as f64)
 }
 

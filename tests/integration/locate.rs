@@ -140,9 +140,9 @@ fn locate_on_the_real_labelled_frames_gives_evals_top_k_and_recall() {
     // eval's ranking: its top_k over the set's descriptors (those of the embed file)
     let rows = read_embed(&embed);
     let flat =
-        |r: &[EmbedRow]| opal::eval::Descriptors { dim: 512, values: r.iter().flat_map(|r| r.3.clone()).collect() };
+        |r: &[EmbedRow]| opal::net::retrieval::Descriptors { dim: 512, values: r.iter().flat_map(|r| r.3.clone()).collect() };
     let (queries, db) = (flat(&rows[..3]), flat(&rows[3..]));
-    let expected = opal::eval::top_k(&queries, &db, 5, &Device::flex());
+    let expected = opal::net::retrieval::top_k(&queries, &db, 5, &Device::flex());
     let ids: Vec<u64> = rows[3..].iter().map(|r| r.1.unwrap()).collect();
     let eval_dir = dir.join("eval");
     let args = ["eval", "--model", s(&model), "--shards", s(&f.shards), "--set", "eval-00-roads00", "--map"];

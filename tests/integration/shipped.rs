@@ -4,7 +4,8 @@
 use crate::train::{csv_rows, fixture, tiny_run};
 use crate::util::{fails_with, json, ok, opal_build, opal_train, sample, scratch};
 use burn::prelude::Device;
-use opal::eval::{evaluate, EvalJob, Method};
+use opal::eval::{evaluate, EvalJob};
+use opal::ranking::Method;
 use std::path::Path;
 
 const MODEL: &str = "models/opal-small-sim-liechtenstein";

@@ -39,7 +39,7 @@ fn agreement(args: AgreementArgs) -> Result<()> {
     let map = opal::map::mapdata::MapData::build(&osm, &proj, region.rect(), args.map.areas)?;
     let footprints = opal::map::footprints::Footprints::of(&map);
     let dir = args.scans.join("sequences").join(&args.seq);
-    let a = opal::eval::baseline::agreement::drive_agreement(&footprints, &proj, &dir, &args.seq)?;
+    let a = opal::baseline::agreement::drive_agreement(&footprints, &proj, &dir, &args.seq)?;
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&a)? + "\n";
         opal::util::output::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))?;

@@ -4,8 +4,9 @@
 use crate::args::{BaselineArgs, EmbedArgs, EvalArgs, MapName, MethodName, NetworkArgs};
 use anyhow::Result;
 use burn::prelude::Device;
-use opal::eval::baseline::{Baseline, BaselineConfig, BuildingMap};
-use opal::eval::{compare, embed, evaluate, EvalJob, Method};
+use opal::baseline::{Baseline, BaselineConfig, BuildingMap};
+use opal::eval::{compare, embed, evaluate, EvalJob};
+use opal::ranking::Method;
 use opal::net::model::Opal;
 use std::path::PathBuf;
 use std::time::Instant;

@@ -4,7 +4,7 @@ use crate::args::{MethodName, TrackArgs};
 use crate::locate::frame_range;
 use crate::methods::load_network;
 use anyhow::{Context, Result};
-use opal::eval::baseline::{Baseline, BaselineConfig};
+use opal::baseline::{Baseline, BaselineConfig};
 use opal::geo::positions::{self, read_headings, read_kitti_velo_poses, read_oxts, read_oxts_yaws};
 use opal::geo::projection::Projection;
 use opal::index::locate::index_projection;

@@ -2,7 +2,7 @@
 //! turned into the two things an evaluation needs: descriptors of scans and tiles, and the
 //! top-k database rows of every query.
 
-use super::baseline::{self, Baseline, BaselineConfig};
+use crate::baseline::{self, Baseline, BaselineConfig};
 use crate::net::batch::PolarResampler;
 use crate::net::model::Opal;
 use crate::net::retrieval::{

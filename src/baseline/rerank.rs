@@ -5,8 +5,8 @@
 //! buildings cannot tell (a candidate without buildings, a scan without them), the buildings'
 //! where the network sees look-alikes.
 
-use super::baseline::building::{self, Query};
-use super::baseline::Ranked;
+use super::building::{self, Query};
+use super::Ranked;
 use crate::net::retrieval::Descriptors;
 use rayon::prelude::*;
 

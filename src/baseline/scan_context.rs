@@ -187,10 +187,10 @@ mod tests {
     #[test]
     fn tiles_with_buildings_are_their_own_best_match_through_the_ring_key() {
         let sc = ScanContext::BINARY;
-        let tiles = crate::eval::baseline::building::tests::karlsruhe_tiles();
+        let tiles = crate::baseline::building::tests::karlsruhe_tiles();
         let contexts: Vec<Vec<f32>> = tiles.iter().map(|t| sc.osm(&t.0)).collect();
         let cfg = super::super::BaselineConfig { candidates: Some(10), ..Default::default() };
-        let db = crate::eval::Descriptors { dim: sc.cells(), values: contexts.concat() };
+        let db = crate::net::retrieval::Descriptors { dim: sc.cells(), values: contexts.concat() };
         let hidden = crate::util::progress::Progress::hidden();
         let all = super::super::rank(super::super::Baseline::ScanContextBinary, &cfg, &db, &db, 10, &hidden);
         for (i, ranked) in all.iter().enumerate() {

@@ -6,10 +6,11 @@
 //! scans' points with their labels; the tiles' building rays (ray-cast from the footprints
 //! when the database was built), rasters and first invisible rings. How a drive's building
 //! points agree with its map bin by bin ([`agreement`]) measures simulated worlds against real
-//! ones.
+//! ones. The network's candidates re-ranked by Building²'s shift search: [`rerank`].
 
 pub mod agreement;
 pub mod building;
+pub mod rerank;
 pub mod rms;
 pub mod scan_context;
 
