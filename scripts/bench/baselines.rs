@@ -11,10 +11,10 @@
 //! descriptor without any is skipped), so all of them do here.
 
 use opal::baseline::{rank, Baseline, BaselineConfig};
-use opal::net::retrieval::Descriptors;
 use opal::map::mapdata::MapData;
 use opal::map::mosaic::{Mosaic, Region};
 use opal::map::polar::first_invisible_ring;
+use opal::net::retrieval::Descriptors;
 use opal::shards::ScanRecord;
 use opal::util::progress::Progress;
 use opal::util::rng::Rng;

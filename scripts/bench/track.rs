@@ -47,7 +47,9 @@ fn drive(frames: usize, span: f64) -> Vec<Planar> {
     for i in 1..frames {
         let (dx, dy) = (p.yaw.cos().round(), p.yaw.sin().round());
         let (nx, ny) = (p.x + 4.0 * dx, p.y + 4.0 * dy);
-        if (!(0.0..=span).contains(&nx) || !(0.0..=span).contains(&ny)) || (i.is_multiple_of(75) && nx % 100.0 == 0.0 && ny % 100.0 == 0.0) {
+        if (!(0.0..=span).contains(&nx) || !(0.0..=span).contains(&ny))
+            || (i.is_multiple_of(75) && nx % 100.0 == 0.0 && ny % 100.0 == 0.0)
+        {
             p.yaw += if rng.unit() < 0.5 { std::f64::consts::FRAC_PI_2 } else { -std::f64::consts::FRAC_PI_2 };
             let (dx, dy) = (p.yaw.cos().round(), p.yaw.sin().round());
             if !(0.0..=span).contains(&(p.x + 4.0 * dx)) || !(0.0..=span).contains(&(p.y + 4.0 * dy)) {

@@ -1,9 +1,9 @@
 //! The pictures of evaluations: recall@N curves (`recall_curve.png`, `comparison.png`) and the
 //! queries over the map with their top-1 results (`trajectory.png`).
 
-use crate::ranking::CURVE_N;
 use super::QueryResult;
 use crate::error::Result;
+use crate::ranking::CURVE_N;
 use crate::util::chart::{self, font, Area, Drawn};
 use plotters::prelude::*;
 use std::path::Path;

@@ -4,9 +4,9 @@
 //! [`plot_evaluations`] draws the same picture from finished evaluation folders.
 
 use super::charts::{recall_panel, Curve};
-use crate::ranking::{Method, CURVE_N, THRESHOLDS_M};
 use super::{evaluate, EvalJob, EvalReport};
 use crate::error::{Error, Result};
+use crate::ranking::{Method, CURVE_N, THRESHOLDS_M};
 use crate::util::chart::{self, font, PALETTE};
 use crate::util::output::write_atomic;
 use std::io::Write;

@@ -1,8 +1,8 @@
 //! Descriptors of a set's scans and tiles to Parquet, for use outside this tool.
 
+use crate::error::{Error, Result};
 use crate::ranking::method::{Describer, Method};
 use crate::ranking::{database, queries, set_members, shard_rows, Members, ScanPosition};
-use crate::error::{Error, Result};
 use crate::shards::{ShardSet, TileRecord};
 use crate::util::output::write_atomic;
 use crate::util::parquet::{self, fixed_size_list};

@@ -11,9 +11,9 @@ pub use compare::compare;
 pub use embed::embed;
 
 use crate::error::Result;
+use crate::ranking::method::Describer;
 use crate::ranking::recall::dist;
 use crate::ranking::{recalls, retrieve, Method, Recalls, Retrieval, RetrievalJob, THRESHOLDS_M};
-use crate::ranking::method::Describer;
 use crate::shards::ShardSet;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -74,7 +74,6 @@ pub struct EvalReport {
     pub unmatched: usize,
     pub seconds: f64,
 }
-
 
 /// Evaluate a method on a set: descriptors, retrieval, recalls, and the files of `out`
 /// (`metrics.json`, `recall_curve.csv`, `recall_curve.png`, `queries.csv`, `trajectory.png`).

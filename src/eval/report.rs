@@ -2,9 +2,9 @@
 //! `trajectory.png` (the queries over the map, coloured by their top-1 distance).
 
 use super::charts::{recall_panel, write_trajectory, Curve, MapPicture};
-use crate::ranking::{Method, THRESHOLDS_M};
 use super::{EvalJob, EvalReport};
 use crate::error::Result;
+use crate::ranking::{Method, THRESHOLDS_M};
 use crate::shards::TileRecord;
 use crate::util::chart::{self, PALETTE};
 use crate::util::output::write_atomic;

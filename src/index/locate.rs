@@ -6,10 +6,10 @@
 use super::format::IndexTile;
 use super::search::{Index, Search};
 use crate::error::{Error, Result};
-use crate::ranking::recall::{dist, recalls, top_one_percent, Recalls, CURVE_N};
 use crate::geo::projection::Projection;
 use crate::net::model::Opal;
 use crate::net::retrieval::{scan_descriptors, SCANS_PER_BATCH};
+use crate::ranking::recall::{dist, recalls, top_one_percent, Recalls, CURVE_N};
 use crate::scan::lidar::Options;
 use crate::shards::{ScanRecord, ScanSource};
 use crate::util::progress::Progress;

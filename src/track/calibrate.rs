@@ -55,7 +55,8 @@ mod tests {
         let fit = best_of(vec![[0.1, 0.5], [0.2, 0.9], [0.05, 0.9], [0.4, 0.7]]).unwrap();
         assert_eq!((fit.temperature, fit.within_5m), (0.05, 0.9));
         assert!(best_of(Vec::new()).is_none());
-        let tops = [vec![(0, 0.9), (1, 0.5)], vec![(0, 0.8), (1, 0.7), (2, f32::NEG_INFINITY)], vec![(0, 1.0), (1, 0.8)]];
+        let tops =
+            [vec![(0, 0.9), (1, 0.5)], vec![(0, 0.8), (1, 0.7), (2, f32::NEG_INFINITY)], vec![(0, 1.0), (1, 0.8)]];
         assert!((median_spread(tops.iter().map(Vec::as_slice)).unwrap() - 0.2).abs() < 1e-6);
     }
 }

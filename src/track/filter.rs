@@ -84,11 +84,8 @@ impl NodeScores {
     /// `top` (index rows and scores, higher better; non-finite ones ignored) at temperature `t`;
     /// `None` when no score is finite.
     fn new(graph: &RoadGraph, top: &[(usize, f32)], t: f64) -> Option<NodeScores> {
-        let finite: Vec<(u32, f64)> = top
-            .iter()
-            .filter(|s| s.1.is_finite())
-            .map(|&(row, s)| (graph.node_of_row[row], s as f64))
-            .collect();
+        let finite: Vec<(u32, f64)> =
+            top.iter().filter(|s| s.1.is_finite()).map(|&(row, s)| (graph.node_of_row[row], s as f64)).collect();
         let best = finite.iter().map(|s| s.1).fold(f64::NEG_INFINITY, f64::max);
         let worst = finite.iter().map(|s| s.1).fold(f64::INFINITY, f64::min);
         if finite.is_empty() {
@@ -186,7 +183,8 @@ impl<'g> Filter<'g> {
             self.w_fast += ALPHA_FAST * (mean - self.w_fast);
             self.w_slow += ALPHA_SLOW * (mean - self.w_slow);
         }
-        let share = (1.0 - self.w_fast / self.w_slow.max(f64::MIN_POSITIVE)).clamp(self.cfg.inject_min, self.cfg.inject_max);
+        let share =
+            (1.0 - self.w_fast / self.w_slow.max(f64::MIN_POSITIVE)).clamp(self.cfg.inject_min, self.cfg.inject_max);
         let n = self.particles.len();
         let fresh = ((share * n as f64).round() as usize).min(n);
         let total: f64 = lik.iter().sum();
@@ -258,7 +256,8 @@ impl<'g> Filter<'g> {
                 break;
             }
             let k = members.len() as f64;
-            centre = [members.iter().map(|p| xy(p)[0]).sum::<f64>() / k, members.iter().map(|p| xy(p)[1]).sum::<f64>() / k];
+            centre =
+                [members.iter().map(|p| xy(p)[0]).sum::<f64>() / k, members.iter().map(|p| xy(p)[1]).sum::<f64>() / k];
         }
         let (s, c) = members.iter().fold((0.0, 0.0), |a, p| (a.0 + p.heading.sin(), a.1 + p.heading.cos()));
         Some(Estimate {

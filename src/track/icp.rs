@@ -305,7 +305,9 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
         };
         let step = Pose { r: rotation([d[0], d[1], d[2]]), t: [d[3], d[4], d[5]] };
         t = step.then(&t);
-        if dot([d[0], d[1], d[2]], [d[0], d[1], d[2]]).sqrt() < 1e-5 && dot([d[3], d[4], d[5]], [d[3], d[4], d[5]]).sqrt() < 1e-4 {
+        if dot([d[0], d[1], d[2]], [d[0], d[1], d[2]]).sqrt() < 1e-5
+            && dot([d[3], d[4], d[5]], [d[3], d[4], d[5]]).sqrt() < 1e-4
+        {
             break;
         }
     }
@@ -467,8 +469,11 @@ mod tests {
     #[test]
     fn normals_of_a_plane_and_eigen_pairs() {
         // points on the plane z = 0.3 x: normal along (-0.3, 0, 1)
-        let pts: Vec<[f32; 4]> =
-            (0..400).map(|i| [10.0 + (i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 0.3 * (10.0 + (i % 20) as f32 * 0.05), 0.0]).collect();
+        let pts: Vec<[f32; 4]> = (0..400)
+            .map(|i| {
+                [10.0 + (i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 0.3 * (10.0 + (i % 20) as f32 * 0.05), 0.0]
+            })
+            .collect();
         let t = Target::new(&pts, 4.0);
         assert_eq!(t.planes.len(), 1);
         let (_, n) = *t.planes.values().next().unwrap();

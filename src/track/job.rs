@@ -8,8 +8,8 @@ use super::graph::RoadGraph;
 use super::icp;
 use super::metrics::TrackMetrics;
 use super::motion::{drift, Drift, DriftStats, Motion, Planar};
-use crate::error::{Error, Result};
 use crate::baseline::{self, Baseline, BaselineConfig};
+use crate::error::{Error, Result};
 use crate::geo::projection::Projection;
 use crate::index::locate::{check_model, index_projection, SPARSE_POINTS};
 use crate::index::{Index, Search};
@@ -141,9 +141,10 @@ fn plan(source: &ScanSource, kidnap: Option<(i32, usize)>) -> Result<(Vec<usize>
     let Some((frame, offset)) = kidnap else {
         return Ok(((0..n).collect(), None));
     };
-    let k = source.frames.iter().position(|f| f.0 == frame).ok_or_else(|| {
-        Error::Usage(format!("kidnap at frame {frame}: sequence {} has no such frame", source.seq))
-    })?;
+    let k =
+        source.frames.iter().position(|f| f.0 == frame).ok_or_else(|| {
+            Error::Usage(format!("kidnap at frame {frame}: sequence {} has no such frame", source.seq))
+        })?;
     if k == 0 || k + offset >= n || offset == 0 {
         return Err(Error::Usage(format!(
             "kidnap at frame {frame} by {offset} frames: needs a frame before it and a scan {offset} frames after it"
@@ -173,11 +174,10 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
     };
     let fit = match job.temperature {
         Temperature::Fit => {
-            let truth_at: Vec<[f64; 2]> = used
-                .iter()
-                .map(|&k| truth.xy[k])
-                .collect::<Option<_>>()
-                .ok_or_else(|| Error::Usage("fitting the temperature needs every frame's true position (a trajectory)".into()))?;
+            let truth_at: Vec<[f64; 2]> =
+                used.iter().map(|&k| truth.xy[k]).collect::<Option<_>>().ok_or_else(|| {
+                    Error::Usage("fitting the temperature needs every frame's true position (a trajectory)".into())
+                })?;
             fit_by_filter(unit, &truth_at, |temp| follow(temp, &mut TrackTimings::default()))
         }
         _ => None,
@@ -378,7 +378,12 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
 }
 
 /// The top-K of each scan; `valid` is the OPAL scorer's validation snapshot, taken once a drive.
-fn score(job: &TrackJob, valid: Option<&Opal>, records: &[ScanRecord], t: &mut TrackTimings) -> Result<Vec<Vec<(usize, f32)>>> {
+fn score(
+    job: &TrackJob,
+    valid: Option<&Opal>,
+    records: &[ScanRecord],
+    t: &mut TrackTimings,
+) -> Result<Vec<Vec<(usize, f32)>>> {
     match (&job.scorer, valid) {
         (Scorer::Opal { search, device, .. }, Some(model)) => {
             let t0 = Instant::now();

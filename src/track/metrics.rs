@@ -100,7 +100,8 @@ impl TrackMetrics {
         let m = |v: f64| format!("{v:5.0} m");
         let mut s = format!("{:<28} {:>10} {:>10}\n", "", "single", "tracked");
         s += &format!("{:<28} {:>10} {:>10}\n", "frames within 5 m", pct(self.single_within_5m), pct(self.within_5m));
-        s += &format!("{:<28} {:>10} {:>10}\n", "frames within 10 m", pct(self.single_within_10m), pct(self.within_10m));
+        s +=
+            &format!("{:<28} {:>10} {:>10}\n", "frames within 10 m", pct(self.single_within_10m), pct(self.within_10m));
         s += &format!("{:<28} {:>10} {:>10}\n", "within 5 m after first fix", "", opt(self.after_fix_within_5m, &pct));
         s += &format!("{:<28} {:>10} {:>10}\n", "driven to first fix", "", opt(self.first_fix_m, &m));
         if let Some(k) = &self.kidnap {

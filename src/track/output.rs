@@ -43,7 +43,9 @@ pub fn csv(rows: &[TrackRow]) -> String {
             u8::from(r.odometry_fallback)
         );
         if truth {
-            let e = |v: Option<f64>| v.map_or(String::new(), |v| if v.is_finite() { format!("{v:.2}") } else { "inf".into() });
+            let e = |v: Option<f64>| {
+                v.map_or(String::new(), |v| if v.is_finite() { format!("{v:.2}") } else { "inf".into() })
+            };
             let _ = write!(s, ",{},{}", e(r.error_m), e(r.single_error_m));
         }
         s.push('\n');

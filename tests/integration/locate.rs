@@ -139,8 +139,10 @@ fn locate_on_the_real_labelled_frames_gives_evals_top_k_and_recall() {
     ok(opal_train(&[&args[..], &["--out", s(&embed), "-q"]].concat()));
     // eval's ranking: its top_k over the set's descriptors (those of the embed file)
     let rows = read_embed(&embed);
-    let flat =
-        |r: &[EmbedRow]| opal::net::retrieval::Descriptors { dim: 512, values: r.iter().flat_map(|r| r.3.clone()).collect() };
+    let flat = |r: &[EmbedRow]| opal::net::retrieval::Descriptors {
+        dim: 512,
+        values: r.iter().flat_map(|r| r.3.clone()).collect(),
+    };
     let (queries, db) = (flat(&rows[..3]), flat(&rows[3..]));
     let expected = opal::net::retrieval::top_k(&queries, &db, 5, &Device::flex());
     let ids: Vec<u64> = rows[3..].iter().map(|r| r.1.unwrap()).collect();

@@ -6,8 +6,8 @@ use anyhow::Result;
 use burn::prelude::Device;
 use opal::baseline::{Baseline, BaselineConfig, BuildingMap};
 use opal::eval::{compare, embed, evaluate, EvalJob};
-use opal::ranking::Method;
 use opal::net::model::Opal;
+use opal::ranking::Method;
 use std::path::PathBuf;
 use std::time::Instant;
 

@@ -53,7 +53,8 @@ fn odometry(a: &TrackArgs, src: &ScanSource, proj: &Projection) -> Result<Odomet
     };
     if let (Some(poses), Some(calib)) = (&a.poses, &a.calib) {
         let v = read_kitti_velo_poses(poses, calib)?;
-        let p = src.frames.iter().map(|f| frame_of(f.0, v.len(), poses).map(|i| planar(&v[i]))).collect::<Result<_>>()?;
+        let p =
+            src.frames.iter().map(|f| frame_of(f.0, v.len(), poses).map(|i| planar(&v[i]))).collect::<Result<_>>()?;
         return Ok(Odometry::Poses(p));
     }
     if let (Some(dir), Some(imu)) = (&a.oxts, &a.imu_to_velo) {
@@ -63,7 +64,10 @@ fn odometry(a: &TrackArgs, src: &ScanSource, proj: &Projection) -> Result<Odomet
             .frames
             .iter()
             .map(|f| {
-                let i = pos.iter().position(|p| p.frame == f.0).with_context(|| format!("{}: no record for frame {}", dir.display(), f.0))?;
+                let i = pos
+                    .iter()
+                    .position(|p| p.frame == f.0)
+                    .with_context(|| format!("{}: no record for frame {}", dir.display(), f.0))?;
                 let [x, y] = proj.project_unchecked(pos[i].lat, pos[i].lon);
                 Ok(Planar { x, y, yaw: yaws[i].1 })
             })
@@ -90,7 +94,9 @@ fn baseline_db(index: &Index, method: Baseline, cfg: &BaselineConfig) -> Result<
     }
     let mut values = Vec::with_capacity(index.len() * sc.cells());
     for t in &index.tiles {
-        values.extend(by_id.get(&t.tile_id).with_context(|| format!("tile {} is in no database of the index", t.tile_id))?);
+        values.extend(
+            by_id.get(&t.tile_id).with_context(|| format!("tile {} is in no database of the index", t.tile_id))?,
+        );
     }
     Ok(Descriptors { dim: sc.cells(), values })
 }
