@@ -6,7 +6,7 @@
 
 use crate::geo::positions::Pose;
 use rayon::prelude::*;
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 /// Voxel edges of the levels, coarse to fine (metres). The coarsest pairs points up to about
 /// one and a half voxels apart, so a first guess may be 4-5 m off.
@@ -16,6 +16,9 @@ pub const MIN_RANGE_M: f64 = 3.0;
 pub const MAX_RANGE_M: f64 = 60.0;
 /// Gauss-Newton steps per level at most.
 const ITERATIONS: usize = 25;
+/// A level has converged when a step turns less than this and moves less than this.
+const CONVERGED_RAD: f64 = 1e-5;
+const CONVERGED_M: f64 = 1e-4;
 /// Huber's threshold, in voxels.
 const HUBER: f64 = 0.15;
 /// The guess fits well unless its coarse energy is this many times the drive's typical one.
@@ -60,14 +63,80 @@ fn around(k: Key) -> impl Iterator<Item = Key> {
     (0..27).map(move |i| (k.0 + i % 3 - 1, k.1 + i / 3 % 3 - 1, k.2 + i / 9 - 1))
 }
 
-/// One point per voxel of `points` within the range: the first in the scan's order (as
-/// KISS-ICP keeps), in voxel order.
-pub fn voxel_points(points: &[[f32; 4]], voxel: f64) -> Vec<V3> {
-    let mut first: HashMap<Key, V3> = HashMap::new();
-    for q in in_range(points) {
-        first.entry(key(q, voxel)).or_insert(q);
+/// What a voxel holds of a scan: its first point in the scan's order (the one a registered scan
+/// keeps, as KISS-ICP does) and the moments of all its points (for the reference's plane).
+/// Moments add up, so a coarser voxel is the sum of the finer ones it holds.
+#[derive(Clone, Copy)]
+struct Cell {
+    first: (usize, V3),
+    n: u32,
+    sum: V3,
+    outer: [[f64; 3]; 3],
+}
+
+impl Cell {
+    fn empty(first: (usize, V3)) -> Cell {
+        Cell { first, n: 0, sum: [0.0; 3], outer: [[0.0; 3]; 3] }
     }
-    let mut v: Vec<(Key, V3)> = first.into_iter().collect();
+
+    fn add(&mut self, q: V3) {
+        self.n += 1;
+        for i in 0..3 {
+            self.sum[i] += q[i];
+            for j in 0..3 {
+                self.outer[i][j] += q[i] * q[j];
+            }
+        }
+    }
+
+    fn merge(&mut self, o: &Cell) {
+        if o.first.0 < self.first.0 {
+            self.first = o.first;
+        }
+        self.n += o.n;
+        for i in 0..3 {
+            self.sum[i] += o.sum[i];
+            for j in 0..3 {
+                self.outer[i][j] += o.outer[i][j];
+            }
+        }
+    }
+
+    /// The centroid and the normal of the voxel's points, where it holds enough of them and
+    /// they are flat.
+    fn plane(&self) -> Option<(V3, V3)> {
+        if self.n < PLANE_POINTS {
+            return None;
+        }
+        let n = self.n as f64;
+        let mean = self.sum.map(|c| c / n);
+        let cov = [0, 1, 2].map(|i| [0, 1, 2].map(|j| self.outer[i][j] / n - mean[i] * mean[j]));
+        plane_normal(cov).map(|normal| (mean, normal))
+    }
+}
+
+/// The cells of `points` (x, y, z, intensity) within the range in voxels of edge `voxel`.
+fn cells(points: &[[f32; 4]], voxel: f64) -> HashMap<Key, Cell> {
+    let mut cells: HashMap<Key, Cell> = HashMap::default();
+    for (i, q) in in_range(points).enumerate() {
+        cells.entry(key(q, voxel)).or_insert_with(|| Cell::empty((i, q))).add(q);
+    }
+    cells
+}
+
+/// The cells of voxels twice the edge of `fine`'s.
+fn coarser(fine: &HashMap<Key, Cell>) -> HashMap<Key, Cell> {
+    let mut out: HashMap<Key, Cell> = HashMap::default();
+    for (k, c) in fine {
+        let up = (k.0.div_euclid(2), k.1.div_euclid(2), k.2.div_euclid(2));
+        out.entry(up).and_modify(|e| e.merge(c)).or_insert(*c);
+    }
+    out
+}
+
+/// One point per voxel of `cells`: each voxel's first, in voxel order.
+fn samples(cells: &HashMap<Key, Cell>) -> Vec<V3> {
+    let mut v: Vec<(Key, V3)> = cells.iter().map(|(k, c)| (*k, c.first.1)).collect();
     v.sort_by_key(|e| e.0);
     v.into_iter().map(|e| e.1).collect()
 }
@@ -82,32 +151,9 @@ pub struct Target {
 const PLANE_POINTS: u32 = 5;
 
 impl Target {
-    /// The planes of `points` (x, y, z, intensity) within the range in voxels of edge `voxel`:
-    /// each voxel's centroid and the normal of its points, where it holds enough of them and
-    /// they are flat.
-    pub fn new(points: &[[f32; 4]], voxel: f64) -> Target {
-        let mut moments: HashMap<Key, (u32, V3, [[f64; 3]; 3])> = HashMap::new();
-        for q in in_range(points) {
-            let e = moments.entry(key(q, voxel)).or_insert((0, [0.0; 3], [[0.0; 3]; 3]));
-            e.0 += 1;
-            for i in 0..3 {
-                e.1[i] += q[i];
-                for j in 0..3 {
-                    e.2[i][j] += q[i] * q[j];
-                }
-            }
-        }
-        let planes = moments
-            .into_iter()
-            .filter(|(_, m)| m.0 >= PLANE_POINTS)
-            .filter_map(|(k, (n, sum, outer))| {
-                let n = n as f64;
-                let mean = sum.map(|c| c / n);
-                let cov = [0, 1, 2].map(|i| [0, 1, 2].map(|j| outer[i][j] / n - mean[i] * mean[j]));
-                plane_normal(cov).map(|normal| (k, (mean, normal)))
-            })
-            .collect();
-        Target { voxel, planes }
+    /// The planes of `cells`, voxels of edge `voxel`.
+    fn new(cells: &HashMap<Key, Cell>, voxel: f64) -> Target {
+        Target { voxel, planes: cells.iter().filter_map(|(k, c)| c.plane().map(|p| (*k, p))).collect() }
     }
 
     /// The plane whose centroid is nearest `p` within one and a half voxels.
@@ -305,8 +351,8 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
         };
         let step = Pose { r: rotation([d[0], d[1], d[2]]), t: [d[3], d[4], d[5]] };
         t = step.then(&t);
-        if dot([d[0], d[1], d[2]], [d[0], d[1], d[2]]).sqrt() < 1e-5
-            && dot([d[3], d[4], d[5]], [d[3], d[4], d[5]]).sqrt() < 1e-4
+        if dot([d[0], d[1], d[2]], [d[0], d[1], d[2]]).sqrt() < CONVERGED_RAD
+            && dot([d[3], d[4], d[5]], [d[3], d[4], d[5]]).sqrt() < CONVERGED_M
         {
             break;
         }
@@ -322,10 +368,18 @@ pub struct Prepared {
 }
 
 impl Prepared {
+    /// `points` (x, y, z, intensity) within the range, voxelised once at the finest level; each
+    /// coarser level (twice the edge) merges the voxels of the one below.
     pub fn new(points: &[[f32; 4]]) -> Prepared {
+        let finest = LEVELS_M.len() - 1;
+        let mut levels = vec![cells(points, LEVELS_M[finest])];
+        for _ in 0..finest {
+            levels.push(coarser(levels.last().expect("the finest level")));
+        }
+        levels.reverse();
         Prepared {
-            samples: LEVELS_M.iter().map(|&v| voxel_points(points, v)).collect(),
-            planes: LEVELS_M.iter().map(|&v| Target::new(points, v)).collect(),
+            samples: levels.iter().map(samples).collect(),
+            planes: levels.iter().zip(LEVELS_M).map(|(c, v)| Target::new(c, v)).collect(),
         }
     }
 }
@@ -467,6 +521,20 @@ mod tests {
     }
 
     #[test]
+    fn each_level_is_twice_the_next_and_its_voxels_merge_the_finer_ones() {
+        for w in LEVELS_M.windows(2) {
+            assert_eq!(w[0], 2.0 * w[1]);
+        }
+        let pts = scene_from(&Pose::IDENTITY);
+        let prepared = Prepared::new(&pts);
+        for (level, &v) in LEVELS_M.iter().enumerate() {
+            let direct = cells(&pts, v);
+            assert_eq!(prepared.planes[level].planes.len(), Target::new(&direct, v).planes.len(), "level {v} m");
+            assert_eq!(prepared.samples[level], samples(&direct), "level {v} m");
+        }
+    }
+
+    #[test]
     fn normals_of_a_plane_and_eigen_pairs() {
         // points on the plane z = 0.3 x: normal along (-0.3, 0, 1)
         let pts: Vec<[f32; 4]> = (0..400)
@@ -474,13 +542,13 @@ mod tests {
                 [10.0 + (i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 0.3 * (10.0 + (i % 20) as f32 * 0.05), 0.0]
             })
             .collect();
-        let t = Target::new(&pts, 4.0);
+        let t = Target::new(&cells(&pts, 4.0), 4.0);
         assert_eq!(t.planes.len(), 1);
         let (_, n) = *t.planes.values().next().unwrap();
         let e = [-0.3, 0.0, 1.0].map(|c: f64| c / 1.09f64.sqrt());
         assert!(dot(n, e).abs() > 1.0 - 1e-6, "{n:?}");
         // a line has no plane
         let line: Vec<[f32; 4]> = (0..40).map(|i| [10.0 + i as f32 * 0.05, 0.0, 0.0, 0.0]).collect();
-        assert!(Target::new(&line, 4.0).planes.is_empty());
+        assert!(Target::new(&cells(&line, 4.0), 4.0).planes.is_empty());
     }
 }
