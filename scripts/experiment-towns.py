@@ -190,15 +190,31 @@ def lineage(run: Path) -> list:
           "| run | epoch | steps on the path | CPU-hours spent | validation recall @5 m |", "|---|---:|---:|---:|---:|"]
     steps0, cpu0 = 0, 0.0
     for r in chain:
-        with open(r / "epochs.csv") as f:
-            rows = list(csv.DictReader(f))
+        rows = read_epochs(r)
         for e in rows:
             md.append(f"| {r.name} | {e['epoch']} | {steps0 + int(e['step'])} | "
-                      f"{cpu0 + float(e['cpu_seconds']) / 3600:.2f} | {float(e['val_recall']):.3f} |")
+                      f"{cpu0 + e['cpu_hours']:.2f} | {float(e['val_recall']):.3f} |")
         best = json.loads((r / "best/state.json").read_text())["stats"]
         steps0 += int(best["step"])
-        cpu0 += float(rows[-1]["cpu_seconds"]) / 3600
+        cpu0 += rows[-1]["cpu_hours"]
     return md + [""]
+
+
+def read_epochs(run: Path) -> list:
+    """`run`'s epochs.csv rows, with `cpu_hours`: the run's CPU time after each epoch. A binary
+    built before the clock carried over a resume (ft4's last epoch) restarted it there: where the
+    value drops, the last one before the drop is carried on."""
+    with open(run / "epochs.csv") as f:
+        rows = list(csv.DictReader(f))
+    carried, last = 0.0, 0.0
+    for e in rows:
+        c = float(e["cpu_seconds"]) if e.get("cpu_seconds") else None
+        if c is not None:
+            if c < last:
+                carried += last
+            last = c
+        e["cpu_hours"] = None if c is None else (carried + c) / 3600
+    return rows
 
 
 def report(a):
@@ -212,8 +228,7 @@ def report(a):
     pics = ROOT / "docs/results/towns"
     pics.mkdir(parents=True, exist_ok=True)
     best = json.loads((run / "best/state.json").read_text())
-    with open(run / "epochs.csv") as f:
-        epochs = list(csv.DictReader(f))
+    epochs = read_epochs(run)
     flags = f"--seed {a.seed} --name {a.name} --epochs {a.epochs}"
     if a.init_from:
         flags += f" --init-from {a.init_from} --lr {a.lr:g} --schedule {a.schedule}"
@@ -284,7 +299,7 @@ def report(a):
            f"every epoch (`run-{a.name}/epochs.csv`; CPU time of the training process, both cores).", "",
            "| epoch | step | train loss | validation recall @5 m | wall s | CPU h |", "|---:|---:|---:|---:|---:|---:|"]
     for e in epochs:
-        cpu = f"{float(e['cpu_seconds']) / 3600:.2f}" if e.get("cpu_seconds") else ""
+        cpu = f"{e['cpu_hours']:.2f}" if e["cpu_hours"] is not None else ""
         md.append(f"| {e['epoch']} | {e['step']} | {float(e['train_loss']):.3f} | {float(e['val_recall']):.3f} | "
                   f"{float(e['seconds']):.0f} | {cpu} |")
     last = epochs[-1]
@@ -292,7 +307,7 @@ def report(a):
            f"after its last row here, for the session's time; the learning rate is constant, so `--epochs {len(epochs)}` "
            "reproduces it") if a.schedule == "constant" else f"the {a.schedule} schedule ran to its end"
     md += ["", f"In all {len(epochs)} epochs, {last['step']} steps, {sum(float(e['seconds']) for e in epochs) / 60:.0f} min "
-           f"of wall time, {float(last['cpu_seconds']) / 3600:.2f} CPU-hours ({how}; the wall time includes other "
+           f"of wall time, {last['cpu_hours']:.2f} CPU-hours ({how}; the wall time includes other "
            "work on the machine).", "",
            f"![training curves](towns/training-{a.name}.png)", ""]
     subprocess.run([TRAIN, "plot", f"{a.name}={run}", "--out", pics / f"training-{a.name}.png", "-q"], check=True)

@@ -22,7 +22,9 @@ pub struct EpochStats {
     pub val_recall: Option<f64>,
     pub train_top1: Option<f64>,
     pub seconds: f64,
-    /// CPU time of the process after this epoch, s (of this invocation: a resumed run restarts it).
+    /// CPU time of the run after this epoch, s: the process's since this invocation began, plus what
+    /// the invocations before a resume had spent (by the checkpoint resumed from: work after it
+    /// that was lost is not counted).
     pub cpu_seconds: Option<f64>,
 }
 

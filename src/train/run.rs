@@ -170,6 +170,7 @@ pub fn train(
     device: &Device,
     verbose: bool,
 ) -> Result<TrainSummary> {
+    let cpu_at_start = crate::util::cpu::cpu_seconds().unwrap_or(0.0);
     cfg.validate()?;
     if let Some(p) = cfg.init_from.as_ref().filter(|p| !super::checkpoint::is_own(p) && !cfg.model.is_reference()) {
         return Err(Error::Config(format!(
@@ -207,7 +208,7 @@ pub fn train(
         epochs_csv: run_dir.join("epochs.csv"),
         verbose,
     };
-    let (Start { epoch: start_epoch, mut step, mut best }, resumed) = run.start(model, opt, resume)?;
+    let (Start { epoch: start_epoch, mut step, mut best, cpu_before }, resumed) = run.start(model, opt, resume)?;
     (model, opt) = resumed;
     std::fs::write(run_dir.join("config.json"), to_json(cfg)).map_err(io(run_dir))?;
     let total = run.total_steps();
@@ -236,7 +237,8 @@ pub fn train(
             progress.inc(1);
             crate::util::job::abort_point(abort_after, step, "steps")?;
         }
-        let done = EpochDone { epoch, step, losses: &epoch_losses, seconds: t0.elapsed().as_secs_f64() };
+        let cpu_offset = cpu_before - cpu_at_start;
+        let done = EpochDone { epoch, step, losses: &epoch_losses, seconds: t0.elapsed().as_secs_f64(), cpu_offset };
         summary_epochs.push(run.finish_epoch(&model, &opt, done, &mut best, &progress)?);
     }
     progress.finish();
@@ -277,11 +279,12 @@ struct Run<'a> {
 }
 
 /// Where a run starts: after `epoch` epochs and `step` steps, with the best epoch so far and
-/// its selection metric.
+/// its selection metric, and the CPU time the invocations before this one spent.
 struct Start {
     epoch: usize,
     step: usize,
     best: Option<(usize, f64)>,
+    cpu_before: f64,
 }
 
 /// Which step: its epoch (from 1), its batch in the epoch and the steps done before it.
@@ -292,12 +295,15 @@ struct StepAt {
     step: usize,
 }
 
-/// An epoch whose steps are done: the steps done in all after it, its losses and its time.
+/// An epoch whose steps are done: the steps done in all after it, its losses and its time, and
+/// what turns the process's CPU time into the run's (the invocations before this one, less
+/// what the process had spent before this invocation).
 struct EpochDone<'a> {
     epoch: usize,
     step: usize,
     losses: &'a [f64],
     seconds: f64,
+    cpu_offset: f64,
 }
 
 impl Run<'_> {
@@ -322,7 +328,7 @@ impl Run<'_> {
             for f in [&self.metrics, &self.epochs_csv] {
                 let _ = std::fs::remove_file(f);
             }
-            return Ok((Start { epoch: 0, step: 0, best: None }, (model, opt)));
+            return Ok((Start { epoch: 0, step: 0, best: None, cpu_before: 0.0 }, (model, opt)));
         }
         let (dir, state) = latest_checkpoint(run_dir).ok_or_else(|| Error::Invalid {
             path: run_dir.join("checkpoints"),
@@ -331,7 +337,12 @@ impl Run<'_> {
         same_network(&dir, &read_config(&dir)?, self.cfg, "the checkpoint is of another network configuration")?;
         let model = model.try_load_file(dir.join("model.bpk")).map_err(record_err(&dir))?;
         let opt = opt.load(dir.join("optimizer.bpk")).map_err(record_err(&dir))?;
-        let start = Start { epoch: state.stats.epoch, step: state.stats.step, best: state.best };
+        let start = Start {
+            epoch: state.stats.epoch,
+            step: state.stats.step,
+            best: state.best,
+            cpu_before: state.stats.cpu_seconds.unwrap_or(0.0),
+        };
         truncate_log(&self.metrics, start.step)?;
         truncate_log(&self.epochs_csv, start.epoch)?;
         if self.verbose {
@@ -395,7 +406,7 @@ impl Run<'_> {
         best: &mut Option<(usize, f64)>,
         progress: &Progress,
     ) -> Result<EpochStats> {
-        let (cfg, run_dir, plain, EpochDone { epoch, step, losses, seconds }) =
+        let (cfg, run_dir, plain, EpochDone { epoch, step, losses, seconds, cpu_offset }) =
             (self.cfg, self.run_dir, self.plain, done);
         let valid = model.valid();
         let (val_loss, val_top1) = match &self.sets.val {
@@ -421,7 +432,7 @@ impl Run<'_> {
             None
         };
         let train_loss = losses.iter().sum::<f64>() / losses.len().max(1) as f64;
-        let cpu_seconds = crate::util::cpu::cpu_seconds();
+        let cpu_seconds = crate::util::cpu::cpu_seconds().map(|c| c + cpu_offset);
         let stats =
             EpochStats { epoch, step, train_loss, val_loss, val_top1, val_recall, train_top1, seconds, cpu_seconds };
         let metric = match (cfg.select_best_by, val_loss, val_top1, val_recall) {

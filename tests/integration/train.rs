@@ -182,10 +182,15 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
     let cfg = small().with_epochs(3).with_keep_checkpoints(0);
     let (a, b) = (scratch("train-det-a"), scratch("train-det-b"));
     let full = train(&fixture().shards, &cfg, &a, false, &Device::flex(), false).unwrap();
+    let cpu = || opal::util::cpu::cpu_seconds().unwrap();
+    let c0 = cpu();
     let part = train(&fixture().shards, &cfg.clone().with_epochs(1), &b, false, &Device::flex(), false).unwrap();
+    let first_call = cpu() - c0;
     assert_eq!(part.losses[..], full.losses[..1], "two runs with one seed give the same losses");
     // an interrupted run (its last checkpoint gone) resumes from the one before
+    let c1 = cpu();
     let rest = train(&fixture().shards, &cfg, &b, true, &Device::flex(), false).unwrap();
+    let both_calls = first_call + cpu() - c1;
     let joined: Vec<f64> = part.losses.iter().chain(&rest.losses).copied().collect();
     assert_eq!(joined, full.losses, "resuming continues the uninterrupted run");
     let csv = |d: &Path| -> Vec<String> {
@@ -197,6 +202,10 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
     };
     assert_eq!(csv(&a), csv(&b), "metrics.csv without the timing column");
     assert_eq!(csv(&a).len(), 4);
+    // the CPU time is the run's: what the first call spent, then on over the resume
+    let spent: Vec<f64> = csv_rows(&b.join("epochs.csv")).iter().map(|r| r[8].parse().unwrap()).collect();
+    assert!(spent[0] <= first_call && spent[2] <= both_calls, "{spent:?}: {first_call} s, then {both_calls} s");
+    assert!(spent.windows(2).all(|w| w[1] > w[0]), "{spent:?}: the resumed epochs count on");
     assert!(a.join("checkpoints/epoch-0003/optimizer.bpk").exists() && a.join("best/model.bpk").exists());
     // the augmentations change the losses: the same seed without them does not give the same run
     let plain = train(
