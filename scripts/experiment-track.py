@@ -6,8 +6,8 @@ Aberdeen; `--fit-temperature`, the poses as odometry) and their geometric mean i
 test town's drive (Vaduz), never fitted there. On Vaduz every method is run with the poses, with
 the poses plus a stated drift (2 % long, 1° per 100 m), with odometry from the scans (the poses
 then measure its drift), and with the scans and a kidnap (from frame 100 the scans of 40 frames
-later, 160 m on). Methods: OPAL with the issue-29 model (out/towns/run-ft3) and with the shipped
-model, Building² and Scan Context.
+later, 160 m on). Methods: OPAL with the issue-29 model (out/towns/run-RUN, `--run`, default ft4)
+and with the shipped model, Building² and Scan Context.
 
 Stages (each skipped when its output is complete, so a rerun resumes):
   index    OUT/index/MODEL-TOWN: `opal-train index` of each town's road database
@@ -15,9 +15,12 @@ Stages (each skipped when its output is complete, so a rerun resumes):
   test     OUT/test/METHOD-VARIANT: the Vaduz drive
   report   docs/results/track.md
 
-Usage: scripts/experiment-track.py [--dataset DIR] [--out DIR] [--stage index|fit|test|report]
-       (defaults out/dataset, out/track; needs scripts/build-dataset.py's output,
-       scripts/experiment-towns.py's run ft3 and a `make build`)
+Usage: scripts/experiment-track.py [--dataset DIR] [--out DIR] [--stage index|fit|test|report] [--run NAME]
+       (defaults out/dataset, out/track, ft4; needs scripts/build-dataset.py's output,
+       scripts/experiment-towns.py's run NAME and a `make build`)
+
+A finished run is not redone: after a change to `track`, remove the runs it affects (for one in
+the scan odometry, OUT/test/*-scans*).
 """
 import argparse
 import json
@@ -26,14 +29,23 @@ from pathlib import Path
 
 from common import ROOT, TRAIN, Stages, write_atomic
 
-MODELS = {"ft3": ROOT / "out/towns/run-ft3", "shipped": ROOT / "samples/models/opal-small-sim-liechtenstein"}
+# the issue-29 run tracked (--run; its best checkpoint, chosen on the validation towns)
+RUN = "ft4"
+MODELS = {"shipped": ROOT / "samples/models/opal-small-sim-liechtenstein"}
 # method: (the index's model, the arguments that pick the method)
-METHODS = {
-    "opal-ft3": ("ft3", ["--model", MODELS["ft3"]]),
-    "opal-shipped": ("shipped", ["--model", MODELS["shipped"]]),
-    "building2": ("ft3", ["--method", "building2"]),
-    "scan-context": ("ft3", ["--method", "scan-context"]),
-}
+METHODS = {}
+
+
+def choose_run(name: str):
+    """Fill MODELS and METHODS for the issue-29 run `name` (out/towns/run-NAME)."""
+    MODELS[name] = ROOT / f"out/towns/run-{name}"
+    METHODS.clear()
+    METHODS.update({
+        f"opal-{name}": (name, ["--model", MODELS[name]]),
+        "opal-shipped": ("shipped", ["--model", MODELS["shipped"]]),
+        "building2": (name, ["--method", "building2"]),
+        "scan-context": (name, ["--method", "scan-context"]),
+    })
 VALIDATION = [("05", "balzers"), ("20", "aberdeen")]
 TEST = ("10", "vaduz")
 DRIFT = "0.02:1"
@@ -153,7 +165,9 @@ def report(out: Path, path: Path):
                          f"{pct(k['after_fix_within_5m'])} | {metres(k['first_fix_m'])} | {kid} | {drift} | "
                          f"{m['filter_per_frame_ms']['median']:.2f} |")
     lines += ["", "## Time per run", "", "| run | seconds | peak MiB |", "|---|---|---|"]
-    lines += [f"| {name} | {v['seconds']} | {v['peak_rss_mib']} |" for name, v in stages.items()]
+    used = set(METHODS) | {m for m, _ in METHODS.values()}
+    lines += [f"| {name} | {v['seconds']} | {v['peak_rss_mib']} |" for name, v in stages.items()
+              if name.split()[1] in used]
     write_atomic(path, "\n".join(lines) + "\n")
     print(f"wrote {path}")
 
@@ -164,7 +178,9 @@ def main():
     ap.add_argument("--out", type=Path, default=ROOT / "out/track")
     ap.add_argument("--stage", choices=["index", "fit", "test", "report"])
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/track.md")
+    ap.add_argument("--run", default=RUN, help=f"the issue-29 run whose model is tracked (default {RUN})")
     a = ap.parse_args()
+    choose_run(a.run)
     a.out.mkdir(parents=True, exist_ok=True)
     st = Stages(a.out)
     stages = [a.stage] if a.stage else ["index", "fit", "test", "report"]
