@@ -19,7 +19,6 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Dispatch, Flex};
 use burn::nn::BatchNorm;
 use burn::prelude::*;
-use burn::tensor::activation::leaky_relu;
 use rayon::prelude::*;
 
 use super::{add_in_order, is_flex, sum_pairs, tensor, values, written};
@@ -334,14 +333,13 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
 /// `bn` applied to `x` `[B, C, H, W]` or `[N, C]`, then LeakyReLU with `slope` (0: ReLU, 1:
 /// none). In training mode (an autodiff device and `bn`'s training flag) it normalises with the
 /// batch statistics and updates `bn`'s running statistics as PyTorch does (momentum, unbiased
-/// variance); otherwise it uses them. One backend operation on `flex`, Burn's layers on other
-/// backends.
+/// variance); otherwise it uses them. One backend operation on `flex`, Burn's tensor operations
+/// on other backends ([`super::chunked::batch_norm_leaky`]).
 pub fn batch_norm_leaky<const D: usize>(bn: &BatchNorm, x: Tensor<D>, slope: f64) -> Tensor<D> {
     let device = x.device();
     let training = device.is_autodiff() && bn.training.is_enabled();
     if !is_flex(&device) {
-        let y = bn.forward(x);
-        return if slope == 1.0 { y } else { leaky_relu(y, slope) };
+        return super::chunked::batch_norm_leaky(bn, x, slope, training);
     }
     let c = x.dims()[1];
     let n = (x.shape().num_elements() / c) as f64;

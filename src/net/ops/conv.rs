@@ -335,7 +335,8 @@ impl<C: CheckpointStrategy> Conv3x3Backend for Autodiff<Flex, C> {
 /// The 3 × 3 convolution of `x` `[B, C_in, H, W]` with `weight` `[C_out, C_in, 3, 3]` and
 /// `bias`, zero-padded along H and circularly (`circular`) or zero-padded along W, to
 /// `[B, C_out, H, W]`. On `flex` (with or without autodiff) the operation of this module; on
-/// other backends Burn's `conv2d` of the explicitly padded input.
+/// other backends Burn's `conv2d` of the explicitly padded input, in pieces where its gradients
+/// would reduce over too many positions ([`super::chunked::conv3x3`]).
 pub fn conv3x3(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, circular: bool) -> Tensor<4> {
     if is_flex(&x.device()) {
         let out = <Dispatch as Conv3x3Backend>::padded_conv3x3(
@@ -347,8 +348,7 @@ pub fn conv3x3(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, circular: bool)
         return Tensor::from_dispatch(out);
     }
     let x = if circular { circular_pad(x) } else { pad_cols(x) };
-    let options = burn::tensor::ops::ConvOptions::new([1, 1], [1, 0], [1, 1], 1);
-    burn::tensor::module::conv2d(x, weight, Some(bias), options)
+    super::chunked::conv3x3(x, weight, bias, super::chunked::MAX_REDUCED)
 }
 
 /// Pad the angle axis (the last) by one column on each side, circularly.

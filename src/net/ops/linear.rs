@@ -176,9 +176,11 @@ impl<C: CheckpointStrategy> LinearBackend for Autodiff<Flex, C> {
 }
 
 /// `layer` applied to the rows of `x` `[N, in]`: one backend operation on `flex`, Burn's layer
-/// elsewhere (and for a layer without bias).
+/// elsewhere (and for a layer without bias), on pieces of rows ([`super::chunked::linear`]).
 pub fn linear(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
-    let Some(bias) = layer.bias.as_ref().filter(|_| is_flex(&x.device())) else { return layer.forward(x) };
+    let Some(bias) = layer.bias.as_ref().filter(|_| is_flex(&x.device())) else {
+        return super::chunked::linear(layer, x);
+    };
     Tensor::from_dispatch(<Dispatch as LinearBackend>::linear_rows(
         x.into_dispatch(),
         layer.weight.val().into_dispatch(),

@@ -3,7 +3,8 @@
 //! ([`batch_norm`]), its 2 × 2 max-pooling ([`pool`]), and the LiDAR branch's per-point linear
 //! layers ([`linear`]) and max-pooling of points per voxel ([`voxel_max`]). They run on the
 //! `flex` backend (with or without autodiff); on any other backend, and everywhere under
-//! [`OPS_VAR`]`=generic` or [`with_generic_ops`], the wrappers fall back to Burn's own operations.
+//! [`OPS_VAR`]`=generic` or [`with_generic_ops`], the wrappers fall back to Burn's own operations,
+//! applied in pieces so that no reduction is longer than a GPU backend sums right ([`chunked`]).
 //!
 //! Burn composes these layers from generic tensor operations (padding by concatenation, patch
 //! gathering, per-channel statistics by transposed copies, masks for the activation, windows
@@ -11,6 +12,7 @@
 //! one or two passes over the data. See `scripts/bench-train`.
 
 pub mod batch_norm;
+pub mod chunked;
 pub mod conv;
 pub mod linear;
 pub mod pool;
