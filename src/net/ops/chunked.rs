@@ -185,7 +185,7 @@ mod tests {
     }
 
     fn close(a: Tensor<4>, b: Tensor<4>, what: &str) {
-        let (a, b): (Vec<f32>, Vec<f32>) = (a.into_data().to_vec().unwrap(), b.into_data().to_vec().unwrap());
+        let (a, b): (Vec<f32>, Vec<f32>) = (a.into_data().try_to_vec().unwrap(), b.into_data().try_to_vec().unwrap());
         assert_eq!(a.len(), b.len(), "{what}");
         // float32 sums in another order: within a few units of the last place of the largest
         let scale = b.iter().fold(1f32, |m, v| m.max(v.abs()));
