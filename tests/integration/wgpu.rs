@@ -7,10 +7,12 @@
 //! layers), which is what a Vulkan device is too. Its reductions run in other orders and other
 //! tile sizes, never in another precision.
 //!
-//! On lavapipe (Mesa 22.3.6, Burn 0.22.1) the last three tests fail, for one cause: a sum or mean
-//! along an axis of more than 2^18 elements keeps only the first 2^18, so a convolution's weight
-//! gradient over more output positions than that (the reference grid from a batch of 2) is
-//! wrong. They are the checks a hardware Vulkan driver is to pass.
+//! On lavapipe (Mesa 22.3.6, Burn 0.22.1) a sum or mean along an axis of more than 2^18 elements
+//! keeps only the first 2^18, so a gradient reduced over more positions than that (a
+//! convolution's weight over the reference grid from a batch of 2, a bias broadcast over as many)
+//! is wrong. The generic path therefore never reduces over more than 2^17 at once
+//! (`opal::net::ops::chunked`); the last three tests check each of its reductions against flex
+//! and print what Burn's whole-axis operations give beside them.
 
 use crate::generic_ops::{embed_matches_flex, losses_follow};
 use crate::train::{copy_dir, fixture, small, tiny_run};
@@ -70,67 +72,148 @@ fn gradient_check_holds_on_wgpu() {
     crate::model::gradient_check(&wgpu());
 }
 
-/// Burn's `conv2d` weight gradient on wgpu against flex, for the first convolution of each
+/// Values in [-0.5, 0.5) drawn on the host, so that both devices get the same.
+fn draws(n: usize, seed: u64) -> Vec<f32> {
+    let mut rng = opal::util::rng::Rng::new(seed);
+    (0..n).map(|_| rng.unit() as f32 - 0.5).collect()
+}
+
+/// The relative L2 difference of `b` from `a`.
+fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
+    let norm = |v: &mut dyn Iterator<Item = f64>| v.map(|x| x * x).sum::<f64>().sqrt();
+    norm(&mut a.iter().zip(b).map(|(x, y)| (x - y) as f64)) / norm(&mut a.iter().map(|&x| x as f64))
+}
+
+fn host(t: burn::tensor::Tensor<4>) -> Vec<f32> {
+    t.into_data().try_to_vec().unwrap()
+}
+
+/// The 3 × 3 convolution of the generic path (`opal::net::ops::chunked::conv3x3`) on wgpu
+/// against flex, with its input, weight and bias gradients, for the first convolution of each
 /// encoder (33 input channels in the LiDAR branch, 48 in the map branch) and a width of 32, on
-/// inputs drawn on the host (the same values on both devices).
+/// the reference grid (480 x 360 from 362 padded columns; a batch of 2 is 345 600 output
+/// positions, more than 2^18) and a small one. Burn's own `conv2d` weight gradient of the whole
+/// batch is printed beside it: on lavapipe it is wrong at the reference grid.
 #[test]
-fn conv2d_weight_gradient_on_wgpu_against_flex() {
+fn conv3x3_and_its_gradients_on_wgpu_against_flex() {
     use burn::tensor::{Tensor, TensorData};
-    let grad = |c_in: usize, (h, w): (usize, usize), device: &Device| -> Vec<f32> {
+    use opal::net::ops::chunked::{conv3x3, MAX_REDUCED};
+    let run = |c_in: usize, (h, w): (usize, usize), limit: usize, device: &Device| -> [Vec<f32>; 4] {
         let device = device.clone().autodiff();
-        let mut rng = opal::util::rng::Rng::derive(7, c_in as u64);
-        let mut draw = |n: usize| (0..n).map(|_| rng.unit() as f32 - 0.5).collect::<Vec<f32>>();
-        let x = Tensor::<4>::from_data(TensorData::new(draw(2 * c_in * h * w), [2, c_in, h, w]), &device);
-        let wt = Tensor::<4>::from_data(TensorData::new(draw(32 * c_in * 9), [32, c_in, 3, 3]), &device).require_grad();
-        let g = Tensor::<4>::from_data(TensorData::new(draw(2 * 32 * h * (w - 2)), [2, 32, h, w - 2]), &device);
-        let options = burn::tensor::ops::ConvOptions::new([1, 1], [1, 0], [1, 1], 1);
-        let y = burn::tensor::module::conv2d(x, wt.clone(), None, options);
-        let grads = (y * g).sum().backward();
-        wt.grad(&grads).unwrap().into_data().try_to_vec().unwrap()
+        let x = Tensor::<4>::from_data(TensorData::new(draws(2 * c_in * h * w, 1), [2, c_in, h, w]), &device)
+            .require_grad();
+        let wt =
+            Tensor::<4>::from_data(TensorData::new(draws(32 * c_in * 9, 2), [32, c_in, 3, 3]), &device).require_grad();
+        let b = Tensor::<1>::from_data(TensorData::new(draws(32, 3), [32]), &device).require_grad();
+        let g = Tensor::<4>::from_data(TensorData::new(draws(2 * 32 * h * (w - 2), 4), [2, 32, h, w - 2]), &device);
+        let y = conv3x3(x.clone(), wt.clone(), b.clone(), limit);
+        let grads = (y.clone() * g).sum().backward();
+        let bias: Vec<f32> = b.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        [host(y.inner()), host(x.grad(&grads).unwrap()), host(wt.grad(&grads).unwrap()), bias]
     };
     let mut bad = Vec::new();
-    for c_in in [32, 33, 48] {
+    for c_in in [33, 48] {
         for size in [(24, 20), (480, 362)] {
-            let (f, gp) = (grad(c_in, size, &Device::flex()), grad(c_in, size, &wgpu()));
-            let norm = |v: &[f32]| v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-            let diff: Vec<f32> = f.iter().zip(&gp).map(|(a, b)| a - b).collect();
-            let rel = norm(&diff) / norm(&f);
-            eprintln!("conv2d weight gradient, {c_in} input channels, {size:?}: relative L2 difference {rel:.1e}");
-            if rel > 1e-5 {
-                bad.push((c_in, size, rel));
+            let f = run(c_in, size, usize::MAX, &Device::flex());
+            let ours = run(c_in, size, MAX_REDUCED, &wgpu());
+            let whole = run(c_in, size, usize::MAX, &wgpu());
+            for (k, what) in ["output", "input gradient", "weight gradient", "bias gradient"].iter().enumerate() {
+                let rel = rel_l2(&f[k], &ours[k]);
+                eprintln!(
+                    "conv 3x3, {c_in} input channels, {size:?}, {what}: relative L2 difference {rel:.1e} \
+                     (Burn's conv2d of the whole batch: {:.1e})",
+                    rel_l2(&f[k], &whole[k])
+                );
+                if rel > 1e-5 {
+                    bad.push((c_in, size, *what, rel));
+                }
             }
         }
     }
     assert!(bad.is_empty(), "{bad:?}");
 }
 
-/// Sums and means over one long axis (as BatchNorm's batch statistics and a convolution's
-/// weight gradient reduce over batch × rows × columns) on wgpu against flex.
+/// Per-channel sums over one long axis, as BatchNorm's batch statistics take them
+/// (`opal::net::ops::chunked::channel_sums`), on wgpu against flex, at lengths around 2^18 and
+/// 2^20; Burn's own `sum_dim` of the whole axis is printed beside them (on lavapipe it keeps only
+/// the first 2^18 values).
 #[test]
 fn long_reductions_on_wgpu_against_flex() {
     use burn::tensor::{Tensor, TensorData};
+    use opal::net::ops::chunked::{channel_sums, MAX_REDUCED};
     let mut bad = Vec::new();
-    for n in [1_000usize, 10_000, 50_000, 100_000, 345_600] {
-        let mut rng = opal::util::rng::Rng::derive(3, n as u64);
-        let v: Vec<f32> = (0..4 * n).map(|_| rng.unit() as f32).collect();
-        let reduce = |device: &Device| -> Vec<f32> {
-            let t = Tensor::<2>::from_data(TensorData::new(v.clone(), [4, n]), device);
-            let s: Vec<f32> = t.clone().sum_dim(1).into_data().try_to_vec().unwrap();
-            let m: Vec<f32> = t.mean_dim(1).into_data().try_to_vec().unwrap();
-            s.into_iter().chain(m).collect()
+    for n in [1_000usize, 100_000, (1 << 18) - 1, 1 << 18, (1 << 18) + 1, 345_600, 1 << 20] {
+        let v = draws(4 * n, n as u64);
+        let sums = |device: &Device| -> (Vec<f32>, Vec<f32>) {
+            // [N, 4]: four channels of N values
+            let t = Tensor::<2>::from_data(TensorData::new(v.clone(), [n, 4]), device);
+            let ours = channel_sums(&t, MAX_REDUCED, |p| p).into_data().try_to_vec().unwrap();
+            (ours, t.sum_dim(0).into_data().try_to_vec().unwrap())
         };
-        let (f, g) = (reduce(&Device::flex()), reduce(&wgpu()));
-        let rel = f.iter().zip(&g).map(|(a, b)| ((a - b) / a).abs()).fold(0.0f32, f32::max);
-        let head: f64 = v[..n.min(1 << 18)].iter().map(|&x| x as f64).sum();
+        let ((f, _), (ours, whole)) = (sums(&Device::flex()), sums(&wgpu()));
+        let rel = |a: &[f32]| f.iter().zip(a).map(|(x, y)| ((x - y) / x).abs()).fold(0.0f32, f32::max);
         eprintln!(
-            "sum and mean over {n}: flex {:?}, wgpu {:?}, largest relative difference {rel:.1e} \
-             (the sum of the first 2^18 values: {head:.1})",
-            &f[..1],
-            &g[..1]
+            "sums over {n}: relative difference {:.1e} (Burn's sum_dim of the whole axis: {:.1e})",
+            rel(&ours),
+            rel(&whole)
         );
-        if rel > 1e-4 {
-            bad.push((n, rel));
+        if rel(&ours) > 1e-4 {
+            bad.push((n, rel(&ours)));
         }
     }
+    assert!(bad.is_empty(), "{bad:?}");
+}
+
+/// BatchNorm with batch statistics and LeakyReLU (the generic path), and a linear layer, over
+/// more positions than 2^18 (the LiDAR branch's points of a batch: `[N, C]`; an encoder stage:
+/// `[B, C, H, W]`), with their gradients, on wgpu against flex's generic path.
+#[test]
+fn batch_norm_and_linear_over_long_batches_on_wgpu_against_flex() {
+    use burn::module::Param;
+    use burn::nn::{BatchNormConfig, LinearConfig};
+    use burn::tensor::{Tensor, TensorData};
+    use opal::net::ops::chunked::{batch_norm_leaky, linear};
+    let mut bad = Vec::new();
+    let mut check = |what: &str, f: &[Vec<f32>], g: &[Vec<f32>]| {
+        for (k, (a, b)) in f.iter().zip(g).enumerate() {
+            let rel = rel_l2(a, b);
+            eprintln!("{what}, output/gradient {k}: relative L2 difference {rel:.1e}");
+            if rel > 1e-4 {
+                bad.push((what.to_string(), k, rel));
+            }
+        }
+    };
+    let bn4 = |device: &Device| -> Vec<Vec<f32>> {
+        let device = device.clone().autodiff();
+        let dims = [2, 8, 480, 360];
+        let n = dims.iter().product();
+        let bn = BatchNormConfig::new(8).init(&device);
+        let x = Tensor::<4>::from_data(TensorData::new(draws(n, 5), dims), &device).require_grad();
+        let g = Tensor::<4>::from_data(TensorData::new(draws(n, 6), dims), &device);
+        let y = batch_norm_leaky(&bn, x.clone(), 0.01, true);
+        let grads = (y.clone() * g).sum().backward();
+        let gamma: Vec<f32> = bn.gamma.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        let beta: Vec<f32> = bn.beta.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        let mean: Vec<f32> = bn.running_mean.value_sync().into_data().try_to_vec().unwrap();
+        vec![host(y.inner()), host(x.grad(&grads).unwrap()), gamma, beta, mean]
+    };
+    check("BatchNorm [2, 8, 480, 360]", &bn4(&Device::flex()), &bn4(&wgpu()));
+    let points = |device: &Device| -> Vec<Vec<f32>> {
+        let device = device.clone().autodiff();
+        let n = (1 << 20) + 3;
+        let bn = BatchNormConfig::new(8).init(&device);
+        // the weights from the host: each backend draws its own initial ones
+        let mut fc = LinearConfig::new(8, 16).init(&device);
+        fc.weight = Param::from_tensor(Tensor::from_data(TensorData::new(draws(8 * 16, 9), [8, 16]), &device));
+        fc.bias = Some(Param::from_tensor(Tensor::from_data(TensorData::new(draws(16, 10), [16]), &device)));
+        let x = Tensor::<2>::from_data(TensorData::new(draws(8 * n, 7), [n, 8]), &device).require_grad();
+        let g = Tensor::<2>::from_data(TensorData::new(draws(16 * n, 8), [n, 16]), &device);
+        let y = linear(&fc, batch_norm_leaky(&bn, x.clone(), 0.0, true));
+        let grads = (y.clone() * g).sum().backward();
+        let v = |t: Tensor<2>| -> Vec<f32> { t.into_data().try_to_vec().unwrap() };
+        let b: Vec<f32> = fc.bias.as_ref().unwrap().grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        vec![v(y.inner()), v(x.grad(&grads).unwrap()), v(fc.weight.grad(&grads).unwrap()), b]
+    };
+    check("BatchNorm + linear over 2^20 + 3 points", &points(&Device::flex()), &points(&wgpu()));
     assert!(bad.is_empty(), "{bad:?}");
 }
