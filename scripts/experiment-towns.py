@@ -285,6 +285,16 @@ def report(a):
              for t in tests]
         lo, hi = interval(x, BOOT_SEED)
         md.append(f"| {what} − Building² | {np.concatenate(x).mean():+.3f} [{lo[0]:+.3f}, {hi[0]:+.3f}] |")
+    md += ["", "## Which queries each finds", "", "Per test town, the share of queries whose top-1 @5 m is right for "
+           "both OPAL and Building², for one of them only, or for neither: where the two fail on different "
+           "queries, a combination of them (the re-ranking) can beat both.", "",
+           "| town | both | OPAL only | Building² only | neither |", "|---|---:|---:|---:|---:|"]
+    for t in tests + [None]:
+        towns = tests if t is None else [t]
+        pairs = [(per[(u[1], "opal")][f][1], per[(u[1], "building2")][f][1]) for u in towns for f in per[(u[1], "opal")]]
+        share = lambda a, b: sum(1 for p in pairs if p == (a, b)) / len(pairs)
+        md.append(f"| {'pooled' if t is None else t[1]} | {share(1, 1):.3f} | {share(1, 0):.3f} | {share(0, 1):.3f} | "
+                  f"{share(0, 0):.3f} |")
     md += ["", "## Re-ranking on the validation towns", "", "| K | validation top-1 @5 m |", "|---:|---:|"]
     md += [f"| {'none' if kk == '0' else kk} | {v:.3f} |" for kk, v in rr["validation_top1_5m"].items()]
     md += [f"| Building² alone | {rr['building2_validation_top1_5m']:.3f} |"]
