@@ -98,7 +98,7 @@ test-gpu: $(PYTHON) vulkan
 	@if ! ldconfig -p | grep -q 'libvulkan\.so\.1'; then echo "test-gpu: skipped: no Vulkan loader"; else \
 	  export XDG_RUNTIME_DIR=$${XDG_RUNTIME_DIR:-$$(mktemp -d)}; \
 	  set -x; OPAL_PYTHON=$(abspath $(PYTHON)) CARGO_TARGET_DIR=target/wgpu $(CARGO) test --profile $(PROFILE) \
-	  --locked --features wgpu --test integration wgpu:: -- --test-threads 1; fi
+	  --locked --features wgpu --test integration gpu:: -- --test-threads 1; fi
 
 # Mesa's Vulkan drivers (lavapipe among them) and the Vulkan loader: apt-get as root where the
 # loader is missing; elsewhere a message (the tests then need a Vulkan driver of the machine's).

@@ -5,8 +5,8 @@
 //!
 //! MODE: `step-CONFIG-B` (a training step of batch B), `desc-CONFIG` or `desc-CONFIG-B`
 //! (descriptors in batches of B, 1 by default), CONFIG `ref` (the reference configuration) or
-//! `small`. `OPAL_DEVICE=wgpu` (a build with the `wgpu` feature) runs them on the default wgpu
-//! adapter. Each mode ends with the process's peak resident memory and, where the backend
+//! `small`. `OPAL_DEVICE=wgpu` or `cuda` (a build with that feature) runs them on that
+//! device. Each mode ends with the process's peak resident memory and, where the backend
 //! reports it, the memory its allocator holds on the device; run one mode per process.
 
 use burn::optim::{AdamWConfig, GradientsParams};

@@ -59,11 +59,16 @@ fn opal_ops_generic_switches_the_command_line_and_a_wrong_value_is_refused() {
     let refused = run_with_env(exe, &[("OPAL_OPS", "fast")], &["info", "model.pth"]);
     fails_with(refused, &["OPAL_OPS=fast", "expected generic or flex"]);
     let embed = ["embed", "--method", "building2", "--shards", "shards", "--set", "x", "--out", "x.parquet"];
-    fails_with(run_with_env(exe, &[("OPAL_DEVICE", "gpu")], &embed), &["OPAL_DEVICE=gpu: expected flex or wgpu"]);
+    fails_with(run_with_env(exe, &[("OPAL_DEVICE", "gpu")], &embed), &["OPAL_DEVICE=gpu: expected flex, wgpu or cuda"]);
     #[cfg(not(feature = "wgpu"))]
     fails_with(
         run_with_env(exe, &[("OPAL_DEVICE", "wgpu")], &embed),
         &["OPAL_DEVICE=wgpu: this build has no wgpu feature"],
+    );
+    #[cfg(not(feature = "cuda"))]
+    fails_with(
+        run_with_env(exe, &[("OPAL_DEVICE", "cuda")], &embed),
+        &["OPAL_DEVICE=cuda: this build has no cuda feature"],
     );
 }
 

@@ -1,6 +1,8 @@
-//! The wgpu backend (`--features wgpu`, `OPAL_DEVICE=wgpu`): the checks of the flex path on
-//! the default wgpu adapter, where every wrapper of `opal::net::ops` takes Burn's own layers.
-//! `make test-gpu` runs them on Mesa's software Vulkan (lavapipe) when no GPU is present.
+//! A GPU backend (`--features wgpu` with `OPAL_DEVICE=wgpu`, the default, or `--features cuda`
+//! with `OPAL_DEVICE=cuda`): the checks of the flex path on it, where every wrapper of
+//! `opal::net::ops` takes Burn's own layers. `make test-gpu` runs them on the default wgpu
+//! adapter, Mesa's software Vulkan (lavapipe) when no GPU is present; `scripts/gpu-check --cuda`
+//! on CUDA.
 //!
 //! The tolerances are those of the flex path: they bound another float32 implementation of the
 //! same layers (the reference's PyTorch against ours; flex's operations against Burn's generic
@@ -19,25 +21,37 @@ use crate::train::{copy_dir, fixture, small, tiny_run};
 use crate::util::scratch;
 use burn::prelude::Device;
 
-fn wgpu() -> Device {
-    Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)
+/// The device under test and its name: `OPAL_DEVICE`'s, `wgpu` (the default in a build with
+/// that feature) or `cuda`.
+fn gpu_named() -> (Device, &'static str) {
+    match std::env::var("OPAL_DEVICE").as_deref() {
+        #[cfg(feature = "cuda")]
+        Ok("cuda") => (Device::cuda(0), "cuda"),
+        #[cfg(feature = "wgpu")]
+        Ok("wgpu") | Err(_) => (Device::wgpu(burn::tensor::DeviceKind::DefaultDevice), "wgpu"),
+        other => panic!("OPAL_DEVICE={other:?}: this build tests wgpu (--features wgpu) or cuda (--features cuda)"),
+    }
+}
+
+fn gpu() -> Device {
+    gpu_named().0
 }
 
 #[test]
-fn descriptors_match_the_reference_on_wgpu() {
-    crate::model::descriptors_match_the_reference(&wgpu());
+fn descriptors_match_the_reference_on_the_gpu() {
+    crate::model::descriptors_match_the_reference(&gpu());
 }
 
 /// The reference's batch loss with BatchNorm on running statistics (as evaluation runs) and on
-/// batch statistics (as training runs), on wgpu against flex.
+/// batch statistics (as training runs), on the GPU against flex.
 #[test]
-fn batch_loss_in_both_batchnorm_modes_on_wgpu_against_flex() {
+fn batch_loss_in_both_batchnorm_modes_on_the_gpu_against_flex() {
     let mut bad = Vec::new();
     for bn_training in [false, true] {
         let loss = |d: &Device| crate::model::reference_batch_loss(d, bn_training).1.into_scalar::<f32>() as f64;
-        let (f, g) = (loss(&Device::flex()), loss(&wgpu()));
+        let (f, g) = (loss(&Device::flex()), loss(&gpu()));
         let rel = ((f - g) / f).abs();
-        eprintln!("batch loss, BatchNorm training {bn_training}: flex {f:.7}, wgpu {g:.7}, rel {rel:.1e}");
+        eprintln!("batch loss, BatchNorm training {bn_training}: flex {f:.7}, GPU {g:.7}, rel {rel:.1e}");
         if rel > crate::generic_ops::FIRST_LOSS_TOL {
             bad.push((bn_training, f, g));
         }
@@ -58,18 +72,19 @@ fn resumed_steps(name: &str, device: &Device) -> Vec<f64> {
 /// Two steps from the same checkpoint: the first loss is one forward pass, the second follows
 /// one AdamW update.
 #[test]
-fn a_training_step_on_wgpu_follows_flex() {
-    losses_follow(&resumed_steps("flex", &Device::flex()), &resumed_steps("wgpu", &wgpu()), "wgpu");
+fn a_training_step_on_the_gpu_follows_flex() {
+    losses_follow(&resumed_steps("flex", &Device::flex()), &resumed_steps("gpu", &gpu()), gpu_named().1);
 }
 
 #[test]
-fn opal_train_embed_runs_on_wgpu() {
-    embed_matches_flex("wgpu-embed", &[("OPAL_DEVICE", "wgpu")], "wgpu");
+fn opal_train_embed_runs_on_the_gpu() {
+    let name = gpu_named().1;
+    embed_matches_flex(&format!("{name}-embed"), &[("OPAL_DEVICE", name)], name);
 }
 
 #[test]
-fn gradient_check_holds_on_wgpu() {
-    crate::model::gradient_check(&wgpu());
+fn gradient_check_holds_on_the_gpu() {
+    crate::model::gradient_check(&gpu());
 }
 
 /// Values in [-0.5, 0.5) drawn on the host, so that both devices get the same.
@@ -88,14 +103,14 @@ fn host(t: burn::tensor::Tensor<4>) -> Vec<f32> {
     t.into_data().try_to_vec().unwrap()
 }
 
-/// The 3 × 3 convolution of the generic path (`opal::net::ops::chunked::conv3x3`) on wgpu
+/// The 3 × 3 convolution of the generic path (`opal::net::ops::chunked::conv3x3`) on the GPU
 /// against flex, with its input, weight and bias gradients, for the first convolution of each
 /// encoder (33 input channels in the LiDAR branch, 48 in the map branch) and a width of 32, on
 /// the reference grid (480 x 360 from 362 padded columns; a batch of 2 is 345 600 output
 /// positions, more than 2^18) and a small one. Burn's own `conv2d` weight gradient of the whole
 /// batch is printed beside it: on lavapipe it is wrong at the reference grid.
 #[test]
-fn conv3x3_and_its_gradients_on_wgpu_against_flex() {
+fn conv3x3_and_its_gradients_on_the_gpu_against_flex() {
     use burn::tensor::{Tensor, TensorData};
     use opal::net::ops::chunked::{conv3x3, MAX_REDUCED};
     let run = |c_in: usize, (h, w): (usize, usize), limit: usize, device: &Device| -> [Vec<f32>; 4] {
@@ -115,8 +130,8 @@ fn conv3x3_and_its_gradients_on_wgpu_against_flex() {
     for c_in in [33, 48] {
         for size in [(24, 20), (480, 362)] {
             let f = run(c_in, size, usize::MAX, &Device::flex());
-            let ours = run(c_in, size, MAX_REDUCED, &wgpu());
-            let whole = run(c_in, size, usize::MAX, &wgpu());
+            let ours = run(c_in, size, MAX_REDUCED, &gpu());
+            let whole = run(c_in, size, usize::MAX, &gpu());
             for (k, what) in ["output", "input gradient", "weight gradient", "bias gradient"].iter().enumerate() {
                 let rel = rel_l2(&f[k], &ours[k]);
                 eprintln!(
@@ -134,11 +149,11 @@ fn conv3x3_and_its_gradients_on_wgpu_against_flex() {
 }
 
 /// Per-channel sums over one long axis, as BatchNorm's batch statistics take them
-/// (`opal::net::ops::chunked::channel_sums`), on wgpu against flex, at lengths around 2^18 and
+/// (`opal::net::ops::chunked::channel_sums`), on the GPU against flex, at lengths around 2^18 and
 /// 2^20; Burn's own `sum_dim` of the whole axis is printed beside them (on lavapipe it keeps only
 /// the first 2^18 values).
 #[test]
-fn long_reductions_on_wgpu_against_flex() {
+fn long_reductions_on_the_gpu_against_flex() {
     use burn::tensor::{Tensor, TensorData};
     use opal::net::ops::chunked::{channel_sums, MAX_REDUCED};
     let mut bad = Vec::new();
@@ -150,7 +165,7 @@ fn long_reductions_on_wgpu_against_flex() {
             let ours = channel_sums(&t, MAX_REDUCED, |p| p).into_data().try_to_vec().unwrap();
             (ours, t.sum_dim(0).into_data().try_to_vec().unwrap())
         };
-        let ((f, _), (ours, whole)) = (sums(&Device::flex()), sums(&wgpu()));
+        let ((f, _), (ours, whole)) = (sums(&Device::flex()), sums(&gpu()));
         let rel = |a: &[f32]| f.iter().zip(a).map(|(x, y)| ((x - y) / x).abs()).fold(0.0f32, f32::max);
         eprintln!(
             "sums over {n}: relative difference {:.1e} (Burn's sum_dim of the whole axis: {:.1e})",
@@ -166,9 +181,9 @@ fn long_reductions_on_wgpu_against_flex() {
 
 /// BatchNorm with batch statistics and LeakyReLU (the generic path), and a linear layer, over
 /// more positions than 2^18 (the LiDAR branch's points of a batch: `[N, C]`; an encoder stage:
-/// `[B, C, H, W]`), with their gradients, on wgpu against flex's generic path.
+/// `[B, C, H, W]`), with their gradients, on the GPU against flex's generic path.
 #[test]
-fn batch_norm_and_linear_over_long_batches_on_wgpu_against_flex() {
+fn batch_norm_and_linear_over_long_batches_on_the_gpu_against_flex() {
     use burn::module::Param;
     use burn::nn::{BatchNormConfig, LinearConfig};
     use burn::tensor::{Tensor, TensorData};
@@ -197,7 +212,7 @@ fn batch_norm_and_linear_over_long_batches_on_wgpu_against_flex() {
         let mean: Vec<f32> = bn.running_mean.value_sync().into_data().try_to_vec().unwrap();
         vec![host(y.inner()), host(x.grad(&grads).unwrap()), gamma, beta, mean]
     };
-    check("BatchNorm [2, 8, 480, 360]", &bn4(&Device::flex()), &bn4(&wgpu()));
+    check("BatchNorm [2, 8, 480, 360]", &bn4(&Device::flex()), &bn4(&gpu()));
     let points = |device: &Device| -> Vec<Vec<f32>> {
         let device = device.clone().autodiff();
         let n = (1 << 20) + 3;
@@ -214,6 +229,6 @@ fn batch_norm_and_linear_over_long_batches_on_wgpu_against_flex() {
         let b: Vec<f32> = fc.bias.as_ref().unwrap().grad(&grads).unwrap().into_data().try_to_vec().unwrap();
         vec![v(y.inner()), v(x.grad(&grads).unwrap()), v(fc.weight.grad(&grads).unwrap()), b]
     };
-    check("BatchNorm + linear over 2^20 + 3 points", &points(&Device::flex()), &points(&wgpu()));
+    check("BatchNorm + linear over 2^20 + 3 points", &points(&Device::flex()), &points(&gpu()));
     assert!(bad.is_empty(), "{bad:?}");
 }

@@ -15,6 +15,8 @@ mod fuzz;
 #[cfg(feature = "train")]
 mod generic_ops;
 mod golden;
+#[cfg(any(feature = "wgpu", feature = "cuda"))]
+mod gpu;
 mod lidar;
 #[cfg(feature = "train")]
 mod locate;
@@ -43,5 +45,3 @@ mod train;
 mod util;
 #[cfg(feature = "train")]
 mod weights;
-#[cfg(feature = "wgpu")]
-mod wgpu;
