@@ -157,7 +157,9 @@ fn long_reductions_on_the_gpu_against_flex() {
     use burn::tensor::{Tensor, TensorData};
     use opal::net::ops::chunked::{channel_sums, MAX_REDUCED};
     let mut bad = Vec::new();
-    for n in [1_000usize, 100_000, (1 << 18) - 1, 1 << 18, (1 << 18) + 1, 345_600, 1 << 20] {
+    for n in
+        [1_000usize, 1 << 15, 65_535, 65_536, 65_537, 100_000, (1 << 18) - 1, 1 << 18, (1 << 18) + 1, 345_600, 1 << 20]
+    {
         let v = draws(4 * n, n as u64);
         let sums = |device: &Device| -> (Vec<f32>, Vec<f32>) {
             // [N, 4]: four channels of N values

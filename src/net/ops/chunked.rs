@@ -1,6 +1,7 @@
 //! The generic path (Burn's own layers, what a GPU runs) with no reduction over more than
-//! [`MAX_REDUCED`] elements. Burn 0.22.1's wgpu backend sums only the first 2^18 values of a
-//! longer axis (docs/upstream/burn-wgpu-long-reductions.md), and a layer's backward pass sums its
+//! [`MAX_REDUCED`] elements. Burn 0.22.1's wgpu backend gets long reductions wrong (on lavapipe:
+//! a contiguous axis beyond 2^18, a strided one from 65 535, a convolution's weight gradient over
+//! 32 760 positions; docs/upstream/burn-wgpu-long-reductions.md), and a layer's backward pass sums its
 //! gradient over every position a parameter was broadcast to in one reduction: a bias or a
 //! BatchNorm scale over batch × rows × columns, a convolution's weight over its output positions,
 //! a linear layer's over its rows. So here each layer runs on pieces of its input with at most
@@ -11,8 +12,11 @@ use burn::nn::{BatchNorm, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 
-/// The most elements one reduction of the generic path covers.
-pub const MAX_REDUCED: usize = 1 << 17;
+/// The most elements one reduction of the generic path covers. Measured on lavapipe (Mesa
+/// 22.3.6, Burn 0.22.1; `tests/integration/gpu.rs`): a sum along the rows of `[N, 4]` is right
+/// at 32 768 rows and wrong from 65 535, one along a contiguous axis wrong beyond 2^18; Burn's
+/// `conv2d` weight gradient is right over 16 200 output positions and wrong over 32 760.
+pub const MAX_REDUCED: usize = 1 << 14;
 
 /// A piece of a `[B, C, ...]` tensor: samples `b0..b0 + bn` and, for a tensor of 3 or more
 /// dimensions, rows (dimension 2) `r0..r0 + rn`.
