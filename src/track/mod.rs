@@ -9,6 +9,7 @@ pub mod filter;
 pub mod graph;
 pub mod icp;
 pub mod job;
+mod linalg;
 pub mod metrics;
 pub mod motion;
 pub mod output;
