@@ -40,6 +40,15 @@ fn training_steps_on_burns_generic_layers_follow_the_flex_operations() {
     losses_follow(&flex, &with_generic_ops(|| steps("generic-ops-generic")), "generic");
 }
 
+/// Two AdamW steps of the reference configuration at the reference grid, where the generic path
+/// runs every layer in pieces ([`opal::net::ops::chunked`]).
+#[test]
+fn reference_training_steps_on_burns_generic_layers_follow_the_flex_operations() {
+    let losses = crate::model::reference_training_losses;
+    let flex = losses(&Device::flex());
+    losses_follow(&flex, &with_generic_ops(|| losses(&Device::flex())), "generic");
+}
+
 /// The losses `other` of a path under test against the flex operations' own, step by step.
 pub(crate) fn losses_follow(flex: &[f64], other: &[f64], name: &str) {
     assert_eq!(flex.len(), other.len());

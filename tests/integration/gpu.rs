@@ -12,9 +12,11 @@
 //! On lavapipe (Mesa 22.3.6, Burn 0.22.1) a sum or mean along an axis of more than 2^18 elements
 //! keeps only the first 2^18, so a gradient reduced over more positions than that (a
 //! convolution's weight over the reference grid from a batch of 2, a bias broadcast over as many)
-//! is wrong. The generic path therefore never reduces over more than 2^17 at once
-//! (`opal::net::ops::chunked`); the last three tests check each of its reductions against flex
-//! and print what Burn's whole-axis operations give beside them.
+//! is wrong, and shorter strided reductions are wrong too (a sum along the rows of `[N, 4]` from
+//! N = 65 535, `conv2d`'s weight gradient over 32 760 positions). The generic path therefore
+//! never reduces over more than 2^14 positions at once (`opal::net::ops::chunked`); the last
+//! three tests check each of its reductions against flex and print what Burn's whole-axis
+//! operations give beside them.
 
 use crate::generic_ops::{embed_matches_flex, losses_follow};
 use crate::train::{copy_dir, fixture, small, tiny_run};
@@ -74,6 +76,14 @@ fn resumed_steps(name: &str, device: &Device) -> Vec<f64> {
 #[test]
 fn a_training_step_on_the_gpu_follows_flex() {
     losses_follow(&resumed_steps("flex", &Device::flex()), &resumed_steps("gpu", &gpu()), gpu_named().1);
+}
+
+/// Two AdamW steps of the reference configuration (480 x 360, full widths, BatchNorm on batch
+/// statistics) on the GPU against flex: the gradient of every layer at the reference grid.
+#[test]
+fn two_training_steps_of_the_reference_configuration_on_the_gpu_follow_flex() {
+    let losses = crate::model::reference_training_losses;
+    losses_follow(&losses(&Device::flex()), &losses(&gpu()), gpu_named().1);
 }
 
 #[test]

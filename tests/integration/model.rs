@@ -315,10 +315,16 @@ pub(crate) fn gradient_check(device: &Device) {
 /// The reference's weights on `device` and their circle loss on the gradient-check batch (two
 /// real scans and their tiles), BatchNorm on batch statistics when `bn_training`.
 pub(crate) fn reference_batch_loss(device: &Device, bn_training: bool) -> (opal::net::model::Opal, Tensor<1>) {
-    use opal::net::batch::PolarResampler;
     let dir = shared("opal-reference/model_parity");
     let w = opal::net::weights::read_sharded(&dir).unwrap();
     let model = opal::net::model::Opal::from_reference(&w, device).unwrap().with_bn_training(bn_training);
+    let loss = gradient_check_loss(&model, device);
+    (model, loss)
+}
+
+/// `model`'s circle loss on the reference's gradient-check batch.
+fn gradient_check_loss(model: &opal::net::model::Opal, device: &Device) -> Tensor<1> {
+    let dir = shared("opal-reference/model_parity");
     let inputs = dir.join("inputs.safetensors");
     let tiles: Vec<Vec<u8>> =
         ["tile_kitti00_testdb_0000", "tile_kitti00_testdb_4000"].iter().map(|k| safetensor(&inputs, k).2).collect();
@@ -328,6 +334,29 @@ pub(crate) fn reference_batch_loss(device: &Device, bn_training: bool) -> (opal:
         scans.iter().map(|(p, c, f)| (&c[..], &f[..], &p.labels[..], &p.vis_max_range[..])).collect();
     let osm = model.map_descriptors(&PolarResampler::new(Grid::REFERENCE, device), &tiles, &rings);
     let pc = model.lidar_descriptors(&batch, 0, device);
-    let loss = opal::net::loss::CircleLossConfig::new().forward(osm, pc);
-    (model, loss)
+    opal::net::loss::CircleLossConfig::new().forward(osm, pc)
+}
+
+/// Training of the reference configuration on `device`: the reference's weights, BatchNorm on
+/// batch statistics, two AdamW steps (weight decay 0.01) on the gradient-check batch, and the
+/// loss before, between and after them (8.70, 4.79, 3.53 on flex). A later loss is of weights
+/// updated from every gradient of the network, so a wrong gradient anywhere moves it.
+///
+/// The learning rate is 1e-4, not training's 1e-3: Adam's first update is the sign of each
+/// gradient entry times the rate, so entries near 0 whose sign differs in float32 rounding
+/// between two correct paths move by the full rate. At 1e-3 on this batch of 2 that alone sets
+/// the third loss 1.8e-3 apart (flex against the generic path); at 1e-4, 9e-6.
+pub(crate) fn reference_training_losses(device: &Device) -> Vec<f64> {
+    use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+    let ad = device.clone().autodiff();
+    let (mut model, mut loss) = reference_batch_loss(&ad, true);
+    let mut opt: ModuleOptimizer = AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(0.01).init();
+    let mut losses = vec![loss.clone().into_scalar::<f32>() as f64];
+    for _ in 0..2 {
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = opt.step(1e-4, model, grads);
+        loss = gradient_check_loss(&model, &ad);
+        losses.push(loss.clone().into_scalar::<f32>() as f64);
+    }
+    losses
 }
