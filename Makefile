@@ -16,7 +16,7 @@ PYTHON  := $(VENV)/bin/python
 # KITTI raw 2011_09_26_drive_0005) and the shipped model
 KA_OSM    := $(SAMPLES)/osm/ira_2011_09_26_drive_0005_sync.osm.pbf
 KA_REGION := --origin 49.0113,8.4231 --bbox=-400,-400,400,400
-MODEL     := $(SAMPLES)/models/opal-small-sim-liechtenstein
+MODEL     := $(SAMPLES)/models/opal-small-towns
 SIM_TRAJ  := $(OUT)/sim/sequences/00/kitti_00.csv
 
 .PHONY: all build demo test test-gpu vulkan bench clean
@@ -53,7 +53,7 @@ demo: build $(PYTHON)
 	@echo "== a simulated labelled drive through central Karlsruhe (KITTI layout), with previews"
 	$(BIN) simulate --osm $(KA_OSM) $(KA_REGION) --out $(OUT)/sim --seq 00 --drive 100 \
 	  --preview $(OUT)/sim_preview --preview-every 25
-	@echo "== localise the simulated drive: the shipped model (trained on simulated Liechtenstein, never on"
+	@echo "== localise the simulated drive: the shipped model (trained on 16 simulated towns, never on"
 	@echo "   Karlsruhe) and the baselines, against the road database within 100 m of the drive"
 	$(BIN) tiles --osm $(KA_OSM) $(KA_REGION) --db-inset 50 --mode db \
 	  --around $(SIM_TRAJ) --margin 100 --out $(OUT)/karlsruhe_drive_db

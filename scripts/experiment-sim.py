@@ -18,7 +18,8 @@ Stages (each skipped when its output is complete, so a rerun resumes where it st
            on the Vaduz test set; the main run's checkpoint of the lowest validation loss too
   report   docs/results/sim-liechtenstein.md and its pictures (training curves, recall curves of
            every method, OPAL's trajectory, the failure analysis), and the main run's best
-           checkpoint shipped as samples/models/opal-small-sim-liechtenstein/
+           checkpoint packaged as out/models/opal-small-sim-liechtenstein/ (shipped in samples/
+           until issue 29's towns model replaced it)
   reproduce  the same seed again: the validation town simulated anew (file hashes), the first
            steps of the main run trained anew (losses) and its evaluation anew (recall table),
            each compared with the first run's
@@ -80,7 +81,7 @@ ABLATION = {"no-visibility": "visibility masks off", "gap": "GAP instead of ARF"
             "poses": "training tiles at the poses"}
 BATCH = 16
 POINTS = 16384
-MODEL = ROOT / "samples/models/opal-small-sim-liechtenstein"
+MODEL = ROOT / "out/models/opal-small-sim-liechtenstein"
 # steps of the main run trained again by the reproduce stage
 REPRODUCE_STEPS = 20
 

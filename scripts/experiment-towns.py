@@ -16,9 +16,11 @@ training resumes from its last epoch checkpoint):
            Building², Scan Context (published forms)
   report   docs/results/towns.md: per-town and pooled tables with 95 % block-bootstrap
            intervals, the ceilings, the learning curves, time and peak memory per stage
+  ship     (only when named) the run's best checkpoint with its record as samples/models/
+           opal-small-towns/, the model `make demo` and the tests use
 
 Usage: scripts/experiment-towns.py [--dataset DIR] [--out DIR] [--seed N] [--epochs N]
-                                [--stage train|rerank|eval|report]
+                                [--stage train|rerank|eval|report|ship]
        (defaults out/dataset, out/towns, seed 1, 6 epochs; needs scripts/build-dataset.py's
        output and a `make build`)
 """
@@ -33,7 +35,10 @@ import numpy as np
 
 from common import ROOT, TRAIN, Stages, write_atomic
 
-SHIPPED = ROOT / "samples/models/opal-small-sim-liechtenstein"
+# the model shipped before issue 29 (scripts/experiment-sim.py's), compared on the validation towns
+SIM_MODEL = ROOT / "out/models/opal-small-sim-liechtenstein"
+# where `--stage ship` puts a run's best checkpoint
+MODEL = ROOT / "samples/models/opal-small-towns"
 # the towns of scripts/build-dataset.py: (sequence, name, role)
 TOWNS = [("01", "schaan", "train"), ("02", "triesen", "train"), ("03", "bayreuth-north-d", "train"),
          ("04", "bayreuth-north-e", "train"), ("05", "balzers", "val"), ("06", "moscow-c", "train"),
@@ -125,7 +130,9 @@ def rerank(a, st: Stages):
         scores[k] = hits / total
     best = max(RERANK_K, key=lambda k: (scores[k], -k))
     # the model shipped before issue 29 on the same validation towns, for reference
-    shipped = [json.loads((evaluate(a, st, "shipped", t, [], model=SHIPPED) / "metrics.json").read_text()) for t in val]
+    if not (SIM_MODEL / "model.bpk").exists():
+        raise SystemExit(f"{SIM_MODEL} is missing: scripts/experiment-sim.py makes it")
+    shipped = [json.loads((evaluate(a, st, "shipped", t, [], model=SIM_MODEL) / "metrics.json").read_text()) for t in val]
     shipped_recall = sum(m["recall"]["top1"]["5m"] * m["queries"] for m in shipped) / sum(m["queries"] for m in shipped)
     b2 = [json.loads((evaluate(a, st, "building2", t, [], "building2") / "metrics.json").read_text()) for t in val]
     b2_recall = sum(m["recall"]["top1"]["5m"] * m["queries"] for m in b2) / sum(m["queries"] for m in b2)
@@ -217,13 +224,25 @@ def read_epochs(run: Path) -> list:
     return rows
 
 
+def pooled(metrics: dict, towns: list, name: str, key: str, th: str) -> float:
+    """`name`'s recall `key` at `th` over the queries of all `towns` (`metrics` by (town, name))."""
+    q = sum(metrics[(t[1], name)]["queries"] for t in towns)
+    return sum(metrics[(t[1], name)]["recall"][key][th] * metrics[(t[1], name)]["queries"] for t in towns) / q
+
+
+def test_metrics(a, names) -> dict:
+    """Every test town's metrics.json of the evaluations `names`, by (town, name)."""
+    return {(t[1], n): json.loads((eval_dir(a, t[1], n) / "metrics.json").read_text())
+            for t in TOWNS if t[2] == "test" for n in names}
+
+
 def report(a):
     k = chosen_k(a)
     rr = json.loads((a.out / f"eval-{a.name}/rerank.json").read_text())
     tests = [t for t in TOWNS if t[2] == "test"]
     rows = [(n, w) for n, w, _ in OPAL_RUNS] + BASELINES
     per = {(t[1], n): hits(eval_dir(a, t[1], n)) for t in tests for n, _ in rows}
-    metrics = {(t[1], n): json.loads((eval_dir(a, t[1], n) / "metrics.json").read_text()) for t in tests for n, _ in rows}
+    metrics = test_metrics(a, [n for n, _ in rows])
     run = run_dir(a)
     pics = ROOT / "docs/results/towns"
     pics.mkdir(parents=True, exist_ok=True)
@@ -261,16 +280,15 @@ def report(a):
     for n, what in rows:
         x = [np.array([v[1] for _, v in sorted(per[(t[1], n)].items())], float)[:, None] for t in tests]
         lo, hi = interval(x, BOOT_SEED)
-        pooled = np.concatenate(x).mean()
+        mean = np.concatenate(x).mean()
         cells = [f"{metrics[(t[1], n)]['recall']['top1']['5m']:.3f}" for t in tests]
-        md.append(f"| {what} | " + " | ".join(cells) + f" | {pooled:.3f} [{lo[0]:.3f}, {hi[0]:.3f}] |")
+        md.append(f"| {what} | " + " | ".join(cells) + f" | {mean:.3f} [{lo[0]:.3f}, {hi[0]:.3f}] |")
     ceil = [metrics[(t[1], "opal")]["upper_bound"]["5m"] for t in tests]
     md.append("| ceiling (a tile within 5 m exists) | " + " | ".join(f"{c:.3f}" for c in ceil) + " | |")
     md += ["", "## Pooled over the test towns, every threshold", "",
            "| method | top-1 @1 m | @5 m | @10 m | top-5 @5 m | top-1 % @5 m |", "|---|---:|---:|---:|---:|---:|"]
     for n, what in rows:
-        q = sum(metrics[(t[1], n)]["queries"] for t in tests)
-        pool = lambda key, th: sum(metrics[(t[1], n)]["recall"][key][th] * metrics[(t[1], n)]["queries"] for t in tests) / q
+        pool = lambda key, th: pooled(metrics, tests, n, key, th)
         md.append(f"| {what} | {pool('top1', '1m'):.3f} | {pool('top1', '5m'):.3f} | {pool('top1', '10m'):.3f} | "
                   f"{pool('top5', '5m'):.3f} | {pool('top1pct', '5m'):.3f} |")
     q = sum(metrics[(t[1], "opal")]["queries"] for t in tests)
@@ -331,13 +349,57 @@ def report(a):
     print(f"wrote {path}")
 
 
+def ship(a):
+    """The run's best checkpoint, its record and its chain of warm starts as samples/models/
+    opal-small-towns/ (through a temporary folder), with a README of where it comes from and what
+    it scored; the test towns' evaluations must be done (`--stage eval`)."""
+    run = run_dir(a)
+    tmp = MODEL.with_name(MODEL.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    cfg = json.loads((run / "best/config.json").read_text())
+    if cfg.get("init_from"):
+        # the builder's absolute path means nothing elsewhere: the run folder, from the checkout
+        cfg["init_from"] = str(Path(cfg["init_from"]).resolve().relative_to(ROOT))
+    (tmp / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
+    for f in ("best/model.bpk", "best/state.json", "epochs.csv", "metrics.csv", "training.png"):
+        shutil.copy(run / f, tmp / Path(f).name)
+    stats = json.loads((run / "best/state.json").read_text())["stats"]
+    tests = [t for t in TOWNS if t[2] == "test"]
+    metrics = test_metrics(a, ["opal", "opal-rerank", "building2"])
+    pool = lambda n: pooled(metrics, tests, n, "top1", "5m")
+    commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    md = [f"# {MODEL.name}", "",
+          "The small OPAL configuration (120 x 90 polar grid, 16384 points per scan, ARF, visibility masks) trained by "
+          f"`scripts/experiment-towns.py` (issue 29; `--name {a.name}`, shipped by `--stage ship` at commit {commit}) on "
+          "simulated drives through the 16 training towns of `scripts/build-dataset.py`, each scan's positive a "
+          "road-database tile within 5 m. The checkpoint of the best top-1 recall @5 m on the validation towns' road "
+          f"databases (Balzers, Aberdeen): epoch {stats['epoch']} of run `{a.name}`, step {stats['step']}, validation "
+          f"recall {float(stats['val_recall']):.3f}.", "",
+          f"On the five test towns (never trained or chosen on), pooled top-1 @5 m: {pool('opal'):.3f} "
+          f"({pool('opal-rerank'):.3f} with `--rerank {chosen_k(a)}`), Building² {pool('building2'):.3f}. "
+          "Per town, intervals and the other methods: `docs/results/towns.md`.", "",
+          "Files: `config.json` (the training configuration, network included; `init_from` names the run it started "
+          "from), `model.bpk` (Burn weights), `state.json` (the epoch's statistics), `epochs.csv` and `metrics.csv` "
+          f"(run `{a.name}`'s record per epoch and per step), `training.png` (its curves).", "",
+          f"Use: `opal-train eval --model {MODEL.relative_to(ROOT)} --shards DIR --set NAME`.", ""]
+    md += lineage(run)
+    md += ["Licence: trained on data derived from OpenStreetMap (© OpenStreetMap contributors, ODbL 1.0); the "
+           "weights are a derived database under the same licence.", ""]
+    (tmp / "README.md").write_text("\n".join(md))
+    shutil.rmtree(MODEL, ignore_errors=True)
+    tmp.replace(MODEL)
+    size = sum(f.stat().st_size for f in MODEL.iterdir())
+    print(f"shipped run {a.name} (epoch {stats['epoch']}) as {MODEL.relative_to(ROOT)}: {size / 2**20:.1f} MiB")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
     ap.add_argument("--out", type=Path, default=ROOT / "out/towns")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--epochs", type=int, default=6)
-    ap.add_argument("--stage", choices=["train", "rerank", "eval", "report"])
+    ap.add_argument("--stage", choices=["train", "rerank", "eval", "report", "ship"])
     ap.add_argument("--name", help="the run's name: OUT/run-NAME, OUT/eval-NAME (default sSEED)")
     ap.add_argument("--init-from", metavar="NAME", help="start from the best checkpoint of OUT/run-NAME")
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -352,6 +414,8 @@ def main():
                         ("eval", lambda: evaluate_all(a, st)), ("report", lambda: report(a))]:
         if a.stage in (None, name):
             stage()
+    if a.stage == "ship":
+        ship(a)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ test town's drive (Vaduz), never fitted there. On Vaduz every method is run with
 the poses plus a stated drift (2 % long, 1° per 100 m), with odometry from the scans (the poses
 then measure its drift), and with the scans and a kidnap (from frame 100 the scans of 40 frames
 later, 160 m on). Methods: OPAL with the issue-29 model (out/towns/run-RUN, `--run`, default ft4)
-and with the shipped model, Building² and Scan Context.
+(shipped since as samples/models/opal-small-towns) and with the model shipped before it
+(`opal-sim`: scripts/experiment-sim.py's, trained on simulated Liechtenstein), Building² and Scan
+Context.
 
 Stages (each skipped when its output is complete, so a rerun resumes):
   index    OUT/index/MODEL-TOWN: `opal-train index` of each town's road database
@@ -31,9 +33,16 @@ from common import ROOT, TRAIN, Stages, write_atomic
 
 # the issue-29 run tracked (--run; its best checkpoint, chosen on the validation towns)
 RUN = "ft4"
-MODELS = {"shipped": ROOT / "samples/models/opal-small-sim-liechtenstein"}
+MODELS = {"sim": ROOT / "out/models/opal-small-sim-liechtenstein"}
 # method: (the index's model, the arguments that pick the method)
 METHODS = {}
+
+
+def shipped_note(run: str) -> str:
+    """Whether run `run` is the model shipped in samples/models/ (its README names the run)."""
+    readme = ROOT / "samples/models/opal-small-towns/README.md"
+    shipped = readme.exists() and f"`--name {run}`" in readme.read_text()
+    return "the model shipped as `samples/models/opal-small-towns`" if shipped else "not the shipped model"
 
 
 def choose_run(name: str):
@@ -42,7 +51,7 @@ def choose_run(name: str):
     METHODS.clear()
     METHODS.update({
         f"opal-{name}": (name, ["--model", MODELS[name]]),
-        "opal-shipped": ("shipped", ["--model", MODELS["shipped"]]),
+        "opal-sim": ("sim", ["--model", MODELS["sim"]]),
         "building2": (name, ["--method", "building2"]),
         "scan-context": (name, ["--method", "scan-context"]),
     })
@@ -116,7 +125,7 @@ def metres(v):
     return "never" if v is None else f"{v:.0f} m"
 
 
-def report(out: Path, path: Path):
+def report(out: Path, path: Path, run: str):
     stages = json.loads((out / "stages.json").read_text())
     lines = [
         "# Whole drives tracked on the map (issue 31)",
@@ -144,6 +153,10 @@ def report(out: Path, path: Path):
     lines += [
         "",
         "## Vaduz (test), frames 0-200",
+        "",
+        f"Methods: `opal-{run}` the best checkpoint of issue 29's run {run} (`out/towns/run-{run}`; "
+        f"{shipped_note(run)}), `opal-sim` the model shipped before issue 29 (scripts/experiment-sim.py's,",
+        "trained on simulated Liechtenstein), Building² and Scan Context as their authors define them.",
         "",
         f"Variants: `poses` (the simulated poses as odometry), `poses+drift` (plus {DRIFT}: 2 % long and 1°",
         f"per 100 m), `scans` (scan-to-scan ICP, the poses only measuring its drift), `scans+kidnap`",
@@ -192,7 +205,7 @@ def main():
         elif s == "test":
             test(a.dataset, a.out, st)
         else:
-            report(a.out, a.report)
+            report(a.out, a.report, a.run)
 
 
 if __name__ == "__main__":

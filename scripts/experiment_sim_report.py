@@ -96,11 +96,11 @@ def limits(sim, out: Path, ev: Path) -> list:
 
 
 def ship_model(sim, out: Path, seed: int, commit: str):
-    """The main run's best checkpoint with its training record, as samples/models/NAME/."""
+    """The main run's best checkpoint with its training record, as sim.MODEL."""
     run = out / "runs/opal"
     tmp = sim.MODEL.with_name(sim.MODEL.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    tmp.mkdir(parents=True)  # parents: out/models/ on a fresh checkout
     for f in ("config.json", "model.bpk", "state.json"):
         shutil.copy(run / "best" / f, tmp / f)
     for f in ("epochs.csv", "metrics.csv"):
@@ -118,7 +118,7 @@ def ship_model(sim, out: Path, seed: int, commit: str):
         "Files: `config.json` (the training configuration, network included), `model.bpk` (Burn weights), "
         "`state.json` (the epoch's statistics), `epochs.csv` and `metrics.csv` (the run's record per epoch "
         "and per step), `training.png` (its curves).\n\n"
-        "Use: `opal-train eval --model samples/models/opal-small-sim-liechtenstein --shards DIR --set NAME`.\n\n"
+        f"Use: `opal-train eval --model {sim.MODEL.relative_to(sim.ROOT)} --shards DIR --set NAME`.\n\n"
         "Licence: trained on data derived from OpenStreetMap (© OpenStreetMap contributors, ODbL 1.0); the "
         "weights are a derived database under the same licence.\n")
     shutil.rmtree(sim.MODEL, ignore_errors=True)
@@ -233,7 +233,7 @@ def report(sim, out: Path, seed: int, epochs: int):
                "![training curves](sim-liechtenstein/training.png)"]
     if (out / "runs/opal/complete").exists():
         size = ship_model(sim, out, seed, commit)
-        md += ["", f"The main run's best checkpoint is shipped as `{sim.MODEL.relative_to(sim.ROOT)}` ({size / 2**20:.1f} MiB)."]
+        md += ["", f"The main run's best checkpoint is packaged as `{sim.MODEL.relative_to(sim.ROOT)}` ({size / 2**20:.1f} MiB)."]
     repro = out / "reproduce/result.json"
     if repro.exists():
         r = json.loads(repro.read_text())

@@ -358,7 +358,7 @@ fn paths_that_are_not_utf8_work_where_the_os_allows_them() {
     #[cfg(feature = "train")]
     {
         let model = non_utf8(&dir, "model");
-        std::os::unix::fs::symlink(sample("models/opal-small-sim-liechtenstein"), &model).unwrap();
+        std::os::unix::fs::symlink(sample(crate::util::SHIPPED_MODEL), &model).unwrap();
         let f = crate::train::fixture();
         let eval = dir.join("eval");
         let ran = std::process::Command::new(env!("CARGO_BIN_EXE_opal-train"))

@@ -131,7 +131,7 @@ fn located(csv: &Path) -> Vec<Vec<(u64, f32)>> {
 fn locate_on_the_real_labelled_frames_gives_evals_top_k_and_recall() {
     // the shipped (trained) network: the tiny run's similarities differ by float32 rounding only
     let (f, dir) = (fixture(), scratch("locate-frames"));
-    let model = sample("models/opal-small-sim-liechtenstein");
+    let model = sample(crate::util::SHIPPED_MODEL);
     let index = dir.join("index");
     ok(opal_train(&["index", "--model", s(&model), "--tiles", s(&f.road_db), "--out", s(&index), "-q"]));
     let embed = dir.join("embed.parquet");
@@ -216,7 +216,7 @@ fn an_interrupted_index_resumes_from_its_finished_parts() {
     assert!(stderr.contains("1 parts written, 2 kept"), "{stderr}");
     assert_eq!(read_manifest(&index).unwrap(), first, "the resumed index is the uninterrupted one");
     // another network's index is not overwritten
-    let shipped = sample("models/opal-small-sim-liechtenstein");
+    let shipped = sample(crate::util::SHIPPED_MODEL);
     let other = ["index", "--model", s(&shipped), "--tiles", s(&f.road_db), "--out", s(&index)];
     fails_with(opal_train(&other), &["index.json", "an index of another network", "remove it"]);
     assert_eq!(read_manifest(&index).unwrap(), first);
@@ -226,7 +226,7 @@ fn an_interrupted_index_resumes_from_its_finished_parts() {
 fn bad_input_to_index_and_locate_is_one_clear_error() {
     let (f, i, dir) = (fixture(), indexed(), scratch("locate-bad"));
     let out = dir.join("r.csv");
-    let shipped = sample("models/opal-small-sim-liechtenstein");
+    let shipped = sample(crate::util::SHIPPED_MODEL);
     let scan = sample("kitti/sequences/00/velodyne/000000.bin");
     // an index made with another network
     let args = ["locate", "--index", s(&i.index), "--model", s(&shipped), "--scan", s(&scan), "--out", s(&out)];

@@ -45,7 +45,7 @@ fn a_second_writer_of_a_folder_is_refused_and_a_dead_ones_lock_taken_over() {
     {
         let f = crate::train::fixture();
         let index = dir.join("index");
-        let model = sample("models/opal-small-sim-liechtenstein");
+        let model = sample(crate::util::SHIPPED_MODEL);
         refused_then_taken_over(&index, || {
             crate::util::opal_train(&["index", "--model", s(&model), "--tiles", s(&f.road_db), "--out", s(&index)])
         });
@@ -94,7 +94,7 @@ fn an_output_that_is_an_input_or_a_folder_of_another_kind_is_refused() {
     #[cfg(feature = "train")]
     {
         // embed --out onto a shard file, train --out onto the database
-        let model = sample("models/opal-small-sim-liechtenstein");
+        let model = sample(crate::util::SHIPPED_MODEL);
         let shard = shards.join("polar_table.parquet");
         let embed = ["embed", "--model", s(&model), "--shards", s(&shards), "--set", "x", "--out", s(&shard)];
         fails_with(crate::util::opal_train(&embed), &["would overwrite the input"]);

@@ -2,13 +2,11 @@
 //! and `opal-train plot` over finished runs and evaluations.
 
 use crate::train::{csv_rows, fixture, tiny_run};
-use crate::util::{fails_with, json, ok, opal_build, opal_train, sample, scratch};
+use crate::util::{fails_with, json, ok, opal_build, opal_train, sample, scratch, SHIPPED_MODEL as MODEL};
 use burn::prelude::Device;
 use opal::eval::{evaluate, EvalJob};
 use opal::ranking::Method;
 use std::path::Path;
-
-const MODEL: &str = "models/opal-small-sim-liechtenstein";
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -25,11 +23,17 @@ fn the_shipped_model_loads_and_its_record_agrees_with_its_checkpoint() {
     let epochs = csv_rows(&dir.join("epochs.csv"));
     let best = &epochs[stats["epoch"].as_u64().unwrap() as usize - 1];
     assert_eq!(best[1], stats["step"].to_string(), "the checkpoint's step");
-    // the checkpoint kept is the epoch of the highest validation top-1, as its configuration says
+    // the checkpoint kept is the epoch of the best validation figure its configuration names
     let cfg: serde_json::Value = json(&dir.join("config.json"));
-    assert_eq!(cfg["select_best_by"], "Top1", "{cfg}");
-    let val: Vec<f64> = epochs.iter().map(|r| r[4].parse().unwrap()).collect();
-    let kept = stats["val_top1"].as_f64().unwrap();
+    let stat = match cfg["select_best_by"].as_str() {
+        Some("Top1") => "val_top1",
+        Some("Recall") => "val_recall",
+        other => panic!("select_best_by {other:?}: a model is shipped by a validation recall"),
+    };
+    let header = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
+    let column = header.lines().next().unwrap().split(',').position(|h| h == stat).expect(stat);
+    let val: Vec<f64> = epochs.iter().map(|r| r[column].parse().unwrap()).collect();
+    let kept = stats[stat].as_f64().unwrap();
     assert!((val[stats["epoch"].as_u64().unwrap() as usize - 1] - kept).abs() < 1e-6);
     assert!(val.iter().all(|&v| v <= kept + 1e-9), "the best validation top-1");
     let steps = csv_rows(&dir.join("metrics.csv"));
@@ -94,8 +98,8 @@ fn the_shipped_model_localises_a_town_it_never_saw_far_better_than_chance_and_un
         top1.push((hit, chance));
     }
     let ((hit, chance), (untrained_hit, _)) = (top1[0], top1[1]);
-    assert!(hit >= 5.0 * chance, "top-1 @10 m {hit} against chance {chance}");
-    assert!(hit >= untrained_hit + 0.1, "trained {hit}, untrained {untrained_hit}");
+    assert!(hit >= 10.0 * chance, "top-1 @10 m {hit} against chance {chance}");
+    assert!(hit >= untrained_hit + 0.3, "trained {hit}, untrained {untrained_hit}");
 }
 
 #[test]

@@ -368,7 +368,7 @@ fn a_kitti360_drive_goes_through_tiles_shards_eval_and_locate() {
     ok(opal_train(&[&args[..], &["--out", s(&eval), "-q"]].concat()));
     let metrics = crate::util::json(&eval.join("metrics.json"));
     assert_eq!(metrics["queries"].as_u64(), Some(13), "{metrics}");
-    let (model, index, located) = (sample("models/opal-small-sim-liechtenstein"), dir.join("index"), dir.join("r.csv"));
+    let (model, index, located) = (sample(crate::util::SHIPPED_MODEL), dir.join("index"), dir.join("r.csv"));
     ok(opal_train(&["index", "--model", s(&model), "--tiles", s(&roads), "--out", s(&index), "-q"]));
     let args = ["locate", "--index", s(&index), "--model", s(&model), "--layout", "kitti360", "--scans", s(&root)];
     let table =

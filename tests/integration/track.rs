@@ -70,7 +70,7 @@ fn drive() -> &'static Drive {
         let (traj, roads) = (root.join("sequences/05/kitti_05.csv"), dir.join("roads"));
         let tiles = ["tiles", "--osm", s(&osm), "--origin", KA_ORIGIN, KA_BBOX, "--db-inset", "50", "--mode", "db"];
         ok(opal_build(&[&tiles[..], &["--around", s(&traj), "--margin", "40", "--out", s(&roads)]].concat()));
-        let (model, index) = (sample("models/opal-small-sim-liechtenstein"), dir.join("index"));
+        let (model, index) = (sample(crate::util::SHIPPED_MODEL), dir.join("index"));
         ok(opal_train(&["index", "--model", s(&model), "--tiles", s(&roads), "--out", s(&index), "-q"]));
         Drive { root, index }
     })

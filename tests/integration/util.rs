@@ -15,6 +15,9 @@ pub fn shared(rel: &str) -> PathBuf {
     p
 }
 
+/// The model shipped in `samples/`, as [`sample`] takes it.
+pub const SHIPPED_MODEL: &str = "models/opal-small-towns";
+
 /// `samples/<rel>`.
 pub fn sample(rel: &str) -> PathBuf {
     let p = root().join("samples").join(rel);
