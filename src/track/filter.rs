@@ -153,7 +153,8 @@ impl<'g> Filter<'g> {
         let graph = self.graph;
         for p in &mut self.particles {
             let (d, t) = self.rng.normal_pair();
-            let metres = m.metres + d * (DISTANCE_SD.0 * m.metres.abs() + DISTANCE_SD.1);
+            let sd = m.unmeasured_sd.unwrap_or(DISTANCE_SD.0 * m.metres.abs() + DISTANCE_SD.1);
+            let metres = m.metres + d * sd;
             let turn = m.turn + t * (TURN_SD.0 + TURN_SD.1 * m.turn.abs());
             let back = if metres < 0.0 { PI } else { 0.0 };
             let w = graph.walk(p.node, p.heading + back, turn, metres.abs(), &mut self.rng);

@@ -131,8 +131,27 @@ fn frames_without_scores_only_move_the_belief() {
     // nothing told the filter which way the car faces), and nothing was drawn anew
     let mut e = e;
     for _ in 0..10 {
-        e = f.step(Motion { metres: 4.0, turn: 0.0 }, None).unwrap();
+        e = f.step(Motion { metres: 4.0, ..Motion::STILL }, None).unwrap();
         assert_eq!(e.injected, 0);
     }
     assert!((dist(e.xy, [0.0, 0.0]) - 40.0).abs() < 4.0, "{e:?}");
+}
+
+#[test]
+fn a_distance_the_odometry_could_not_measure_spreads_the_belief_along_the_road() {
+    let tiles = samples([-200.0, 0.0], [200.0, 0.0]);
+    let graph = RoadGraph::build(&tiles);
+    let confidence_after = |motion: Motion| {
+        let mut f = Filter::new(&graph, FilterConfig::new(0.05, 3));
+        f.step(Motion::STILL, Some(&scores(&tiles, &[([-100.0, 0.0], 1.0)])));
+        (0..20).map(|_| f.step(motion, None).unwrap()).last().unwrap()
+    };
+    let measured = confidence_after(Motion { metres: 4.0, ..Motion::STILL });
+    let unmeasured = confidence_after(Motion { metres: 4.0, unmeasured_sd: Some(2.0), ..Motion::STILL });
+    // 20 steps of 0.4 m noise stay within the 10 m cluster; of 2 m (9 m in all) they do not
+    assert!(unmeasured.confidence < 0.8 * measured.confidence, "{unmeasured:?} against {measured:?}");
+    // both moved 80 m (half of the particles each way: nothing told which way the car faces)
+    for e in [measured, unmeasured] {
+        assert!((dist(e.xy, [-100.0, 0.0]) - 80.0).abs() < 5.0, "{e:?}");
+    }
 }

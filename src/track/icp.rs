@@ -34,6 +34,9 @@ const PRIOR: f64 = 1e-5;
 pub const MIN_PAIRS: usize = 100;
 /// The finest level's point-to-plane RMS (in voxels) above which a registration fails.
 const MAX_RMS: f64 = 0.5;
+/// The horizontal constraint ([`Registered::horizontal`]) under which a registration is blind
+/// to the horizontal motion: fewer than about 2 % of the pairs on walls square to it.
+pub const BLIND_BELOW: f64 = 0.01;
 
 use super::linalg::{apply, cross, dot, jacobi_eigen, rotation, solve6, sub, V3};
 
@@ -220,14 +223,15 @@ fn deviation(t: &Pose, guess: &Pose) -> [f64; 6] {
     [(r[2][1] - r[1][2]) / 2.0, (r[0][2] - r[2][0]) / 2.0, (r[1][0] - r[0][1]) / 2.0, d.t[0], d.t[1], d.t[2]]
 }
 
-/// One level's registration of `source` to `target` from `guess`: the pose and the final pairs
-/// and point-to-plane RMS (metres). A weak prior ([`PRIOR`] per pair) holds the pose to the
+/// One level's registration of `source` to `target` from `guess`: the pose, the final pairs and
+/// point-to-plane RMS (metres), and how well the pairs pin the horizontal motion down
+/// ([`horizontal_constraint`] of the last step's normal equations). A weak prior ([`PRIOR`] per pair) holds the pose to the
 /// guess along what the scans cannot tell (along a street with no walls across it, all of the
 /// horizontal motion), and costs nothing where they can.
-fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, f64) {
+fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, f64, f64) {
     let mut t = guess;
     let huber = HUBER * target.voxel;
-    let (mut pairs, mut rms) = (0, f64::INFINITY);
+    let (mut pairs, mut rms, mut horizontal) = (0, f64::INFINITY, 0.0);
     for _ in 0..ITERATIONS {
         let Normal { mut h, mut g, n, sq } = source
             .par_chunks(CHUNK)
@@ -242,7 +246,7 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
                 acc
             })
             .reduce(Normal::default, Normal::merge);
-        (pairs, rms) = (n, (sq / n.max(1) as f64).sqrt());
+        (pairs, rms, horizontal) = (n, (sq / n.max(1) as f64).sqrt(), horizontal_constraint(&h, n));
         if n < 6 {
             break;
         }
@@ -263,7 +267,18 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
             break;
         }
     }
-    (t, pairs, rms)
+    (t, pairs, rms, horizontal)
+}
+
+/// How well `n` pairs with the normal equations `h` pin the horizontal translation down: the
+/// least eigenvalue of its 2 x 2 block per pair, the mean squared horizontal component of the
+/// (Huber-weighted) normals along the direction they constrain least. Near 0 where the scans
+/// see only ground (no horizontal motion can be told) or only walls along the street (no motion
+/// along it); a wall square to every direction gives 1/2.
+fn horizontal_constraint(h: &[[f64; 6]; 6], n: usize) -> f64 {
+    let (a, b, c) = (h[3][3], h[3][4], h[4][4]);
+    let least = (a + c) / 2.0 - (((a - c) / 2.0).powi(2) + b * b).sqrt();
+    least.max(0.0) / n.max(1) as f64
 }
 
 /// A scan prepared for registration, as the scan registered and as the reference of the next:
@@ -303,15 +318,33 @@ fn energy(source: &[V3], target: &Target, t: &Pose) -> f64 {
         .sum()
 }
 
+/// A scan registered to the one before.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Registered {
+    /// The scan's pose in the reference's frame.
+    pub pose: Pose,
+    /// The coarsest level's energy per point.
+    pub energy: f64,
+    /// [`horizontal_constraint`] at the finest level: under [`BLIND_BELOW`] the pose's
+    /// horizontal motion is the prior's (the guess), not the scans'.
+    pub horizontal: f64,
+}
+
+impl Registered {
+    /// Whether the scans could not tell the horizontal motion.
+    pub fn blind(&self) -> bool {
+        self.horizontal < BLIND_BELOW
+    }
+}
+
 /// The pose of `scan` in `reference`'s frame (a point `p` of the scan is at `T p` in the
-/// reference's), from the last motion `guess` and from straight on at its speed, with the
-/// coarsest level's energy per point; `None` when the finest level pairs fewer than
+/// reference's), from the last motion `guess` and from straight on at its speed; `None` when the finest level pairs fewer than
 /// [`MIN_PAIRS`] points or fits them badly (an empty or featureless scan). Where neither fits
 /// as well as `typical` allows ([`WORSE_THAN_TYPICAL`]; always when there is no typical yet)
 /// the coarsest level also starts from standing still turned by each of [`TURNS`] headings (a
 /// simulated drive turns at a junction, or U-turns, in one frame); the best coarse fit goes on
 /// to the finer levels.
-pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose, typical: Option<f64>) -> Option<(Pose, f64)> {
+pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose, typical: Option<f64>) -> Option<Registered> {
     let (src, tgt) = (&scan.samples[0], &reference.planes[0]);
     let per_point = |e: f64| e / src.len().max(1) as f64;
     let fit = |g: Pose| {
@@ -325,11 +358,12 @@ pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose, typical: Opt
         let turned = (0..TURNS).map(|k| Pose::from_rpy(0.0, 0.0, k as f64 * 2.0 * std::f64::consts::PI / TURNS as f64));
         coarse = best(turned.map(fit).chain([coarse]).collect());
     }
-    let (mut t, mut pairs, mut rms) = (coarse.1, 0, f64::INFINITY);
+    let (mut t, mut pairs, mut rms, mut horizontal) = (coarse.1, 0, f64::INFINITY, 0.0);
     for (src, tgt) in scan.samples.iter().zip(&reference.planes).skip(1) {
-        (t, pairs, rms) = register_level(src, tgt, t);
+        (t, pairs, rms, horizontal) = register_level(src, tgt, t);
     }
-    (pairs >= MIN_PAIRS && rms <= MAX_RMS * LEVELS_M[LEVELS_M.len() - 1]).then_some((t, coarse.0))
+    let ok = pairs >= MIN_PAIRS && rms <= MAX_RMS * LEVELS_M[LEVELS_M.len() - 1];
+    ok.then_some(Registered { pose: t, energy: coarse.0, horizontal })
 }
 
 /// Scan-to-scan odometry along a drive: the last motion (the next registration's guess) and
@@ -347,13 +381,14 @@ impl Default for Odometer {
 }
 
 impl Odometer {
-    /// The pose of `scan` in `reference`'s frame ([`register`]); `None` when the registration
-    /// fails (then [`Odometer::last`] is still the last motion found).
-    pub fn next(&mut self, scan: &Prepared, reference: &Prepared) -> Option<Pose> {
-        let (pose, e) = register(scan, reference, self.last, self.typical)?;
+    /// `scan` registered to `reference` ([`register`]); `None` when the registration fails
+    /// (then [`Odometer::last`] is still the last motion found).
+    pub fn next(&mut self, scan: &Prepared, reference: &Prepared) -> Option<Registered> {
+        let found = register(scan, reference, self.last, self.typical)?;
+        let e = found.energy;
         self.typical = Some(self.typical.map_or(e, |t| t + TYPICAL_FOLLOWS * (e - t)));
-        self.last = pose;
-        Some(pose)
+        self.last = found.pose;
+        Some(found)
     }
 
     pub fn last(&self) -> Pose {
@@ -362,99 +397,5 @@ impl Odometer {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A street scene seen from `pose`: ground, two house fronts along the street with recesses
-    /// and their side walls, and a wall across its end, sampled every 0.2 m, in the sensor's frame.
-    fn scene_from(pose: &Pose) -> Vec<[f32; 4]> {
-        let mut world = Vec::new();
-        let mut add = |p: V3| world.push(p);
-        for i in 0..300 {
-            for j in 0..100 {
-                let (x, y) = (-20.0 + i as f64 * 0.2, -10.0 + j as f64 * 0.2);
-                add([x, y, -1.7]);
-            }
-        }
-        for i in 0..300 {
-            for k in 0..40 {
-                let (x, z) = (-20.0 + i as f64 * 0.2, -1.7 + k as f64 * 0.2);
-                // fronts with a recess every 10 m, so the street is not the same all along
-                let recess = if (i / 50) % 2 == 0 { 0.0 } else { 1.5 };
-                add([x, 10.0 + recess, z]);
-                add([x, -10.0 - recess, z]);
-            }
-        }
-        for j in 0..100 {
-            for k in 0..40 {
-                add([40.0, -10.0 + j as f64 * 0.2, -1.7 + k as f64 * 0.2]);
-            }
-        }
-        // the recesses' side walls, across the street
-        for r in 1..8 {
-            for j in 0..8 {
-                for k in 0..40 {
-                    let (x, y, z) = (-20.0 + 10.0 * r as f64, 10.0 + j as f64 * 0.2, -1.7 + k as f64 * 0.2);
-                    add([x, y, z]);
-                    add([x, -y, z]);
-                }
-            }
-        }
-        let inv = pose.inverse();
-        world.into_iter().map(|p| apply(&inv, p)).map(|p| [p[0] as f32, p[1] as f32, p[2] as f32, 0.0]).collect()
-    }
-
-    #[test]
-    fn a_known_motion_is_recovered() {
-        let a = Pose::IDENTITY;
-        let mut b = crate::geo::positions::Pose::from_rpy(0.01, -0.005, 0.08);
-        b.t = [3.2, 0.4, 0.02];
-        let reference = Prepared::new(&scene_from(&a));
-        let found = register(&Prepared::new(&scene_from(&b)), &reference, Pose::IDENTITY, None).expect("registered").0;
-        for i in 0..3 {
-            assert!((found.t[i] - b.t[i]).abs() < 0.05, "{:?} against {:?}", found.t, b.t);
-        }
-        let yaw = found.r[1][0].atan2(found.r[0][0]);
-        assert!((yaw - 0.08).abs() < 0.005, "{yaw}");
-    }
-
-    #[test]
-    fn an_empty_scan_does_not_register() {
-        let reference = Prepared::new(&scene_from(&Pose::IDENTITY));
-        assert!(register(&Prepared::new(&[]), &reference, Pose::IDENTITY, None).is_none());
-        let far: Vec<[f32; 4]> = vec![[f32::NAN, 0.0, 0.0, 0.0], [200.0, 0.0, 0.0, 0.0]];
-        assert!(register(&Prepared::new(&far), &reference, Pose::IDENTITY, None).is_none());
-    }
-
-    #[test]
-    fn each_level_is_twice_the_next_and_its_voxels_merge_the_finer_ones() {
-        for w in LEVELS_M.windows(2) {
-            assert_eq!(w[0], 2.0 * w[1]);
-        }
-        let pts = scene_from(&Pose::IDENTITY);
-        let prepared = Prepared::new(&pts);
-        for (level, &v) in LEVELS_M.iter().enumerate() {
-            let direct = cells(&pts, v);
-            assert_eq!(prepared.planes[level].planes.len(), Target::new(&direct, v).planes.len(), "level {v} m");
-            assert_eq!(prepared.samples[level], samples(&direct), "level {v} m");
-        }
-    }
-
-    #[test]
-    fn normals_of_a_plane_and_eigen_pairs() {
-        // points on the plane z = 0.3 x: normal along (-0.3, 0, 1)
-        let pts: Vec<[f32; 4]> = (0..400)
-            .map(|i| {
-                [10.0 + (i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 0.3 * (10.0 + (i % 20) as f32 * 0.05), 0.0]
-            })
-            .collect();
-        let t = Target::new(&cells(&pts, 4.0), 4.0);
-        assert_eq!(t.planes.len(), 1);
-        let (_, n) = *t.planes.values().next().unwrap();
-        let e = [-0.3, 0.0, 1.0].map(|c: f64| c / 1.09f64.sqrt());
-        assert!(dot(n, e).abs() > 1.0 - 1e-6, "{n:?}");
-        // a line has no plane
-        let line: Vec<[f32; 4]> = (0..40).map(|i| [10.0 + i as f32 * 0.05, 0.0, 0.0, 0.0]).collect();
-        assert!(Target::new(&cells(&line, 4.0), 4.0).planes.is_empty());
-    }
-}
+#[path = "icp_tests.rs"]
+mod tests;

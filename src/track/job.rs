@@ -99,6 +99,9 @@ pub struct TrackRow {
     pub single_error_m: Option<f64>,
     /// Whether the scan registration failed and the last motion was used again.
     pub odometry_fallback: bool,
+    /// Whether the scan registration could not tell the horizontal motion (ground only, or
+    /// walls along the street only; [`icp::Registered::blind`]).
+    pub odometry_blind: bool,
 }
 
 /// Seconds per stage over the drive; the filter's per frame.
@@ -132,6 +135,7 @@ struct Frame {
     top: Vec<(usize, f32)>,
     motion: Motion,
     fallback: bool,
+    blind: bool,
 }
 
 /// The source frame used at each step of the drive, and the frame whose pose gives the step's
@@ -247,6 +251,7 @@ fn rows_of(
             error_m: truth_xy.map(|_| err(xy).unwrap_or(f64::INFINITY)),
             single_error_m: truth_xy.map(|_| err(single_xy).unwrap_or(f64::INFINITY)),
             odometry_fallback: f.fallback,
+            odometry_blind: f.blind,
         });
     }
     rows
@@ -347,34 +352,59 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
         };
         for (j, ((&k, top), prep)) in chunk.iter().zip(tops).zip(prepared).enumerate() {
             let i = c * FRAMES_PER_BATCH + j;
-            let (motion, fallback) = match (&job.odometry, prep) {
+            let (motion, fallback, blind) = match (&job.odometry, prep) {
                 (_, Some(prep)) if i == 0 => {
                     reference = Some(prep);
-                    (Motion::STILL, false)
+                    (Motion::STILL, false, false)
                 }
-                _ if i == 0 => (Motion::STILL, false),
+                _ if i == 0 => (Motion::STILL, false, false),
                 (Odometry::Poses(p), _) => {
                     let (a, b) = if Some(i) == jump { (i - 1, i) } else { (used[i - 1], k) };
-                    (Motion::between(p[a], p[b]), false)
+                    (Motion::between(p[a], p[b]), false, false)
                 }
                 (Odometry::Scans, Some(prep)) => {
                     let found = reference.as_ref().and_then(|r| odometer.next(&prep, r));
                     reference = Some(prep);
                     match found {
-                        Some(pose) => (Motion::of_transform(&pose), false),
-                        None => (Motion::of_transform(&odometer.last()), true),
+                        Some(r) => (Motion::of_transform(&r.pose), false, r.blind()),
+                        None => (Motion::of_transform(&odometer.last()), true, false),
                     }
                 }
                 (Odometry::Scans, None) => unreachable!("scans are prepared for scan odometry"),
             };
-            let motion = job.drift.map_or(motion, |d| d.apply(motion));
-            out.push(Frame { points: records[j].cells.len(), top, motion, fallback });
+            out.push(Frame { points: records[j].cells.len(), top, motion, fallback, blind });
         }
         t.odometry += t3.elapsed().as_secs_f64();
         progress.inc(chunk.len() as u64);
     }
     progress.finish();
+    stand_in_unmeasured(&mut out);
+    if let Some(d) = job.drift {
+        out.iter_mut().for_each(|f| f.motion = d.apply(f.motion));
+    }
     Ok(out)
+}
+
+/// The share of the drive's typical step that is the noise of a step the scans could not measure.
+pub const UNMEASURED_SD_SHARE: f64 = 0.5;
+
+/// Where the scan registration failed or was blind to the horizontal motion, its distance is
+/// only the prior's (the last motion again): replaced by the drive's typical step (the median
+/// of its measured ones; the drive is tracked whole, so later steps count too) with broad noise
+/// ([`UNMEASURED_SD_SHARE`] of it), so that the belief spreads along the road instead of
+/// trusting a guess. Nothing changes where no step was measured.
+fn stand_in_unmeasured(frames: &mut [Frame]) {
+    let mut measured: Vec<f64> =
+        frames.iter().skip(1).filter(|f| !(f.fallback || f.blind)).map(|f| f.motion.metres.abs()).collect();
+    if measured.is_empty() {
+        return;
+    }
+    measured.sort_by(f64::total_cmp);
+    let typical = measured[measured.len() / 2];
+    for f in frames.iter_mut().skip(1).filter(|f| f.fallback || f.blind) {
+        f.motion.metres = typical;
+        f.motion.unmeasured_sd = Some(UNMEASURED_SD_SHARE * typical);
+    }
 }
 
 /// The top-K of each scan; `valid` is the OPAL scorer's validation snapshot, taken once a drive.
@@ -405,5 +435,30 @@ fn score(
             t.search += t1.elapsed().as_secs_f64();
             Ok(top)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(metres: f64, fallback: bool, blind: bool) -> Frame {
+        Frame { points: 1000, top: Vec::new(), motion: Motion { metres, ..Motion::STILL }, fallback, blind }
+    }
+
+    #[test]
+    fn unmeasured_steps_take_the_median_measured_one_with_broad_noise() {
+        let mut frames =
+            vec![frame(0.0, false, false), frame(0.2, false, true), frame(3.0, false, false), frame(5.0, false, false)];
+        frames.extend([frame(4.0, false, false), frame(-1.0, true, false)]);
+        stand_in_unmeasured(&mut frames);
+        let got: Vec<(f64, Option<f64>)> = frames.iter().map(|f| (f.motion.metres, f.motion.unmeasured_sd)).collect();
+        // measured: 3, 5, 4 (the first frame has no step); median 4
+        let want = [(0.0, None), (4.0, Some(2.0)), (3.0, None), (5.0, None), (4.0, None), (4.0, Some(2.0))];
+        assert_eq!(got, want);
+        // with no step measured, nothing to go by: unchanged
+        let mut blind = vec![frame(0.0, false, false), frame(0.3, false, true)];
+        stand_in_unmeasured(&mut blind);
+        assert_eq!((blind[1].motion.metres, blind[1].motion.unmeasured_sd), (0.3, None));
     }
 }

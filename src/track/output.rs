@@ -19,18 +19,19 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 }
 
 /// `track.csv`: `frame, scan_frame, lat, lon, east, north, heading` (radians counter-clockwise
-/// from East, as the trajectories' `yaw_velo_rad`), `confidence, points, odometry_fallback`,
-/// and with a trajectory `error_m, single_error_m`. A frame before the first estimate has
+/// from East, as the trajectories' `yaw_velo_rad`), `confidence, points, odometry_fallback,
+/// odometry_blind`, and with a trajectory `error_m, single_error_m`. A frame before the first estimate has
 /// empty position fields; an error with no estimate is `inf`.
 pub fn csv(rows: &[TrackRow]) -> String {
     let truth = rows.iter().any(|r| r.error_m.is_some());
-    let mut s = String::from("frame,scan_frame,lat,lon,east,north,heading,confidence,points,odometry_fallback");
+    let mut s =
+        String::from("frame,scan_frame,lat,lon,east,north,heading,confidence,points,odometry_fallback,odometry_blind");
     s += if truth { ",error_m,single_error_m\n" } else { "\n" };
     for r in rows {
         let ll = r.lat_lon;
         let _ = write!(
             s,
-            "{},{},{},{},{},{},{},{:.3},{},{}",
+            "{},{},{},{},{},{},{},{:.3},{},{},{}",
             r.frame,
             r.scan_frame,
             opt(ll.map(|p| p[0]), 8),
@@ -40,7 +41,8 @@ pub fn csv(rows: &[TrackRow]) -> String {
             opt(r.heading, 4),
             r.confidence,
             r.points,
-            u8::from(r.odometry_fallback)
+            u8::from(r.odometry_fallback),
+            u8::from(r.odometry_blind)
         );
         if truth {
             let e = |v: Option<f64>| {
@@ -94,13 +96,14 @@ fn ms(v: &[f64]) -> Value {
 pub fn metrics_json(t: &Tracked, setup: Value) -> Value {
     let tm = &t.timings;
     let fallbacks = t.rows.iter().filter(|r| r.odometry_fallback).count();
+    let blind = t.rows.iter().filter(|r| r.odometry_blind).count();
     json!({
         "tool": concat!("opal-train ", env!("CARGO_PKG_VERSION")),
         "setup": setup,
         "frames": t.rows.len(),
         "graph_nodes": t.graph_nodes,
         "temperature": {"value": t.temperature, "fit": t.fit},
-        "odometry": {"registration_fallbacks": fallbacks, "drift": t.drift},
+        "odometry": {"registration_fallbacks": fallbacks, "blind_registrations": blind, "drift": t.drift},
         "metrics": t.metrics,
         "timings_s": {
             "read": tm.read, "preprocess": tm.preprocess, "describe": tm.describe, "search": tm.search,

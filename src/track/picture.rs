@@ -134,6 +134,7 @@ mod tests {
             error_m: Some(d(truth, est)),
             single_error_m: Some(d(truth, single)),
             odometry_fallback: false,
+            odometry_blind: false,
         }
     }
 

@@ -28,15 +28,18 @@ fn scan_odometry_follows_the_real_kitti_00_frames_as_their_poses_do() {
     for f in 0..5 {
         let truth = poses[f].inverse().then(&poses[f + 1]);
         let found = odometer.next(&scan(f + 1), &scan(f)).expect("registered");
-        let (m, t) = (Motion::of_transform(&found), Motion::of_transform(&truth));
+        let (m, t) = (Motion::of_transform(&found.pose), Motion::of_transform(&truth));
         eprintln!(
-            "check: KITTI 00 frame {f}->{}: {:.3} m, {:.3}° (poses {:.3} m, {:.3}°)",
+            "check: KITTI 00 frame {f}->{}: {:.3} m, {:.3}° (poses {:.3} m, {:.3}°), horizontal constraint {:.3}",
             f + 1,
             m.metres,
             m.turn.to_degrees(),
             t.metres,
-            t.turn.to_degrees()
+            t.turn.to_degrees(),
+            found.horizontal
         );
+        // a street with buildings, cars and poles: the scans tell the horizontal motion
+        assert!(!found.blind(), "frame {f}: {found:?}");
         // the car moves about 0.86 m a frame here by the poses; the sweeps themselves (not
         // corrected for the motion during a sweep) fit best about 0.15 m shorter
         assert!((m.metres - t.metres).abs() < 0.2, "frame {f}: {m:?} against {t:?}");
