@@ -84,7 +84,10 @@ fn scores(graph: &RoadGraph, row_of_node: &[usize], truth: Planar, frame: usize,
     top
 }
 
-fn bench_filter(streets: usize, runs: usize) {
+/// The filter along a drive over `streets` x `streets` blocks; with `unmeasured`, the distances
+/// of frames 20-89 are stand-ins the odometry could not measure (broad noise: the belief spreads
+/// over more nodes, as on a stretch the scan registration is blind to).
+fn bench_filter(streets: usize, runs: usize, unmeasured: bool) {
     let tiles = grid(streets);
     let t0 = Instant::now();
     let graph = RoadGraph::build(&tiles);
@@ -101,7 +104,10 @@ fn bench_filter(streets: usize, runs: usize) {
     for run in 0..runs {
         let mut f = Filter::new(&graph, FilterConfig::new(0.05, run as u64));
         for (i, top) in frames.iter().enumerate() {
-            let m = if i == 0 { Motion::STILL } else { Motion::between(truth[i - 1], truth[i]) };
+            let mut m = if i == 0 { Motion::STILL } else { Motion::between(truth[i - 1], truth[i]) };
+            if unmeasured && (20..90).contains(&i) {
+                m.unmeasured_sd = Some(0.5 * m.metres.abs());
+            }
             let t = Instant::now();
             std::hint::black_box(f.step(m, Some(top)));
             per_frame.push(t.elapsed().as_secs_f64());
@@ -109,9 +115,10 @@ fn bench_filter(streets: usize, runs: usize) {
     }
     let (best, median) = stats(per_frame);
     println!(
-        "filter, {:>9} tiles ({} nodes): graph built in {:7.1} ms; per frame best {:6.3} ms, median {:6.3} ms; peak {:.0} MiB",
+        "filter, {:>9} tiles ({} nodes){}: graph built in {:7.1} ms; per frame best {:6.3} ms, median {:6.3} ms; peak {:.0} MiB",
         tiles.len(),
         graph.len(),
+        if unmeasured { ", a third of the steps unmeasured" } else { "" },
         build * 1e3,
         best * 1e3,
         median * 1e3,
@@ -123,8 +130,10 @@ fn main() {
     let runs: usize = std::env::var("BENCH_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
     println!("bench-track: {} threads, {runs} runs", rayon::current_num_threads());
     // about the Vaduz road database (5142 tiles: 6012) and a 1 M-tile city (994 k)
-    bench_filter(6, runs);
-    bench_filter(71, runs);
+    for unmeasured in [false, true] {
+        bench_filter(6, runs, unmeasured);
+        bench_filter(71, runs, unmeasured);
+    }
     let seq00 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/kitti_odometry/seq00/velodyne");
     let scans: Vec<Vec<[f32; 4]>> =
         (0..6).map(|f| opal::scan::lidar::read_bin(&seq00.join(format!("{f:06}.bin"))).unwrap()).collect();

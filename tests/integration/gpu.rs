@@ -50,7 +50,10 @@ fn descriptors_match_the_reference_on_the_gpu() {
 fn batch_loss_in_both_batchnorm_modes_on_the_gpu_against_flex() {
     let mut bad = Vec::new();
     for bn_training in [false, true] {
-        let loss = |d: &Device| crate::model::reference_batch_loss(d, bn_training).1.into_scalar::<f32>() as f64;
+        // batch statistics need an autodiff device (elsewhere BatchNorm takes the running ones)
+        let loss = |d: &Device| {
+            crate::model::reference_batch_loss(&d.clone().autodiff(), bn_training).1.into_scalar::<f32>() as f64
+        };
         let (f, g) = (loss(&Device::flex()), loss(&gpu()));
         let rel = ((f - g) / f).abs();
         eprintln!("batch loss, BatchNorm training {bn_training}: flex {f:.7}, GPU {g:.7}, rel {rel:.1e}");

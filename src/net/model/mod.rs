@@ -103,9 +103,10 @@ impl Opal {
         Grid { rings: self.rings, sectors: self.sectors }
     }
 
-    /// Batch statistics (`true`, training) or running statistics (`false`) in every BatchNorm,
-    /// whatever the device; `false` on an autodiff device gives the reference's `model.eval()`
-    /// with gradients.
+    /// Batch statistics (`true`, training) or running statistics (`false`) in every BatchNorm.
+    /// Batch statistics need an autodiff device too (elsewhere BatchNorm always takes the
+    /// running ones: [`crate::net::ops::batch_norm::batch_norm_leaky`]); `false` on an autodiff
+    /// device gives the reference's `model.eval()` with gradients.
     pub fn with_bn_training(self, t: bool) -> Opal {
         let head = |h: Head| Head { arf: h.arf.map(|a| Arf { norm_input: bn_mode(a.norm_input, t), ..a }), ..h };
         Opal {
