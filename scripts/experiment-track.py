@@ -14,7 +14,8 @@ Context.
 Stages (each skipped when its output is complete, so a rerun resumes):
   index    OUT/index/MODEL-TOWN: `opal-train index` of each town's road database
   fit      OUT/fit/METHOD-TOWN: the validation drives, temperature fitted
-  test     OUT/test/METHOD-VARIANT: the Vaduz drive
+  test     OUT/test/METHOD-VARIANT: the Vaduz drive; the OPAL run's with poses and from the
+           scans also with other filter seeds (METHOD-VARIANT-seedN)
   report   docs/results/track.md
 
 Usage: scripts/experiment-track.py [--dataset DIR] [--out DIR] [--stage index|fit|test|report] [--run NAME]
@@ -67,6 +68,12 @@ VARIANTS = {
 }
 
 
+# filter seeds besides the default (1) the OPAL run is tracked with too, to show how much of a
+# figure is the filter's luck
+SEEDS = [2, 3, 4, 5]
+SEEDED_VARIANTS = ["poses", "scans"]
+
+
 def done(folder: Path) -> bool:
     return (folder / "metrics.json").exists()
 
@@ -115,6 +122,15 @@ def test(ds: Path, out: Path, st: Stages):
             if not done(folder):
                 cmd = track_cmd(ds, out / f"index/{model}-{town}", method, seq, folder, extra + ["--temperature", f"{t:.6g}"])
                 st.run(f"test {method} {variant}", cmd, out / f"logs/test-{method}-{variant}.txt")
+    method = next(iter(METHODS))
+    model, t = METHODS[method][0], temperature(out, method)
+    for variant in SEEDED_VARIANTS:
+        for seed in SEEDS:
+            folder = out / f"test/{method}-{variant}-seed{seed}"
+            if not done(folder):
+                extra = VARIANTS[variant] + ["--temperature", f"{t:.6g}", "--seed", str(seed)]
+                cmd = track_cmd(ds, out / f"index/{model}-{town}", method, seq, folder, extra)
+                st.run(f"test {method} {variant} seed {seed}", cmd, out / f"logs/test-{method}-{variant}-seed{seed}.txt")
 
 
 def pct(v):
@@ -177,6 +193,17 @@ def report(out: Path, path: Path, run: str):
             lines.append(f"| {method} | {variant} | {pct(k['single_within_5m'])} | {pct(k['within_5m'])} | "
                          f"{pct(k['after_fix_within_5m'])} | {metres(k['first_fix_m'])} | {kid} | {drift} | "
                          f"{m['filter_per_frame_ms']['median']:.2f} |")
+    method = next(iter(METHODS))
+    lines += ["", "## Filter seeds", "",
+              f"`{method}` again with filter seeds {', '.join(map(str, SEEDS))} (`--seed`; the table above is seed 1): "
+              "the particles' draws alone move these figures.", "",
+              "| variant | seed | tracked within 5 m | within 5 m after fix | first fix after |", "|---|---|---|---|---|"]
+    for variant in SEEDED_VARIANTS:
+        for seed in [1] + SEEDS:
+            name = f"{method}-{variant}" + ("" if seed == 1 else f"-seed{seed}")
+            k = json.loads((out / f"test/{name}/metrics.json").read_text())["metrics"]
+            lines.append(f"| {variant} | {seed} | {pct(k['within_5m'])} | {pct(k['after_fix_within_5m'])} | "
+                         f"{metres(k['first_fix_m'])} |")
     lines += ["", "## Time per run", "", "| run | seconds | peak MiB |", "|---|---|---|"]
     used = set(METHODS) | {m for m, _ in METHODS.values()}
     lines += [f"| {name} | {v['seconds']} | {v['peak_rss_mib']} |" for name, v in stages.items()
