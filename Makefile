@@ -63,6 +63,7 @@ demo: build $(PYTHON)
 	  --shards $(OUT)/sim_shards --set eval-00-karlsruhe_drive_db --map $(OUT)/karlsruhe_drive_db --out $(OUT)/sim_eval
 	@echo "== the same drive located from its scan files: the database described once (an index), then every scan"
 	@echo "   against it (the same recall table as the evaluation's opal row)"
+	rm -rf $(OUT)/karlsruhe_index  # an index refuses to take another network's place (a new MODEL)
 	$(TRAIN) index --model $(MODEL) --tiles $(OUT)/karlsruhe_drive_db --out $(OUT)/karlsruhe_index
 	$(TRAIN) locate --index $(OUT)/karlsruhe_index --model $(MODEL) \
 	  --scans $(OUT)/sim --sequences 00 --trajectory $(SIM_TRAJ) --out $(OUT)/sim_located.geojson

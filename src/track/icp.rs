@@ -35,7 +35,8 @@ pub const MIN_PAIRS: usize = 100;
 /// The finest level's point-to-plane RMS (in voxels) above which a registration fails.
 const MAX_RMS: f64 = 0.5;
 /// The horizontal constraint ([`Registered::horizontal`]) under which a registration is blind
-/// to the horizontal motion: fewer than about 2 % of the pairs on walls square to it.
+/// to the horizontal motion: the equivalent of fewer than 1 % of the pairs on walls square to
+/// the direction it constrains least.
 pub const BLIND_BELOW: f64 = 0.01;
 
 use super::linalg::{apply, cross, dot, jacobi_eigen, rotation, solve6, sub, V3};
@@ -274,7 +275,8 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
 /// least eigenvalue of its 2 x 2 block per pair, the mean squared horizontal component of the
 /// (Huber-weighted) normals along the direction they constrain least. Near 0 where the scans
 /// see only ground (no horizontal motion can be told) or only walls along the street (no motion
-/// along it); a wall square to every direction gives 1/2.
+/// along it); the share of pairs on walls facing that direction where there are walls both
+/// ways (1/2 for a scan of walls only, facing every way alike).
 fn horizontal_constraint(h: &[[f64; 6]; 6], n: usize) -> f64 {
     let (a, b, c) = (h[3][3], h[3][4], h[4][4]);
     let least = (a + c) / 2.0 - (((a - c) / 2.0).powi(2) + b * b).sqrt();
