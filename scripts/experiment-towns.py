@@ -207,20 +207,28 @@ def lineage(run: Path) -> list:
     return md + [""]
 
 
+# runs resumed by a binary built before `train` carried the CPU clock over a resume: the epoch
+# whose row restarted the clock at 0 (ft4's last; ft5's second, which still exceeded the row
+# before it)
+CLOCK_RESTARTED = {"run-ft4": 8, "run-ft5": 2}
+
+
 def read_epochs(run: Path) -> list:
-    """`run`'s epochs.csv rows, with `cpu_hours`: the run's CPU time after each epoch. A binary
-    built before the clock carried over a resume (ft4's last epoch) restarted it there: where the
-    value drops, the last one before the drop is carried on."""
+    """`run`'s epochs.csv rows, with `cpu_hours`: the run's CPU time after each epoch. Where an
+    older binary restarted the clock at a resume ([`CLOCK_RESTARTED`]), the CPU time of the row
+    before is carried on from there."""
     with open(run / "epochs.csv") as f:
         rows = list(csv.DictReader(f))
     carried, last = 0.0, 0.0
     for e in rows:
         c = float(e["cpu_seconds"]) if e.get("cpu_seconds") else None
         if c is not None:
-            if c < last:
-                carried += last
-            last = c
-        e["cpu_hours"] = None if c is None else (carried + c) / 3600
+            if int(e["epoch"]) == CLOCK_RESTARTED.get(run.name):
+                carried = last
+            e["cpu_hours"] = (carried + c) / 3600
+            last = carried + c
+        else:
+            e["cpu_hours"] = None
     return rows
 
 
