@@ -247,3 +247,52 @@ fn batch_norm_and_linear_over_long_batches_on_the_gpu_against_flex() {
     check("BatchNorm + linear over 2^20 + 3 points", &points(&Device::flex()), &points(&gpu()));
     assert!(bad.is_empty(), "{bad:?}");
 }
+
+/// The LiDAR branch's point operations over as many points as the reference's batch of two
+/// scans: the max over each voxel's points (`opal::net::ops::voxel_max`, whose generic path
+/// gathers the winners, so its backward pass scatters into every point) and the semantic
+/// embedding of the labels (its weights' gradient adds up the points of each class), with their
+/// gradients, on the GPU against flex.
+#[test]
+fn voxel_max_and_embedding_gradients_over_a_batch_of_points_on_the_gpu_against_flex() {
+    use burn::module::Param;
+    use burn::nn::EmbeddingConfig;
+    use burn::tensor::{Int, Tensor, TensorData};
+    let mut bad = Vec::new();
+    // up to the points of two reference scans (about 120 000 each), a voxel per 8 points
+    for n in [10_000usize, 40_000, 70_000, 250_000] {
+        let (c, voxels) = (64usize, n / 8);
+        let mut rng = opal::util::rng::Rng::new(12);
+        let voxel_of_point: Vec<usize> =
+            (0..n).map(|i| if i < voxels { i } else { rng.below(voxels as u64) as usize }).collect();
+        let labels: Vec<i64> = (0..n).map(|_| rng.below(20) as i64).collect();
+        let run = |device: &Device| -> Vec<Vec<f32>> {
+            let device = device.clone().autodiff();
+            let v = |t: Tensor<2>| -> Vec<f32> { t.into_data().try_to_vec().unwrap() };
+            let x = Tensor::<2>::from_data(TensorData::new(draws(n * c, 13), [n, c]), &device).require_grad();
+            let g = Tensor::<2>::from_data(TensorData::new(draws(voxels * c, 14), [voxels, c]), &device);
+            let y = opal::net::ops::voxel_max::voxel_max(x.clone(), &voxel_of_point, voxels);
+            let dx = (y.clone() * g).sum().backward();
+            let mut emb = EmbeddingConfig::new(32, 16).init(&device);
+            emb.weight = Param::from_tensor(Tensor::from_data(TensorData::new(draws(32 * 16, 15), [32, 16]), &device));
+            let ids = Tensor::<2, Int>::from_data(TensorData::new(labels.clone(), [n, 1]), &device);
+            let ge = Tensor::<3>::from_data(TensorData::new(draws(n * 16, 16), [n, 1, 16]), &device);
+            let de = (opal::net::ops::embedding(&emb, ids.clone()) * ge.clone()).sum().backward();
+            // Burn's embedding in one call, for comparison
+            let whole = (emb.forward(ids) * ge).sum().backward();
+            let grad = |g| v(emb.weight.grad(g).unwrap());
+            vec![v(y.inner()), v(x.grad(&dx).unwrap()), grad(&de), grad(&whole)]
+        };
+        let (f, ours) = (run(&Device::flex()), run(&gpu()));
+        let whole = rel_l2(&f[3], &ours[3]);
+        for (k, what) in ["voxel max", "its input gradient", "the embedding's weight gradient"].iter().enumerate() {
+            let rel = rel_l2(&f[k], &ours[k]);
+            let beside = if k == 2 { format!(" (Burn's embedding in one call: {whole:.1e})") } else { String::new() };
+            eprintln!("{n} points: {what}: relative L2 difference {rel:.1e}{beside}");
+            if rel > 1e-5 {
+                bad.push((n, *what, rel));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{bad:?}");
+}

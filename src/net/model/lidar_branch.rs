@@ -103,7 +103,7 @@ impl LidarInput {
     /// The PointNet input `[N, 24]`: features and the semantic embedding of the labels.
     pub fn point_input(&self, p: &Points) -> Tensor<2> {
         let n = p.features.dims()[0];
-        let sem = self.semantic.forward(p.labels.clone()).reshape([n, EMBEDDING_DIM]);
+        let sem = crate::net::ops::embedding(&self.semantic, p.labels.clone()).reshape([n, EMBEDDING_DIM]);
         Tensor::cat(vec![p.features.clone(), sem], 1)
     }
 

@@ -8,7 +8,7 @@
 //! `MAX_REDUCED` positions per channel ([`pieces`], [`map_pieces`]), and per-channel statistics
 //! are summed piece by piece and axis by axis ([`channel_sums`]). The flex path does not use it.
 
-use burn::nn::{BatchNorm, Linear};
+use burn::nn::{BatchNorm, Embedding, Linear};
 use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 
@@ -151,6 +151,32 @@ pub fn batch_norm_leaky<const D: usize>(bn: &BatchNorm, x: Tensor<D>, slope: f64
 /// `layer` on the rows of `x` `[N, in]`, at most [`MAX_REDUCED`] rows at a time.
 pub fn linear(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
     map_pieces(x, MAX_REDUCED, |p| layer.forward(p))
+}
+
+/// The rows of `table` for `ids` `[N, 1]`: `[N, dim]`, as the product of the ids' one-hot rows
+/// and the table, in pieces of at most [`MAX_REDUCED`] ids, so that the table's gradient is a
+/// sum of products over at most that many. Burn's embedding scatters the gradient of every id
+/// in one call, wrong on lavapipe from about 65 535 ids.
+pub fn embedding(table: &Embedding, ids: Tensor<2, Int>) -> Tensor<2> {
+    let [n, _] = ids.dims();
+    let rows = table.weight.dims()[0];
+    let classes = Tensor::<1, Int>::arange(0..rows as i64, &ids.device()).reshape([1, rows]).repeat_dim(0, n);
+    let one_hot = ids.repeat_dim(1, rows).equal(classes).float();
+    map_pieces(one_hot, MAX_REDUCED, |p| p.matmul(table.weight.val()))
+}
+
+/// `x.select(0, idx)` in pieces of at most `limit` indices, so that the backward pass scatters
+/// at most that many at once (Burn's scatter of a long index list is wrong on lavapipe).
+pub fn select(x: Tensor<1>, idx: &[i64], limit: usize) -> Tensor<1> {
+    let device = x.device();
+    let parts: Vec<Tensor<1>> = idx
+        .chunks(limit.max(1))
+        .map(|part| {
+            let i = Tensor::<1, Int>::from_data(TensorData::new(part.to_vec(), [part.len()]), &device);
+            x.clone().select(0, i)
+        })
+        .collect();
+    Tensor::cat(parts, 0)
 }
 
 /// Burn's `conv2d` with a 3 × 3 kernel of `x` `[B, C_in, H, W + 2]` (its columns already

@@ -64,6 +64,16 @@ pub fn with_generic_ops<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// The rows of `table` for `ids` `[N, 1]`: `[N, 1, dim]` as Burn's embedding gives them on
+/// `flex`, from one-hot products in pieces elsewhere ([`chunked::embedding`]).
+pub fn embedding(table: &burn::nn::Embedding, ids: Tensor<2, Int>) -> Tensor<3> {
+    if is_flex(&ids.device()) {
+        return table.forward(ids);
+    }
+    let n = ids.dims()[0];
+    chunked::embedding(table, ids).reshape([n, 1, table.weight.dims()[1]])
+}
+
 /// Whether `device` (or the device an autodiff device wraps) is the `flex` CPU backend and the
 /// operations of this module are to run on it (not [`generic_ops`]).
 fn is_flex(device: &Device) -> bool {

@@ -122,7 +122,8 @@ impl<C: CheckpointStrategy> VoxelMaxBackend for Autodiff<Flex, C> {
 /// (the first one on ties, as `scatter_max` gives one argmax): one backend operation on `flex`
 /// ([`VoxelMaxBackend`]). Elsewhere the winners are found on the host from the detached
 /// values and gathered on the device, so the backward pass is a plain scatter of unique indices
-/// (Burn's scatter-max backward is wrong for repeated indices).
+/// (Burn's scatter-max backward is wrong for repeated indices), in pieces of at most
+/// [`super::chunked::MAX_REDUCED`] ([`super::chunked::select`]).
 pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> Tensor<2> {
     if is_flex(&values.device()) {
         return Tensor::from_dispatch(<Dispatch as VoxelMaxBackend>::voxel_max(
@@ -143,8 +144,7 @@ pub fn voxel_max(values: Tensor<2>, voxel_of_point: &[usize], voxels: usize) -> 
         }
     }
     let idx: Vec<i64> = best.into_iter().map(|i| i as i64).collect();
-    let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [voxels * c]), &values.device());
-    values.reshape([n * c]).select(0, idx).reshape([voxels, c])
+    super::chunked::select(values.reshape([n * c]), &idx, super::chunked::MAX_REDUCED).reshape([voxels, c])
 }
 
 #[cfg(test)]
