@@ -296,3 +296,36 @@ fn voxel_max_and_embedding_gradients_over_a_batch_of_points_on_the_gpu_against_f
     }
     assert!(bad.is_empty(), "{bad:?}");
 }
+
+/// The map branch's class embeddings as it computes them (`MapEmbedding::polar`): a table
+/// `[16, rows]` times each tile's class weights `[rows, cells]` on the reference grid, whose
+/// gradient of the table sums over every cell of the batch in one product, on the GPU against
+/// flex.
+#[test]
+fn the_map_tables_product_and_its_gradient_on_the_gpu_against_flex() {
+    use burn::tensor::{Tensor, TensorData};
+    let (rows, cells) = (12usize, 480 * 360);
+    let mut bad = Vec::new();
+    for b in [1usize, 2, 4] {
+        let run = |device: &Device| -> [Vec<f32>; 2] {
+            let device = device.clone().autodiff();
+            let t = Tensor::<2>::from_data(TensorData::new(draws(rows * 16, 17), [rows, 16]), &device).require_grad();
+            let a = Tensor::<3>::from_data(TensorData::new(draws(b * rows * cells, 18), [b, rows, cells]), &device);
+            let g = Tensor::<3>::from_data(TensorData::new(draws(b * 16 * cells, 19), [b, 16, cells]), &device);
+            let y = t.clone().transpose().unsqueeze_dim::<3>(0).matmul(a);
+            let grads = (y.clone() * g).sum().backward();
+            let v = |t: Tensor<3>| -> Vec<f32> { t.into_data().try_to_vec().unwrap() };
+            [v(y.inner()), t.grad(&grads).unwrap().into_data().try_to_vec().unwrap()]
+        };
+        let (f, ours) = (run(&Device::flex()), run(&gpu()));
+        for (k, what) in ["product", "table gradient"].iter().enumerate() {
+            let rel = rel_l2(&f[k], &ours[k]);
+            eprintln!("map table product, batch {b} ({} cells): {what}: relative L2 difference {rel:.1e}", b * cells);
+            // float32 sums of up to 700 000 products in another order: about 1e-5 apart
+            if rel > 1e-4 {
+                bad.push((b, *what, rel));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{bad:?}");
+}
