@@ -329,3 +329,45 @@ fn the_map_tables_product_and_its_gradient_on_the_gpu_against_flex() {
     }
     assert!(bad.is_empty(), "{bad:?}");
 }
+
+/// The LiDAR branch's scatter of its voxel features into the dense grid
+/// (`LidarInput::forward`: one row per voxel, `opal::net::ops::assign_rows`), for as many
+/// voxels as batches of 2 and 4 scans give, with the gradient of the features, on the GPU against flex.
+#[test]
+fn the_voxels_scatter_into_the_grid_on_the_gpu_against_flex() {
+    use burn::tensor::{IndexingUpdateOp, Int, Tensor, TensorData};
+    let mut bad = Vec::new();
+    for batch in [2usize, 4] {
+        let (cells, c) = (batch * 480 * 360, 32usize);
+        let voxels = batch * 20_000;
+        // distinct cells, spread over the grid
+        let idx: Vec<i64> = (0..voxels).map(|i| ((i * 7919) % cells) as i64).collect();
+        let run = |device: &Device| -> [Vec<f32>; 3] {
+            let device = device.clone().autodiff();
+            let v = Tensor::<2>::from_data(TensorData::new(draws(voxels * c, 20), [voxels, c]), &device).require_grad();
+            let g = Tensor::<2>::from_data(TensorData::new(draws(cells * c, 21), [cells, c]), &device);
+            let zeros = || Tensor::<2>::zeros([cells, c], &device);
+            let dense = opal::net::ops::assign_rows(zeros(), &idx, v.clone());
+            let grads = (dense.clone() * g).sum().backward();
+            let h = |t: Tensor<2>| -> Vec<f32> { t.into_data().try_to_vec().unwrap() };
+            // Burn's select_assign in one call, for comparison
+            let i = Tensor::<1, Int>::from_data(TensorData::new(idx.clone(), [voxels]), &device);
+            let whole = zeros().select_assign(0, i, v.clone(), IndexingUpdateOp::Assign);
+            [h(dense.inner()), h(v.grad(&grads).unwrap()), h(whole.inner())]
+        };
+        let (f, ours) = (run(&Device::flex()), run(&gpu()));
+        let whole = rel_l2(&f[0], &ours[2]);
+        for (k, what) in ["grid", "features' gradient"].iter().enumerate() {
+            let rel = rel_l2(&f[k], &ours[k]);
+            let beside =
+                if k == 0 { format!(" (Burn's select_assign in one call: {whole:.1e})") } else { String::new() };
+            eprintln!(
+                "{voxels} voxels into the grid of {batch} scans: {what}: relative L2 difference {rel:.1e}{beside}"
+            );
+            if rel > 1e-6 {
+                bad.push((batch, *what, rel));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{bad:?}");
+}

@@ -13,7 +13,6 @@ use crate::net::weights::StateDict;
 use burn::nn::{BatchNorm, BatchNormConfig, Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
-use burn::tensor::IndexingUpdateOp;
 
 /// Rows of the semantic embedding (`nn.Embedding(32, 16)`; classes 0..19 are used).
 pub const SEMANTIC_ROWS: usize = 32;
@@ -125,12 +124,10 @@ impl LidarInput {
         let v = self.voxel_features(p);
         let (rings, sectors) = (p.grid.rings, p.grid.sectors);
         let idx: Vec<i64> = p.voxels.iter().map(|&k| k as i64).collect();
-        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [p.voxels.len()]), &device);
-        let dense = Tensor::<2>::zeros([p.batch * p.grid.cells(), VOXEL_FEATURES], &device).select_assign(
-            0,
-            idx,
+        let dense = crate::net::ops::assign_rows(
+            Tensor::<2>::zeros([p.batch * p.grid.cells(), VOXEL_FEATURES], &device),
+            &idx,
             v,
-            IndexingUpdateOp::Assign,
         );
         let dense = dense.reshape([p.batch, rings, sectors, VOXEL_FEATURES]).permute([0, 3, 1, 2]);
         match visibility {

@@ -179,6 +179,20 @@ pub fn select(x: Tensor<1>, idx: &[i64], limit: usize) -> Tensor<1> {
     Tensor::cat(parts, 0)
 }
 
+/// `rows` `[N, C]` written into `dest` `[M, C]` at the rows `idx` (distinct), in pieces of at
+/// most `limit` rows: Burn's `select_assign` scatters every row in one call, wrong on lavapipe
+/// from about 65 535 rows.
+pub fn assign_rows(mut dest: Tensor<2>, idx: &[i64], rows: Tensor<2>, limit: usize) -> Tensor<2> {
+    use burn::tensor::IndexingUpdateOp;
+    let device = dest.device();
+    for (k, part) in idx.chunks(limit.max(1)).enumerate() {
+        let i = Tensor::<1, Int>::from_data(TensorData::new(part.to_vec(), [part.len()]), &device);
+        let values = rows.clone().narrow(0, k * limit.max(1), part.len());
+        dest = dest.select_assign(0, i, values, IndexingUpdateOp::Assign);
+    }
+    dest
+}
+
 /// Burn's `conv2d` with a 3 × 3 kernel of `x` `[B, C_in, H, W + 2]` (its columns already
 /// padded), its rows zero-padded by one: `[B, C_out, H, W]`, at most `limit` output positions
 /// per call (each piece of rows takes the input rows around it).
