@@ -9,14 +9,14 @@
 //! layers), which is what a Vulkan device is too. Its reductions run in other orders and other
 //! tile sizes, never in another precision.
 //!
-//! On lavapipe (Mesa 22.3.6, Burn 0.22.1) a sum or mean along an axis of more than 2^18 elements
-//! keeps only the first 2^18, so a gradient reduced over more positions than that (a
-//! convolution's weight over the reference grid from a batch of 2, a bias broadcast over as many)
-//! is wrong, and shorter strided reductions are wrong too (a sum along the rows of `[N, 4]` from
-//! N = 65 535, `conv2d`'s weight gradient over 32 760 positions). The generic path therefore
-//! never reduces over more than 2^14 positions at once (`opal::net::ops::chunked`); the last
-//! three tests check each of its reductions against flex and print what Burn's whole-axis
-//! operations give beside them.
+//! On lavapipe (Mesa 22.3.6, Burn 0.22.1) long reductions and scatters are wrong: a sum along a
+//! strided axis (the rows of `[N, 4]`, as a bias gradient takes it) from N = 65 535, one along
+//! a contiguous axis at 65 535 and from 262 143 elements, `conv2d`'s weight gradient over 32 760
+//! positions, an embedding's gradient from about 65 535 ids, a `select_assign` of 80 000 rows
+//! and a `select`'s backward of 80 000 indices (`cargo run --example burn-long-sum` shows the
+//! sums). The generic path therefore never reduces or scatters over more than 2^14 positions at
+//! once (`opal::net::ops::chunked`); the tests after the model's check each of these against
+//! flex and print what Burn's operations in one call give beside them.
 
 use crate::generic_ops::{embed_matches_flex, losses_follow};
 use crate::train::{copy_dir, fixture, small, tiny_run};
