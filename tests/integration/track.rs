@@ -111,11 +111,13 @@ fn a_drive_is_tracked_through_a_kidnap_into_its_four_files() {
     // the errors are the distances from each row's estimate to the true position of its scan
     let traj = opal::geo::positions::read_csv(&d.seq().join("kitti_05.csv"), "05", false).unwrap();
     let proj = opal::geo::projection::Projection::new(49.0113, 8.4231);
+    let header = std::fs::read_to_string(out.join("track.csv")).unwrap();
+    let error_m = header.lines().next().unwrap().split(',').position(|h| h == "error_m").expect("error_m");
     for r in rows.iter().filter(|r| !r[2].is_empty()) {
         let truth = traj.iter().find(|p| p.frame.to_string() == r[1]).unwrap();
         let est = proj.project(r[2].parse().unwrap(), r[3].parse().unwrap()).unwrap();
         let at = proj.project(truth.lat, truth.lon).unwrap();
-        let e: f64 = r[10].parse().unwrap();
+        let e: f64 = r[error_m].parse().unwrap();
         assert!(((est[0] - at[0]).hypot(est[1] - at[1]) - e).abs() < 0.05, "{r:?}");
     }
     let geo = json(&out.join("track.geojson"));
