@@ -3,11 +3,10 @@
 //! `OPAL_OPS=generic`), held to the same reference fixtures as the `flex` path.
 
 use crate::evaluate::read_with_pyarrow;
-use crate::train::{fixture, small, tiny_run};
+use crate::train::{copy_dir, fixture, small, tiny_run};
 use crate::util::{fails_with, ok, run_with_env, scratch};
 use burn::prelude::{Device, Module};
 use opal::net::ops::with_generic_ops;
-use opal::train::train;
 
 #[test]
 fn descriptors_match_the_reference_on_burns_generic_layers() {
@@ -30,14 +29,22 @@ const STEP_LOSS_TOL: f64 = 1e-3;
 /// branch ([`crate::model`]'s `PC_DESC_MAX_ABS`).
 const DESC_MAX_ABS: f64 = 1e-5;
 
+/// Two more steps of the tiny run (the small configuration on the 3 demo pairs, one batch an
+/// epoch) on `device`, resumed from its last checkpoint: the same weights and optimiser state
+/// on every device (a random initialisation is not: each backend has its own generator).
+pub(crate) fn resumed_steps(name: &str, device: &Device) -> Vec<f64> {
+    let run = scratch(&format!("resumed-{name}"));
+    copy_dir(tiny_run(), &run);
+    let cfg = small().with_epochs(4).with_train_sets(vec!["train-00".into()]).with_val_set(Some("train-00".into()));
+    opal::train::train(&fixture().shards, &cfg, &run, true, device, false).unwrap().losses
+}
+
+/// From one checkpoint, not a seeded initialisation: the seed draws from the device's generator,
+/// which tests running beside this one draw from too.
 #[test]
 fn training_steps_on_burns_generic_layers_follow_the_flex_operations() {
-    let steps = |name: &str| {
-        let cfg = small().with_epochs(3);
-        train(&fixture().shards, &cfg, &scratch(name), false, &Device::flex(), false).unwrap().losses
-    };
-    let flex = steps("generic-ops-flex");
-    losses_follow(&flex, &with_generic_ops(|| steps("generic-ops-generic")), "generic");
+    let flex = resumed_steps("generic-ops-flex", &Device::flex());
+    losses_follow(&flex, &with_generic_ops(|| resumed_steps("generic-ops-generic", &Device::flex())), "generic");
 }
 
 /// Two AdamW steps of the reference configuration at the reference grid, where the generic path

@@ -18,9 +18,7 @@
 //! once (`opal::net::ops::chunked`); the tests after the model's check each of these against
 //! flex and print what Burn's operations in one call give beside them.
 
-use crate::generic_ops::{embed_matches_flex, losses_follow};
-use crate::train::{copy_dir, fixture, small, tiny_run};
-use crate::util::scratch;
+use crate::generic_ops::{embed_matches_flex, losses_follow, resumed_steps};
 use burn::prelude::Device;
 
 /// The device under test and its name: `OPAL_DEVICE`'s, `wgpu` (the default in a build with
@@ -62,16 +60,6 @@ fn batch_loss_in_both_batchnorm_modes_on_the_gpu_against_flex() {
         }
     }
     assert!(bad.is_empty(), "{bad:?}");
-}
-
-/// Two more steps of the tiny run (the small configuration on the 3 demo pairs, one batch an
-/// epoch) on `device`, resumed from its last checkpoint: the same weights and optimiser state
-/// on every device (a random initialisation is not: each backend has its own generator).
-fn resumed_steps(name: &str, device: &Device) -> Vec<f64> {
-    let run = scratch(&format!("resumed-{name}"));
-    copy_dir(tiny_run(), &run);
-    let cfg = small().with_epochs(4).with_train_sets(vec!["train-00".into()]).with_val_set(Some("train-00".into()));
-    opal::train::train(&fixture().shards, &cfg, &run, true, device, false).unwrap().losses
 }
 
 /// Two steps from the same checkpoint: the first loss is one forward pass, the second follows
