@@ -77,11 +77,8 @@ pub fn embedding(table: &burn::nn::Embedding, ids: Tensor<2, Int>) -> Tensor<3> 
 /// `rows` written into `dest` at the rows `idx` (distinct): Burn's `select_assign` in one call
 /// on `flex`, in pieces elsewhere ([`chunked::assign_rows`]).
 pub fn assign_rows(dest: Tensor<2>, idx: &[i64], rows: Tensor<2>) -> Tensor<2> {
-    if is_flex(&dest.device()) {
-        let i = Tensor::<1, Int>::from_data(TensorData::new(idx.to_vec(), [idx.len()]), &dest.device());
-        return dest.select_assign(0, i, rows, burn::tensor::IndexingUpdateOp::Assign);
-    }
-    chunked::assign_rows(dest, idx, rows, chunked::MAX_REDUCED)
+    let limit = if is_flex(&dest.device()) { usize::MAX } else { chunked::MAX_REDUCED };
+    chunked::assign_rows(dest, idx, rows, limit)
 }
 
 /// Whether `device` (or the device an autodiff device wraps) is the `flex` CPU backend and the
