@@ -14,11 +14,15 @@ Context.
 Stages (each skipped when its output is complete, so a rerun resumes):
   index    OUT/index/MODEL-TOWN: `opal-train index` of each town's road database
   fit      OUT/fit/METHOD-TOWN: the validation drives, temperature fitted
+  choose   OUT/choose/METHOD-TOWN-VARIANT-rR-seedS: the OPAL run on the validation drives with
+           odometry from the scans (and a kidnap) at each --switch-ratio R of SWITCH_RATIOS and
+           the fitted temperature, to choose src/track/filter.rs's SWITCH_RATIO on (the report
+           says whether it is the best)
   test     OUT/test/METHOD-VARIANT: the Vaduz drive; the OPAL run's with poses and from the
            scans also with other filter seeds (METHOD-VARIANT-seedN)
   report   docs/results/track.md
 
-Usage: scripts/experiment-track.py [--dataset DIR] [--out DIR] [--stage index|fit|test|report] [--run NAME]
+Usage: scripts/experiment-track.py [--dataset DIR] [--out DIR] [--stage index|choose|fit|test|report] [--run NAME]
        (defaults out/dataset, out/track, ft4; needs scripts/build-dataset.py's output,
        scripts/experiment-towns.py's run NAME and a `make build`)
 
@@ -28,6 +32,7 @@ the scan odometry, OUT/test/*-scans*).
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 
 from common import ROOT, TRAIN, Stages, write_atomic
@@ -72,6 +77,11 @@ VARIANTS = {
 # figure is the filter's luck
 SEEDS = [2, 3, 4, 5]
 SEEDED_VARIANTS = ["poses", "scans"]
+# the estimate's hysteresis (`--switch-ratio`) tried on the validation drives, with these filter
+# seeds, at the temperature the fit stage chose (with the poses, where the ratio hardly matters)
+SWITCH_RATIOS = [1.0, 2.0, 4.0]
+CHOICE_SEEDS = [1, 2, 3]
+CHOICE_VARIANTS = {"scans": (VARIANTS["scans"], CHOICE_SEEDS), "scans+kidnap": (VARIANTS["scans+kidnap"], [1])}
 
 
 def done(folder: Path) -> bool:
@@ -95,6 +105,55 @@ def index(ds: Path, out: Path, st: Stages):
                 st.run(f"index {model} {town}", [TRAIN, "index", "--model", MODELS[model], "--tiles",
                                                  ds / f"tiles/{town}_roads", "--out", folder, "-q"],
                        out / f"logs/index-{model}-{town}.txt")
+
+
+def choice_runs(out: Path):
+    """(folder, town's sequence, town, variant, ratio, extra arguments) of the choose stage."""
+    method = next(iter(METHODS))
+    for seq, town in VALIDATION:
+        for variant, (extra, seeds) in CHOICE_VARIANTS.items():
+            for r in SWITCH_RATIOS:
+                for seed in seeds:
+                    folder = out / f"choose/{method}-{town}-{variant}-r{r:g}-seed{seed}"
+                    yield folder, seq, town, variant, r, extra + ["--switch-ratio", f"{r:g}", "--seed", str(seed)]
+
+
+def choose(ds: Path, out: Path, st: Stages):
+    method = next(iter(METHODS))
+    model = METHODS[method][0]
+    t = temperature(out, method)
+    for folder, seq, town, variant, r, extra in choice_runs(out):
+        if not done(folder):
+            cmd = track_cmd(ds, out / f"index/{model}-{town}", method, seq, folder, extra + ["--temperature", f"{t:.6g}"])
+            st.run(f"choose {method} {folder.name}", cmd, out / f"logs/choose-{folder.name}.txt")
+
+
+def choice_table(out: Path) -> tuple:
+    """The choose stage's table (lines) and the ratio with the most frames within 5 m after the
+    fix, averaged over the validation drives and seeds with the scans."""
+    rows, mean = [], {}
+    for r in SWITCH_RATIOS:
+        cells, after = [], []
+        for _, town in VALIDATION:
+            for variant in CHOICE_VARIANTS:
+                ms = [json.loads((f / "metrics.json").read_text())["metrics"]
+                      for f, _, t, v, rr, _ in choice_runs(out) if t == town and v == variant and rr == r]
+                if variant == "scans":
+                    a = [m["after_fix_within_5m"] or 0.0 for m in ms]
+                    after += a
+                    cells.append(" / ".join(pct(x) for x in a))
+                else:
+                    cells.append(metres(ms[0]["kidnap"]["recovered_after_m"]) if ms[0]["kidnap"] else "–")
+        mean[r] = sum(after) / len(after)
+        rows.append(f"| {r:g} | " + " | ".join(cells) + f" | {pct(mean[r])} |")
+    head = " | ".join(f"{town} {v}" for _, town in VALIDATION for v in CHOICE_VARIANTS)
+    lines = [f"| switch ratio | {head} | mean within 5 m after fix |", "|---|" + "---|" * (2 * len(VALIDATION) + 1)]
+    return lines + rows, max(SWITCH_RATIOS, key=lambda r: (mean[r], -r))
+
+
+def code_switch_ratio() -> float:
+    text = (ROOT / "src/track/filter.rs").read_text()
+    return float(re.search(r"pub const SWITCH_RATIO: f64 = ([0-9.]+);", text).group(1))
 
 
 def fit(ds: Path, out: Path, st: Stages):
@@ -166,6 +225,22 @@ def report(out: Path, path: Path, run: str):
         cells = [f"{f['temperature']['value']:.4g} = {f['temperature']['value'] / f['temperature']['fit']['tried'][16][0]:.2f} x "
                  f"spread ({pct(f['metrics']['within_5m'])} within 5 m)" for f in fits]
         lines.append(f"| {method} | " + " | ".join(cells) + f" | {temperature(out, method):.4g} |")
+    table, best = choice_table(out)
+    code = code_switch_ratio()
+    lines += [
+        "",
+        "## The estimate's hysteresis, chosen on the validation drives only",
+        "",
+        f"`{next(iter(METHODS))}` on the validation drives with odometry from the scans (seeds "
+        f"{', '.join(map(str, CHOICE_SEEDS))}: within 5 m after the fix) and with a kidnap (`--kidnap {KIDNAP}`,",
+        "seed 1: recovered after), at each `--switch-ratio`: the estimate leaves the cluster of particles",
+        "it follows only for one that many times as large (1: always the densest, as before).",
+        "",
+        *table,
+        "",
+        f"Best on validation: {best:g}; `SWITCH_RATIO` in src/track/filter.rs, used below: {code:g}"
+        + ("." if best == code else " (**not the best: change it and rerun the fit and test stages**)."),
+    ]
     lines += [
         "",
         "## Vaduz (test), frames 0-200",
@@ -216,17 +291,19 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
     ap.add_argument("--out", type=Path, default=ROOT / "out/track")
-    ap.add_argument("--stage", choices=["index", "fit", "test", "report"])
+    ap.add_argument("--stage", choices=["index", "fit", "choose", "test", "report"])
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/track.md")
     ap.add_argument("--run", default=RUN, help=f"the issue-29 run whose model is tracked (default {RUN})")
     a = ap.parse_args()
     choose_run(a.run)
     a.out.mkdir(parents=True, exist_ok=True)
     st = Stages(a.out)
-    stages = [a.stage] if a.stage else ["index", "fit", "test", "report"]
+    stages = [a.stage] if a.stage else ["index", "fit", "choose", "test", "report"]
     for s in stages:
         if s == "index":
             index(a.dataset, a.out, st)
+        elif s == "choose":
+            choose(a.dataset, a.out, st)
         elif s == "fit":
             fit(a.dataset, a.out, st)
         elif s == "test":

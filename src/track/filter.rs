@@ -1,6 +1,8 @@
 //! A Bayes filter over the road graph, as particles: each particle is a node of the graph and a
 //! heading. Between frames every particle walks the odometry's distance along the graph
-//! ([`RoadGraph::walk`]), turning as the odometry turned, with noise; each frame's scores weigh
+//! ([`RoadGraph::walk`]), turning as the odometry turned, with noise (a walk the road cuts short
+//! is weighed by the distance it missed under that noise, so that particles do not pile up
+//! where roads end); each frame's scores weigh
 //! the particles through `exp((s - s_best) / T)` (sparse: the frame's top-K tiles and their
 //! neighbours; every other node gets the K-th score) and are resampled. A share of the
 //! particles is drawn anew from the frame's top-K each frame, more when the particles fit the
@@ -24,12 +26,15 @@ pub struct FilterConfig {
     /// The share of particles drawn anew from the frame's top-K at least and at most.
     pub inject_min: f64,
     pub inject_max: f64,
+    /// The estimate leaves the cluster it follows only for one with this many times its
+    /// particles (1: always the densest; hysteresis above it).
+    pub switch_ratio: f64,
     pub seed: u64,
 }
 
 impl FilterConfig {
     pub fn new(temperature: f64, seed: u64) -> FilterConfig {
-        FilterConfig { particles: PARTICLES, temperature, inject_min: 0.02, inject_max: 0.25, seed }
+        FilterConfig { particles: PARTICLES, temperature, inject_min: 0.02, inject_max: 0.25, switch_ratio: SWITCH_RATIO, seed }
     }
 }
 
@@ -45,6 +50,11 @@ const ALPHA_SLOW: f64 = 0.03;
 /// The estimate is the mean of the particles within this radius of the densest spot; the
 /// share of particles there is its confidence.
 pub const CLUSTER_M: f64 = 10.0;
+/// [`FilterConfig::switch_ratio`] by default, chosen on the validation drives with odometry
+/// from the scans (docs/results/track.md): in a stretch the scans cannot place (open country),
+/// the true cluster spreads while particles drawn anew gather at one look-alike place, and
+/// without hysteresis the estimate jumps there and back.
+pub const SWITCH_RATIO: f64 = 2.0;
 /// A walk's chord sets the heading (half-way to it) when it is within this of the odometry's.
 const ROAD_HEADING_WITHIN: f64 = PI / 4.0;
 
@@ -54,6 +64,11 @@ struct Particle {
     heading: f64,
     /// Frames it has survived since it was drawn anew.
     age: u32,
+    /// Whether it was in the estimate's cluster last frame (the hypothesis the estimate follows).
+    followed: bool,
+    /// The log-likelihood of its walks since it was last weighed: a walk the road cut short
+    /// explains less of the odometry's distance than it measured.
+    motion_ll: f64,
 }
 
 /// Where the filter believes the vehicle is.
@@ -159,6 +174,9 @@ impl<'g> Filter<'g> {
             let back = if metres < 0.0 { PI } else { 0.0 };
             let w = graph.walk(p.node, p.heading + back, turn, metres.abs(), &mut self.rng);
             let heading = wrap(p.heading + turn);
+            if w.ended {
+                p.motion_ll -= 0.5 * ((metres.abs() - w.moved) / sd).powi(2);
+            }
             p.node = w.node;
             p.heading = match w.chord.filter(|_| w.moved >= 1.0) {
                 Some(chord) => {
@@ -176,7 +194,7 @@ impl<'g> Filter<'g> {
 
     /// Weigh, resample and draw new particles; returns how many were drawn anew.
     fn update(&mut self, s: &NodeScores) -> usize {
-        let lik: Vec<f64> = self.particles.iter().map(|p| s.log_likelihood(p.node).exp()).collect();
+        let lik: Vec<f64> = self.particles.iter().map(|p| (s.log_likelihood(p.node) + p.motion_ll).exp()).collect();
         let mean = lik.iter().sum::<f64>() / lik.len() as f64;
         if self.w_slow == 0.0 {
             (self.w_fast, self.w_slow) = (mean, mean);
@@ -201,7 +219,7 @@ impl<'g> Filter<'g> {
                     i += 1;
                     acc += lik[i];
                 }
-                next.push(Particle { age: self.particles[i].age.saturating_add(1), ..self.particles[i] });
+                next.push(Particle { age: self.particles[i].age.saturating_add(1), motion_ll: 0.0, ..self.particles[i] });
             }
         }
         let fresh = n - next.len();
@@ -224,48 +242,58 @@ impl<'g> Filter<'g> {
         } else {
             ways[self.rng.below(ways.len() as u64) as usize]
         };
-        Particle { node, heading, age: 0 }
+        Particle { node, heading, age: 0, followed: false, motion_ll: 0.0 }
     }
 
-    /// The mean of the particles around the densest [`CLUSTER_M`] cell, refined three times.
+    /// The mean of the particles around the densest [`CLUSTER_M`] cell, refined three times;
+    /// the cluster the estimate followed last frame (its particles, moved and resampled) is
+    /// kept unless the densest holds [`FilterConfig::switch_ratio`] times its particles.
     /// Particles drawn anew this frame count only once they have survived a frame (unless no
     /// other is left), so that one frame's wrong top-1 does not move the estimate.
-    fn estimate(&self, injected: usize) -> Option<Estimate> {
-        let xy = |p: &Particle| self.graph.xy[p.node as usize];
+    fn estimate(&mut self, injected: usize) -> Option<Estimate> {
+        let graph = self.graph;
+        let xy = |p: &Particle| graph.xy[p.node as usize];
         let settled: Vec<&Particle> = self.particles.iter().filter(|p| p.age > 0).collect();
         let pool: Vec<&Particle> = if settled.is_empty() { self.particles.iter().collect() } else { settled };
-        if pool.is_empty() {
-            return None;
-        }
-        let mut cells: HashMap<(i64, i64), (usize, [f64; 2])> = HashMap::new();
-        for p in &pool {
-            let q = xy(p);
-            let e = cells.entry(((q[0] / CLUSTER_M).floor() as i64, (q[1] / CLUSTER_M).floor() as i64)).or_default();
-            e.0 += 1;
-            e.1 = [e.1[0] + q[0], e.1[1] + q[1]];
-        }
-        let (_, &(n, sum)) = cells.iter().max_by(|a, b| a.1 .0.cmp(&b.1 .0).then(b.0.cmp(a.0)))?;
-        let mut centre = [sum[0] / n as f64, sum[1] / n as f64];
-        let mut members = Vec::new();
-        for _ in 0..3 {
-            members = pool
-                .iter()
-                .copied()
-                .filter(|p| (xy(p)[0] - centre[0]).hypot(xy(p)[1] - centre[1]) <= CLUSTER_M)
-                .collect();
-            if members.is_empty() {
-                break;
+        let densest = |among: &[&Particle]| {
+            let mut cells: HashMap<(i64, i64), (usize, [f64; 2])> = HashMap::new();
+            for p in among {
+                let q = xy(p);
+                let e = cells.entry(((q[0] / CLUSTER_M).floor() as i64, (q[1] / CLUSTER_M).floor() as i64)).or_default();
+                e.0 += 1;
+                e.1 = [e.1[0] + q[0], e.1[1] + q[1]];
             }
-            let k = members.len() as f64;
-            centre =
-                [members.iter().map(|p| xy(p)[0]).sum::<f64>() / k, members.iter().map(|p| xy(p)[1]).sum::<f64>() / k];
-        }
+            let (_, &(n, sum)) = cells.iter().max_by(|a, b| a.1 .0.cmp(&b.1 .0).then(b.0.cmp(a.0)))?;
+            Some(refine(&pool, [sum[0] / n as f64, sum[1] / n as f64], xy))
+        };
+        let best = densest(&pool)?;
+        let followed: Vec<&Particle> = pool.iter().copied().filter(|p| p.followed).collect();
+        let (centre, members) = match densest(&followed) {
+            Some(kept) if best.1.len() as f64 <= self.cfg.switch_ratio * kept.1.len() as f64 => kept,
+            _ => best,
+        };
         let (s, c) = members.iter().fold((0.0, 0.0), |a, p| (a.0 + p.heading.sin(), a.1 + p.heading.cos()));
-        Some(Estimate {
-            xy: centre,
-            heading: s.atan2(c),
-            confidence: members.len() as f64 / pool.len() as f64,
-            injected,
-        })
+        let estimate =
+            Estimate { xy: centre, heading: s.atan2(c), confidence: members.len() as f64 / pool.len() as f64, injected };
+        for p in &mut self.particles {
+            let q = graph.xy[p.node as usize];
+            p.followed = (q[0] - centre[0]).hypot(q[1] - centre[1]) <= CLUSTER_M;
+        }
+        Some(estimate)
     }
+}
+
+/// The mean of the particles of `pool` within [`CLUSTER_M`] of `centre`, refined three times,
+/// and those particles.
+fn refine<'p>(pool: &[&'p Particle], mut centre: [f64; 2], xy: impl Fn(&Particle) -> [f64; 2]) -> ([f64; 2], Vec<&'p Particle>) {
+    let mut members = Vec::new();
+    for _ in 0..3 {
+        members = pool.iter().copied().filter(|p| (xy(p)[0] - centre[0]).hypot(xy(p)[1] - centre[1]) <= CLUSTER_M).collect();
+        if members.is_empty() {
+            break;
+        }
+        let k = members.len() as f64;
+        centre = [members.iter().map(|p| xy(p)[0]).sum::<f64>() / k, members.iter().map(|p| xy(p)[1]).sum::<f64>() / k];
+    }
+    (centre, members)
 }

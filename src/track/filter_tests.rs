@@ -155,3 +155,27 @@ fn a_distance_the_odometry_could_not_measure_spreads_the_belief_along_the_road()
         assert!((dist(e.xy, [-100.0, 0.0]) - 80.0).abs() < 5.0, "{e:?}");
     }
 }
+
+#[test]
+fn particles_do_not_pile_up_where_a_road_ends() {
+    // the first scan scores a place on a long road and one 10 m before the end of a short road
+    // 200 m north alike; then the car drives 48 m east with no scores. The particles of the
+    // short road stop at its end, all on one node, while the true ones spread over a few metres
+    let mut tiles = samples([-300.0, 0.0], [300.0, 0.0]);
+    tiles.extend(samples([-300.0, 200.0], [-100.0, 200.0]));
+    let graph = RoadGraph::build(&tiles);
+    let mut f = Filter::new(&graph, FilterConfig::new(0.05, 2));
+    let both = scores(&tiles, &[([-150.0, 0.0], 1.0), ([-110.0, 200.0], 1.0)]);
+    f.step(Motion::STILL, Some(&both));
+    // the first step tells the filter which way the car faces on each road: it scores the
+    // places 4 m east alike
+    let step = Motion { metres: 4.0, ..Motion::STILL };
+    f.step(step, Some(&scores(&tiles, &[([-146.0, 0.0], 1.0), ([-106.0, 200.0], 1.0)])));
+    for _ in 0..12 {
+        f.step(step, None);
+    }
+    // a scan that scores neither (a place far from both): the piled-up walks weigh as the
+    // distance they missed says
+    let e = f.step(step, Some(&scores(&tiles, &[([250.0, 0.0], 1.0)]))).unwrap();
+    assert!(dist(e.xy, [-94.0, 0.0]) < 6.0, "{e:?}");
+}

@@ -57,6 +57,9 @@ pub struct Walked {
     pub moved: f64,
     /// The bearing from the start to the end (counter-clockwise from East), when it moved.
     pub chord: Option<f64>,
+    /// Whether it stopped because no branch lay within 90° of the wanted heading (the road
+    /// ended, or went another way) before `metres`.
+    pub ended: bool,
 }
 
 /// Sharpness of the choice between branches: a branch `d` radians off the wanted heading is
@@ -155,7 +158,7 @@ impl RoadGraph {
     /// came from unless that is the only way on, and stops where no branch lies within 90° of
     /// the wanted heading (the road ends, or the drive left it).
     pub fn walk(&self, from: u32, heading: f64, turn: f64, metres: f64, rng: &mut Rng) -> Walked {
-        let (mut node, mut prev, mut moved) = (from, u32::MAX, 0.0);
+        let (mut node, mut prev, mut moved, mut ended) = (from, u32::MAX, 0.0, false);
         let mut weights: Vec<(u32, f64)> = Vec::with_capacity(8);
         while moved < metres {
             let want = heading + turn * (moved / metres);
@@ -167,6 +170,7 @@ impl RoadGraph {
                 }
             }
             let Some(next) = draw(&weights, rng) else {
+                ended = true;
                 break;
             };
             // the last step is taken with the chance of the share of it still to go, so that
@@ -179,7 +183,7 @@ impl RoadGraph {
             (prev, node) = (node, next);
         }
         let chord = (node != from).then(|| self.bearing(from, node));
-        Walked { node, moved, chord }
+        Walked { node, moved, chord, ended }
     }
 }
 
@@ -252,10 +256,12 @@ pub(crate) mod tests {
         // westwards from x = -20: the road ends at x = -100 after 80 m
         let w = g.walk(start, PI, 0.0, 200.0, &mut rng);
         assert_eq!(g.xy[w.node as usize], [-100.0, 0.0]);
-        assert!((w.moved - 80.0).abs() < 1e-9);
+        assert!((w.moved - 80.0).abs() < 1e-9 && w.ended);
         // a heading across the road: no branch within 90°, no move
         let w = g.walk(g.nearest([-50.0, 0.0], 0.1).unwrap().0, PI / 2.0, 0.0, 10.0, &mut rng);
-        assert_eq!((w.moved, w.chord), (0.0, None));
+        assert_eq!((w.moved, w.chord, w.ended), (0.0, None, true));
+        // a walk that went its whole way did not end
+        assert!(!g.walk(start, 0.0, 0.0, 10.0, &mut rng).ended);
     }
 
     #[test]

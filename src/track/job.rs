@@ -74,6 +74,8 @@ pub struct TrackJob<'a> {
     pub kidnap: Option<(i32, usize)>,
     pub temperature: Temperature,
     pub particles: usize,
+    /// [`FilterConfig::switch_ratio`].
+    pub switch_ratio: f64,
     pub options: Options,
     pub seed: u64,
     pub verbose: bool,
@@ -173,7 +175,7 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
     let frames = score_and_move(job, &used, jump, &mut t)?;
     let unit = median_spread(frames.iter().map(|f| f.top.as_slice())).unwrap_or(1.0);
     let follow = |temperature: f64, t: &mut TrackTimings| {
-        let cfg = FilterConfig { particles: job.particles, ..FilterConfig::new(temperature, job.seed) };
+        let cfg = FilterConfig { particles: job.particles, switch_ratio: job.switch_ratio, ..FilterConfig::new(temperature, job.seed) };
         follow(&graph, &frames, cfg, t)
     };
     let fit = match job.temperature {

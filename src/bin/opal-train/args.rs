@@ -474,6 +474,10 @@ pub(crate) struct TrackArgs {
     /// Particles of the filter.
     #[arg(long, value_name = "N", default_value_t = opal::track::filter::PARTICLES)]
     pub(crate) particles: usize,
+    /// The estimate leaves the cluster of particles it follows only for one this many times
+    /// as large (1: always the densest).
+    #[arg(long, value_name = "R", default_value_t = opal::track::filter::SWITCH_RATIO)]
+    pub(crate) switch_ratio: f64,
     /// Seed of the filter.
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub(crate) seed: u64,

@@ -117,6 +117,7 @@ fn kidnap(s: &str) -> Result<(i32, usize)> {
 pub(crate) fn run_track(a: TrackArgs) -> Result<()> {
     let (device, on) = opal::net::device::device_from_env()?;
     anyhow::ensure!(a.particles > 0, "--particles must be at least 1");
+    anyhow::ensure!(a.switch_ratio >= 1.0, "--switch-ratio must be at least 1, not {}", a.switch_ratio);
     if let Some(t) = a.temperature {
         anyhow::ensure!(t.is_finite() && t > 0.0, "--temperature must be positive, not {t}");
     }
@@ -166,6 +167,7 @@ pub(crate) fn run_track(a: TrackArgs) -> Result<()> {
         kidnap,
         temperature,
         particles: a.particles,
+        switch_ratio: a.switch_ratio,
         options: opal::scan::lidar::Options { drop_moving: a.drop_moving },
         seed: a.seed,
         verbose: !a.quiet,
@@ -178,7 +180,7 @@ pub(crate) fn run_track(a: TrackArgs) -> Result<()> {
     let setup = json!({
         "index": a.index, "method": clap::ValueEnum::to_possible_value(&a.method).map(|v| v.get_name().to_string()), "scans": a.scans, "sequence": src.seq,
         "odometry": odometry_name, "odometry_noise": a.odometry_noise, "kidnap": a.kidnap,
-        "trajectory": a.trajectory, "particles": a.particles, "seed": a.seed,
+        "trajectory": a.trajectory, "particles": a.particles, "switch_ratio": a.switch_ratio, "seed": a.seed,
         "search": if a.exact { "exact".to_string() } else { format!("compact, {} candidates", a.candidates.max(200)) },
     });
     output::write_track(&a.out, &tracked, setup, &png)?;
