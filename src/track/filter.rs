@@ -170,7 +170,7 @@ impl<'g> Filter<'g> {
             let (d, t) = self.rng.normal_pair();
             let sd = m.unmeasured_sd.unwrap_or(DISTANCE_SD.0 * m.metres.abs() + DISTANCE_SD.1);
             let metres = m.metres + d * sd;
-            let turn = m.turn + t * (TURN_SD.0 + TURN_SD.1 * m.turn.abs());
+            let turn = m.turn + t * m.unmeasured_turn_sd.unwrap_or(TURN_SD.0 + TURN_SD.1 * m.turn.abs());
             let back = if metres < 0.0 { PI } else { 0.0 };
             let w = graph.walk(p.node, p.heading + back, turn, metres.abs(), &mut self.rng);
             let heading = wrap(p.heading + turn);

@@ -25,7 +25,8 @@ const HUBER: f64 = 0.15;
 const WORSE_THAN_TYPICAL: f64 = 2.0;
 /// How fast the typical energy follows the registrations.
 const TYPICAL_FOLLOWS: f64 = 0.2;
-/// Headings, evenly spread, the coarsest level also starts from.
+/// Headings, evenly spread, the coarsest level also starts from (standing still and at the
+/// guess's speed).
 pub const TURNS: usize = 12;
 /// The prior's weight per pair, against a point-to-plane distance squared (m²): a pose one
 /// metre (or radian) off its guess costs what a thousandth of a metre per pair does.
@@ -38,6 +39,14 @@ const MAX_RMS: f64 = 0.5;
 /// to the horizontal motion: the equivalent of fewer than 1 % of the pairs on walls square to
 /// the direction it constrains least.
 pub const BLIND_BELOW: f64 = 0.01;
+/// The yaw constraint ([`Registered::yaw`], m²) under which a registration is blind to the
+/// turn: the equivalent of fewer than 1 % of the pairs on walls 10 m along them (ground alone
+/// turns freely about the vertical).
+pub const YAW_BLIND_BELOW: f64 = 1.0;
+/// A start turned by one of [`TURNS`] headings is taken over the guess's only where its coarse
+/// fit costs at most this share of the guess's: a symmetric scene (open ground, a straight
+/// street between parallel walls) fits turned, or turned round, about as well as straight.
+const TURNED_FITS_BETTER: f64 = 0.75;
 
 use super::linalg::{apply, cross, dot, jacobi_eigen, rotation, solve6, sub, V3};
 
@@ -225,14 +234,14 @@ fn deviation(t: &Pose, guess: &Pose) -> [f64; 6] {
 }
 
 /// One level's registration of `source` to `target` from `guess`: the pose, the final pairs and
-/// point-to-plane RMS (metres), and how well the pairs pin the horizontal motion down
-/// ([`horizontal_constraint`] of the last step's normal equations). A weak prior ([`PRIOR`] per pair) holds the pose to the
+/// point-to-plane RMS (metres), and how well the pairs pin the horizontal motion and the turn
+/// down ([`horizontal_constraint`] and [`yaw_constraint`] of the last step's normal equations). A weak prior ([`PRIOR`] per pair) holds the pose to the
 /// guess along what the scans cannot tell (along a street with no walls across it, all of the
 /// horizontal motion), and costs nothing where they can.
-fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, f64, f64) {
+fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, f64, [f64; 2]) {
     let mut t = guess;
     let huber = HUBER * target.voxel;
-    let (mut pairs, mut rms, mut horizontal) = (0, f64::INFINITY, 0.0);
+    let (mut pairs, mut rms, mut constraints) = (0, f64::INFINITY, [0.0; 2]);
     for _ in 0..ITERATIONS {
         let Normal { mut h, mut g, n, sq } = source
             .par_chunks(CHUNK)
@@ -247,7 +256,8 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
                 acc
             })
             .reduce(Normal::default, Normal::merge);
-        (pairs, rms, horizontal) = (n, (sq / n.max(1) as f64).sqrt(), horizontal_constraint(&h, n));
+        (pairs, rms) = (n, (sq / n.max(1) as f64).sqrt());
+        constraints = [horizontal_constraint(&h, n), yaw_constraint(&h, n)];
         if n < 6 {
             break;
         }
@@ -268,7 +278,7 @@ fn register_level(source: &[V3], target: &Target, guess: Pose) -> (Pose, usize, 
             break;
         }
     }
-    (t, pairs, rms, horizontal)
+    (t, pairs, rms, constraints)
 }
 
 /// How well `n` pairs with the normal equations `h` pin the horizontal translation down: the
@@ -281,6 +291,13 @@ fn horizontal_constraint(h: &[[f64; 6]; 6], n: usize) -> f64 {
     let (a, b, c) = (h[3][3], h[3][4], h[4][4]);
     let least = (a + c) / 2.0 - (((a - c) / 2.0).powi(2) + b * b).sqrt();
     least.max(0.0) / n.max(1) as f64
+}
+
+/// How well `n` pairs with the normal equations `h` pin the turn down: the yaw's diagonal per
+/// pair, the mean squared (Huber-weighted) lever arm of the pairs about the vertical axis
+/// (m²). 0 for ground alone.
+fn yaw_constraint(h: &[[f64; 6]; 6], n: usize) -> f64 {
+    h[2][2].max(0.0) / n.max(1) as f64
 }
 
 /// A scan prepared for registration, as the scan registered and as the reference of the next:
@@ -330,6 +347,9 @@ pub struct Registered {
     /// [`horizontal_constraint`] at the finest level: under [`BLIND_BELOW`] the pose's
     /// horizontal motion is the prior's (the guess), not the scans'.
     pub horizontal: f64,
+    /// [`yaw_constraint`] at the finest level: under [`YAW_BLIND_BELOW`] the turn is the
+    /// prior's, not the scans'.
+    pub yaw: f64,
 }
 
 impl Registered {
@@ -337,15 +357,21 @@ impl Registered {
     pub fn blind(&self) -> bool {
         self.horizontal < BLIND_BELOW
     }
+
+    /// Whether the scans could not tell the turn.
+    pub fn turn_blind(&self) -> bool {
+        self.yaw < YAW_BLIND_BELOW
+    }
 }
 
 /// The pose of `scan` in `reference`'s frame (a point `p` of the scan is at `T p` in the
-/// reference's), from the last motion `guess` and from straight on at its speed; `None` when the finest level pairs fewer than
-/// [`MIN_PAIRS`] points or fits them badly (an empty or featureless scan). Where neither fits
-/// as well as `typical` allows ([`WORSE_THAN_TYPICAL`]; always when there is no typical yet)
-/// the coarsest level also starts from standing still turned by each of [`TURNS`] headings (a
-/// simulated drive turns at a junction, or U-turns, in one frame); the best coarse fit goes on
-/// to the finer levels.
+/// reference's), from the last motion `guess` and from straight on at its speed; `None` when the
+/// finest level pairs fewer than [`MIN_PAIRS`] points or fits them badly (an empty or
+/// featureless scan). Where neither fits as well as `typical` allows ([`WORSE_THAN_TYPICAL`];
+/// always when there is no typical yet) the coarsest level also starts turned by each of
+/// [`TURNS`] headings, standing still and at the guess's speed along half the turn (a simulated
+/// drive turns at a junction, or U-turns, in one frame); the best of those goes on to the finer
+/// levels where it fits clearly better than the guess ([`TURNED_FITS_BETTER`]).
 pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose, typical: Option<f64>) -> Option<Registered> {
     let (src, tgt) = (&scan.samples[0], &reference.planes[0]);
     let per_point = |e: f64| e / src.len().max(1) as f64;
@@ -354,43 +380,71 @@ pub fn register(scan: &Prepared, reference: &Prepared, guess: Pose, typical: Opt
         (per_point(energy(src, tgt, &t)), t)
     };
     let best = |v: Vec<(f64, Pose)>| v.into_iter().min_by(|a, b| a.0.total_cmp(&b.0)).expect("at least one start");
-    let straight = Pose { r: Pose::IDENTITY.r, t: [guess.t[0].hypot(guess.t[1]), 0.0, 0.0] };
+    let speed = guess.t[0].hypot(guess.t[1]);
+    let straight = Pose { r: Pose::IDENTITY.r, t: [speed, 0.0, 0.0] };
     let mut coarse = best(vec![fit(guess), fit(straight)]);
     if typical.is_none_or(|t| coarse.0 > WORSE_THAN_TYPICAL * t) {
-        let turned = (0..TURNS).map(|k| Pose::from_rpy(0.0, 0.0, k as f64 * 2.0 * std::f64::consts::PI / TURNS as f64));
-        coarse = best(turned.map(fit).chain([coarse]).collect());
+        let turned = (0..TURNS).flat_map(|k| {
+            let yaw = k as f64 * 2.0 * std::f64::consts::PI / TURNS as f64;
+            let still = Pose::from_rpy(0.0, 0.0, yaw);
+            let moving = Pose { t: [speed * (yaw / 2.0).cos(), speed * (yaw / 2.0).sin(), 0.0], ..still };
+            [still, moving]
+        });
+        let turned = best(turned.map(fit).collect());
+        if turned.0 <= TURNED_FITS_BETTER * coarse.0 {
+            coarse = turned;
+        }
     }
-    let (mut t, mut pairs, mut rms, mut horizontal) = (coarse.1, 0, f64::INFINITY, 0.0);
+    let (mut t, mut pairs, mut rms, mut constraints) = (coarse.1, 0, f64::INFINITY, [0.0; 2]);
     for (src, tgt) in scan.samples.iter().zip(&reference.planes).skip(1) {
-        (t, pairs, rms, horizontal) = register_level(src, tgt, t);
+        (t, pairs, rms, constraints) = register_level(src, tgt, t);
     }
     let ok = pairs >= MIN_PAIRS && rms <= MAX_RMS * LEVELS_M[LEVELS_M.len() - 1];
-    ok.then_some(Registered { pose: t, energy: coarse.0, horizontal })
+    ok.then_some(Registered { pose: t, energy: coarse.0, horizontal: constraints[0], yaw: constraints[1] })
 }
 
+/// A registration whose horizontal step exceeds this many times the drive's typical step, plus
+/// this many metres, is not trusted (a car does not go from its typical speed to several times
+/// it in one frame; a registration of a featureless scene can slide far).
+const MAX_STEP_TIMES_TYPICAL: (f64, f64) = (2.0, 2.0);
+
 /// Scan-to-scan odometry along a drive: the last motion (the next registration's guess) and
-/// how well the drive's registrations typically fit (a running mean of their coarse energy).
+/// how well the drive's registrations typically fit and how far they typically step (running
+/// means of their coarse energy and of their horizontal step).
 #[derive(Debug, Clone)]
 pub struct Odometer {
     last: Pose,
     typical: Option<f64>,
+    typical_step: Option<f64>,
 }
 
 impl Default for Odometer {
     fn default() -> Odometer {
-        Odometer { last: Pose::IDENTITY, typical: None }
+        Odometer { last: Pose::IDENTITY, typical: None, typical_step: None }
     }
 }
 
 impl Odometer {
-    /// `scan` registered to `reference` ([`register`]); `None` when the registration fails
-    /// (then [`Odometer::last`] is still the last motion found).
+    /// `scan` registered to `reference` ([`register`]); `None` when the registration fails or
+    /// steps further than the typical step allows ([`MAX_STEP_TIMES_TYPICAL`]; then
+    /// [`Odometer::last`] is still the last motion found).
     pub fn next(&mut self, scan: &Prepared, reference: &Prepared) -> Option<Registered> {
         let found = register(scan, reference, self.last, self.typical)?;
-        let e = found.energy;
-        self.typical = Some(self.typical.map_or(e, |t| t + TYPICAL_FOLLOWS * (e - t)));
+        let step = found.pose.t[0].hypot(found.pose.t[1]);
+        if !self.plausible(step) {
+            return None;
+        }
+        let follow = |typical: Option<f64>, v: f64| Some(typical.map_or(v, |t| t + TYPICAL_FOLLOWS * (v - t)));
+        self.typical = follow(self.typical, found.energy);
+        self.typical_step = follow(self.typical_step, step);
         self.last = found.pose;
         Some(found)
+    }
+
+    /// Whether a horizontal step of `metres` is within what the drive's typical step allows.
+    fn plausible(&self, metres: f64) -> bool {
+        let (times, plus) = MAX_STEP_TIMES_TYPICAL;
+        self.typical_step.is_none_or(|t| metres <= times * t + plus)
     }
 
     pub fn last(&self) -> Pose {

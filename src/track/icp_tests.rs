@@ -1,5 +1,5 @@
-//! Scan registration on synthetic scenes: a known motion, flat ground, an empty scan, the
-//! voxel levels and the plane fits.
+//! Scan registration on synthetic scenes: a known motion, flat ground, turns in one frame, an
+//! empty scan, the voxel levels and the plane fits.
 
 use super::*;
 
@@ -73,11 +73,39 @@ fn flat_ground_alone_registers_blind_to_the_horizontal_motion() {
     };
     let found = register(&Prepared::new(&field(3.0)), &Prepared::new(&field(0.0)), Pose::IDENTITY, None);
     let found = found.expect("the ground fits");
-    assert!(found.blind(), "{found:?}");
+    assert!(found.blind() && found.turn_blind(), "{found:?}");
+    // ground turns freely: no turned start fits clearly better, so the turn stays the guess's
+    let yaw = found.pose.r[1][0].atan2(found.pose.r[0][0]);
+    assert!(yaw.abs() < 0.01, "{yaw}");
     // the street scene pins it down
     let reference = Prepared::new(&scene_from(&Pose::IDENTITY));
     let street = register(&reference, &reference, Pose::IDENTITY, None).expect("registered");
-    assert!(street.horizontal > 10.0 * BLIND_BELOW, "{street:?}");
+    assert!(street.horizontal > 10.0 * BLIND_BELOW && street.yaw > 10.0 * YAW_BLIND_BELOW, "{street:?}");
+}
+
+/// The pose found for `scene_from(truth)` against `scene_from(IDENTITY)` from `guess`, and the
+/// largest error of its translation and its yaw's error.
+fn found_from(truth: Pose, guess: Pose) -> (f64, f64) {
+    let reference = Prepared::new(&scene_from(&Pose::IDENTITY));
+    let found = register(&Prepared::new(&scene_from(&truth)), &reference, guess, None).expect("registered").pose;
+    let dt = (0..3).map(|i| (found.t[i] - truth.t[i]).abs()).fold(0.0, f64::max);
+    let yaw = |p: &Pose| p.r[1][0].atan2(p.r[0][0]);
+    (dt, crate::track::graph::wrap(yaw(&found) - yaw(&truth)).abs())
+}
+
+#[test]
+fn a_turn_in_one_frame_is_found_from_the_turned_starts() {
+    // the guess drives straight on at 4 m a frame; the car turned left by 90° at that speed,
+    // or turned round on the spot
+    let straight = Pose { t: [4.0, 0.0, 0.0], ..Pose::IDENTITY };
+    let mut left = Pose::from_rpy(0.0, 0.0, std::f64::consts::FRAC_PI_2);
+    left.t = [2.8, 2.9, 0.0];
+    let mut round = Pose::from_rpy(0.0, 0.0, std::f64::consts::PI);
+    round.t = [0.5, 0.3, 0.0];
+    for truth in [left, round] {
+        let (dt, dyaw) = found_from(truth, straight);
+        assert!(dt < 0.1 && dyaw < 0.01, "{dt} m, {dyaw} rad off {truth:?}");
+    }
 }
 
 #[test]
@@ -116,4 +144,19 @@ fn normals_of_a_plane_and_eigen_pairs() {
     // a line has no plane
     let line: Vec<[f32; 4]> = (0..40).map(|i| [10.0 + i as f32 * 0.05, 0.0, 0.0, 0.0]).collect();
     assert!(Target::new(&cells(&line, 4.0), 4.0).planes.is_empty());
+}
+
+#[test]
+fn the_odometer_does_not_trust_a_step_far_beyond_its_typical_one() {
+    let mut odometer = Odometer::default();
+    // anything goes before a step is known
+    assert!(odometer.plausible(30.0));
+    // three steps of 3 m along the street make 3 m typical: up to 2 x 3 + 2 m is trusted
+    for k in 1..=3 {
+        let scan = Prepared::new(&scene_from(&Pose { t: [3.0 * k as f64, 0.0, 0.0], ..Pose::IDENTITY }));
+        let prev = Prepared::new(&scene_from(&Pose { t: [3.0 * (k - 1) as f64, 0.0, 0.0], ..Pose::IDENTITY }));
+        assert!(odometer.next(&scan, &prev).is_some());
+    }
+    assert!((odometer.typical_step.unwrap() - 3.0).abs() < 0.05, "{odometer:?}");
+    assert!(odometer.plausible(7.9) && !odometer.plausible(8.1));
 }

@@ -104,6 +104,8 @@ pub struct TrackRow {
     /// Whether the scan registration could not tell the horizontal motion (ground only, or
     /// walls along the street only; [`icp::Registered::blind`]).
     pub odometry_blind: bool,
+    /// The step the filter moved by from the frame before (the odometry's, or its stand-in).
+    pub odometry: Motion,
 }
 
 /// Seconds per stage over the drive; the filter's per frame.
@@ -138,6 +140,8 @@ struct Frame {
     motion: Motion,
     fallback: bool,
     blind: bool,
+    /// The registration could not tell the turn ([`icp::Registered::turn_blind`]).
+    turn_blind: bool,
 }
 
 /// The source frame used at each step of the drive, and the frame whose pose gives the step's
@@ -254,6 +258,7 @@ fn rows_of(
             single_error_m: truth_xy.map(|_| err(single_xy).unwrap_or(f64::INFINITY)),
             odometry_fallback: f.fallback,
             odometry_blind: f.blind,
+            odometry: f.motion,
         });
     }
     rows
@@ -354,27 +359,27 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
         };
         for (j, ((&k, top), prep)) in chunk.iter().zip(tops).zip(prepared).enumerate() {
             let i = c * FRAMES_PER_BATCH + j;
-            let (motion, fallback, blind) = match (&job.odometry, prep) {
+            let (motion, fallback, blind, turn_blind) = match (&job.odometry, prep) {
                 (_, Some(prep)) if i == 0 => {
                     reference = Some(prep);
-                    (Motion::STILL, false, false)
+                    (Motion::STILL, false, false, false)
                 }
-                _ if i == 0 => (Motion::STILL, false, false),
+                _ if i == 0 => (Motion::STILL, false, false, false),
                 (Odometry::Poses(p), _) => {
                     let (a, b) = if Some(i) == jump { (i - 1, i) } else { (used[i - 1], k) };
-                    (Motion::between(p[a], p[b]), false, false)
+                    (Motion::between(p[a], p[b]), false, false, false)
                 }
                 (Odometry::Scans, Some(prep)) => {
                     let found = reference.as_ref().and_then(|r| odometer.next(&prep, r));
                     reference = Some(prep);
                     match found {
-                        Some(r) => (Motion::of_transform(&r.pose), false, r.blind()),
-                        None => (Motion::of_transform(&odometer.last()), true, false),
+                        Some(r) => (Motion::of_transform(&r.pose), false, r.blind(), r.turn_blind()),
+                        None => (Motion::of_transform(&odometer.last()), true, false, false),
                     }
                 }
                 (Odometry::Scans, None) => unreachable!("scans are prepared for scan odometry"),
             };
-            out.push(Frame { points: records[j].cells.len(), top, motion, fallback, blind });
+            out.push(Frame { points: records[j].cells.len(), top, motion, fallback, blind, turn_blind });
         }
         t.odometry += t3.elapsed().as_secs_f64();
         progress.inc(chunk.len() as u64);
@@ -389,13 +394,21 @@ fn score_and_move(job: &TrackJob, used: &[usize], jump: Option<usize>, t: &mut T
 
 /// The share of the drive's typical step that is the noise of a step the scans could not measure.
 pub const UNMEASURED_SD_SHARE: f64 = 0.5;
+/// The noise of a turn the scans could not measure (radians; about 30°), enough for some of the
+/// belief to take a junction's branches.
+pub const UNMEASURED_TURN_SD: f64 = 0.5;
 
 /// Where the scan registration failed or was blind to the horizontal motion, its distance is
 /// only the prior's (the last motion again): replaced by the drive's typical step (the median
 /// of its measured ones; the drive is tracked whole, so later steps count too) with broad noise
 /// ([`UNMEASURED_SD_SHARE`] of it), so that the belief spreads along the road instead of
-/// trusting a guess. Nothing changes where no step was measured.
+/// trusting a guess; nothing changes where no step was measured. Where it failed or was blind
+/// to the turn, the turn is straight on with [`UNMEASURED_TURN_SD`].
 fn stand_in_unmeasured(frames: &mut [Frame]) {
+    for f in frames.iter_mut().skip(1).filter(|f| f.fallback || f.turn_blind) {
+        f.motion.turn = 0.0;
+        f.motion.unmeasured_turn_sd = Some(UNMEASURED_TURN_SD);
+    }
     let mut measured: Vec<f64> =
         frames.iter().skip(1).filter(|f| !(f.fallback || f.blind)).map(|f| f.motion.metres.abs()).collect();
     if measured.is_empty() {
@@ -445,7 +458,8 @@ mod tests {
     use super::*;
 
     fn frame(metres: f64, fallback: bool, blind: bool) -> Frame {
-        Frame { points: 1000, top: Vec::new(), motion: Motion { metres, ..Motion::STILL }, fallback, blind }
+        let motion = Motion { metres, turn: 0.1, ..Motion::STILL };
+        Frame { points: 1000, top: Vec::new(), motion, fallback, blind, turn_blind: blind }
     }
 
     #[test]
@@ -462,5 +476,9 @@ mod tests {
         let mut blind = vec![frame(0.0, false, false), frame(0.3, false, true)];
         stand_in_unmeasured(&mut blind);
         assert_eq!((blind[1].motion.metres, blind[1].motion.unmeasured_sd), (0.3, None));
+        // a turn that was not measured is straight on with broad noise; a measured one stays
+        let turns: Vec<(f64, Option<f64>)> = frames.iter().map(|f| (f.motion.turn, f.motion.unmeasured_turn_sd)).collect();
+        let u = Some(UNMEASURED_TURN_SD);
+        assert_eq!(turns, [(0.1, None), (0.0, u), (0.1, None), (0.1, None), (0.1, None), (0.0, u)]);
     }
 }

@@ -25,22 +25,25 @@ pub struct Motion {
     /// The distance's noise (standard deviation, metres) where the odometry could not measure
     /// it and `metres` is a stand-in; `None`: measured, the filter's own noise applies.
     pub unmeasured_sd: Option<f64>,
+    /// The turn's noise (radians) where the odometry could not measure it and `turn` is a
+    /// stand-in; `None`: measured.
+    pub unmeasured_turn_sd: Option<f64>,
 }
 
 impl Motion {
-    pub const STILL: Motion = Motion { metres: 0.0, turn: 0.0, unmeasured_sd: None };
+    pub const STILL: Motion = Motion { metres: 0.0, turn: 0.0, unmeasured_sd: None, unmeasured_turn_sd: None };
 
     /// The motion from `a` to `b`.
     pub fn between(a: Planar, b: Planar) -> Motion {
         let (dx, dy) = (b.x - a.x, b.y - a.y);
         let forward = dx * a.yaw.cos() + dy * a.yaw.sin();
-        Motion { metres: dx.hypot(dy).copysign(forward), turn: wrap(b.yaw - a.yaw), unmeasured_sd: None }
+        Motion { metres: dx.hypot(dy).copysign(forward), turn: wrap(b.yaw - a.yaw), ..Motion::STILL }
     }
 
     /// The motion of a relative transform (the next frame in this one's vehicle frame: x
     /// forward, y left): its planar chord and yaw.
     pub fn of_transform(t: &crate::geo::positions::Pose) -> Motion {
-        Motion { metres: t.t[0].hypot(t.t[1]).copysign(t.t[0]), turn: t.r[1][0].atan2(t.r[0][0]), unmeasured_sd: None }
+        Motion { metres: t.t[0].hypot(t.t[1]).copysign(t.t[0]), turn: t.r[1][0].atan2(t.r[0][0]), ..Motion::STILL }
     }
 
     /// `p` moved by this motion (the chord leaves at half the turn, as on a circular arc).
@@ -72,6 +75,7 @@ impl Drift {
             metres: m.metres * (1.0 + self.scale),
             turn: m.turn + self.deg_per_100m.to_radians() * m.metres.abs() / 100.0,
             unmeasured_sd: m.unmeasured_sd.map(|sd| sd * (1.0 + self.scale)),
+            unmeasured_turn_sd: m.unmeasured_turn_sd,
         }
     }
 }

@@ -20,18 +20,20 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 
 /// `track.csv`: `frame, scan_frame, lat, lon, east, north, heading` (radians counter-clockwise
 /// from East, as the trajectories' `yaw_velo_rad`), `confidence, points, odometry_fallback,
-/// odometry_blind`, and with a trajectory `error_m, single_error_m`. A frame before the first estimate has
+/// odometry_blind, odometry_m, odometry_turn_deg` (the step the filter moved by from the frame
+/// before), and with a trajectory `error_m, single_error_m`. A frame before the first estimate has
 /// empty position fields; an error with no estimate is `inf`.
 pub fn csv(rows: &[TrackRow]) -> String {
     let truth = rows.iter().any(|r| r.error_m.is_some());
     let mut s =
-        String::from("frame,scan_frame,lat,lon,east,north,heading,confidence,points,odometry_fallback,odometry_blind");
+        String::from("frame,scan_frame,lat,lon,east,north,heading,confidence,points,odometry_fallback,odometry_blind,odometry_m,odometry_turn_deg",
+    );
     s += if truth { ",error_m,single_error_m\n" } else { "\n" };
     for r in rows {
         let ll = r.lat_lon;
         let _ = write!(
             s,
-            "{},{},{},{},{},{},{},{:.3},{},{},{}",
+            "{},{},{},{},{},{},{},{:.3},{},{},{},{:.3},{:.3}",
             r.frame,
             r.scan_frame,
             opt(ll.map(|p| p[0]), 8),
@@ -42,7 +44,9 @@ pub fn csv(rows: &[TrackRow]) -> String {
             r.confidence,
             r.points,
             u8::from(r.odometry_fallback),
-            u8::from(r.odometry_blind)
+            u8::from(r.odometry_blind),
+            r.odometry.metres,
+            r.odometry.turn.to_degrees()
         );
         if truth {
             let e = |v: Option<f64>| {

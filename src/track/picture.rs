@@ -135,6 +135,7 @@ mod tests {
             single_error_m: Some(d(truth, single)),
             odometry_fallback: false,
             odometry_blind: false,
+            odometry: crate::track::motion::Motion::STILL,
         }
     }
 
