@@ -179,3 +179,23 @@ fn particles_do_not_pile_up_where_a_road_ends() {
     let e = f.step(step, Some(&scores(&tiles, &[([250.0, 0.0], 1.0)]))).unwrap();
     assert!(dist(e.xy, [-94.0, 0.0]) < 6.0, "{e:?}");
 }
+
+#[test]
+fn the_estimate_leaves_its_cluster_only_for_a_clearly_larger_one() {
+    // two parallel roads 200 m apart; a car standing still, its first scan scored at the truth,
+    // then scans that score a place on the other road better (a flat likelihood, T = 2): the
+    // belief moves there frame by frame, and the estimate follows once that cluster outweighs
+    // the one it follows by the switch ratio
+    let mut tiles = samples([-300.0, 0.0], [300.0, 0.0]);
+    tiles.extend(samples([-300.0, 200.0], [300.0, 200.0]));
+    let graph = RoadGraph::build(&tiles);
+    let switched_at = |switch_ratio: f64| {
+        let mut f = Filter::new(&graph, FilterConfig { switch_ratio, ..FilterConfig::new(2.0, 4) });
+        f.step(Motion::STILL, Some(&scores(&tiles, &[([0.0, 0.0], 1.0)])));
+        let decoy = scores(&tiles, &[([0.0, 200.0], 1.0)]);
+        (1..60).find(|_| f.step(Motion::STILL, Some(&decoy)).unwrap().xy[1] > 100.0)
+    };
+    let (densest, held) = (switched_at(1.0), switched_at(3.0));
+    assert!(densest.is_some() && held.is_some(), "{densest:?} {held:?}");
+    assert!(held.unwrap() > densest.unwrap(), "{densest:?} {held:?}");
+}
