@@ -34,7 +34,14 @@ pub struct FilterConfig {
 
 impl FilterConfig {
     pub fn new(temperature: f64, seed: u64) -> FilterConfig {
-        FilterConfig { particles: PARTICLES, temperature, inject_min: 0.02, inject_max: 0.25, switch_ratio: SWITCH_RATIO, seed }
+        FilterConfig {
+            particles: PARTICLES,
+            temperature,
+            inject_min: 0.02,
+            inject_max: 0.25,
+            switch_ratio: SWITCH_RATIO,
+            seed,
+        }
     }
 }
 
@@ -219,7 +226,11 @@ impl<'g> Filter<'g> {
                     i += 1;
                     acc += lik[i];
                 }
-                next.push(Particle { age: self.particles[i].age.saturating_add(1), motion_ll: 0.0, ..self.particles[i] });
+                next.push(Particle {
+                    age: self.particles[i].age.saturating_add(1),
+                    motion_ll: 0.0,
+                    ..self.particles[i]
+                });
             }
         }
         let fresh = n - next.len();
@@ -259,7 +270,8 @@ impl<'g> Filter<'g> {
             let mut cells: HashMap<(i64, i64), (usize, [f64; 2])> = HashMap::new();
             for p in among {
                 let q = xy(p);
-                let e = cells.entry(((q[0] / CLUSTER_M).floor() as i64, (q[1] / CLUSTER_M).floor() as i64)).or_default();
+                let e =
+                    cells.entry(((q[0] / CLUSTER_M).floor() as i64, (q[1] / CLUSTER_M).floor() as i64)).or_default();
                 e.0 += 1;
                 e.1 = [e.1[0] + q[0], e.1[1] + q[1]];
             }
@@ -273,8 +285,12 @@ impl<'g> Filter<'g> {
             _ => best,
         };
         let (s, c) = members.iter().fold((0.0, 0.0), |a, p| (a.0 + p.heading.sin(), a.1 + p.heading.cos()));
-        let estimate =
-            Estimate { xy: centre, heading: s.atan2(c), confidence: members.len() as f64 / pool.len() as f64, injected };
+        let estimate = Estimate {
+            xy: centre,
+            heading: s.atan2(c),
+            confidence: members.len() as f64 / pool.len() as f64,
+            injected,
+        };
         for p in &mut self.particles {
             let q = graph.xy[p.node as usize];
             p.followed = (q[0] - centre[0]).hypot(q[1] - centre[1]) <= CLUSTER_M;
@@ -285,10 +301,15 @@ impl<'g> Filter<'g> {
 
 /// The mean of the particles of `pool` within [`CLUSTER_M`] of `centre`, refined three times,
 /// and those particles.
-fn refine<'p>(pool: &[&'p Particle], mut centre: [f64; 2], xy: impl Fn(&Particle) -> [f64; 2]) -> ([f64; 2], Vec<&'p Particle>) {
+fn refine<'p>(
+    pool: &[&'p Particle],
+    mut centre: [f64; 2],
+    xy: impl Fn(&Particle) -> [f64; 2],
+) -> ([f64; 2], Vec<&'p Particle>) {
     let mut members = Vec::new();
     for _ in 0..3 {
-        members = pool.iter().copied().filter(|p| (xy(p)[0] - centre[0]).hypot(xy(p)[1] - centre[1]) <= CLUSTER_M).collect();
+        members =
+            pool.iter().copied().filter(|p| (xy(p)[0] - centre[0]).hypot(xy(p)[1] - centre[1]) <= CLUSTER_M).collect();
         if members.is_empty() {
             break;
         }

@@ -179,7 +179,11 @@ pub fn track(job: &TrackJob) -> Result<Tracked> {
     let frames = score_and_move(job, &used, jump, &mut t)?;
     let unit = median_spread(frames.iter().map(|f| f.top.as_slice())).unwrap_or(1.0);
     let follow = |temperature: f64, t: &mut TrackTimings| {
-        let cfg = FilterConfig { particles: job.particles, switch_ratio: job.switch_ratio, ..FilterConfig::new(temperature, job.seed) };
+        let cfg = FilterConfig {
+            particles: job.particles,
+            switch_ratio: job.switch_ratio,
+            ..FilterConfig::new(temperature, job.seed)
+        };
         follow(&graph, &frames, cfg, t)
     };
     let fit = match job.temperature {
@@ -477,7 +481,8 @@ mod tests {
         stand_in_unmeasured(&mut blind);
         assert_eq!((blind[1].motion.metres, blind[1].motion.unmeasured_sd), (0.3, None));
         // a turn that was not measured is straight on with broad noise; a measured one stays
-        let turns: Vec<(f64, Option<f64>)> = frames.iter().map(|f| (f.motion.turn, f.motion.unmeasured_turn_sd)).collect();
+        let turns: Vec<(f64, Option<f64>)> =
+            frames.iter().map(|f| (f.motion.turn, f.motion.unmeasured_turn_sd)).collect();
         let u = Some(UNMEASURED_TURN_SD);
         assert_eq!(turns, [(0.1, None), (0.0, u), (0.1, None), (0.1, None), (0.1, None), (0.0, u)]);
     }
