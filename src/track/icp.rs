@@ -410,7 +410,7 @@ const MAX_STEP_TIMES_TYPICAL: (f64, f64) = (2.0, 2.0);
 
 /// Scan-to-scan odometry along a drive: the last motion (the next registration's guess) and
 /// how well the drive's registrations typically fit and how far they typically step (running
-/// means of their coarse energy and of their horizontal step).
+/// means of their coarse energy and of the horizontal step of those not blind to it).
 #[derive(Debug, Clone)]
 pub struct Odometer {
     last: Pose,
@@ -436,7 +436,11 @@ impl Odometer {
         }
         let follow = |typical: Option<f64>, v: f64| Some(typical.map_or(v, |t| t + TYPICAL_FOLLOWS * (v - t)));
         self.typical = follow(self.typical, found.energy);
-        self.typical_step = follow(self.typical_step, step);
+        // a blind registration's step is its guess's: it says nothing of the drive's speed (and
+        // ground alone from a standing start would teach a step of 0 that no later one passes)
+        if !found.blind() {
+            self.typical_step = follow(self.typical_step, step);
+        }
         self.last = found.pose;
         Some(found)
     }

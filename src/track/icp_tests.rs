@@ -58,19 +58,21 @@ fn a_known_motion_is_recovered() {
     assert!((yaw - 0.08).abs() < 0.005, "{yaw}");
 }
 
+/// A bumpy field (ground only, some relief to fit roll and pitch) seen from `dx` metres on.
+fn field(dx: f64) -> Vec<[f32; 4]> {
+    let mut v = Vec::new();
+    for i in 0..300 {
+        for j in 0..200 {
+            let (x, y) = (-30.0 + i as f64 * 0.2, -20.0 + j as f64 * 0.2);
+            v.push([(x - dx) as f32, y as f32, (-1.7 + 0.02 * (x * 0.3).sin()) as f32, 0.0]);
+        }
+    }
+    v
+}
+
 #[test]
 fn flat_ground_alone_registers_blind_to_the_horizontal_motion() {
-    // a bumpy field (ground only, some relief to fit roll and pitch) and the same field 3 m on
-    let field = |dx: f64| -> Vec<[f32; 4]> {
-        let mut v = Vec::new();
-        for i in 0..300 {
-            for j in 0..200 {
-                let (x, y) = (-30.0 + i as f64 * 0.2, -20.0 + j as f64 * 0.2);
-                v.push([(x - dx) as f32, y as f32, (-1.7 + 0.02 * (x * 0.3).sin()) as f32, 0.0]);
-            }
-        }
-        v
-    };
+    // the field and the same field 3 m on
     let found = register(&Prepared::new(&field(3.0)), &Prepared::new(&field(0.0)), Pose::IDENTITY, None);
     let found = found.expect("the ground fits");
     assert!(found.blind() && found.turn_blind(), "{found:?}");
@@ -159,4 +161,12 @@ fn the_odometer_does_not_trust_a_step_far_beyond_its_typical_one() {
     }
     assert!((odometer.typical_step.unwrap() - 3.0).abs() < 0.05, "{odometer:?}");
     assert!(odometer.plausible(7.9) && !odometer.plausible(8.1));
+    // a blind registration (ground only, standing still) does not teach the odometer a step:
+    // a later drive at 3 m a frame still passes
+    let mut start = Odometer::default();
+    let ground = Prepared::new(&field(0.0));
+    for _ in 0..5 {
+        assert!(start.next(&ground, &ground).is_some_and(|r| r.blind()));
+    }
+    assert!(start.typical_step.is_none() && start.plausible(3.0), "{start:?}");
 }
