@@ -27,6 +27,7 @@ Usage: scripts/experiment-towns.py [--dataset DIR] [--out DIR] [--seed N] [--epo
 import argparse
 import csv
 import json
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -180,22 +181,75 @@ def interval(per_town: list, seed: int) -> tuple:
     return np.percentile(reps, 2.5, axis=0), np.percentile(reps, 97.5, axis=0)
 
 
+def restore(a):
+    """A fresh checkout has no out/: where OUT/run-INIT is missing and samples/models/opal-small-towns
+    is run INIT's shipped checkpoint, OUT/run-INIT is rebuilt from it (the best checkpoint and the
+    run's record) with `restored.json` naming the commit the weights come from."""
+    run = a.out / f"run-{a.init_from}"
+    if (run / "best/model.bpk").exists():
+        return
+    readme = (MODEL / "README.md").read_text() if (MODEL / "README.md").exists() else ""
+    shipped = re.search(r"`--name (\S+)`", readme)
+    if not shipped or shipped.group(1) != a.init_from:
+        raise SystemExit(f"{run} is missing and {MODEL.relative_to(ROOT)} is not run {a.init_from}'s checkpoint: "
+                         f"rebuild it with --name {a.init_from}")
+    commit = subprocess.run(["git", "-C", ROOT, "log", "-1", "--format=%h", "--", MODEL / "model.bpk"],
+                            capture_output=True, text=True, check=True).stdout.strip()
+    tmp = run.with_name(run.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "best").mkdir(parents=True)
+    for f in ("config.json", "epochs.csv", "metrics.csv", "training.png"):
+        shutil.copy(MODEL / f, tmp / f)
+    for f in ("config.json", "model.bpk", "state.json"):
+        shutil.copy(MODEL / f, tmp / "best" / f)
+    (tmp / "restored.json").write_text(json.dumps({"from": str(MODEL.relative_to(ROOT)), "commit": commit}) + "\n")
+    tmp.replace(run)
+    print(f"restored {run} from {MODEL.relative_to(ROOT)} at commit {commit}")
+
+
+def restored_from(run: Path):
+    """(folder, commit) a run folder was restored from by [`restore`], or None."""
+    rec = run / "restored.json"
+    return json.loads(rec.read_text()) if rec.exists() else None
+
+
+def chain_rows(readme: str) -> list:
+    """The rows (run, epoch, steps on the path, CPU-hours, validation recall) of the chain table
+    that [`lineage`] wrote into a shipped model's README."""
+    return [r.groups() for r in re.finditer(r"^\| (run-\S+) \| (\d+) \| (\d+) \| ([\d.]+) \| ([\d.]+) \|$",
+                                              readme, re.M)]
+
+
 def lineage(run: Path) -> list:
     """The report's section on the chain of warm starts that ends in `run` (each run's
     `config.json` names the run it started from): the validation recall after every epoch against
     the steps on the weights' path (a run starts from its parent's best checkpoint) and the
-    CPU-hours spent in all (every epoch of every run so far, those after a parent's best too)."""
+    CPU-hours spent in all (every epoch of every run so far, those after a parent's best too).
+    Where the chain starts at a run restored from a shipped model, the runs before it come from
+    that model's README."""
     chain = [run]
     while (parent := json.loads((chain[0] / "config.json").read_text()).get("init_from")):
-        chain.insert(0, Path(parent))
-    if len(chain) == 1:
+        if restored_from(chain[0]):
+            break
+        chain.insert(0, ROOT / parent)
+    earlier, steps0, cpu0 = [], 0, 0.0
+    if (rec := restored_from(chain[0])):
+        rows = chain_rows((ROOT / rec["from"] / "README.md").read_text())
+        earlier = [r for r in rows if r[0] != chain[0].name]
+        own = next(r for r in rows if r[0] == chain[0].name and r[1] == "1")
+        first = read_epochs(chain[0])[0]
+        steps0, cpu0 = int(own[2]) - int(first["step"]), float(own[3]) - first["cpu_hours"]
+    if len(chain) == 1 and not earlier:
         return []
+    names = list(dict.fromkeys(r[0] for r in earlier)) + [r.name for r in chain]
     md = ["## The chain of warm starts", "", "Validation top-1 recall @5 m after every epoch of "
-          + " → ".join(f"`{r.name}`" for r in chain) + ", against the steps on the weights' path (each run "
+          + " → ".join(f"`{n}`" for n in names) + ", against the steps on the weights' path (each run "
           "starts from its parent's best checkpoint) and the CPU-hours spent in all (every epoch of every run "
-          "before it counted, those after a parent's best too).", "",
+          "before it counted, those after a parent's best too)."
+          + (f" The runs before `{chain[0].name}` as its shipped README records them (`{rec['from']}` at commit "
+             f"{rec['commit']}, from which `{chain[0].name}` was restored)." if earlier else ""), "",
           "| run | epoch | steps on the path | CPU-hours spent | validation recall @5 m |", "|---|---:|---:|---:|---:|"]
-    steps0, cpu0 = 0, 0.0
+    md += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} |" for r in earlier]
     for r in chain:
         rows = read_epochs(r)
         for e in rows:
@@ -208,9 +262,8 @@ def lineage(run: Path) -> list:
 
 
 # runs resumed by a binary built before `train` carried the CPU clock over a resume: the epoch
-# whose row restarted the clock at 0 (ft4's last; ft5's second, which still exceeded the row
-# before it)
-CLOCK_RESTARTED = {"run-ft4": 8, "run-ft5": 2}
+# whose row restarted the clock at 0 (ft4's last)
+CLOCK_RESTARTED = {"run-ft4": 8}
 
 
 def read_epochs(run: Path) -> list:
@@ -264,9 +317,11 @@ def report(a):
     start = ""
     if a.init_from:
         src = json.loads((a.out / f"run-{a.init_from}/best/state.json").read_text())["stats"]
+        rec = restored_from(a.out / f"run-{a.init_from}")
+        where = (f"restored from `{rec['from']}` at commit {rec['commit']}, where it was shipped" if rec else
+                 f"`out/towns/run-{a.init_from}`, not committed, 4.7 MB, rebuilt by this script with `--name {a.init_from}`")
         start = (f" A warm start: the weights of run `{a.init_from}`'s best checkpoint (epoch {src['epoch']}, step "
-                 f"{src['step']}, validation recall {float(src['val_recall']):.3f}; `out/towns/run-{a.init_from}`, not "
-                 f"committed, 4.7 MB, rebuilt by this script with `--name {a.init_from}`), then {a.epochs} epochs from "
+                 f"{src['step']}, validation recall {float(src['val_recall']):.3f}; {where}), then {a.epochs} epochs from "
                  f"lr {a.lr:g} on a {a.schedule} schedule with a fresh AdamW state; steps count from 0 again.")
     md = ["# Issue 29: the learned model against the baselines in towns it never saw", "",
           f"Produced by `scripts/experiment-towns.py {flags}` on `scripts/build-dataset.py`'s output "
@@ -409,7 +464,8 @@ def main():
     ap.add_argument("--epochs", type=int, default=6)
     ap.add_argument("--stage", choices=["train", "rerank", "eval", "report", "ship"])
     ap.add_argument("--name", help="the run's name: OUT/run-NAME, OUT/eval-NAME (default sSEED)")
-    ap.add_argument("--init-from", metavar="NAME", help="start from the best checkpoint of OUT/run-NAME")
+    ap.add_argument("--init-from", metavar="NAME", help="start from the best checkpoint of OUT/run-NAME (restored "
+                    "from samples/models/opal-small-towns where that is run NAME's and OUT/run-NAME is missing)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--schedule", choices=["constant", "cosine"], default="constant")
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns.md")
@@ -418,6 +474,8 @@ def main():
     a.report = a.report.resolve()
     a.out.mkdir(parents=True, exist_ok=True)
     st = Stages(a.out)
+    if a.init_from and a.stage in (None, "train"):
+        restore(a)
     for name, stage in [("train", lambda: train(a, st)), ("rerank", lambda: rerank(a, st)),
                         ("eval", lambda: evaluate_all(a, st)), ("report", lambda: report(a))]:
         if a.stage in (None, name):
