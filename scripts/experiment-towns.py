@@ -208,7 +208,7 @@ def restore(a):
 
 
 def restored_from(run: Path):
-    """(folder, commit) a run folder was restored from by [`restore`], or None."""
+    """Where a run folder was restored from by [`restore`] (`from`: the folder, `commit`), or None."""
     rec = run / "restored.json"
     return json.loads(rec.read_text()) if rec.exists() else None
 
