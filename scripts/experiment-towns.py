@@ -181,6 +181,10 @@ def interval(per_town: list, seed: int) -> tuple:
     return np.percentile(reps, 2.5, axis=0), np.percentile(reps, 97.5, axis=0)
 
 
+# a run's files that `--stage ship` puts into MODEL (by their names alone) and `restore` takes back
+SHIPPED_FILES = ("best/model.bpk", "best/state.json", "epochs.csv", "metrics.csv", "training.png")
+
+
 def restore(a):
     """A fresh checkout has no out/: where OUT/run-INIT is missing and samples/models/opal-small-towns
     is run INIT's shipped checkpoint, OUT/run-INIT is rebuilt from it (the best checkpoint and the
@@ -198,10 +202,8 @@ def restore(a):
     tmp = run.with_name(run.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / "best").mkdir(parents=True)
-    for f in ("config.json", "epochs.csv", "metrics.csv", "training.png"):
-        shutil.copy(MODEL / f, tmp / f)
-    for f in ("config.json", "model.bpk", "state.json"):
-        shutil.copy(MODEL / f, tmp / "best" / f)
+    for f in SHIPPED_FILES + ("best/config.json", "config.json"):
+        shutil.copy(MODEL / Path(f).name, tmp / f)
     (tmp / "restored.json").write_text(json.dumps({"from": str(MODEL.relative_to(ROOT)), "commit": commit}) + "\n")
     tmp.replace(run)
     print(f"restored {run} from {MODEL.relative_to(ROOT)} at commit {commit}")
@@ -425,7 +427,7 @@ def ship(a):
         # the builder's absolute path means nothing elsewhere: the run folder, from the checkout
         cfg["init_from"] = str(Path(cfg["init_from"]).resolve().relative_to(ROOT))
     (tmp / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
-    for f in ("best/model.bpk", "best/state.json", "epochs.csv", "metrics.csv", "training.png"):
+    for f in SHIPPED_FILES:
         shutil.copy(run / f, tmp / Path(f).name)
     stats = json.loads((run / "best/state.json").read_text())["stats"]
     tests = [t for t in TOWNS if t[2] == "test"]
