@@ -80,7 +80,7 @@ def train(a, st: Stages):
     cmd += [x for s, n, r in TOWNS if r == "val" for x in ("--val-road-set", set_name(s, n))]
     if a.init_from:
         cmd += ["--init-from", a.out / f"run-{a.init_from}"]
-    cmd += ["--lr", a.lr, "--schedule", a.schedule]
+    cmd += ["--lr", a.lr, "--schedule", a.schedule] + (["--town-batches"] if a.town_batches else [])
     if (run / "checkpoints").exists():
         cmd.append("--resume")
     st.run(f"train {a.name}" + (" (resumed)" if "--resume" in cmd else ""), cmd, a.out / f"logs/train-{a.name}.txt")
@@ -314,6 +314,8 @@ def report(a):
     flags = f"--seed {a.seed} --name {a.name} --epochs {a.epochs}"
     if a.init_from:
         flags += f" --init-from {a.init_from} --lr {a.lr:g} --schedule {a.schedule}"
+    if a.town_batches:
+        flags += " --town-batches"
     if a.report != ROOT / "docs/results/towns.md":
         flags += f" --report {a.report.relative_to(ROOT)}"
     start = ""
@@ -470,6 +472,7 @@ def main():
                     "from samples/models/opal-small-towns where that is run NAME's and OUT/run-NAME is missing)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--schedule", choices=["constant", "cosine"], default="constant")
+    ap.add_argument("--town-batches", action="store_true", help="every batch from one town (opal-train's flag)")
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns.md")
     a = ap.parse_args()
     a.name = a.name or f"s{a.seed}"

@@ -2,6 +2,7 @@
 //! from many towns they are mostly easy (another town). With `neighbours` > 1 a batch is made of
 //! neighbourhoods: scans of one drive a street apart (10-50 m by default), whose tiles are the
 //! look-alikes the test has to tell apart, none so near that it shares the positive's view.
+//! With `town_batches` every batch is one set's, so that all its negatives are the same town's.
 
 use super::config::TrainConfig;
 use super::positives::TrainScan;
@@ -16,11 +17,26 @@ pub(super) fn epoch_batches(scans: &[TrainScan], cfg: &TrainConfig, epoch: usize
     if cfg.neighbours > 1 {
         order = neighbourhoods(scans, &order, cfg.neighbours, cfg.neighbour_range_m, &mut rng);
     }
-    order
-        .chunks(cfg.batch_size)
-        .filter(|c| c.len() == cfg.batch_size || (!cfg.drop_last && c.len() >= 2))
-        .map(<[usize]>::to_vec)
-        .collect()
+    let cut = |order: &[usize]| -> Vec<Vec<usize>> {
+        order
+            .chunks(cfg.batch_size)
+            .filter(|c| c.len() == cfg.batch_size || (!cfg.drop_last && c.len() >= 2))
+            .map(<[usize]>::to_vec)
+            .collect()
+    };
+    if !cfg.town_batches {
+        return cut(&order);
+    }
+    // each set's scans in `order`'s order (whole neighbourhoods stay whole), cut, then shuffled
+    let mut sets: Vec<usize> = scans.iter().map(|s| s.set).collect();
+    sets.sort_unstable();
+    sets.dedup();
+    let mut batches: Vec<Vec<usize>> = sets
+        .iter()
+        .flat_map(|&set| cut(&order.iter().copied().filter(|&i| scans[i].set == set).collect::<Vec<_>>()))
+        .collect();
+    rng.shuffle(&mut batches);
+    batches
 }
 
 /// `order` regrouped: each scan in turn (not yet taken) with up to `size - 1` others of its set,
@@ -115,5 +131,31 @@ mod tests {
         }
         // a straight drive is the hardest case (its last scans have no free neighbours left): 88 %
         assert!(full * 100 >= groups * 85, "{full} of {groups} chunks are neighbourhoods");
+    }
+
+    #[test]
+    fn town_batches_hold_one_set_each_and_mix_the_sets_across_the_epoch() {
+        let scans = drives();
+        let mixed = TrainConfig::new().with_seed(7).with_neighbours(4);
+        let one_set = |b: &Vec<usize>| b.iter().all(|&x| scans[x].set == scans[b[0]].set);
+        assert!(!epoch_batches(&scans, &mixed, 1).iter().all(one_set), "without the option the sets mix");
+        let cfg = mixed.with_town_batches(true);
+        let batches = epoch_batches(&scans, &cfg, 1);
+        assert!(batches.iter().all(one_set), "every batch is one set's");
+        assert!(batches.iter().all(|b| b.len() == 16));
+        // each set loses at most one incomplete batch
+        assert!(batches.len() >= 2 * (201 / 16) - 2, "{} batches", batches.len());
+        let mut seen = batches.concat();
+        seen.sort();
+        let n = seen.len();
+        seen.dedup();
+        assert_eq!(seen.len(), n, "each scan at most once");
+        let first: Vec<usize> = batches.iter().take(6).map(|b| scans[b[0]].set).collect();
+        assert!(first.contains(&0) && first.contains(&1), "the sets' batches are shuffled together: {first:?}");
+        // the neighbourhoods survive: most chunks of 4 are a street apart
+        let d = |a: usize, b: usize| (scans[a].xy.unwrap()[0] - scans[b].xy.unwrap()[0]).abs();
+        let chunks: Vec<&[usize]> = batches.iter().flat_map(|b| b.chunks(4)).collect();
+        let street = chunks.iter().filter(|g| g.iter().skip(1).all(|&x| (10.0..=50.0).contains(&d(g[0], x)))).count();
+        assert!(street * 100 >= chunks.len() * 85, "{street} of {} chunks are neighbourhoods", chunks.len());
     }
 }

@@ -56,6 +56,10 @@ pub struct TrainConfig {
     /// view (at 1 m spacing they are positives), farther ones are the easy negatives any batch has.
     #[config(default = "[10.0, 50.0]")]
     pub neighbour_range_m: [f64; 2],
+    /// Every batch from one set (one town's drive): its negatives are then all places of the same
+    /// town, the look-alikes its road database holds, instead of mostly another town's.
+    #[config(default = false)]
+    pub town_batches: bool,
     /// `eval` sets (a validation town's scans against its road database) whose top-1 recall @5 m
     /// is measured after every epoch.
     #[config(default = "Vec::new()")]

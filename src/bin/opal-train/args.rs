@@ -145,6 +145,9 @@ pub(crate) struct TrainArgs {
     /// Scans of one drive 10-50 m apart per neighbourhood of a batch, as hard negatives (default 1: none).
     #[arg(long, value_name = "N")]
     pub(crate) neighbours: Option<usize>,
+    /// Every batch from one training set (one town): all its negatives are places of that town.
+    #[arg(long)]
+    pub(crate) town_batches: bool,
     /// Also measure the train-set top-1 retrieval every epoch.
     #[arg(long)]
     pub(crate) train_top1: bool,
