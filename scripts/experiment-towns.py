@@ -68,6 +68,11 @@ def run_dir(a) -> Path:
     return a.out / f"run-{a.name}"
 
 
+def batch_flags(a) -> list:
+    """opal-train's options of how batches are made that the run passes on."""
+    return (["--town-batches"] if a.town_batches else []) + (["--mine-batches"] if a.mine_batches else [])
+
+
 def train(a, st: Stages):
     run = run_dir(a)
     state = run / "best/state.json"
@@ -80,7 +85,7 @@ def train(a, st: Stages):
     cmd += [x for s, n, r in TOWNS if r == "val" for x in ("--val-road-set", set_name(s, n))]
     if a.init_from:
         cmd += ["--init-from", a.out / f"run-{a.init_from}"]
-    cmd += ["--lr", a.lr, "--schedule", a.schedule] + (["--town-batches"] if a.town_batches else [])
+    cmd += ["--lr", a.lr, "--schedule", a.schedule] + batch_flags(a)
     if (run / "checkpoints").exists():
         cmd.append("--resume")
     st.run(f"train {a.name}" + (" (resumed)" if "--resume" in cmd else ""), cmd, a.out / f"logs/train-{a.name}.txt")
@@ -314,8 +319,7 @@ def report(a):
     flags = f"--seed {a.seed} --name {a.name} --epochs {a.epochs}"
     if a.init_from:
         flags += f" --init-from {a.init_from} --lr {a.lr:g} --schedule {a.schedule}"
-    if a.town_batches:
-        flags += " --town-batches"
+    flags += "".join(f" {f}" for f in batch_flags(a))
     if a.report != ROOT / "docs/results/towns.md":
         flags += f" --report {a.report.relative_to(ROOT)}"
     start = ""
@@ -331,7 +335,9 @@ def report(a):
           f"Produced by `scripts/experiment-towns.py {flags}` on `scripts/build-dataset.py`'s output "
           "(regenerate both on a `make build`; resumable). Training: the small configuration on the 16 training towns, "
           "each scan's positive a road-database tile within 5 m drawn anew every epoch, batches of 16 made of "
-          "neighbourhoods of 4 scans 10-50 m apart; the checkpoint of the best top-1 recall @5 m on the validation "
+          "neighbourhoods of 4 scans 10-50 m apart" + (", every batch one town's" if a.town_batches else "")
+          + (", gathered by the network's descriptors as look-alikes" if a.mine_batches else "")
+          + "; the checkpoint of the best top-1 recall @5 m on the validation "
           f"towns' road databases (Balzers, Aberdeen): epoch {best['stats']['epoch']}, step {best['stats']['step']}, "
           f"validation recall {float(best['stats']['val_recall']):.3f}. The test towns (Vaduz, the Karlsruhe centre, "
           f"Kotka A/B/C) were fixed before any training; nothing was trained or chosen on them.{start}", "",
@@ -473,6 +479,7 @@ def main():
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--schedule", choices=["constant", "cosine"], default="constant")
     ap.add_argument("--town-batches", action="store_true", help="every batch from one town (opal-train's flag)")
+    ap.add_argument("--mine-batches", action="store_true", help="batches of look-alikes (opal-train's flag)")
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns.md")
     a = ap.parse_args()
     a.name = a.name or f"s{a.seed}"

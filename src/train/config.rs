@@ -60,6 +60,11 @@ pub struct TrainConfig {
     /// town, the look-alikes its road database holds, instead of mostly another town's.
     #[config(default = false)]
     pub town_batches: bool,
+    /// Batches of look-alikes: at the start of every epoch the network describes every training
+    /// scan, and each batch gathers the neighbourhoods whose scans it finds most alike (with
+    /// `town_batches`, of one town), none nearer than `neighbour_range_m[0]` to another of its set.
+    #[config(default = false)]
+    pub mine_batches: bool,
     /// `eval` sets (a validation town's scans against its road database) whose top-1 recall @5 m
     /// is measured after every epoch.
     #[config(default = "Vec::new()")]

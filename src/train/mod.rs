@@ -11,6 +11,7 @@ mod batches;
 pub mod checkpoint;
 pub mod config;
 pub mod curves;
+mod mining;
 pub mod positives;
 pub mod run;
 pub mod validation;

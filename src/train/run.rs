@@ -222,7 +222,18 @@ pub fn train(
         }
         let t0 = Instant::now();
         let mut epoch_losses = Vec::new();
-        for (b, batch) in epoch_batches(&sets.pairs, cfg, epoch).iter().enumerate() {
+        let alike = if cfg.mine_batches {
+            if verbose {
+                eprintln!(
+                    "epoch {epoch}: describing the {} training scans for batches of look-alikes",
+                    sets.pairs.len()
+                );
+            }
+            Some(super::mining::describe(&model.valid(), &shards, &sets.train, &sets.pairs, device)?)
+        } else {
+            None
+        };
+        for (b, batch) in epoch_batches(&sets.pairs, cfg, epoch, alike.as_ref()).iter().enumerate() {
             if step >= total {
                 break;
             }

@@ -222,6 +222,19 @@ fn two_runs_are_identical_and_a_resumed_run_continues_the_same_way() {
 }
 
 #[test]
+fn a_run_with_mined_batches_resumes_as_the_uninterrupted_run() {
+    // the three demo scans lie within metres of each other: no minimum distance, so they share a batch
+    let cfg =
+        small().with_epochs(2).with_keep_checkpoints(0).with_mine_batches(true).with_neighbour_range_m([0.0, 50.0]);
+    let (a, b) = (scratch("train-mined-a"), scratch("train-mined-b"));
+    let full = train(&fixture().shards, &cfg, &a, false, &Device::flex(), false).unwrap();
+    assert_eq!(full.losses.len(), 2, "one batch of the three scans per epoch");
+    let part = train(&fixture().shards, &cfg.clone().with_epochs(1), &b, false, &Device::flex(), false).unwrap();
+    let rest = train(&fixture().shards, &cfg, &b, true, &Device::flex(), false).unwrap();
+    assert_eq!([part.losses, rest.losses].concat(), full.losses, "resuming continues the uninterrupted run");
+}
+
+#[test]
 fn validation_fills_the_epoch_table_and_picks_the_best_checkpoint() {
     let run = tiny_run();
     let rows = csv_rows(&run.join("epochs.csv"));

@@ -148,6 +148,9 @@ pub(crate) struct TrainArgs {
     /// Every batch from one training set (one town): all its negatives are places of that town.
     #[arg(long)]
     pub(crate) town_batches: bool,
+    /// Batches of look-alikes: every epoch the network describes the training scans, and each batch gathers the neighbourhoods it finds most alike.
+    #[arg(long)]
+    pub(crate) mine_batches: bool,
     /// Also measure the train-set top-1 retrieval every epoch.
     #[arg(long)]
     pub(crate) train_top1: bool,

@@ -65,6 +65,7 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     cfg.model.visibility &= !a.no_visibility;
     cfg.train_top1 |= a.train_top1;
     cfg.town_batches |= a.town_batches;
+    cfg.mine_batches |= a.mine_batches;
     cfg.validate()?;
     Ok(cfg)
 }
