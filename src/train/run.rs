@@ -223,13 +223,12 @@ pub fn train(
         let t0 = Instant::now();
         let mut epoch_losses = Vec::new();
         let alike = if cfg.mine_batches {
+            let described = super::mining::describe(&model.valid(), &shards, &sets.train, &sets.pairs, device)?;
             if verbose {
-                eprintln!(
-                    "epoch {epoch}: describing the {} training scans for batches of look-alikes",
-                    sets.pairs.len()
-                );
+                let (n, secs) = (sets.pairs.len(), t0.elapsed().as_secs_f64());
+                eprintln!("epoch {epoch}: described the {n} training scans for batches of look-alikes in {secs:.1} s");
             }
-            Some(super::mining::describe(&model.valid(), &shards, &sets.train, &sets.pairs, device)?)
+            Some(described)
         } else {
             None
         };

@@ -1,0 +1,106 @@
+#!/usr/bin/env python3
+"""Issue 29: training runs of scripts/experiment-towns.py side by side, at one budget: how each
+makes its batches and draws its positives, their validation recall (top-1 @5 m on the validation
+towns' road databases) after every epoch, and what they cost. Reads each OUT/run-NAME's
+config.json and epochs.csv; writes the report and a picture of the curves.
+
+Usage: scripts/experiment-ablation.py --runs NAME ... [--out DIR] [--dataset DIR] [--report FILE]
+       (default out/towns, out/dataset, docs/results/towns-ablation.md; the first run is the one the others
+       are compared with)
+"""
+import argparse
+import csv
+import json
+import subprocess
+from pathlib import Path
+
+from common import ROOT, TRAIN, write_atomic
+
+# what must be the same for the runs to be compared at one budget
+BUDGET = ["epochs", "lr", "schedule", "batch_size", "init_from", "model", "train_sets", "val_road_sets", "seed"]
+
+
+def batches(cfg: dict) -> str:
+    n = cfg.get("neighbours", 1)
+    what = "random" if n <= 1 else f"neighbourhoods of {n} scans {cfg['neighbour_range_m'][0]:g}-" \
+                                   f"{cfg['neighbour_range_m'][1]:g} m apart"
+    if cfg.get("town_batches"):
+        what += ", one town per batch"
+    if cfg.get("mine_batches"):
+        what += ", look-alikes by the network's descriptors"
+    return what
+
+
+def positives(cfg: dict) -> str:
+    sets = cfg.get("train_sets", [])
+    if sets and all(s.startswith("eval-") for s in sets):
+        return f"a road-database tile within {cfg['positive_radius_m']:g} m"
+    return "the tile at the pose"
+
+
+def read(out: Path, name: str) -> dict:
+    run = out / f"run-{name}"
+    cfg = json.loads((run / "config.json").read_text())
+    with open(run / "epochs.csv") as f:
+        epochs = [{k: float(v) for k, v in r.items() if v} for r in csv.DictReader(f)]
+    return {"name": name, "dir": run, "cfg": cfg, "epochs": epochs}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", nargs="+", required=True)
+    ap.add_argument("--out", type=Path, default=ROOT / "out/towns")
+    ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
+    ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns-ablation.md")
+    a = ap.parse_args()
+    runs = [read(a.out, n) for n in a.runs]
+    base = runs[0]
+    differ = [k for k in BUDGET if any(r["cfg"].get(k) != base["cfg"].get(k) for r in runs)]
+    if differ:
+        raise SystemExit(f"the runs differ in {differ}: not one budget")
+    cfg = base["cfg"]
+    start = Path(cfg["init_from"]).name if cfg.get("init_from") else "a random initialisation"
+    val = ", ".join(s.split("-", 2)[2].removesuffix("_roads") for s in cfg["val_road_sets"])
+    # the validation queries: the scans of the validation towns' drives
+    queries = sum(len((a.dataset / f"sim/sequences/{seq}/kitti_{seq}.csv").read_text().splitlines()) - 1
+                  for seq in (s.split("-")[1] for s in cfg["val_road_sets"]))
+    md = ["# Issue 29: the training changes at one budget", "",
+          f"Produced by `scripts/experiment-ablation.py --runs {' '.join(a.runs)}` from the runs of "
+          "`scripts/experiment-towns.py` (`out/towns/run-NAME`, not committed). One budget: every run starts from "
+          f"{start}'s best checkpoint with a fresh AdamW state and trains {cfg['epochs']} epochs of batches of "
+          f"{cfg['batch_size']} on the same {len(cfg['train_sets'])} training towns, lr {cfg['lr']:g} on a "
+          f"{cfg['schedule'].lower()} schedule, seed {cfg['seed']}; only how the batches are made differs. Validation: "
+          f"top-1 recall @5 m on the road databases of {val} ({queries} queries: one query is {100 / queries:.2f} points) after every epoch; "
+          "the test towns play no part.", "",
+          "| run | batches | positives | best validation recall @5 m (epoch) | − first run | last epoch | steps | CPU h |",
+          "|---|---|---|---:|---:|---:|---:|---:|"]
+    best = {}
+    for r in runs:
+        e = max(r["epochs"], key=lambda x: (x["val_recall"], -x["epoch"]))
+        best[r["name"]] = e["val_recall"]
+        last = r["epochs"][-1]
+        md.append(f"| {r['name']} | {batches(r['cfg'])} | {positives(r['cfg'])} | {e['val_recall']:.3f} "
+                  f"({int(e['epoch'])}) | {e['val_recall'] - best[base['name']]:+.3f} | {last['val_recall']:.3f} | "
+                  f"{int(last['step'])} | {last['cpu_seconds'] / 3600:.2f} |")
+    n = max(len(r["epochs"]) for r in runs)
+    md += ["", "## Validation recall @5 m after every epoch", "",
+           "| epoch | " + " | ".join(r["name"] for r in runs) + " |", "|---:|" + "---:|" * len(runs)]
+    for i in range(n):
+        md.append(f"| {i + 1} | " + " | ".join(f"{r['epochs'][i]['val_recall']:.3f}" if i < len(r["epochs"]) else ""
+                                               for r in runs) + " |")
+    md += ["", "## Training loss after every epoch", "",
+           "The losses of runs with other batches are not comparable: harder negatives give a higher loss.", "",
+           "| epoch | " + " | ".join(r["name"] for r in runs) + " |", "|---:|" + "---:|" * len(runs)]
+    for i in range(n):
+        md.append(f"| {i + 1} | " + " | ".join(f"{r['epochs'][i]['train_loss']:.3f}" if i < len(r["epochs"]) else ""
+                                               for r in runs) + " |")
+    pic = ROOT / "docs/results/towns/ablation.png"
+    pic.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run([TRAIN, "plot", *[f"{r['name']}={r['dir']}" for r in runs], "--out", pic, "-q"], check=True)
+    md += ["", f"![the runs' curves](towns/{pic.name})", ""]
+    write_atomic(a.report, "\n".join(md))
+    print(f"wrote {a.report}: {len(runs)} runs, best {max(best, key=best.get)} ({max(best.values()):.3f})")
+
+
+if __name__ == "__main__":
+    main()
