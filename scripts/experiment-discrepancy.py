@@ -36,9 +36,9 @@ def load(name: str):
 DATASET = load("build-dataset")
 TOWNS = load("experiment-towns")
 # (name, what, simulate's flag): the dataset's world first
-WORLDS = [("as-built", "the dataset's world (differs from its map)", None),
-          ("no-discrepancy", "no discrepancy (distractors stay)", "--no-discrepancy"),
-          ("map", "the world is the map", "--no-distractors")]
+WORLDS = [("as-built", "the dataset's, which differs from its map as real ones do, with distractors", None),
+          ("no-discrepancy", "the map's buildings and trees as mapped, with the distractors", "--no-discrepancy"),
+          ("map", "the map and nothing else", "--no-distractors")]
 TESTS = [t for t in DATASET.TOWNS if t[5] == "test"]
 
 
@@ -117,9 +117,8 @@ def report(a):
           f"Produced by `scripts/experiment-discrepancy.py --rerank {a.rerank}` on `scripts/build-dataset.py`'s output. "
           "Each test town's drive (the same poses, checked) through three worlds built from its map: "
           + "; ".join(f"**{w}**: {what}" + (f" (`simulate {f}`)" if f else "") for w, what, f in WORLDS) + ". "
-          "The dataset's world differs from its map as real ones do (`opal-build simulate --help`: buildings and trees "
-          "left out, offset and reshaped footprints, jittered heights, unmapped buildings and barriers, graded terrain), "
-          "with parked cars and unmapped trees and poles. The map, the road databases and the model "
+          "The discrepancy (`opal-build simulate --help`): buildings and trees left out, offset and reshaped footprints, "
+          "unmapped buildings and barriers, graded terrain; the distractors: parked cars, unmapped trees and poles. The map, the road databases and the model "
           f"(`{TOWNS.MODEL.relative_to(ROOT)}`, trained on as-built worlds only) are the same throughout.", "",
           f"Intervals: 95 % block bootstrap (blocks of {TOWNS.BLOCK} scans within each town, {TOWNS.RESAMPLES} "
           "resamples), paired: the same draws for both worlds of a difference.", "",
