@@ -12,6 +12,19 @@ ROOT = Path(__file__).resolve().parent.parent
 PROFILE = os.environ.get("PROFILE", "ci")
 BUILD = ROOT / f"target/{PROFILE}/opal-build"
 TRAIN = ROOT / f"target/{PROFILE}/opal-train"
+# database descriptors kept between the experiments' evaluations (`opal-train eval
+# --descriptor-cache`: keyed by the network's weights and the database's shards)
+DESCRIPTOR_CACHE = ROOT / "out/descriptor-cache"
+
+
+def load_script(name: str):
+    """Another script of scripts/ (`name` without .py, hyphens allowed) as a module, for its tables
+    and helpers; its main() does not run."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name.replace("-", "_"), ROOT / f"scripts/{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def write_atomic(path: Path, text: str):

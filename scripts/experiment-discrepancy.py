@@ -17,24 +17,15 @@ Usage: scripts/experiment-discrepancy.py [--dataset DIR] [--out DIR] [--rerank K
        validation towns; needs scripts/build-dataset.py's output and a `make build`)
 """
 import argparse
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 
-from common import BUILD, ROOT, TRAIN, Stages, write_atomic
+from common import BUILD, DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, load_script, write_atomic
 
-
-def load(name: str):
-    spec = importlib.util.spec_from_file_location(name.replace("-", "_"), ROOT / f"scripts/{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-DATASET = load("build-dataset")
-TOWNS = load("experiment-towns")
+DATASET = load_script("build-dataset")
+TOWNS = load_script("experiment-towns")
 # (name, what, simulate's flag): the dataset's world first
 WORLDS = [("as-built", "the dataset's, which differs from its map as real ones do, with distractors", None),
           ("no-discrepancy", "the map's buildings and trees as mapped, with the distractors", "--no-discrepancy"),
@@ -79,7 +70,7 @@ def data(a, st: Stages):
 
 def methods(a) -> list:
     """(name, what, eval flags) of every row."""
-    opal = ["--method", "opal", "--model", TOWNS.MODEL, "--descriptor-cache", a.out / "descriptor-cache"]
+    opal = ["--method", "opal", "--model", TOWNS.MODEL, "--descriptor-cache", DESCRIPTOR_CACHE]
     return [("opal", "OPAL (the shipped model)", opal),
             ("opal-rerank", f"OPAL + re-ranking (K = {a.rerank})", opal + ["--rerank", a.rerank])] + \
         [(m, what, ["--method", m]) for m, what in TOWNS.BASELINES]

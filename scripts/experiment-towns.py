@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ROOT, TRAIN, Stages, write_atomic
+from common import DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, write_atomic
 
 # the model shipped before issue 29 (scripts/experiment-sim.py's), compared on the validation towns
 SIM_MODEL = ROOT / "out/models/opal-small-sim-liechtenstein"
@@ -110,7 +110,7 @@ def evaluate(a, st: Stages, name: str, town: tuple, flags: list, method: str = "
     cmd = [TRAIN, "eval", "--method", method, "--shards", a.dataset / "shards", "--set", set_name(seq, town_name),
            "--out", d, "-q", "--map", a.dataset / f"tiles/{town_name}_roads"]
     if method == "opal":
-        cmd += ["--model", model or run_dir(a), "--descriptor-cache", a.out / "descriptor-cache"]
+        cmd += ["--model", model or run_dir(a), "--descriptor-cache", DESCRIPTOR_CACHE]
     tag = "shared" if name in SHARED_EVALS else a.name
     st.run(f"eval {name} {tag} {town_name}", cmd + flags, a.out / f"logs/eval-{tag}-{town_name}-{name}.txt")
     return d
