@@ -11,6 +11,7 @@ Usage: scripts/experiment-ablation.py --runs NAME ... [--out DIR] [--dataset DIR
 import argparse
 import csv
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -38,8 +39,20 @@ def positives(cfg: dict) -> str:
     return "the tile at the pose"
 
 
-def read(out: Path, name: str) -> dict:
-    run = out / f"run-{name}"
+LOG_FILES = ["config.json", "epochs.csv", "metrics.csv"]
+
+
+def read(out: Path, logs: Path, name: str) -> dict:
+    """A run's configuration and epochs, from its folder (refreshing the committed copy) or the copy."""
+    run, kept = out / f"run-{name}", logs / name
+    if run.is_dir():
+        kept.mkdir(parents=True, exist_ok=True)
+        for f in LOG_FILES:
+            if (run / f).exists():
+                shutil.copy(run / f, kept / f)
+    run = kept
+    if not (run / "config.json").exists():
+        raise SystemExit(f"run {name}: neither {out / f'run-{name}'} nor {kept} holds its config.json")
     cfg = json.loads((run / "config.json").read_text())
     with open(run / "epochs.csv") as f:
         epochs = [{k: float(v) for k, v in r.items() if v} for r in csv.DictReader(f)]
@@ -50,10 +63,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", nargs="+", required=True)
     ap.add_argument("--out", type=Path, default=ROOT / "out/towns")
+    ap.add_argument("--logs", type=Path, default=ROOT / "docs/results/towns/runs")
     ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns-ablation.md")
     a = ap.parse_args()
-    runs = [read(a.out, n) for n in a.runs]
+    runs = [read(a.out, a.logs, n) for n in a.runs]
     base = runs[0]
     differ = [k for k in BUDGET if any(r["cfg"].get(k) != base["cfg"].get(k) for r in runs)]
     if differ:
@@ -66,7 +80,7 @@ def main():
                   for seq in (s.split("-")[1] for s in cfg["val_road_sets"]))
     md = ["# Issue 29: the training changes at one budget", "",
           f"Produced by `scripts/experiment-ablation.py --runs {' '.join(a.runs)}` from the runs of "
-          "`scripts/experiment-towns.py` (`out/towns/run-NAME`, not committed). One budget: every run starts from "
+          "`scripts/experiment-towns.py` (their logs in `docs/results/towns/runs/NAME`). One budget: every run starts from "
           f"{start}'s best checkpoint with a fresh AdamW state and trains {cfg['epochs']} epochs of batches of "
           f"{cfg['batch_size']} on the same {len(cfg['train_sets'])} training towns, lr {cfg['lr']:g} on a "
           f"{cfg['schedule'].lower()} schedule, seed {cfg['seed']}; only how the batches are made differs. Validation: "
@@ -96,8 +110,13 @@ def main():
                                                for r in runs) + " |")
     pic = ROOT / "docs/results/towns/ablation.png"
     pic.parent.mkdir(parents=True, exist_ok=True)
-    subprocess.run([TRAIN, "plot", *[f"{r['name']}={r['dir']}" for r in runs], "--out", pic, "-q"], check=True)
-    md += ["", f"![the runs' curves](towns/{pic.name})", ""]
+    # the picture needs the per-step log, which a run kept only by its epochs lacks
+    drawn = [r for r in runs if (r["dir"] / "metrics.csv").exists()]
+    if drawn:
+        subprocess.run([TRAIN, "plot", *[f"{r['name']}={r['dir']}" for r in drawn], "--out", pic, "-q"], check=True)
+        missing = [r["name"] for r in runs if r not in drawn]
+        md += ["", f"![the runs' curves](towns/{pic.name})" + (f" ({', '.join(missing)}: no per-step log kept, "
+                                                                "so not drawn)" if missing else ""), ""]
     write_atomic(a.report, "\n".join(md))
     print(f"wrote {a.report}: {len(runs)} runs, best {max(best, key=best.get)} ({max(best.values()):.3f})")
 

@@ -53,7 +53,9 @@ def evaluate(a, st: Stages):
 
 
 def report(a):
-    measured = towns(a)
+    done = lambda n: all((eval_dir(a, n, m) / "metrics.json").exists() for m, _ in METHODS)
+    measured = [t for t in towns(a) if done(t[1])]
+    missing = [t[1] for t in towns(a) if not done(t[1])]
     # per town and method: a [queries, 3] array of top-1 hits at 1 / 5 / 10 m
     hits = {(n, m): np.array([v for _, v in sorted(TOWNS.hits(eval_dir(a, n, m)).items())], dtype=float)
             for _, n, _ in measured for m, _ in METHODS}
@@ -62,7 +64,7 @@ def report(a):
           f"The shipped model (`{TOWNS.MODEL.relative_to(ROOT)}`) and Building² on the road databases of {len(a.train)} of the "
           f"{sum(t[2] == 'train' for t in TOWNS.TOWNS)} training towns (the model trained on these scans, its positives drawn from these databases), of the two "
           "validation towns (which chose its checkpoint) and of the five test towns (never seen). Top-1 @5 m; the "
-          f"differences with 95 % block-bootstrap intervals (blocks of {TOWNS.BLOCK} scans within each town, paired).",
+          f"differences with 95 % block-bootstrap intervals (blocks of {TOWNS.BLOCK} scans within each town, paired)." + (f" Not yet measured (the eval stage resumes): {', '.join(missing)}." if missing else ""),
           "", "| town | role | OPAL | Building² | OPAL − Building² [95 %] | OPAL @1 m | Building² @1 m |",
           "|---|---|---:|---:|---:|---:|---:|"]
     for _, n, role in measured:
@@ -74,6 +76,8 @@ def report(a):
            "|---|---:|---:|---:|---:|---:|"]
     for role in ROLES:
         names = [n for _, n, r in measured if r == role]
+        if not names:
+            continue
         o = [hits[(n, "opal")][:, 1:2] for n in names]
         b = [hits[(n, "building2")][:, 1:2] for n in names]
         lo, hi = TOWNS.interval([x - y for x, y in zip(o, b)], TOWNS.BOOT_SEED)
