@@ -72,8 +72,8 @@ def report(a):
         lo, hi = TOWNS.interval([o[:, 1:2] - b[:, 1:2]], TOWNS.BOOT_SEED)
         md.append(f"| {n} | {role} | {o[:, 1].mean():.3f} | {b[:, 1].mean():.3f} | {o[:, 1].mean() - b[:, 1].mean():+.3f} "
                   f"[{lo[0]:+.3f}, {hi[0]:+.3f}] | {o[:, 0].mean():.3f} | {b[:, 0].mean():.3f} |")
-    md += ["", "## Pooled by role", "", "| role | towns | queries | OPAL | Building² | OPAL − Building² [95 %] |",
-           "|---|---:|---:|---:|---:|---:|"]
+    md += ["", "## Pooled by role", "", "| role | towns | queries | OPAL | Building² | OPAL − Building² [95 %] | OPAL @1 m | Building² @1 m |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for role in ROLES:
         names = [n for _, n, r in measured if r == role]
         if not names:
@@ -82,8 +82,9 @@ def report(a):
         b = [hits[(n, "building2")][:, 1:2] for n in names]
         lo, hi = TOWNS.interval([x - y for x, y in zip(o, b)], TOWNS.BOOT_SEED)
         om, bm = np.concatenate(o).mean(), np.concatenate(b).mean()
+        o1, b1 = (np.concatenate([hits[(n, m)][:, 0] for n in names]).mean() for m in ("opal", "building2"))
         md.append(f"| {role} | {len(names)} | {sum(len(x) for x in o)} | {om:.3f} | {bm:.3f} | {om - bm:+.3f} "
-                  f"[{lo[0]:+.3f}, {hi[0]:+.3f}] |")
+                  f"[{lo[0]:+.3f}, {hi[0]:+.3f}] | {o1:.3f} | {b1:.3f} |")
     st = json.loads((a.out / "stages.json").read_text())
     md += ["", "## Time and peak memory per stage", "", "| stage | wall time | peak RSS |", "|---|---:|---:|"]
     md += [f"| {k} | {v['seconds']:.1f} s | {v['peak_rss_mib']:.1f} MiB |" for k, v in st.items()]
