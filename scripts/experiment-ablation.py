@@ -110,13 +110,11 @@ def main():
                                                for r in runs) + " |")
     pic = ROOT / "docs/results/towns/ablation.png"
     pic.parent.mkdir(parents=True, exist_ok=True)
-    # the picture needs the per-step log, which a run kept only by its epochs lacks
-    drawn = [r for r in runs if (r["dir"] / "metrics.csv").exists()]
-    if drawn:
-        subprocess.run([TRAIN, "plot", *[f"{r['name']}={r['dir']}" for r in drawn], "--out", pic, "-q"], check=True)
-        missing = [r["name"] for r in runs if r not in drawn]
-        md += ["", f"![the runs' curves](towns/{pic.name})" + (f" ({', '.join(missing)}: no per-step log kept, "
-                                                                "so not drawn)" if missing else ""), ""]
+    subprocess.run([TRAIN, "plot", *[f"{r['name']}={r['dir']}" for r in runs], "--out", pic, "-q"], check=True)
+    # a run kept by its epochs alone has no training-loss line
+    lossless = [r["name"] for r in runs if not (r["dir"] / "metrics.csv").exists()]
+    md += ["", f"![the runs' curves](towns/{pic.name})" + (f" ({', '.join(lossless)}: no per-step log kept, so no "
+                                                            "training-loss line)" if lossless else ""), ""]
     write_atomic(a.report, "\n".join(md))
     print(f"wrote {a.report}: {len(runs)} runs, best {max(best, key=best.get)} ({max(best.values()):.3f})")
 

@@ -75,11 +75,14 @@ pub fn read(run_dir: &Path, label: &str) -> Result<Curves> {
             msg: "an empty step or loss".into(),
         })
     };
+    // a run kept by its epochs alone (its per-step log gone) has no training-loss curve
     let metrics = run_dir.join("metrics.csv");
     let mut steps = Vec::new();
-    for (i, row) in read_columns(&metrics, &["step", "loss"])?.iter().enumerate() {
-        let v = need(&metrics, row, i + 2)?;
-        steps.push((v[0], v[1]));
+    if metrics.exists() {
+        for (i, row) in read_columns(&metrics, &["step", "loss"])?.iter().enumerate() {
+            let v = need(&metrics, row, i + 2)?;
+            steps.push((v[0], v[1]));
+        }
     }
     let path = run_dir.join("epochs.csv");
     let mut epochs = Vec::new();
@@ -112,7 +115,10 @@ pub const PICTURE_SIZE: (u32, u32) = (1200, 500);
 /// epoch: dots) and the validation top-1 and road recall after each epoch (dots and squares), a
 /// colour per run, into the PNG `out`.
 pub fn write_picture(runs: &[Curves], out: &Path) -> Result<()> {
-    let max_step = runs.iter().flat_map(|r| r.steps.iter().map(|p| p.0)).fold(1.0, f64::max);
+    let max_step = runs
+        .iter()
+        .flat_map(|r| r.steps.iter().map(|p| p.0).chain(r.epochs.iter().map(|e| e.step)))
+        .fold(1.0, f64::max);
     let loss = runs
         .iter()
         .flat_map(|r| smoothed(&r.steps).into_iter().map(|p| p.1).chain(r.epochs.iter().filter_map(|e| e.val_loss)))
@@ -210,6 +216,15 @@ mod tests {
         let (_, _, rgb) = crate::util::output::read_rgb_png(&d.join("training.png")).unwrap();
         let RGBColor(r, g, b) = PALETTE[0];
         assert!(rgb.chunks(3).any(|p| p == [r, g, b]), "the run's colour is drawn");
+        // a run whose per-step log is gone: its epochs alone, still drawn
+        std::fs::remove_file(d.join("metrics.csv")).unwrap();
+        let kept = read(&d, "kept").unwrap();
+        assert!(kept.steps.is_empty());
+        assert_eq!(kept.epochs, vec![point]);
+        write_picture(&[kept], &d.join("kept.png")).unwrap();
+        let (w, _, rgb) = crate::util::output::read_rgb_png(&d.join("kept.png")).unwrap();
+        let right_panel = rgb.chunks(3).enumerate().filter(|(i, _)| i % w >= w / 2);
+        assert!(right_panel.into_iter().any(|(_, p)| p == [r, g, b]), "its validation is drawn");
         std::fs::remove_dir_all(&d).unwrap();
     }
 
