@@ -15,6 +15,27 @@ TRAIN = ROOT / f"target/{PROFILE}/opal-train"
 # database descriptors kept between the experiments' evaluations (`opal-train eval
 # --descriptor-cache`: keyed by the network's weights and the database's shards)
 DESCRIPTOR_CACHE = ROOT / "out/descriptor-cache"
+# the model `make demo` and the tests use, shipped by `scripts/experiment-towns.py --stage ship`
+SHIPPED_MODEL = ROOT / "samples/models/opal-small-towns"
+
+
+def shipped_file(commit: str, name: str) -> bytes:
+    """File `name` of SHIPPED_MODEL as commit `commit` holds it."""
+    return subprocess.run(["git", "-C", ROOT, "show", f"{commit}:{SHIPPED_MODEL.relative_to(ROOT)}/{name}"],
+                          capture_output=True, check=True).stdout
+
+
+def shipped_run(commit: str):
+    """The experiment-towns run (its `--name`) that SHIPPED_MODEL was at commit `commit`, or None."""
+    m = re.search(r"`--name (\S+)`", shipped_file(commit, "README.md").decode())
+    return m.group(1) if m else None
+
+
+def shipped_at(run: str):
+    """The last commit at which SHIPPED_MODEL's weights were run `run`'s, or None."""
+    commits = subprocess.run(["git", "-C", ROOT, "log", "--format=%h", "--", SHIPPED_MODEL / "model.bpk"],
+                             capture_output=True, text=True, check=True).stdout.split()
+    return next((c for c in commits if shipped_run(c) == run), None)
 
 
 def load_script(name: str):
@@ -54,7 +75,10 @@ class Stages:
             sys.exit(f"{Path(sys.argv[0]).name}: {name} failed (exit {p.returncode}); see {log}\n{text[-2000:]}")
         rss = int(re.findall(r"maxrss_kb=(\d+)", text)[-1])
         self.done[name] = {"seconds": round(time.time() - t0, 1), "peak_rss_mib": round(rss / 1024, 1)}
-        tmp = self.path.with_suffix(".tmp")
+        # another script may have recorded stages in OUT since this one started: keep theirs
+        if self.path.exists():
+            self.done = {**json.loads(self.path.read_text()), name: self.done[name]}
+        tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps(self.done, indent=2) + "\n")
         tmp.replace(self.path)
         print(f"   {self.done[name]['seconds']} s, {self.done[name]['peak_rss_mib']} MiB", flush=True)

@@ -34,12 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common import DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, write_atomic
+from common import DESCRIPTOR_CACHE, ROOT, SHIPPED_MODEL as MODEL, TRAIN, Stages, shipped_at, shipped_file, write_atomic
 
 # the model shipped before issue 29 (scripts/experiment-sim.py's), compared on the validation towns
 SIM_MODEL = ROOT / "out/models/opal-small-sim-liechtenstein"
-# where `--stage ship` puts a run's best checkpoint
-MODEL = ROOT / "samples/models/opal-small-towns"
 # the towns of scripts/build-dataset.py: (sequence, name, role)
 TOWNS = [("01", "schaan", "train"), ("02", "triesen", "train"), ("03", "bayreuth-north-d", "train"),
          ("04", "bayreuth-north-e", "train"), ("05", "balzers", "val"), ("06", "moscow-c", "train"),
@@ -191,24 +189,21 @@ SHIPPED_FILES = ("best/model.bpk", "best/state.json", "epochs.csv", "metrics.csv
 
 
 def restore(a):
-    """A fresh checkout has no out/: where OUT/run-INIT is missing and samples/models/opal-small-towns
-    is run INIT's shipped checkpoint, OUT/run-INIT is rebuilt from it (the best checkpoint and the
-    run's record) with `restored.json` naming the commit the weights come from."""
+    """A fresh checkout has no out/: where OUT/run-INIT is missing, it is rebuilt (the best
+    checkpoint and the run's record) from the last commit at which samples/models/opal-small-towns
+    was run INIT's, with `restored.json` naming that commit."""
     run = a.out / f"run-{a.init_from}"
     if (run / "best/model.bpk").exists():
         return
-    readme = (MODEL / "README.md").read_text() if (MODEL / "README.md").exists() else ""
-    shipped = re.search(r"`--name (\S+)`", readme)
-    if not shipped or shipped.group(1) != a.init_from:
-        raise SystemExit(f"{run} is missing and {MODEL.relative_to(ROOT)} is not run {a.init_from}'s checkpoint: "
+    commit = shipped_at(a.init_from)
+    if commit is None:
+        raise SystemExit(f"{run} is missing and {MODEL.relative_to(ROOT)} was never run {a.init_from}'s checkpoint: "
                          f"rebuild it with --name {a.init_from}")
-    commit = subprocess.run(["git", "-C", ROOT, "log", "-1", "--format=%h", "--", MODEL / "model.bpk"],
-                            capture_output=True, text=True, check=True).stdout.strip()
     tmp = run.with_name(run.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / "best").mkdir(parents=True)
     for f in SHIPPED_FILES + ("best/config.json", "config.json"):
-        shutil.copy(MODEL / Path(f).name, tmp / f)
+        (tmp / f).write_bytes(shipped_file(commit, Path(f).name))
     (tmp / "restored.json").write_text(json.dumps({"from": str(MODEL.relative_to(ROOT)), "commit": commit}) + "\n")
     tmp.replace(run)
     print(f"restored {run} from {MODEL.relative_to(ROOT)} at commit {commit}")
@@ -241,7 +236,7 @@ def lineage(run: Path) -> list:
         chain.insert(0, ROOT / parent)
     earlier, steps0, cpu0 = [], 0, 0.0
     if (rec := restored_from(chain[0])):
-        rows = chain_rows((ROOT / rec["from"] / "README.md").read_text())
+        rows = chain_rows(shipped_file(rec["commit"], "README.md").decode())
         earlier = [r for r in rows if r[0] != chain[0].name]
         own = next(r for r in rows if r[0] == chain[0].name and r[1] == "1")
         first = read_epochs(chain[0])[0]

@@ -35,7 +35,7 @@ import math
 import re
 from pathlib import Path
 
-from common import ROOT, TRAIN, Stages, write_atomic
+from common import ROOT, SHIPPED_MODEL, TRAIN, Stages, shipped_at, write_atomic
 
 # the issue-29 run tracked (--run; its best checkpoint, chosen on the validation towns)
 RUN = "ft4"
@@ -45,10 +45,13 @@ METHODS = {}
 
 
 def shipped_note(run: str) -> str:
-    """Whether run `run` is the model shipped in samples/models/ (its README names the run)."""
-    readme = ROOT / "samples/models/opal-small-towns/README.md"
-    shipped = readme.exists() and f"`--name {run}`" in readme.read_text()
-    return "the model shipped as `samples/models/opal-small-towns`" if shipped else "not the shipped model"
+    """Whether run `run` is the model shipped in samples/models/ now, was once, or never was."""
+    commit = shipped_at(run)
+    where = f"`{SHIPPED_MODEL.relative_to(ROOT)}`"
+    if commit is None:
+        return "not the shipped model"
+    current = (SHIPPED_MODEL / "README.md").exists() and f"`--name {run}`" in (SHIPPED_MODEL / "README.md").read_text()
+    return f"the model shipped as {where}" if current else f"the model shipped as {where} until it was replaced (commit {commit})"
 
 
 def choose_run(name: str):
