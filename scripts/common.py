@@ -1,4 +1,5 @@
 """What the scripts share: the checkout's paths, the binaries, and the stage log."""
+import hashlib
 import json
 import os
 import re
@@ -46,6 +47,26 @@ def load_script(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def shipped_name() -> str:
+    """The run SHIPPED_MODEL is now (its README's `--name`), or "?" where it names none."""
+    m = re.search(r"`--name (\S+)`", (SHIPPED_MODEL / "README.md").read_text())
+    return m.group(1) if m else "?"
+
+
+def claim_out(out: Path, model: Path):
+    """An experiment's OUT holds one model's evaluations, which its stages reuse: the first run
+    records the model's weights (their SHA-256) in OUT/model.json, a later one with other weights
+    is refused rather than handed the first model's results."""
+    weights = model / "model.bpk" if (model / "model.bpk").exists() else model / "best/model.bpk"
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    rec = out / "model.json"
+    if rec.exists() and (held := json.loads(rec.read_text()))["sha256"] != digest:
+        raise SystemExit(f"{out} holds the evaluations of {held['model']}'s weights, not {model}'s: "
+                         "name another --out")
+    if not rec.exists():
+        write_atomic(rec, json.dumps({"model": str(model), "sha256": digest}) + "\n")
 
 
 def write_atomic(path: Path, text: str):

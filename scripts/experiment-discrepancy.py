@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import BUILD, DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, load_script, write_atomic
+from common import BUILD, DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, claim_out, load_script, shipped_name, write_atomic
 
 DATASET = load_script("build-dataset")
 TOWNS = load_script("experiment-towns")
@@ -71,7 +71,7 @@ def data(a, st: Stages):
 def methods(a) -> list:
     """(name, what, eval flags) of every row."""
     opal = ["--method", "opal", "--model", TOWNS.MODEL, "--descriptor-cache", DESCRIPTOR_CACHE]
-    return [("opal", "OPAL (the shipped model)", opal),
+    return [("opal", f"OPAL (the shipped model, run {shipped_name()})", opal),
             ("opal-rerank", f"OPAL + re-ranking (K = {a.rerank})", opal + ["--rerank", a.rerank])] + \
         [(m, what, ["--method", m]) for m, what in TOWNS.BASELINES]
 
@@ -158,6 +158,7 @@ def main():
     ap.add_argument("--stage", choices=["data", "eval", "report"])
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
+    claim_out(a.out, TOWNS.MODEL)
     st = Stages(a.out)
     for name, stage in [("data", lambda: data(a, st)), ("eval", lambda: evaluate(a, st)), ("report", lambda: report(a))]:
         if a.stage in (None, name):

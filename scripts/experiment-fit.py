@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, load_script, write_atomic
+from common import DESCRIPTOR_CACHE, ROOT, TRAIN, Stages, claim_out, load_script, shipped_name, write_atomic
 
 TOWNS = load_script("experiment-towns")
 METHODS = ["opal", "building2"]
@@ -67,7 +67,7 @@ def report(a):
     hits = {(n, m): np.array([v for _, v in sorted(TOWNS.hits(eval_dir(a, n, m)).items())], dtype=float)
             for _, n, _ in measured for m in METHODS}
     shipped = a.model == TOWNS.MODEL
-    what = f"The shipped model (`{rel(a.model)}`)" if shipped else f"The model of `{rel(a.model)}`"
+    what = f"The shipped model (`{rel(a.model)}`, run {shipped_name()})" if shipped else f"The model of `{rel(a.model)}`"
     flags = "" if shipped else f" --model {rel(a.model)} --out {rel(a.out)} --report {rel(a.report)}"
     md = [f"# Issue 29: where {'the shipped model' if shipped else a.model.name} fits and where it does not", "",
           f"Produced by `scripts/experiment-fit.py --train {' '.join(a.train)}{flags}` on `scripts/build-dataset.py`'s output. "
@@ -116,6 +116,7 @@ def main():
     if unknown:
         raise SystemExit(f"not training towns: {sorted(unknown)}")
     a.out.mkdir(parents=True, exist_ok=True)
+    claim_out(a.out, a.model)
     st = Stages(a.out)
     for name, stage in [("eval", lambda: evaluate(a, st)), ("report", lambda: report(a))]:
         if a.stage in (None, name):

@@ -51,7 +51,7 @@ def shipped_note(run: str) -> str:
     if commit is None:
         return "not the shipped model"
     current = (SHIPPED_MODEL / "README.md").exists() and f"`--name {run}`" in (SHIPPED_MODEL / "README.md").read_text()
-    return f"the model shipped as {where}" if current else f"the model shipped as {where} until it was replaced (commit {commit})"
+    return f"the model shipped as {where}" if current else f"shipped as {where} at commit {commit}, replaced since"
 
 
 def choose_run(name: str):
