@@ -78,7 +78,7 @@ def train(a, st: Stages):
     if epochs.exists() and len(epochs.read_text().splitlines()) - 1 >= a.epochs:
         return
     cmd = [TRAIN, "train", "--shards", a.dataset / "shards", "--out", run, "--small", "--epochs", a.epochs,
-           "--seed", a.seed, "--neighbours", 4, "--select-best-by", "recall"]
+           "--seed", a.seed, "--neighbours", a.neighbours, "--select-best-by", "recall"]
     cmd += [x for s, n, r in TOWNS if r == "train" for x in ("--train-set", set_name(s, n))]
     cmd += [x for s, n, r in TOWNS if r == "val" for x in ("--val-road-set", set_name(s, n))]
     if a.init_from:
@@ -314,7 +314,7 @@ def report(a):
     flags = f"--seed {a.seed} --name {a.name} --epochs {a.epochs}"
     if a.init_from:
         flags += f" --init-from {a.init_from} --lr {a.lr:g} --schedule {a.schedule}"
-    flags += "".join(f" {f}" for f in batch_flags(a))
+    flags += "".join(f" {f}" for f in batch_flags(a)) + (f" --neighbours {a.neighbours}" if a.neighbours != 4 else "")
     if a.report != ROOT / "docs/results/towns.md":
         flags += f" --report {a.report.relative_to(ROOT)}"
     start = ""
@@ -330,7 +330,8 @@ def report(a):
           f"Produced by `scripts/experiment-towns.py {flags}` on `scripts/build-dataset.py`'s output "
           "(regenerate both on a `make build`; resumable). Training: the small configuration on the 16 training towns, "
           "each scan's positive a road-database tile within 5 m drawn anew every epoch, batches of 16 made of "
-          "neighbourhoods of 4 scans 10-50 m apart" + (", every batch one town's" if a.town_batches else "")
+          + (f"neighbourhoods of {a.neighbours} scans 10-50 m apart" if a.neighbours > 1 else "scans drawn at random")
+          + (", every batch one town's" if a.town_batches else "")
           + (", gathered by the network's descriptors as look-alikes" if a.mine_batches else "")
           + "; the checkpoint of the best top-1 recall @5 m on the validation "
           f"towns' road databases (Balzers, Aberdeen): epoch {best['stats']['epoch']}, step {best['stats']['step']}, "
@@ -473,6 +474,8 @@ def main():
                     "from samples/models/opal-small-towns where that is run NAME's and OUT/run-NAME is missing)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--schedule", choices=["constant", "cosine"], default="constant")
+    ap.add_argument("--neighbours", type=int, default=4, help="scans per neighbourhood of a batch (1: random "
+                    "batches; opal-train's flag)")
     ap.add_argument("--town-batches", action="store_true", help="every batch from one town (opal-train's flag)")
     ap.add_argument("--mine-batches", action="store_true", help="batches of look-alikes (opal-train's flag)")
     ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns.md")
