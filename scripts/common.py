@@ -26,10 +26,15 @@ def shipped_file(commit: str, name: str) -> bytes:
                           capture_output=True, check=True).stdout
 
 
-def shipped_run(commit: str):
-    """The experiment-towns run (its `--name`) that SHIPPED_MODEL was at commit `commit`, or None."""
-    m = re.search(r"`--name (\S+)`", shipped_file(commit, "README.md").decode())
+def run_named(readme: str):
+    """The experiment-towns run (its `--name`) that a shipped model's README names, or None."""
+    m = re.search(r"`--name (\S+)`", readme)
     return m.group(1) if m else None
+
+
+def shipped_run(commit: str):
+    """The run that SHIPPED_MODEL was at commit `commit`, or None."""
+    return run_named(shipped_file(commit, "README.md").decode())
 
 
 def shipped_at(run: str):
@@ -50,9 +55,8 @@ def load_script(name: str):
 
 
 def shipped_name() -> str:
-    """The run SHIPPED_MODEL is now (its README's `--name`), or "?" where it names none."""
-    m = re.search(r"`--name (\S+)`", (SHIPPED_MODEL / "README.md").read_text())
-    return m.group(1) if m else "?"
+    """The run SHIPPED_MODEL is now, or "?" where its README names none."""
+    return run_named((SHIPPED_MODEL / "README.md").read_text()) or "?"
 
 
 def claim_out(out: Path, model: Path):

@@ -35,7 +35,7 @@ import math
 import re
 from pathlib import Path
 
-from common import ROOT, SHIPPED_MODEL, TRAIN, Stages, shipped_at, write_atomic
+from common import ROOT, SHIPPED_MODEL, TRAIN, Stages, shipped_at, shipped_name, write_atomic
 
 # the issue-29 run tracked (--run; its best checkpoint, chosen on the validation towns)
 RUN = "ft4"
@@ -50,8 +50,7 @@ def shipped_note(run: str) -> str:
     where = f"`{SHIPPED_MODEL.relative_to(ROOT)}`"
     if commit is None:
         return "not the shipped model"
-    current = (SHIPPED_MODEL / "README.md").exists() and f"`--name {run}`" in (SHIPPED_MODEL / "README.md").read_text()
-    return f"the model shipped as {where}" if current else f"shipped as {where} at commit {commit}, replaced since"
+    return f"the model shipped as {where}" if shipped_name() == run else f"shipped as {where} at commit {commit}, replaced since"
 
 
 def choose_run(name: str):
