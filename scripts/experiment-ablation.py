@@ -59,14 +59,20 @@ def read(out: Path, logs: Path, name: str) -> dict:
     return {"name": name, "dir": run, "cfg": cfg, "epochs": epochs}
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def runs_parser(doc: str, report: str) -> argparse.ArgumentParser:
+    """The options of a report on runs of experiment-towns: the runs, where they and their kept
+    logs lie, the dataset and the report (default docs/results/REPORT)."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", nargs="+", required=True)
     ap.add_argument("--out", type=Path, default=ROOT / "out/towns")
     ap.add_argument("--logs", type=Path, default=ROOT / "docs/results/towns/runs")
     ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
-    ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns-ablation.md")
-    a = ap.parse_args()
+    ap.add_argument("--report", type=Path, default=ROOT / f"docs/results/{report}")
+    return ap
+
+
+def main():
+    a = runs_parser(__doc__, "towns-ablation.md").parse_args()
     runs = [read(a.out, a.logs, n) for n in a.runs]
     base = runs[0]
     differ = [k for k in BUDGET if any(r["cfg"].get(k) != base["cfg"].get(k) for r in runs)]

@@ -11,7 +11,6 @@ Usage: scripts/experiment-seeds.py --runs NAME ... [--out DIR] [--dataset DIR] [
        `experiment-towns.py --name NAME --seed N ... --stage train` and differ in the seed alone;
        the first one's `--stage rerank` must be done)
 """
-import argparse
 import json
 import subprocess
 from pathlib import Path
@@ -109,12 +108,7 @@ def report(a, runs: list, k: int):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--runs", nargs="+", required=True)
-    ap.add_argument("--out", type=Path, default=ROOT / "out/towns")
-    ap.add_argument("--logs", type=Path, default=ROOT / "docs/results/towns/runs")
-    ap.add_argument("--dataset", type=Path, default=ROOT / "out/dataset")
-    ap.add_argument("--report", type=Path, default=ROOT / "docs/results/towns-seeds.md")
+    ap = ABLATION.runs_parser(__doc__, "towns-seeds.md")
     ap.add_argument("--stage", choices=["eval", "report"])
     a = ap.parse_args()
     runs = [ABLATION.read(a.out, a.logs, n) for n in a.runs]
