@@ -53,6 +53,7 @@ def pooled(x: list) -> float:
 
 def report(a, runs: list, k: int):
     b2 = hits(a, a.runs[0], "building2")
+    h = {(r["name"], m): hits(a, r["name"], m) for r in runs for m in ("opal", "opal-rerank")}
     cfg = runs[0]["cfg"]
     md = [f"# Issue 29: the main run with {len(runs)} seeds", "",
           f"Produced by `scripts/experiment-seeds.py --runs {' '.join(a.runs)}` from runs of `scripts/experiment-towns.py` "
@@ -68,7 +69,7 @@ def report(a, runs: list, k: int):
     val, test, rer = [], [], []
     for r in runs:
         e = max(r["epochs"], key=lambda x: (x["val_recall"], -x["epoch"]))
-        o, rr = hits(a, r["name"], "opal"), hits(a, r["name"], "opal-rerank")
+        o, rr = h[(r["name"], "opal")], h[(r["name"], "opal-rerank")]
         cells = []
         for x in (o, rr):
             lo, hi = TOWNS.interval(x, TOWNS.BOOT_SEED)
@@ -87,7 +88,7 @@ def report(a, runs: list, k: int):
            "| run | " + " | ".join(t[1] for t in TESTS) + " |", "|---|" + "---:|" * len(TESTS)]
     for r in runs:
         for method, what in (("opal", ""), ("opal-rerank", " + re-ranking")):
-            md.append(f"| {r['name']}{what} | " + " | ".join(f"{x.mean():.3f}" for x in hits(a, r["name"], method)) + " |")
+            md.append(f"| {r['name']}{what} | " + " | ".join(f"{x.mean():.3f}" for x in h[(r["name"], method)]) + " |")
     md.append("| Building² | " + " | ".join(f"{x.mean():.3f}" for x in b2) + " |")
     md += ["", "## Validation recall @5 m after every epoch", "",
            "| epoch | " + " | ".join(r["name"] for r in runs) + " |", "|---:|" + "---:|" * len(runs)]
